@@ -1,0 +1,200 @@
+"""Bifurcation diagrams by peak sampling: the local maxima of one output after a transient, per parameter value.
+
+All parameter values are integrated together as one CasADi ``map`` of a one-trajectory RK4 integrator (a
+``fold`` over the transient followed by a ``mapaccum`` that records the chosen output), so there is no Python
+loop over parameter values or time steps. This is how the seed's Fig. 10 ("maximum peak displacement Zpeak"
+against a, b, F or G) is drawn.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .lorenz84 import _check_count, _check_positive, check_vector_field, rk4_step
+
+__all__ = ["BifurcationPeaks", "bifurcation_peaks", "local_maxima", "distinct_values"]
+
+_PARALLELIZATION = ("serial", "thread", "openmp")
+
+
+@dataclass(frozen=True)
+class BifurcationPeaks:
+    """Result of :func:`bifurcation_peaks`.
+
+    Attributes
+    ----------
+    param_values : numpy.ndarray, shape (k,)
+        The swept values of parameter ``param_index``.
+    param : numpy.ndarray, shape (total_peaks,)
+        Parameter value of each peak (flat, for a scatter plot).
+    peak : numpy.ndarray, shape (total_peaks,)
+        Peak value of the output (flat, aligned with ``param``).
+    peaks : tuple of numpy.ndarray
+        Per parameter value, its peaks in time order (ragged; empty where there are none).
+    diverged : numpy.ndarray of bool, shape (k,)
+        True where the trajectory became non-finite (its peaks are then empty).
+    param_index : int
+        Index of the swept entry of ``p``.
+    output : int
+        Index of the state whose maxima are recorded.
+    dt, t_transient, t_total : float
+        RK4 step, discarded transient and total integrated time [time unit of f].
+    """
+
+    param_values: np.ndarray
+    param: np.ndarray
+    peak: np.ndarray
+    peaks: tuple
+    diverged: np.ndarray
+    param_index: int
+    output: int
+    dt: float
+    t_transient: float
+    t_total: float
+
+
+def local_maxima(y) -> list[np.ndarray]:
+    """Strict local maxima of sampled signals, refined by a parabola through the three samples at each.
+
+    Parameters
+    ----------
+    y : array_like, shape (time,) or (signals, time)
+        Uniformly sampled signals.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        Per signal, its interior maxima (``y[i-1] < y[i] >= y[i+1]``) in time order, each replaced by the
+        vertex of the parabola through ``y[i-1], y[i], y[i+1]`` (error O(dt^3) instead of O(dt^2)).
+    """
+    y = np.atleast_2d(np.asarray(y, dtype=float))
+    if y.ndim != 2:
+        raise ValueError(f"y must be 1-D or 2-D (signals, time), got shape {y.shape}")
+    left, mid, right = y[:, :-2], y[:, 1:-1], y[:, 2:]
+    is_peak = (mid > left) & (mid >= right)
+    curvature = left - 2.0 * mid + right            # < 0 at a strict maximum
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vertex = mid - 0.125 * (left - right) ** 2 / curvature
+    vertex = np.where(curvature < 0.0, vertex, mid)
+    return [vertex[i, is_peak[i]] for i in range(y.shape[0])]
+
+
+def distinct_values(values, *, tol: float) -> np.ndarray:
+    """Cluster values that lie within ``tol`` of a neighbour and return the cluster means, ascending.
+
+    Parameters
+    ----------
+    values : array_like, shape (n,)
+        For instance the peaks of one parameter value: a period-k orbit gives k distinct values.
+    tol : float
+        Largest gap between sorted values that still joins them into one cluster, > 0.
+
+    Returns
+    -------
+    numpy.ndarray, shape (clusters,)
+    """
+    tol = _check_positive("tol", tol)
+    v = np.sort(np.asarray(values, dtype=float).reshape(-1))
+    if v.size == 0:
+        return v
+    breaks = np.nonzero(np.diff(v) > tol)[0] + 1
+    return np.array([c.mean() for c in np.split(v, breaks)])
+
+
+def bifurcation_peaks(f: ca.Function, x0, param_values, *, param_index: int, base_params, dt: float,
+                      t_transient: float, t_total: float, output: int = 0,
+                      parallelization: str = "serial") -> BifurcationPeaks:
+    """Local maxima of one state after a transient, for each value of one parameter (one batched CasADi map).
+
+    Parameters
+    ----------
+    f : casadi.Function
+        Parametric autonomous vector field ``f(x, p) -> xdot`` (e.g. ``lorenz84(parametric=True)``).
+    x0 : array_like, shape (n,) or (n, k)
+        Initial state, shared by all parameter values or one column per value.
+    param_values : array_like, shape (k,)
+        Values of ``p[param_index]`` to sweep.
+    param_index : int
+        Which entry of ``p`` is swept.
+    base_params : array_like, shape (n_p,)
+        Values of the other entries of ``p``.
+    dt : float
+        RK4 step [time unit of f], > 0.
+    t_transient : float
+        Discarded transient [time unit], >= 0.
+    t_total : float
+        Total integrated time including the transient [time unit], > t_transient.
+    output : int, optional
+        Index of the state whose local maxima are recorded (default 0).
+    parallelization : {"serial", "thread", "openmp"}, optional
+        CasADi ``map`` evaluation mode (default "serial"). "thread" pays off only with several free cores;
+        "openmp" falls back to serial (with a CasADi warning) when CasADi was built without OpenMP.
+
+    Returns
+    -------
+    BifurcationPeaks
+        Flat ``(param, peak)`` pairs for plotting, the per-value ``peaks``, and a ``diverged`` mask.
+
+    Notes
+    -----
+    Peaks are the strict interior local maxima of the RK4 samples after ``t_transient``, refined by parabolic
+    interpolation (:func:`local_maxima`). A period-k limit cycle gives k distinct peak values
+    (:func:`distinct_values`), a chaotic attractor a continuum.
+    """
+    n = check_vector_field(f, n_in=(2,))
+    n_p = f.numel_in(1)
+    dt = _check_positive("dt", dt)
+    t_transient = float(t_transient)
+    if not math.isfinite(t_transient) or t_transient < 0.0:
+        raise ValueError(f"t_transient must be a finite number >= 0, got {t_transient!r}")
+    t_total = float(t_total)
+    if not math.isfinite(t_total) or t_total <= t_transient:
+        raise ValueError(f"t_total must be finite and > t_transient = {t_transient}, got {t_total!r}")
+    if isinstance(param_index, bool) or int(param_index) != param_index or not 0 <= param_index < n_p:
+        raise ValueError(f"param_index must be an integer in [0, {n_p - 1}], got {param_index!r}")
+    if isinstance(output, bool) or int(output) != output or not 0 <= output < n:
+        raise ValueError(f"output must be an integer in [0, {n - 1}], got {output!r}")
+    if parallelization not in _PARALLELIZATION:
+        raise ValueError(f"parallelization must be one of {_PARALLELIZATION}, got {parallelization!r}")
+    values = np.asarray(param_values, dtype=float).reshape(-1)
+    if values.size == 0 or not np.all(np.isfinite(values)):
+        raise ValueError(f"param_values must be a non-empty array of finite numbers, got {param_values!r}")
+    base = np.asarray(base_params, dtype=float).reshape(-1)
+    if base.size != n_p:
+        raise ValueError(f"base_params must have {n_p} elements (the size of f's input {f.name_in(1)!r}), "
+                         f"got {base.size}")
+    k = values.size
+    X0 = np.asarray(x0, dtype=float)
+    if X0.ndim == 1 and X0.size == n:
+        X0 = np.repeat(X0[:, None], k, axis=1)
+    if X0.shape != (n, k):
+        raise ValueError(f"x0 must have shape ({n},) or ({n}, {k}), got {np.shape(x0)}")
+
+    n_transient = int(round(t_transient / dt))
+    n_keep = int(round(t_total / dt)) - n_transient
+    if n_keep < 3:
+        raise ValueError(f"t_total - t_transient = {t_total - t_transient} must cover at least 3 steps of dt = {dt}")
+
+    step = rk4_step(f, dt)
+    xs = ca.MX.sym("x0", n)
+    ps = ca.MX.sym("p", f.sparsity_in(1))
+    x_start = step.fold(n_transient)(xs, ps) if n_transient > 0 else xs
+    traj = step.mapaccum("record", n_keep)(x_start, ps)
+    one = ca.Function("peaks_trajectory", [xs, ps], [traj[output, :]], ["x0", "p"], ["y"])
+    batch = one.map(k, parallelization) if parallelization != "serial" else one.map(k)
+
+    P = np.repeat(base[:, None], k, axis=1)
+    P[param_index] = values
+    y = np.asarray(batch(X0, P)).reshape(k, n_keep)
+
+    diverged = ~np.all(np.isfinite(y), axis=1)
+    peaks = local_maxima(np.where(diverged[:, None], 0.0, y))
+    peaks = tuple(np.empty(0) if diverged[i] else peaks[i] for i in range(k))
+    counts = np.array([p.size for p in peaks])
+    return BifurcationPeaks(param_values=values, param=np.repeat(values, counts),
+                            peak=np.concatenate(peaks) if counts.sum() else np.empty(0), peaks=peaks,
+                            diverged=diverged, param_index=int(param_index), output=int(output), dt=dt,
+                            t_transient=n_transient * dt, t_total=(n_transient + n_keep) * dt)

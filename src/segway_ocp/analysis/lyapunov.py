@@ -1,0 +1,208 @@
+"""Lyapunov exponents of autonomous vector fields (Benettin's tangent-space method).
+
+The state and an orthonormal frame of tangent vectors are integrated together with RK4; the frame is
+re-orthonormalised by Gram-Schmidt (a QR decomposition) every few steps and the logarithms of the diagonal of R
+are accumulated. The Jacobian is exact (``casadi.jacobian``) and the whole step (RK4 of state and frame,
+Gram-Schmidt, log accumulation) is one CasADi Function iterated with ``fold``; Python only loops over the few
+hundred chunks at which the running estimates are recorded.
+
+Exponents are in 1/(time unit of the vector field): 1/s for a physical model.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .lorenz84 import _check_count, _check_positive, _symbolic, check_vector_field, rk4_step
+
+__all__ = ["LyapunovSpectrum", "lyapunov_exponents"]
+
+# Above this many RK4 steps per renormalisation the steps are folded instead of unrolled in the SX graph.
+_MAX_UNROLL = 10
+
+
+@dataclass(frozen=True)
+class LyapunovSpectrum:
+    """Result of :func:`lyapunov_exponents`.
+
+    Attributes
+    ----------
+    exponents : numpy.ndarray, shape (n,)
+        Lyapunov exponents in descending order [1/time unit].
+    t_history : numpy.ndarray, shape (k,)
+        Averaging time (after the transient) at which each running estimate was recorded [time unit].
+    history : numpy.ndarray, shape (k, n)
+        Running estimates, each row in descending order; the last row equals ``exponents``.
+    x_final : numpy.ndarray, shape (n,)
+        State at the end of the integration.
+    dt : float
+        RK4 step [time unit].
+    t_transient : float
+        Discarded transient [time unit].
+    t_average : float
+        Averaging time actually used (a whole number of renormalisation intervals) [time unit].
+    renorm_every : int
+        RK4 steps between re-orthonormalisations.
+    """
+
+    exponents: np.ndarray
+    t_history: np.ndarray
+    history: np.ndarray
+    x_final: np.ndarray
+    dt: float
+    t_transient: float
+    t_average: float
+    renorm_every: int
+
+    @property
+    def sum(self) -> float:
+        """Sum of the exponents, the mean phase-space contraction rate [1/time unit]."""
+        return float(np.sum(self.exponents))
+
+    @property
+    def kaplan_yorke_dimension(self) -> float:
+        """Kaplan-Yorke (Lyapunov) dimension j + (λ1 + ... + λj)/|λ(j+1)|, j the largest with a sum >= 0."""
+        csum = np.cumsum(self.exponents)
+        nonneg = np.nonzero(csum >= 0.0)[0]
+        if nonneg.size == 0:
+            return 0.0
+        j = int(nonneg[-1]) + 1
+        if j == self.exponents.size:
+            return float(j)
+        return j + float(csum[j - 1]) / abs(float(self.exponents[j]))
+
+
+def _gram_schmidt(Q, n: int):
+    """Modified Gram-Schmidt of the columns of Q (symbolic); returns (orthonormal Q, log|R_ii| column)."""
+    cols = [Q[:, j] for j in range(n)]
+    logs = []
+    for j in range(n):
+        v = cols[j]
+        for i in range(j):
+            v = v - ca.dot(cols[i], v) * cols[i]
+        norm = ca.norm_2(v)
+        cols[j] = v / norm
+        logs.append(ca.log(norm))
+    return ca.horzcat(*cols), ca.vertcat(*logs)
+
+
+def _stage(f: ca.Function, n: int, dt: float, renorm_every: int) -> ca.Function:
+    """One renormalisation interval: z = [x; vec(Q); s] -> same, after renorm_every RK4 steps and a QR."""
+    g, Sym = _symbolic(f)
+    x = Sym.sym("x", n)
+    Q = Sym.sym("Q", n, n)
+    xdot = g(x)
+    J = ca.jacobian(xdot, x)
+    tangent = ca.Function("tangent", [x, Q], [xdot, J @ Q])
+
+    def rk4(xk, Qk):
+        k1x, k1Q = tangent(xk, Qk)
+        k2x, k2Q = tangent(xk + dt / 2 * k1x, Qk + dt / 2 * k1Q)
+        k3x, k3Q = tangent(xk + dt / 2 * k2x, Qk + dt / 2 * k2Q)
+        k4x, k4Q = tangent(xk + dt * k3x, Qk + dt * k3Q)
+        return (xk + dt / 6 * (k1x + 2 * k2x + 2 * k3x + k4x),
+                Qk + dt / 6 * (k1Q + 2 * k2Q + 2 * k3Q + k4Q))
+
+    xe, Qe = rk4(x, Q)
+    step = ca.Function("tangent_rk4", [ca.vertcat(x, ca.vec(Q))], [ca.vertcat(xe, ca.vec(Qe))])
+
+    m = n + n * n
+    z = Sym.sym("z", m + n)
+    w = z[:m]
+    if renorm_every <= _MAX_UNROLL:
+        for _ in range(renorm_every):
+            w = step(w)
+    else:
+        w = step.fold(renorm_every)(w)
+    Qn, logs = _gram_schmidt(ca.reshape(w[n:], n, n), n)
+    return ca.Function("benettin_stage", [z], [ca.vertcat(w[:n], ca.vec(Qn), z[m:] + logs)])
+
+
+def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_total: float,
+                       renorm_every: int = 1, n_history: int = 200) -> LyapunovSpectrum:
+    """Full Lyapunov spectrum of an autonomous vector field by Benettin's method with QR re-orthonormalisation.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        Autonomous vector field with one input (the state ``x``, a dense column of size n) and one output
+        (``xdot``, size n). It must be differentiable: the tangent dynamics use ``casadi.jacobian``.
+    x0 : array_like, shape (n,)
+        Initial state.
+    dt : float
+        RK4 step [time unit of f], > 0.
+    t_transient : float
+        Time integrated before the tangent frame starts, to reach the attractor [time unit], >= 0.
+    t_total : float
+        Total integrated time including the transient [time unit], > t_transient. The averaging time is
+        ``t_total - t_transient`` rounded down to a whole number of renormalisation intervals.
+    renorm_every : int, optional
+        RK4 steps between Gram-Schmidt re-orthonormalisations (default 1). Larger values are faster but
+        must keep ``exp((λ1 - λn) * renorm_every * dt)`` well below 1/eps.
+    n_history : int, optional
+        Number of running estimates recorded (default 200, at most one per renormalisation).
+
+    Returns
+    -------
+    LyapunovSpectrum
+        ``exponents`` (descending), the convergence history ``t_history``/``history``, the final state and
+        the settings.
+
+    Notes
+    -----
+    With the tangent equation :math:`\\dot Q = J(x) Q`, after each interval :math:`Q = Q' R` and
+
+    .. math:: \\lambda_i \\approx \\frac{1}{t} \\sum \\log |R_{ii}| .
+
+    For a linear field :math:`\\dot x = A x` the exponents are the real parts of the eigenvalues of A; for
+    any field their sum is the time average of :math:`\\operatorname{tr} J`.
+    """
+    n = check_vector_field(f, n_in=(1,))
+    dt = _check_positive("dt", dt)
+    t_transient = float(t_transient)
+    if not math.isfinite(t_transient) or t_transient < 0.0:
+        raise ValueError(f"t_transient must be a finite number >= 0, got {t_transient!r}")
+    t_total = float(t_total)
+    if not math.isfinite(t_total) or t_total <= t_transient:
+        raise ValueError(f"t_total must be finite and > t_transient = {t_transient}, got {t_total!r}")
+    renorm_every = _check_count("renorm_every", renorm_every)
+    n_history = _check_count("n_history", n_history)
+    x0 = np.asarray(x0, dtype=float).reshape(-1)
+    if x0.size != n:
+        raise ValueError(f"x0 must have {n} elements (the state size of f), got {x0.size}")
+
+    n_transient = int(round(t_transient / dt))
+    n_renorm = int(round((t_total - t_transient) / dt)) // renorm_every
+    if n_renorm < 1:
+        raise ValueError(f"t_total - t_transient = {t_total - t_transient} is shorter than one renormalisation "
+                         f"interval renorm_every * dt = {renorm_every * dt}")
+
+    x = x0
+    if n_transient > 0:
+        x = np.asarray(rk4_step(f, dt).fold(n_transient)(x)).reshape(-1)
+
+    stage = _stage(f, n, dt, renorm_every)
+    n_chunks = min(n_history, n_renorm)
+    base, extra = divmod(n_renorm, n_chunks)
+    # The first `extra` chunks are one renormalisation longer, so the chunks cover n_renorm exactly.
+    folds = {size: stage.fold(size) for size in {base, base + 1} if size > 0}
+
+    z = np.concatenate([x, np.eye(n).reshape(-1, order="F"), np.zeros(n)])
+    t_hist = np.empty(n_chunks)
+    hist = np.empty((n_chunks, n))
+    done = 0
+    for i in range(n_chunks):
+        size = base + 1 if i < extra else base
+        z = np.asarray(folds[size](z)).reshape(-1)
+        done += size
+        t_hist[i] = done * renorm_every * dt
+        hist[i] = np.sort(z[n + n * n:] / t_hist[i])[::-1]
+    if not np.all(np.isfinite(z)):
+        raise FloatingPointError("the trajectory or its tangent frame became non-finite; reduce dt or check f "
+                                 "(the state may diverge from x0)")
+    return LyapunovSpectrum(exponents=hist[-1].copy(), t_history=t_hist, history=hist, x_final=z[:n].copy(),
+                            dt=dt, t_transient=n_transient * dt, t_average=float(t_hist[-1]),
+                            renorm_every=renorm_every)

@@ -1,0 +1,194 @@
+"""Frozen result types, the SPEC section 6 JSON record, and atomic save/load (npz + JSON sidecar, no pickles)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["SimResult", "closed_loop_record", "save_result", "load_result", "write_json_atomic",
+           "write_text_atomic", "versions"]
+
+STATE_LABELS = ("x [m]", "y [m]", "theta [rad]", "xdot [m/s]", "ydot [m/s]", "thetadot [rad/s]")
+INPUT_LABELS = ("tau [N m]", "tau_w [N m]")
+
+
+@dataclass(frozen=True, eq=False)
+class SimResult:
+    """A simulated run; arrays are shaped (signals, time) as in python-control.
+
+    Attributes
+    ----------
+    t : (n,) time [s]
+    x : (6, n) states ``[x, y, theta, xdot, ydot, thetadot]`` (m, m, rad, m/s, m/s, rad/s)
+    u : (2, n) applied inputs ``[tau, tau_w]`` [N m], held over [t_k, t_k+1) (after saturation)
+    road : (2, n) road height [m] and slope [-] under the wheel, at s = x
+    contact : (n,) bool, tyre in contact
+    F_c : (n,) tyre force [N]
+    saturated : (2, n) bool, input at its bound
+    fell : the body passed the fall angle (or the state diverged); the arrays end at the last valid sample
+    t_end : simulated time reached [s]
+    success, message : whether the run completed as asked, and why not
+    config : what was run (problem, road, speed, seed, integrator, dt, controller, ...)
+    stats : how it ran (wall time, steps, compile time, solver statistics)
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    road: np.ndarray
+    contact: np.ndarray
+    F_c: np.ndarray
+    saturated: np.ndarray
+    fell: bool
+    t_end: float
+    success: bool
+    message: str
+    config: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)  #: job-specific arrays, e.g. solve times (name -> ndarray)
+
+    @property
+    def theta_deg(self) -> np.ndarray:
+        """Pitch [deg]."""
+        return np.degrees(self.x[2])
+
+    def metrics(self, speed: float | None = None) -> dict:
+        """Pitch, speed-error, torque, saturation and flight figures of the run (SPEC section 6 keys)."""
+        v = self.config.get("speed_m_s", 0.0) if speed is None else speed
+        th = np.degrees(self.x[2])
+        ev = self.x[3] - v
+        return {
+            "max_abs_theta_deg": _f(np.max(np.abs(th))),
+            "rms_theta_deg": _f(np.sqrt(np.mean(th**2))),
+            "speed_rms_error_kmh": _f(3.6 * np.sqrt(np.mean(ev**2))),
+            "max_abs_tau": _f(np.max(np.abs(self.u[0]))),
+            "max_abs_tau_w": _f(np.max(np.abs(self.u[1]))),
+            "rms_tau": _f(np.sqrt(np.mean(self.u[0] ** 2))),
+            "rms_tau_w": _f(np.sqrt(np.mean(self.u[1] ** 2))),
+            "saturated_fraction": _f(np.mean(np.any(self.saturated, axis=0))),
+            "flight_fraction": _f(np.mean(~self.contact)),
+            "lift_offs": int(np.count_nonzero(np.diff(self.contact.astype(np.int8)) == -1)),
+        }
+
+
+def _f(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def closed_loop_record(res: SimResult, **overrides) -> dict:
+    """The SPEC section 6 JSON record of a closed-loop run."""
+    c = res.config
+    m = res.metrics()
+    st = res.stats
+    rec = {
+        "problem": c.get("problem"),
+        "road": c.get("road"),
+        "speed_kmh": c.get("speed_kmh"),
+        "seed": c.get("seed"),
+        "duration_s": c.get("duration_s"),
+        "controller": c.get("controller"),
+        "integrator": c.get("integrator"),
+        "dt_s": c.get("dt_s"),
+        "fell": bool(res.fell),
+        "t_end_s": float(res.t_end),
+        **{k: m[k] for k in ("max_abs_theta_deg", "rms_theta_deg", "speed_rms_error_kmh", "max_abs_tau",
+                             "max_abs_tau_w", "saturated_fraction", "flight_fraction")},
+        "solve_ms_median": st.get("solve_ms_median"),
+        "solve_ms_p95": st.get("solve_ms_p95"),
+        "solve_ms_max": st.get("solve_ms_max"),
+        "solver_failures": st.get("solver_failures"),
+        "success": bool(res.success),
+        "message": res.message,
+        "wall_s": st.get("wall_s"),
+    }
+    rec.update(overrides)
+    return rec
+
+
+def versions() -> dict:
+    """Versions of the libraries a result depends on."""
+    import casadi
+    import scipy
+
+    from . import __version__
+
+    out = {"segway_ocp": __version__, "python": platform.python_version(), "numpy": np.__version__,
+           "scipy": scipy.__version__, "casadi": casadi.__version__}
+    try:
+        import control
+
+        out["control"] = control.__version__
+    except ImportError:  # pragma: no cover - control is a dependency
+        pass
+    return out
+
+
+def _atomic_write(path: Path, write) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_text_atomic(path, text: str) -> None:
+    """Write a text file atomically (temporary file in the same folder, then rename)."""
+    _atomic_write(Path(path), lambda fh: fh.write(text.encode("utf-8")))
+
+
+def write_json_atomic(path, obj) -> None:
+    """Write a JSON file atomically."""
+    write_text_atomic(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def save_result(res: SimResult, stem) -> tuple[Path, Path]:
+    """Save a run as ``stem.npz`` (arrays) and ``stem.json`` (config, stats, versions); both atomic."""
+    stem = Path(stem)
+    arrays = {"t": res.t, "x": res.x, "u": res.u, "road": res.road, "contact": res.contact, "F_c": res.F_c,
+              "saturated": res.saturated}
+    arrays.update({f"extra_{k}": np.asarray(v) for k, v in res.extra.items()})
+    npz = stem.with_suffix(".npz")
+    _atomic_write(npz, lambda fh: np.savez_compressed(fh, **arrays))
+    meta = {"fell": res.fell, "t_end": res.t_end, "success": res.success, "message": res.message,
+            "config": res.config, "stats": res.stats, "versions": versions(),
+            "signals": {"x": STATE_LABELS, "u": INPUT_LABELS, "road": ("yr [m]", "yr' [-]")}}
+    js = stem.with_suffix(".json")
+    write_json_atomic(js, meta)
+    return npz, js
+
+
+def load_result(stem) -> SimResult:
+    """Load a run written by ``save_result``."""
+    stem = Path(stem)
+    with np.load(stem.with_suffix(".npz"), allow_pickle=False) as z:
+        arr = {k: z[k] for k in z.files}
+    meta = json.loads(stem.with_suffix(".json").read_text(encoding="utf-8"))
+    extra = {k[6:]: v for k, v in arr.items() if k.startswith("extra_")}
+    return SimResult(t=arr["t"], x=arr["x"], u=arr["u"], road=arr["road"], contact=arr["contact"],
+                     F_c=arr["F_c"], saturated=arr["saturated"], fell=meta["fell"], t_end=meta["t_end"],
+                     success=meta["success"], message=meta["message"], config=meta["config"],
+                     stats=meta["stats"], extra=extra)

@@ -1,0 +1,678 @@
+"""Simulation: fixed-step RK4 (compiled CasADi loops) and CVODES, open or closed loop, over a road.
+
+Conventions: SPEC section 1. Speeds are m/s in the library and km/h on the command line.
+
+How the switching contact is handled
+------------------------------------
+- **RK4** evaluates the switching law at every stage. A touchdown or lift-off inside a step costs that step
+  its order (local error O(dt^2) instead of O(dt^5)); with the default 1 ms step, short against the tyre's
+  time constants, the global error stays at the level CVODES confirms in the tests.
+- **CVODES** integrates between contact events: within a segment the contact mode is fixed and the force
+  law smooth (contact: F = k delta + c delta_dot, flight: F = 0); the event g = min(delta, k delta + c delta_dot)
+  = 0 is located by bisection to 1e-12 of the sample and the integration restarts in the new mode.
+
+Controllers
+-----------
+The input is held over each sample (zero-order hold) and saturated at the problem's torque limits.
+
+- ``None``: zero torques (plus an optional open-loop sequence ``u_ff``);
+- a ``Controller``: a CasADi Function ``(t, x, c) -> u`` with a parameter vector ``c``; it is compiled into
+  the loop (``linear_feedback`` builds u = -K (x - x_ref(t)) this way);
+- a Python callable ``(t, x) -> u``, called once per sample.
+
+A fall (|theta| beyond the problem's fall angle) or a non-finite state ends the run; the result holds the
+trajectory up to the last valid sample and says so, never a NaN.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import hashlib
+import math
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .model import contact_force, ode, ode_force, params
+from .problem import Problem
+from .results import SimResult
+from .road import Road, road_bank
+
+__all__ = ["Controller", "linear_feedback", "pd_balance", "rk4", "simulate", "simulate_batch", "plant_step",
+           "jit_options", "INTEGRATORS", "main"]
+
+INTEGRATORS = ("rk4", "cvodes")
+_FINITE_BOUND = 1e8  # a state entry beyond this counts as divergence [SI]
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# building blocks
+
+def jit_options(jit: bool = True) -> dict:
+    """Options that JIT-compile a CasADi Function with gcc, or {} when asked not to or no gcc is found."""
+    if not jit or shutil.which("gcc") is None:
+        return {}
+    return {"jit": True, "compiler": "shell", "jit_cleanup": True,
+            "jit_options": {"compiler": "gcc", "flags": ["-O2"], "verbose": False}}
+
+
+def _compiled(name, ins, outs, in_names, out_names, jit: bool):
+    """A Function, JIT-compiled when possible; falls back to CasADi's virtual machine if compilation fails."""
+    opts = jit_options(jit)
+    if opts:
+        try:
+            return ca.Function(name, ins, outs, in_names, out_names, opts), True
+        except RuntimeError:
+            pass
+    return ca.Function(name, ins, outs, in_names, out_names), False
+
+
+def rk4(f: ca.Function, dt: float, n_sub: int = 1, name: str = "rk4") -> ca.Function:
+    """Classical RK4 over one sample of length ``dt * n_sub`` with the inputs held.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        ``f(x, u, p) -> xdot`` (continuous-time dynamics).
+    dt : float
+        Step [s].
+    n_sub : int
+        Steps per sample.
+
+    Returns
+    -------
+    casadi.Function
+        ``name(x0, u, p) -> xf`` (the input and output names of ``casadi.integrator``).
+    """
+    nx = f.size1_in(0)
+    x0 = ca.SX.sym("x0", nx)
+    u = ca.SX.sym("u", f.sparsity_in(1))
+    p = ca.SX.sym("p", f.sparsity_in(2))
+    x = x0
+    for _ in range(n_sub):
+        k1 = f(x, u, p)
+        k2 = f(x + 0.5 * dt * k1, u, p)
+        k3 = f(x + 0.5 * dt * k2, u, p)
+        k4 = f(x + dt * k3, u, p)
+        x = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(name, [x0, u, p], [x], ["x0", "u", "p"], ["xf"])
+
+
+def _plant_rhs(problem: Problem, bank: ca.Function, contact: str) -> ca.Function:
+    """Plant dynamics with the road read at the wheel: ``(x, u, p=[j, a]) -> xdot``."""
+    f = ode(problem, contact)
+    x = ca.SX.sym("x", 6)
+    u = ca.SX.sym("u", 2)
+    p = ca.SX.sym("p", 2)
+    return ca.Function("plant", [x, u, p], [f(x, u, bank(x[0], p[0], p[1]))], ["x", "u", "p"], ["xdot"])
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A controller compiled into the simulation loop: ``fn(t, x, c) -> u_raw`` with parameters ``c``."""
+
+    fn: ca.Function
+    c: np.ndarray
+    name: str
+
+    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        return np.asarray(self.fn(t, x, self.c)).ravel()
+
+
+_LINEAR_FB: dict[str, ca.Function] = {}
+
+
+def _linear_feedback_fn() -> ca.Function:
+    if "fn" not in _LINEAR_FB:
+        t = ca.SX.sym("t")
+        x = ca.SX.sym("x", 6)
+        c = ca.SX.sym("c", 16)
+        K = ca.reshape(c[:12], 2, 6)
+        v, s0 = c[12], c[13]
+        uref = c[14:16]
+        xref = ca.vertcat(s0 + v * t, 0, 0, v, 0, 0)
+        _LINEAR_FB["fn"] = ca.Function("linear_feedback", [t, x, c], [uref - K @ (x - xref)], ["t", "x", "c"],
+                                       ["u"])
+    return _LINEAR_FB["fn"]
+
+
+def linear_feedback(K, speed: float = 0.0, *, x0: float = 0.0, u_ref=(0.0, 0.0),
+                    name: str = "linear feedback") -> Controller:
+    """u = u_ref - K (x - x_ref(t)) with x_ref = [x0 + v t, 0, 0, v, 0, 0] (upright, moving at ``speed`` m/s)."""
+    K = np.asarray(K, dtype=float)
+    if K.shape != (2, 6) or not np.all(np.isfinite(K)):
+        raise ValueError(f"K has shape {K.shape}; expected a finite 2x6 gain matrix")
+    c = np.concatenate([K.ravel(order="F"), [speed, x0], np.asarray(u_ref, float)])
+    return Controller(_linear_feedback_fn(), c, name)
+
+
+def pd_balance(problem: Problem, speed: float = 0.0, *, zeta: float = 1.0, bandwidth: float | None = None,
+               speed_gain: float | None = None) -> Controller:
+    """The simple PD balance law (the default controller until an LQR is chosen).
+
+    tau = -(Kp theta + Kd thetadot) balances the body directly: with the pitch inertia J = m L^2 and the
+    gravity stiffness m g L it places the pitch poles at -zeta*wb +- ... for Kp = m g L + J wb^2 and
+    Kd = 2 zeta J wb (wb = ``bandwidth`` rad/s, default 2.5 x the open-loop pitch pole sqrt(g/L)).
+    tau_w = -Kv r (xdot - v) holds the speed (Kv = ``speed_gain``, default (m + mw) / 0.5 s, i.e. a 0.5 s
+    time constant); the reaction -tau_w on the body is rejected by the pitch loop.
+    """
+    v = problem.vehicle
+    J = v.m * v.L**2
+    wb = 2.5 * math.sqrt(v.g / v.L) if bandwidth is None else bandwidth
+    kp = v.m * v.g * v.L + J * wb**2
+    kd = 2 * zeta * J * wb
+    kv = (v.m + v.mw) / 0.5 if speed_gain is None else speed_gain
+    K = np.zeros((2, 6))
+    K[0, 2], K[0, 5] = kp, kd
+    K[1, 3] = kv * v.r
+    return linear_feedback(K, speed, name="PD balance")
+
+
+def _as_controller(controller) -> tuple[Controller | None, Callable | None]:
+    if controller is None:
+        return None, None
+    if isinstance(controller, Controller):
+        return controller, None
+    if isinstance(controller, ca.Function):
+        if controller.n_in() == 2:
+            t = ca.SX.sym("t")
+            x = ca.SX.sym("x", 6)
+            c = ca.SX.sym("c", 0)
+            fn = ca.Function("ctrl", [t, x, c], [controller(t, x)], ["t", "x", "c"], ["u"])
+            return Controller(fn, np.zeros(0), controller.name()), None
+        if controller.n_in() == 3:
+            raise ValueError("a 3-input CasADi controller needs its parameters: wrap it as Controller(fn, c, name)")
+        raise ValueError(f"controller Function {controller.name()!r} must take (t, x) or (t, x, c)")
+    if callable(controller):
+        return None, controller
+    raise ValueError(f"controller = {controller!r} is not allowed; expected None, a Controller, a CasADi "
+                     "Function (t, x) -> u, or a Python callable (t, x) -> u")
+
+
+def _sample_function(problem: Problem, bank: ca.Function, dt: float, n_sub: int, contact: str,
+                     ctrl: Controller | None, fall: float) -> ca.Function:
+    """One closed-loop sample: ``(xa[7], t, u_ff[2], c, p[2]) -> (xa_next[7], out[8])``.
+
+    ``xa = [x; alive]``; out = [u applied (2), road at x (2), F_c at x, saturated (2), code], code 0 running,
+    1 fell during this sample, 2 non-finite state during this sample, -1 already stopped.
+    """
+    step = rk4(_plant_rhs(problem, bank, contact), dt, n_sub)
+    Fc = contact_force(problem, contact)
+    lim = np.array([problem.limits.tau_max, problem.limits.tau_w_max])
+    xa = ca.SX.sym("xa", 7)
+    t = ca.SX.sym("t")
+    uff = ca.SX.sym("u_ff", 2)
+    nc = 0 if ctrl is None else ctrl.fn.size1_in(2)
+    c = ca.SX.sym("c", nc)
+    p = ca.SX.sym("p", 2)
+    x, alive = xa[:6], xa[6]
+    u_raw = uff if ctrl is None else uff + ctrl.fn(t, x, c)
+    u = ca.fmin(ca.fmax(u_raw, -lim), lim)
+    sat = ca.fabs(u_raw) >= lim
+    cand = step(x, u, p)
+    finite = 1
+    for i in range(6):
+        finite = ca.logic_and(finite, ca.fabs(cand[i]) < _FINITE_BOUND)
+    upright = ca.fabs(cand[2]) <= fall
+    ok = ca.logic_and(ca.logic_and(alive > 0.5, finite), upright)
+    xn = ca.if_else(ok, cand, x)
+    code = ca.if_else(alive < 0.5, -1, ca.if_else(finite, ca.if_else(upright, 0, 1), 2))
+    rd = bank(x[0], p[0], p[1])
+    out = ca.vertcat(u, rd, Fc(x, rd), sat, code)
+    return ca.Function("sample", [xa, t, uff, c, p], [ca.vertcat(xn, ok), out],
+                       ["xa", "t", "u_ff", "c", "p"], ["xa_next", "out"])
+
+
+def plant_step(problem: Problem, road: Road, dt: float, n_sub: int = 1, *, contact: str = "switching",
+               jit: bool = True) -> ca.Function:
+    """The plant over one held-input sample on ``road``: ``(x0[6], u[2]) -> xf[6]`` (RK4, ``n_sub`` steps)."""
+    bank = road_bank([road])
+    step = rk4(_plant_rhs(problem, bank, contact), dt, n_sub)
+    x0 = ca.SX.sym("x0", 6)
+    u = ca.SX.sym("u", 2)
+    fn, _ = _compiled("plant_step", [x0, u], [step(x0, u, ca.DM([0, 1]))], ["x0", "u"], ["xf"], jit)
+    return fn
+
+
+def _threads() -> int:
+    import os
+
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+# compiled chunk functions are kept for reuse (same problem, road bank, dt, controller structure)
+_CHUNKS: collections.OrderedDict = collections.OrderedDict()
+_CHUNK_CACHE_SIZE = 6
+
+
+def _digest(*parts) -> str:
+    h = hashlib.sha1()
+    for part in parts:
+        h.update(part.tobytes() if isinstance(part, np.ndarray) else repr(part).encode())
+    return h.hexdigest()
+
+
+def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, n_runs=1):
+    key = _digest(params(problem), problem.limits, contact, dt, n_sub, fall, chunk, jit, n_runs,
+                  ctrl.fn.serialize() if ctrl is not None else None, len(roads),
+                  *[np.concatenate([r.heights, r.slopes]) for r in roads])
+    if key in _CHUNKS:
+        _CHUNKS.move_to_end(key)
+        return _CHUNKS[key]
+    t0 = time.perf_counter()
+    bank = road_bank(roads)
+    sample = _sample_function(problem, bank, dt, n_sub, contact, ctrl, fall)
+    acc = sample.mapaccum("chunk", chunk)
+    xa = ca.MX.sym("xa", 7)
+    ts = ca.MX.sym("t", 1, chunk)
+    uff = ca.MX.sym("u_ff", 2, chunk)
+    c = ca.MX.sym("c", sample.size1_in(3))
+    p = ca.MX.sym("p", 2)
+    X, Y = acc(xa, ts, uff, c, p)
+    fn, compiled = _compiled("chunk_run", [xa, ts, uff, c, p], [X, Y], ["xa", "t", "u_ff", "c", "p"],
+                             ["X", "Y"], jit)
+    if n_runs > 1:
+        # the compiled chunk evaluated for every run on threads; the time row is shared (not repeated)
+        fn = fn.map("chunk_runs", "thread", n_runs, [1], [], {"max_num_threads": _threads()})
+    entry = (fn, compiled, time.perf_counter() - t0)
+    _CHUNKS[key] = entry
+    while len(_CHUNKS) > _CHUNK_CACHE_SIZE:
+        _CHUNKS.popitem(last=False)
+    return entry
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# runs
+
+def _check_run_args(duration, dt, n_sub, speed, integrator):
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration = {duration!r} is not allowed; expected a number > 0 [s]")
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and 0 < dt <= 0.1):
+        raise ValueError(f"dt = {dt!r} is not allowed; expected a number in (0, 0.1] [s]")
+    if not (isinstance(n_sub, int) and n_sub >= 1):
+        raise ValueError(f"n_sub = {n_sub!r} is not allowed; expected an integer >= 1")
+    if not (isinstance(speed, (int, float)) and math.isfinite(speed)):
+        raise ValueError(f"speed = {speed!r} is not allowed; expected a finite number [m/s]")
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator = {integrator!r} is not allowed; expected one of {', '.join(INTEGRATORS)}")
+
+
+def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.0, dt: float = 1e-3,
+             n_sub: int = 1, integrator: str = "rk4", controller=None, u_ff: np.ndarray | None = None,
+             x0: np.ndarray | None = None, contact: str = "switching", stop_on_fall: bool = True,
+             jit: bool = True, rtol: float = 1e-10, atol: float = 1e-10, chunk: int = 1000,
+             progress: Callable[[float], None] | None = None, config: dict | None = None) -> SimResult:
+    """Simulate the vehicle over ``road`` for ``duration`` seconds.
+
+    Parameters
+    ----------
+    problem : Problem
+    road : Road
+        The road, read at the wheel position s = x.
+    duration : float
+        Simulated time [s].
+    speed : float
+        Reference forward speed [m/s]; also the initial speed unless ``x0`` is given.
+    dt : float
+        RK4 step [s]; the sample (controller) period is ``dt * n_sub``.
+    integrator : {"rk4", "cvodes"}
+    controller : None, Controller, casadi.Function or callable
+        See the module notes.
+    u_ff : (2, n_samples) array, optional
+        Open-loop inputs added to the controller's output [N m].
+    x0 : (6,) array, optional
+        Initial state (default: upright at rest relative to the reference, [0, 0, 0, speed, 0, 0]).
+    contact : {"switching", "smooth"}
+        Tyre law of the plant.
+    stop_on_fall : bool
+        End the run when |theta| passes the fall angle (a non-finite state always ends it).
+    jit : bool
+        JIT-compile the RK4 loop with gcc (falls back to CasADi's VM without a compiler).
+    rtol, atol : float
+        CVODES tolerances.
+    chunk : int
+        Samples per compiled RK4 chunk (the Python loop runs over chunks, never over steps).
+    progress : callable, optional
+        Called with the simulated time after each chunk or sample batch.
+    config : dict, optional
+        Extra entries for the result's ``config`` (problem name, road label, ...).
+
+    Returns
+    -------
+    SimResult
+    """
+    _check_run_args(duration, dt, n_sub, speed, integrator)
+    ctrl, pyctrl = _as_controller(controller)
+    h = dt * n_sub
+    n = int(round(duration / h))
+    if n < 1:
+        raise ValueError(f"duration = {duration!r} is shorter than one sample ({h:g} s)")
+    x0 = np.array([0.0, 0.0, 0.0, speed, 0.0, 0.0]) if x0 is None else np.asarray(x0, dtype=float).ravel()
+    if x0.shape != (6,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0 = {x0!r} is not allowed; expected 6 finite numbers")
+    if u_ff is None:
+        u_ff = np.zeros((2, n))
+    u_ff = np.asarray(u_ff, dtype=float)
+    if u_ff.shape != (2, n):
+        raise ValueError(f"u_ff has shape {u_ff.shape}; expected (2, {n}) for {n} samples")
+    fall = problem.limits.fall_angle if stop_on_fall else math.inf
+    cfg = {"integrator": integrator, "dt_s": dt, "sample_s": h, "duration_s": duration, "speed_m_s": speed,
+           "speed_kmh": speed * 3.6, "contact": contact, "road_label": road.label,
+           "controller": "open loop" if ctrl is None and pyctrl is None else (
+               ctrl.name if ctrl is not None else getattr(pyctrl, "__name__", "python callable")),
+           "problem": problem.name}
+    cfg.update(config or {})
+    wall0 = time.perf_counter()
+    if integrator == "rk4":
+        raw, stats = _run_rk4(problem, road, n, h, dt, n_sub, contact, ctrl, pyctrl, u_ff, x0, fall, jit, chunk,
+                              progress)
+    else:
+        if contact != "switching":
+            raise ValueError("integrator 'cvodes' integrates the switching contact between events; "
+                             "use contact='switching'")
+        raw, stats = _run_cvodes(problem, road, n, h, ctrl, pyctrl, u_ff, x0, fall, rtol, atol, progress)
+    stats["wall_s"] = time.perf_counter() - wall0
+    return _assemble(problem, road, raw, h, cfg, stats, contact)
+
+
+def _run_rk4(problem, road, n, h, dt, n_sub, contact, ctrl, pyctrl, u_ff, x0, fall, jit, chunk, progress):
+    cvec = np.zeros(0) if ctrl is None else ctrl.c
+    p = np.array([0.0, 1.0])
+    xa = np.append(x0, 1.0)
+    Xs, Ys = [xa[:, None]], []
+    stats = {"steps": 0}
+    if pyctrl is None:
+        chunk = max(1, min(chunk, n))
+        fn, compiled, build_s = _chunk_function(problem, [road], dt, n_sub, contact, ctrl, fall, chunk, jit)
+        stats.update(compiled=compiled, build_s=build_s)
+        k = 0
+        while k < n:
+            m = min(chunk, n - k)
+            tt = (k + np.arange(chunk)) * h
+            uu = np.zeros((2, chunk))
+            uu[:, :m] = u_ff[:, k:k + m]
+            X, Y = fn(xa, tt[None, :], uu, cvec, p)
+            X, Y = X.full()[:, :m], Y.full()[:, :m]
+            Xs.append(X)
+            Ys.append(Y)
+            xa = X[:, -1]
+            k += m
+            stats["steps"] += m * n_sub
+            if progress is not None:
+                progress(k * h)
+            if xa[6] < 0.5:
+                break
+    else:
+        bank = road_bank([road])
+        sample = _sample_function(problem, bank, dt, n_sub, contact, None, fall)
+        ins = sample.mx_in()
+        fn, compiled = _compiled("sample_run", ins, sample.call(ins), ["xa", "t", "u_ff", "c", "p"],
+                                 ["xa_next", "out"], jit)
+        stats.update(compiled=compiled)
+        for k in range(n):
+            t = k * h
+            u = np.asarray(pyctrl(t, xa[:6]), dtype=float).ravel() + u_ff[:, k]
+            if u.shape != (2,) or not np.all(np.isfinite(u)):
+                u = np.where(np.isfinite(u), u, 0.0) if u.shape == (2,) else np.zeros(2)
+                stats["controller_bad_outputs"] = stats.get("controller_bad_outputs", 0) + 1
+            xn, out = fn(xa, t, u, np.zeros(0), p)
+            xa = xn.full().ravel()
+            Xs.append(xa[:, None])
+            Ys.append(out.full())
+            stats["steps"] += n_sub
+            if progress is not None and k % 100 == 0:
+                progress(t)
+            if xa[6] < 0.5:
+                break
+    return (np.hstack(Xs), np.hstack(Ys)), stats
+
+
+def _assemble(problem, road, raw, h, cfg, stats, contact):
+    X, Y = raw  # X: (7, 1 + m) states after each sample; Y: (8, m) outputs at the start of each sample
+    codes = Y[7]
+    bad = np.flatnonzero(codes > 0)
+    if bad.size:
+        k = int(bad[0])  # the sample that failed: the valid trajectory ends at its start
+        X, Y = X[:, :k + 1], Y[:, :k]
+        code = int(codes[bad[0]])
+    else:
+        code = 0
+    x = X[:6]
+    # outputs at the final state: its road and tyre force; the input is the last applied one
+    rd = np.vstack([road.height(x[0, -1]), road.slope(x[0, -1])]).ravel()
+    F_end = float(contact_force(problem, contact)(x[:, -1], rd))
+    u = np.hstack([Y[0:2], Y[0:2, -1:] if Y.shape[1] else np.zeros((2, 1))])
+    sat = np.hstack([Y[5:7] > 0.5, Y[5:7, -1:] > 0.5 if Y.shape[1] else np.zeros((2, 1), bool)])
+    road_arr = np.hstack([Y[2:4], rd[:, None]])
+    F_c = np.append(Y[4], F_end)
+    t = np.arange(x.shape[1]) * h
+    fell = code > 0
+    n_planned = int(round(cfg["duration_s"] / h))
+    if code == 1:
+        msg = f"fell: |theta| passed {problem.limits.fall_angle_deg:g} deg after t = {t[-1]:.3f} s"
+    elif code == 2:
+        msg = f"diverged: non-finite or unbounded state after t = {t[-1]:.3f} s"
+    else:
+        msg = "completed"
+    return SimResult(t=t, x=x, u=u, road=road_arr, contact=F_c > 0, F_c=F_c, saturated=sat, fell=fell,
+                     t_end=float(t[-1]), success=(not fell) and x.shape[1] == n_planned + 1, message=msg,
+                     config=cfg, stats=stats)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# CVODES with event location
+
+def _cvodes_pieces(problem: Problem, road: Road, rtol, atol):
+    """Mode-fixed, time-scaled dynamics for CVODES, p = [u (2), mode, h]: dx/dtau = h f(x, u, mode F_lin).
+
+    In contact (mode 1) the force is the smooth branch F_lin = k delta + c delta_dot, in flight (mode 0) zero;
+    ``guard`` g = min(delta, F_lin) is positive exactly where the switching law is in contact.
+    """
+    f = ode_force(problem)
+    rd_f = road.casadi_function()
+    v = problem.vehicle
+    x = ca.SX.sym("x", 6)
+    p = ca.SX.sym("p", 4)
+    rd = rd_f(x[0])
+    delta = rd[0] - x[1] + v.static_deflection
+    F_lin = v.k * delta + v.c * (rd[1] * x[3] - x[4])
+    dae = {"x": x, "p": p, "ode": p[3] * f(x, p[:2], p[2] * F_lin)}
+    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000}
+    intg = ca.integrator("cvodes_sample", "cvodes", dae, 0.0, 1.0, opts)
+    guard = ca.Function("guard", [x], [ca.fmin(delta, F_lin)])
+    return intg, guard
+
+
+def _run_cvodes(problem, road, n, h, ctrl, pyctrl, u_ff, x0, fall, rtol, atol, progress):
+    intg, guard = _cvodes_pieces(problem, road, rtol, atol)
+    Fc = contact_force(problem, "switching")
+    lim = np.array([problem.limits.tau_max, problem.limits.tau_w_max])
+    x = x0.copy()
+    Xs, Ys = [np.append(x, 1.0)[:, None]], []
+    stats = {"events": 0, "integrator_calls": 0}
+
+    def integrate(x, u, mode, dur):
+        stats["integrator_calls"] += 1
+        return intg(x0=x, p=np.r_[u, mode, dur])["xf"].full().ravel()
+
+    for k in range(n):
+        t = k * h
+        if ctrl is not None:
+            u_raw = ctrl(t, x) + u_ff[:, k]
+        elif pyctrl is not None:
+            u_raw = np.asarray(pyctrl(t, x), dtype=float).ravel() + u_ff[:, k]
+        else:
+            u_raw = u_ff[:, k].copy()
+        if not np.all(np.isfinite(u_raw)):
+            u_raw = np.nan_to_num(u_raw, nan=0.0, posinf=0.0, neginf=0.0)
+        u = np.clip(u_raw, -lim, lim)
+        sat = np.abs(u_raw) >= lim
+        rd = np.array([road.height(x[0]), road.slope(x[0])])
+        out = np.r_[u, rd, float(Fc(x, rd)), sat, 0.0]
+        # integrate the sample in segments between contact events
+        xs, left, code = x.copy(), h, 0
+        for _ in range(50):
+            mode = 1.0 if float(guard(xs)) > 0 else 0.0
+            try:
+                xe = integrate(xs, u, mode, left)
+            except RuntimeError:
+                code = 2
+                break
+            if (float(guard(xe)) > 0) == (mode > 0.5):
+                xs = xe
+                break
+            lo, hi = 0.0, left  # bisection on the first mode change
+            while hi - lo > 1e-12 * h:
+                mid = 0.5 * (lo + hi)
+                xm = integrate(xs, u, mode, mid)
+                if (float(guard(xm)) > 0) == (mode > 0.5):
+                    lo = mid
+                else:
+                    hi = mid
+            xs = integrate(xs, u, mode, hi)
+            left -= hi
+            stats["events"] += 1
+            if left <= 1e-12 * h:
+                break
+        if code == 0 and not (np.all(np.isfinite(xs)) and np.all(np.abs(xs) < _FINITE_BOUND)):
+            code = 2
+        if code == 0 and abs(xs[2]) > fall:
+            code = 1
+        out[7] = code
+        Ys.append(out[:, None])
+        if code:
+            Xs.append(np.append(x, 0.0)[:, None])
+            break
+        x = xs
+        Xs.append(np.append(x, 1.0)[:, None])
+        if progress is not None and k % 100 == 0:
+            progress(t)
+    stats["steps"] = stats["integrator_calls"]
+    return (np.hstack(Xs), np.hstack(Ys)), stats
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# batches
+
+def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, runs: Sequence[dict],
+                   dt: float = 1e-3, n_sub: int = 1, controller: Controller | None = None,
+                   contact: str = "switching", stop_on_fall: bool = True, jit: bool = True, chunk: int = 1000,
+                   progress: Callable[[float], None] | None = None) -> list[SimResult]:
+    """Many RK4 runs as one CasADi ``map`` over runs (threads on the machine's cores).
+
+    Parameters
+    ----------
+    roads : sequence of Road
+        Roads on a common grid, embedded once; each run picks one (``road``) and scales it (``scale``).
+    runs : sequence of dict
+        Per run: ``road`` (index into ``roads``), ``scale`` (height factor, default 1), ``speed`` [m/s],
+        ``x0`` (default [0, 0, 0, speed, 0, 0]), ``c`` (controller parameters, default ``controller.c``).
+    controller : Controller, optional
+        One compiled controller structure; runs differ by their ``c``.
+    """
+    _check_run_args(duration, dt, n_sub, 0.0, "rk4")
+    h = dt * n_sub
+    n = int(round(duration / h))
+    nr = len(runs)
+    if nr < 1:
+        raise ValueError("runs is empty; expected at least one run")
+    fall = problem.limits.fall_angle if stop_on_fall else math.inf
+    chunk = max(1, min(chunk, n))
+    fn, compiled, build_s = _chunk_function(problem, list(roads), dt, n_sub, contact, controller, fall, chunk,
+                                            jit, n_runs=nr)
+    nc = 0 if controller is None else controller.c.size
+    XA = np.zeros((7, nr))
+    C = np.zeros((nc, nr))
+    P = np.zeros((2, nr))
+    for i, r in enumerate(runs):
+        v = float(r.get("speed", 0.0))
+        XA[:6, i] = r.get("x0", [0.0, 0.0, 0.0, v, 0.0, 0.0])
+        XA[6, i] = 1.0
+        if nc:
+            C[:, i] = r.get("c", controller.c)
+        P[:, i] = [r.get("road", 0), r.get("scale", 1.0)]
+    Xs, Ys = [XA.copy()], []
+    k = 0
+    wall0 = time.perf_counter()
+    while k < n:
+        m = min(chunk, n - k)
+        tt = ((k + np.arange(chunk)) * h)[None, :]
+        X, Y = fn(XA, tt, np.zeros((2, chunk * nr)), C, P)
+        X, Y = X.full(), Y.full()
+        Xs.append(X)
+        Ys.append(Y)
+        XA = X[:, [(i + 1) * chunk - 1 for i in range(nr)]]
+        k += m
+        if progress is not None:
+            progress(k * h)
+        if np.all(XA[6] < 0.5):
+            break
+    wall = time.perf_counter() - wall0
+    results = []
+    for i, r in enumerate(runs):
+        Xi = np.hstack([Xs[0][:, i:i + 1]] + [X[:, i * chunk:(i + 1) * chunk] for X in Xs[1:]])[:, :n + 1]
+        Yi = np.hstack([Y[:, i * chunk:(i + 1) * chunk] for Y in Ys])[:, :n]
+        rd = roads[int(r.get("road", 0))]
+        sc = float(r.get("scale", 1.0))
+        scaled = Road(s=rd.s, heights=sc * rd.heights, slopes=sc * rd.slopes, label=rd.label, meta=rd.meta)
+        v = float(r.get("speed", 0.0))
+        cfg = {"integrator": "rk4", "dt_s": dt, "sample_s": h, "duration_s": duration, "speed_m_s": v,
+               "speed_kmh": 3.6 * v, "contact": contact, "problem": problem.name,
+               "controller": "open loop" if controller is None else controller.name}
+        cfg.update(r.get("config", {}))
+        stats = {"compiled": compiled, "build_s": build_s, "batch_wall_s": wall, "batch_runs": nr}
+        res = _assemble(problem, scaled, (Xi, Yi), h, cfg, stats, contact)
+        results.append(res)
+    return results
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# command line
+
+def main(argv=None) -> int:
+    """``python -m segway_ocp.simulate``: a closed-loop run over an ISO 8608 road."""
+    from . import cli
+
+    parser = cli.ArgParser(prog="python -m segway_ocp.simulate",
+                                     description="Simulate the vehicle over an ISO 8608 road (RK4 or CVODES).")
+    cli.add_common(parser, duration=10.0)
+    parser.add_argument("--integrator", default="rk4", choices=INTEGRATORS, help="integrator (default rk4)")
+    parser.add_argument("--dt", type=float, default=1e-3, help="RK4 step and sample period [s] (default 0.001)")
+    parser.add_argument("--controller", default=None, choices=cli.controller_choices(),
+                        help="feedback law (default: " + cli.default_controller() + ")")
+    args = cli.parse(parser, argv)
+    if args is None:
+        return 2
+    try:
+        problem, road_cls = cli.resolve_problem_and_road(args)
+        if not (math.isfinite(args.dt) and 0 < args.dt <= 0.05):
+            raise cli.UsageError(f"--dt {args.dt:g} is not allowed; expected a step in (0, 0.05] s")
+    except cli.UsageError as exc:
+        return cli.fail(parser, exc)
+    v = args.speed / 3.6
+    road = cli.make_road(problem, road_cls, args)
+    name = args.controller or cli.default_controller()
+    ctrl = cli.make_controller(name, problem, v)
+    with cli.Progress(args.duration, enabled=not args.json) as bar:
+        res = simulate(problem, road, duration=args.duration, speed=v, dt=args.dt, integrator=args.integrator,
+                       controller=ctrl, x0=cli.initial_state(args), progress=bar.update,
+                       config={"road": road_cls, "seed": args.seed, "problem": problem.name, "controller": name,
+                               "speed_kmh": args.speed, "theta0_deg": args.theta0})
+    out = cli.out_dir(args, "simulate")
+    stem = out / f"{problem.name}_{road_cls}_{args.speed:g}kmh_seed{args.seed}_{args.integrator}"
+    cli.finish(res, stem, args, title=f"simulate: {problem.name}, class {road_cls}, {args.speed:g} km/h")
+    return 0
+
+
+if __name__ == "__main__":
+    # run the package's module, not a second copy of it under the name __main__
+    from segway_ocp.simulate import main as _main
+
+    sys.exit(_main())
