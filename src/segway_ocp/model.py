@@ -22,7 +22,8 @@ The tyre force F_c (Kelvin-Voigt, the seed's Eqs. 5-6) acts on the compression `
 - ``smooth``: F_c = sp(k sp(delta; e) + c delta_dot sig(delta / e); k e) with the softplus
   sp(z; e) = e log(1 + exp(z / e)) and the logistic sig. It is C-infinity, tends to the switching law as
   e -> 0, and differs from it by at most k e log 2 at touchdown and by less than k d0 exp(-d0/e) (relative)
-  in static contact. The default smoothing length is e = 0.05 d0.
+  in static contact. The default smoothing length is e = 0.02 d0 (tests/test_model.py measures the difference
+  on a class-C road).
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ INPUT_UNITS = ("N m", "N m")
 ROAD_NAMES = ("yr", "yr_slope")
 PARAM_NAMES = ("m", "mw", "Iw", "r", "L", "k", "c", "g")
 CONTACT_MODES = ("switching", "smooth")
-DEFAULT_SMOOTHING = 0.05  # smoothing length as a fraction of the static deflection d0 [-]
+DEFAULT_SMOOTHING = 0.02  # smoothing length as a fraction of the static deflection d0 [-]
 
 
 def params(problem: Problem) -> np.ndarray:
@@ -166,7 +167,7 @@ def ode(problem: Problem, contact: str = "switching", *, parametric: bool = Fals
         If True the Function takes a fourth input ``p`` (8, order ``PARAM_NAMES``) instead of embedding the
         problem's values, so a sweep changes numbers, not graphs.
     smoothing : float, optional
-        Smoothing length of the ``smooth`` contact as a fraction of the static deflection (default 0.05).
+        Smoothing length of the ``smooth`` contact as a fraction of the static deflection (default 0.02).
 
     Returns
     -------

@@ -60,7 +60,7 @@ def jit_options(jit: bool = True) -> dict:
     if not jit or shutil.which("gcc") is None:
         return {}
     return {"jit": True, "compiler": "shell", "jit_cleanup": True,
-            "jit_options": {"compiler": "gcc", "flags": ["-O2"], "verbose": False}}
+            "jit_options": {"compiler": "gcc", "flags": ["-O3", "-march=native"], "verbose": False}}
 
 
 def _compiled(name, ins, outs, in_names, out_names, jit: bool):
@@ -461,7 +461,12 @@ def _assemble(problem, road, raw, h, cfg, stats, contact):
         msg = f"diverged: non-finite or unbounded state after t = {t[-1]:.3f} s"
     else:
         msg = "completed"
-    return SimResult(t=t, x=x, u=u, road=road_arr, contact=F_c > 0, F_c=F_c, saturated=sat, fell=fell,
+    # the smooth law never reaches exactly zero force: there contact means a compressed tyre
+    if contact == "switching":
+        in_contact = F_c > 0
+    else:
+        in_contact = road_arr[0] - x[1] + problem.vehicle.static_deflection > 0
+    return SimResult(t=t, x=x, u=u, road=road_arr, contact=in_contact, F_c=F_c, saturated=sat, fell=fell,
                      t_end=float(t[-1]), success=(not fell) and x.shape[1] == n_planned + 1, message=msg,
                      config=cfg, stats=stats)
 

@@ -33,7 +33,8 @@ class LyapunovSpectrum:
     exponents : numpy.ndarray, shape (n,)
         Lyapunov exponents in descending order [1/time unit].
     t_history : numpy.ndarray, shape (k,)
-        Averaging time (after the transient) at which each running estimate was recorded [time unit].
+        Averaging time (after the transient and the alignment) at which each running estimate was recorded
+        [time unit].
     history : numpy.ndarray, shape (k, n)
         Running estimates, each row in descending order; the last row equals ``exponents``.
     x_final : numpy.ndarray, shape (n,)
@@ -46,6 +47,8 @@ class LyapunovSpectrum:
         Averaging time actually used (a whole number of renormalisation intervals) [time unit].
     renorm_every : int
         RK4 steps between re-orthonormalisations.
+    t_align : float
+        Frame-alignment time after the transient, whose logarithms were discarded [time unit] (default 0).
     """
 
     exponents: np.ndarray
@@ -56,6 +59,7 @@ class LyapunovSpectrum:
     t_transient: float
     t_average: float
     renorm_every: int
+    t_align: float = 0.0
 
     @property
     def sum(self) -> float:
@@ -122,7 +126,7 @@ def _stage(f: ca.Function, n: int, dt: float, renorm_every: int) -> ca.Function:
 
 
 def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_total: float,
-                       renorm_every: int = 1, n_history: int = 200) -> LyapunovSpectrum:
+                       renorm_every: int = 1, n_history: int = 200, t_align: float = 0.0) -> LyapunovSpectrum:
     """Full Lyapunov spectrum of an autonomous vector field by Benettin's method with QR re-orthonormalisation.
 
     Parameters
@@ -137,13 +141,20 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
     t_transient : float
         Time integrated before the tangent frame starts, to reach the attractor [time unit], >= 0.
     t_total : float
-        Total integrated time including the transient [time unit], > t_transient. The averaging time is
-        ``t_total - t_transient`` rounded down to a whole number of renormalisation intervals.
+        Total integrated time including the transient and the alignment [time unit],
+        > t_transient + t_align. The averaging time is ``t_total - t_transient - t_align`` rounded down to a
+        whole number of renormalisation intervals.
     renorm_every : int, optional
         RK4 steps between Gram-Schmidt re-orthonormalisations (default 1). Larger values are faster but
         must keep ``exp((λ1 - λn) * renorm_every * dt)`` well below 1/eps.
     n_history : int, optional
         Number of running estimates recorded (default 200, at most one per renormalisation).
+    t_align : float, optional
+        Frame-alignment time [time unit], >= 0 (default 0): after the transient the state and the frame are
+        integrated and re-orthonormalised for ``t_align`` with the logarithms discarded, so that the frame
+        starts the average aligned with the Lyapunov (Schur) directions. This removes the bias
+        ``O(log cond / t)`` of an arbitrary initial frame, which is large for stiff or strongly non-normal
+        fields (a closed loop with poles spread over decades) and decays only like 1/t.
 
     Returns
     -------
@@ -165,9 +176,13 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
     t_transient = float(t_transient)
     if not math.isfinite(t_transient) or t_transient < 0.0:
         raise ValueError(f"t_transient must be a finite number >= 0, got {t_transient!r}")
+    t_align = float(t_align)
+    if not math.isfinite(t_align) or t_align < 0.0:
+        raise ValueError(f"t_align must be a finite number >= 0, got {t_align!r}")
     t_total = float(t_total)
-    if not math.isfinite(t_total) or t_total <= t_transient:
-        raise ValueError(f"t_total must be finite and > t_transient = {t_transient}, got {t_total!r}")
+    if not math.isfinite(t_total) or t_total <= t_transient + t_align:
+        raise ValueError(f"t_total must be finite and > t_transient + t_align = {t_transient + t_align}, "
+                         f"got {t_total!r}")
     renorm_every = _check_count("renorm_every", renorm_every)
     n_history = _check_count("n_history", n_history)
     x0 = np.asarray(x0, dtype=float).reshape(-1)
@@ -175,10 +190,11 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
         raise ValueError(f"x0 must have {n} elements (the state size of f), got {x0.size}")
 
     n_transient = int(round(t_transient / dt))
-    n_renorm = int(round((t_total - t_transient) / dt)) // renorm_every
+    n_align = int(round(t_align / (dt * renorm_every)))
+    n_renorm = int(round((t_total - t_transient) / dt)) // renorm_every - n_align
     if n_renorm < 1:
-        raise ValueError(f"t_total - t_transient = {t_total - t_transient} is shorter than one renormalisation "
-                         f"interval renorm_every * dt = {renorm_every * dt}")
+        raise ValueError(f"t_total - t_transient - t_align = {t_total - t_transient - t_align} is shorter than one "
+                         f"renormalisation interval renorm_every * dt = {renorm_every * dt}")
 
     x = x0
     if n_transient > 0:
@@ -191,6 +207,9 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
     folds = {size: stage.fold(size) for size in {base, base + 1} if size > 0}
 
     z = np.concatenate([x, np.eye(n).reshape(-1, order="F"), np.zeros(n)])
+    if n_align > 0:
+        z = np.asarray(stage.fold(n_align)(z)).reshape(-1)
+        z[n + n * n:] = 0.0                     # keep the aligned frame, forget its logarithms
     t_hist = np.empty(n_chunks)
     hist = np.empty((n_chunks, n))
     done = 0
@@ -205,4 +224,4 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
                                  "(the state may diverge from x0)")
     return LyapunovSpectrum(exponents=hist[-1].copy(), t_history=t_hist, history=hist, x_final=z[:n].copy(),
                             dt=dt, t_transient=n_transient * dt, t_average=float(t_hist[-1]),
-                            renorm_every=renorm_every)
+                            renorm_every=renorm_every, t_align=n_align * renorm_every * dt)

@@ -1,0 +1,159 @@
+"""Model identities: SPEC section 2 equations, mass matrix, equilibrium, power balance, energy conservation."""
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from segway_ocp import Road, energy, ode
+from segway_ocp.model import PARAM_NAMES, contact_force, mechanics, params
+from segway_ocp.simulate import simulate
+
+from .problems import paper, random_states, spec_accelerations, transporter
+
+PROBLEMS = [paper(), transporter()]
+
+
+@pytest.mark.parametrize("problem", PROBLEMS, ids=lambda p: p.name)
+def test_derived_accelerations_equal_spec_equations(problem):
+    rng = np.random.default_rng(1)
+    f = ode(problem, "switching")
+    Fc = contact_force(problem, "switching")
+    X = random_states(rng, 200, problem)
+    for i in range(X.shape[1]):
+        x = X[:, i]
+        u = rng.uniform(-5, 5, 2)
+        road = rng.uniform(-0.05, 0.05, 2)
+        xdot = np.asarray(f(x, u, road)).ravel()
+        qdd, _ = spec_accelerations(problem, x, u, float(Fc(x, road)))
+        np.testing.assert_allclose(xdot[:3], x[3:], rtol=0, atol=0)
+        np.testing.assert_allclose(xdot[3:], qdd, rtol=1e-10, atol=1e-10 * np.max(np.abs(qdd)))
+
+
+@pytest.mark.parametrize("problem", PROBLEMS, ids=lambda p: p.name)
+def test_mass_matrix_symmetric_positive_definite(problem):
+    x, u, road, p = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("r", 2), ca.SX.sym("p", 8)
+    Mf = ca.Function("M", [x, p], [mechanics(x, u, road, p)["M"]])
+    rng = np.random.default_rng(2)
+    for th in rng.uniform(-np.pi, np.pi, 50):
+        M = np.asarray(Mf([0, 0, th, 0, 0, 0], params(problem)))
+        np.testing.assert_allclose(M, M.T, atol=1e-14)
+        assert np.min(np.linalg.eigvalsh(M)) > 0
+        _, M_spec = spec_accelerations(problem, np.array([0, 0, th, 0, 0, 0.0]), np.zeros(2), 0.0)
+        np.testing.assert_allclose(M, M_spec, rtol=1e-14)
+
+
+@pytest.mark.parametrize("contact", ["switching", "smooth"])
+@pytest.mark.parametrize("problem", PROBLEMS, ids=lambda p: p.name)
+@pytest.mark.parametrize("speed", [0.0, 8.0])
+def test_upright_equilibrium_has_zero_acceleration(problem, contact, speed):
+    xdot = np.asarray(ode(problem, contact)([0.0, 0, 0, speed, 0, 0], [0, 0], [0, 0])).ravel()
+    g = problem.vehicle.g
+    # the smooth law's static error is below k d0 exp(-d0/e) with e = 0.05 d0, i.e. ~2e-9 g
+    tol = 1e-12 * g if contact == "switching" else 1e-8 * g
+    np.testing.assert_allclose(xdot, [speed, 0, 0, 0, 0, 0], atol=tol)
+
+
+@pytest.mark.parametrize("problem", PROBLEMS, ids=lambda p: p.name)
+def test_power_balance_by_AD(problem):
+    """dE/dt = tau_w xd / r + (tau - tau_w) thd - c delta_dot^2 + F_c yr' xd (the road's work), in contact."""
+    x, u, road = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("road", 2)
+    E = energy(problem)(x, road)
+    xdot = ode(problem)(x, u, road)
+    # d/dt E(x(t), yr(x(t))): the road height changes at yr' xd
+    dE = ca.jtimes(E, x, xdot) + ca.jacobian(E, road)[0] * road[1] * x[3]
+    v = problem.vehicle
+    delta = road[0] - x[1] + v.static_deflection
+    ddot = road[1] * x[3] - x[4]
+    Fc = contact_force(problem)(x, road)
+    P = u[1] * x[3] / v.r + (u[0] - u[1]) * x[5] - v.c * ddot**2 + Fc * road[1] * x[3]
+    fn = ca.Function("pb", [x, u, road], [dE, P, delta, Fc])
+    rng = np.random.default_rng(3)
+    X = random_states(rng, 300, problem)
+    checked = 0
+    for i in range(X.shape[1]):
+        uu, rr = rng.uniform(-5, 5, 2), rng.uniform(-0.02, 0.02, 2)
+        a, b, d, F = (float(z) for z in fn(X[:, i], uu, rr))
+        if d <= 0 or F <= 0:
+            continue  # the clipped damper: contact with zero force is not the power law above
+        scale = abs(b) + abs(uu).sum() * np.abs(X[3:, i]).sum() + 1.0
+        assert abs(a - b) <= 1e-10 * scale
+        checked += 1
+    assert checked > 150
+
+
+@given(th=st.floats(-3, 3), yd=st.floats(-5, 5), y=st.floats(-1, 1), yr=st.floats(-0.5, 0.5),
+       sl=st.floats(-1, 1), xd=st.floats(-20, 20))
+@settings(max_examples=200, deadline=None)
+def test_contact_force_never_negative(th, yd, y, yr, sl, xd):
+    p = transporter()
+    x = [0.0, y * p.vehicle.static_deflection * 3, th, xd, yd, 0.0]
+    for contact in ("switching", "smooth"):
+        assert float(contact_force(p, contact)(x, [yr, sl])) >= 0.0
+
+
+def test_parametric_ode_equals_embedded():
+    p = transporter()
+    f, fp = ode(p), ode(p, parametric=True)
+    assert fp.name_in() == ["x", "u", "road", "p"] and f.name_in() == ["x", "u", "road"]
+    assert f.name_out() == ["xdot"] and f.name() == "ode"
+    x, u, r = [0.1, -0.002, 0.2, 3, 0.1, -0.3], [1.0, -2.0], [0.01, 0.1]
+    np.testing.assert_array_equal(np.asarray(f(x=x, u=u, road=r)["xdot"]),
+                                  np.asarray(fp(x=x, u=u, road=r, p=params(p))["xdot"]))
+    assert len(PARAM_NAMES) == 8
+
+
+def test_unknown_contact_mode_is_an_error():
+    with pytest.raises(ValueError, match="contact = 'soft'"):
+        ode(paper(), "soft")
+
+
+def _undamped(problem):
+    return problem.with_vehicle(c=0.0)
+
+
+def test_energy_conserved_by_cvodes():
+    """c = 0, no torques, flat road: relative energy drift <= 1e-9 over 10 s (tight CVODES tolerances)."""
+    p = _undamped(paper())
+    road = Road.flat(200.0)
+    x0 = np.array([0.0, 0.3, 0.4, 1.0, 0.0, 0.5])
+    res = simulate(p, road, duration=10.0, dt=0.05, integrator="cvodes", x0=x0, stop_on_fall=False,
+                   rtol=1e-13, atol=1e-13)
+    assert res.success and abs(res.x[2]).max() > 1.0  # the body falls and swings through large angles
+    E = energy(p).map(res.x.shape[1])(res.x, np.zeros((2, res.x.shape[1]))).full().ravel()
+    assert np.max(np.abs(E - E[0])) / abs(E[0]) <= 1e-9
+
+
+def test_rk4_energy_drift_shrinks_16x_when_dt_halves():
+    p = _undamped(paper())
+    road = Road.flat(200.0)
+    x0 = np.array([0.0, 0.3, 0.4, 1.0, 0.0, 0.5])
+    drifts = []
+    for dt in (0.01, 0.005):
+        res = simulate(p, road, duration=10.0, dt=dt, x0=x0, stop_on_fall=False, jit=False)
+        E = energy(p).map(res.x.shape[1])(res.x, np.zeros((2, res.x.shape[1]))).full().ravel()
+        drifts.append(np.max(np.abs(E - E[0])))
+    ratio = drifts[0] / drifts[1]
+    assert 12.0 < ratio < 20.0, ratio
+
+
+def test_smooth_contact_close_to_switching_on_class_C():
+    """The smooth law (for optimisation) against the switching law on a class-C road, transporter at 20 km/h."""
+    from segway_ocp.simulate import pd_balance
+
+    p = transporter()
+    v = 20 / 3.6
+    road = Road.iso8608("C", 150.0, seed=4, problem=p)
+    x0 = [0, 0, np.radians(3), v, 0, 0]
+    kw = dict(duration=5.0, speed=v, controller=pd_balance(p, v), x0=x0, jit=False)
+    a = simulate(p, road, contact="switching", **kw)
+    b = simulate(p, road, contact="smooth", **kw)
+    assert a.success and b.success
+    fa, fb = a.metrics()["flight_fraction"], b.metrics()["flight_fraction"]
+    assert fa > 0.1  # the road makes the tyre leave the ground: the contact law matters
+    # measured with the default smoothing 0.02 d0: pitch 6e-4 deg, y 5 % RMS, flight fraction 0.203 vs 0.197
+    assert np.max(np.abs(np.degrees(a.x[2] - b.x[2]))) < 0.005
+    dy = a.x[1] - b.x[1]
+    assert np.sqrt(np.mean(dy**2)) < 0.15 * np.sqrt(np.mean(a.x[1] ** 2))
+    assert abs(fa - fb) < 0.05
