@@ -28,10 +28,13 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import hashlib
 import math
+import os
 import shutil
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,7 +49,7 @@ from .results import SimResult
 from .road import Road, road_bank
 
 __all__ = ["Controller", "linear_feedback", "pd_balance", "rk4", "simulate", "simulate_batch", "plant_step",
-           "jit_options", "INTEGRATORS", "main"]
+           "jit_options", "compiled_function", "INTEGRATORS", "main"]
 
 INTEGRATORS = ("rk4", "cvodes")
 _FINITE_BOUND = 1e8  # a state entry beyond this counts as divergence [SI]
@@ -59,16 +62,35 @@ def jit_options(jit: bool = True) -> dict:
     """Options that JIT-compile a CasADi Function with gcc, or {} when asked not to or no gcc is found."""
     if not jit or shutil.which("gcc") is None:
         return {}
-    return {"jit": True, "compiler": "shell", "jit_cleanup": True,
-            "jit_options": {"compiler": "gcc", "flags": ["-O3", "-march=native"], "verbose": False}}
+    return {"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_temp_suffix": True,
+            "jit_name": "segway_ocp_jit",
+            "jit_options": {"compiler": "gcc", "flags": ["-O3", "-march=native"], "verbose": False,
+                            "cleanup": False}}
 
 
-def _compiled(name, ins, outs, in_names, out_names, jit: bool):
+@contextlib.contextmanager
+def _build_dir():
+    """CasADi writes its JIT sources and objects into the working folder: build in a temporary one.
+
+    The shared object is loaded once built, so the folder is emptied right after and removed at exit.
+    """
+    old = os.getcwd()
+    tmp = tempfile.mkdtemp(prefix="segway_ocp_jit_")
+    os.chdir(tmp)
+    try:
+        yield
+    finally:
+        os.chdir(old)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def compiled_function(name, ins, outs, in_names, out_names, jit: bool = True):
     """A Function, JIT-compiled when possible; falls back to CasADi's virtual machine if compilation fails."""
     opts = jit_options(jit)
     if opts:
         try:
-            return ca.Function(name, ins, outs, in_names, out_names, opts), True
+            with _build_dir():
+                return ca.Function(name, ins, outs, in_names, out_names, opts), True
         except RuntimeError:
             pass
     return ca.Function(name, ins, outs, in_names, out_names), False
@@ -237,13 +259,11 @@ def plant_step(problem: Problem, road: Road, dt: float, n_sub: int = 1, *, conta
     step = rk4(_plant_rhs(problem, bank, contact), dt, n_sub)
     x0 = ca.SX.sym("x0", 6)
     u = ca.SX.sym("u", 2)
-    fn, _ = _compiled("plant_step", [x0, u], [step(x0, u, ca.DM([0, 1]))], ["x0", "u"], ["xf"], jit)
+    fn, _ = compiled_function("plant_step", [x0, u], [step(x0, u, ca.DM([0, 1]))], ["x0", "u"], ["xf"], jit)
     return fn
 
 
 def _threads() -> int:
-    import os
-
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
@@ -276,7 +296,7 @@ def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, 
     c = ca.MX.sym("c", sample.size1_in(3))
     p = ca.MX.sym("p", 2)
     X, Y = acc(xa, ts, uff, c, p)
-    fn, compiled = _compiled("chunk_run", [xa, ts, uff, c, p], [X, Y], ["xa", "t", "u_ff", "c", "p"],
+    fn, compiled = compiled_function("chunk_run", [xa, ts, uff, c, p], [X, Y], ["xa", "t", "u_ff", "c", "p"],
                              ["X", "Y"], jit)
     if n_runs > 1:
         # the compiled chunk evaluated for every run on threads; the time row is shared (not repeated)
@@ -413,7 +433,7 @@ def _run_rk4(problem, road, n, h, dt, n_sub, contact, ctrl, pyctrl, u_ff, x0, fa
         bank = road_bank([road])
         sample = _sample_function(problem, bank, dt, n_sub, contact, None, fall)
         ins = sample.mx_in()
-        fn, compiled = _compiled("sample_run", ins, sample.call(ins), ["xa", "t", "u_ff", "c", "p"],
+        fn, compiled = compiled_function("sample_run", ins, sample.call(ins), ["xa", "t", "u_ff", "c", "p"],
                                  ["xa_next", "out"], jit)
         stats.update(compiled=compiled)
         for k in range(n):
