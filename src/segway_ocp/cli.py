@@ -86,9 +86,17 @@ def resolve_problem_and_road(args):
     return problem, cls
 
 
-def initial_state(args) -> np.ndarray:
-    """[0, 0, theta0, v, 0, 0] from --theta0 [deg] and --speed [km/h]."""
-    return np.array([0.0, 0.0, math.radians(args.theta0), args.speed / 3.6, 0.0, 0.0])
+def initial_state(args, road=None) -> np.ndarray:
+    """[0, yr(0), theta0, v, yr'(0) v, 0] from --theta0 [deg] and --speed [km/h].
+
+    The tyre starts at its static compression on the road under the wheel (y = ydot = 0 without a road), so
+    the run does not begin with a spurious impact.
+    """
+    v = args.speed / 3.6
+    x0 = np.array([0.0, 0.0, math.radians(args.theta0), v, 0.0, 0.0])
+    if road is not None:
+        x0[1], x0[4] = float(road.height(0.0)), float(road.slope(0.0)) * v
+    return x0
 
 
 def make_road(problem, cls: str, args) -> Road:
@@ -118,8 +126,8 @@ def default_controller() -> str:
     return "lqr" if _have_lqr() else "pd"
 
 
-def make_controller(name: str, problem, speed: float):
-    """Build a named controller for ``problem`` at ``speed`` [m/s]."""
+def make_controller(name: str, problem, speed: float, dt: float | None = None):
+    """Build a named controller for ``problem`` at ``speed`` [m/s]; LQR is designed at the sample time ``dt``."""
     from .simulate import pd_balance
 
     if name == "open":
@@ -129,7 +137,7 @@ def make_controller(name: str, problem, speed: float):
     if name == "lqr":
         from .lqr import lqr_controller
 
-        return lqr_controller(problem, speed)
+        return lqr_controller(problem, speed, dt=dt)  # discrete LQR at the sample time when dt is given
     raise UsageError(f"--controller {name!r} is not allowed; expected one of {', '.join(controller_choices())}")
 
 

@@ -58,6 +58,7 @@ __all__ = ["Linearization", "Mode", "linearize", "natural_modes", "closed_loop_m
 
 COORDINATES = ("x", "y", "theta")
 SEED_CRITICAL_SPEED = 19.165  # the seed's Fig. 8b critical velocity [m/s]
+_SEED_K, _SEED_IW = 0.29, 0.02e-3  # the seed's tyre stiffness [N/m] and wheel inertia [kg m^2] (Section 6)
 _RIGID_TOL = 1e-9  # |w^2| below this fraction of the largest |w^2| counts as a rigid-body mode [-]
 
 
@@ -196,9 +197,10 @@ def closed_loop_modes(eigenvalues, *, n0: float = 0.1, n_min: float = 0.011, n_m
 
 
 def seed_claim(problem: Problem) -> dict:
-    """The seed's critical speed beside sqrt(k / Iw) / (2 pi) for this problem's numbers (SPEC section 7)."""
+    """The seed's critical speed beside sqrt(k / Iw) / (2 pi) for the seed's and this problem's numbers."""
     v = problem.vehicle
     return {"seed_v_cri_m_s": SEED_CRITICAL_SPEED,
+            "seed_sqrt_k_over_Iw_over_2pi_hz": math.sqrt(_SEED_K / _SEED_IW) / (2 * math.pi),
             "sqrt_k_over_Iw_over_2pi_hz": math.sqrt(v.k / v.Iw) / (2 * math.pi),
             "note": "the seed's 19.165 m/s does not follow from its model; it equals sqrt(k/Iw)/(2 pi) = 19.165 "
                     "for the seed's numbers, a frequency in Hz, not a speed"}
@@ -366,9 +368,9 @@ def linearize(problem: Problem, speed: float = 0.0, *, contact: str = "switching
 # report
 
 def _c(z: complex) -> str:
-    z = complex(z)
+    z = complex(z) + 0.0  # no "-0"
     if abs(z.imag) < 1e-12 * max(1.0, abs(z)):
-        return f"{z.real:.6g}"
+        return f"{z.real + 0.0:.6g}"
     return f"{z.real:.6g} {'+' if z.imag >= 0 else '-'} {abs(z.imag):.6g}j"
 
 
@@ -424,9 +426,10 @@ def markdown(problem: Problem, lin: Linearization, design=None) -> str:
         lines += [f"## Closed loop (LQR, {problem.name}.toml weights), |lambda| as w", "",
                   *_mode_rows(design.modes), ""]
     lines += ["## The seed's critical speed", "",
-              f"The seed claims v_cri = {claim['seed_v_cri_m_s']:g} m/s. This does not follow from its model: "
-              f"sqrt(k/Iw)/(2 pi) = {claim['sqrt_k_over_Iw_over_2pi_hz']:.5g} for this problem's numbers, a "
-              "frequency in Hz, not a speed. Our model gives "
+              f"The seed claims v_cri = {claim['seed_v_cri_m_s']:g} m/s (its Fig. 8b). This does not follow from "
+              f"its model: with the seed's numbers sqrt(k/Iw)/(2 pi) = {claim['seed_sqrt_k_over_Iw_over_2pi_hz']:.5g}"
+              f", a frequency in Hz, not a speed (for this problem's numbers it is "
+              f"{claim['sqrt_k_over_Iw_over_2pi_hz']:.5g} Hz). Our model gives "
               + ", ".join(f"{md.v_cri:.4g} m/s ({md.label}, {md.kind})" for md in pitch + vert) + ".", ""]
     return "\n".join(lines)
 
@@ -444,10 +447,10 @@ def plot_poles(lin: Linearization, path, *, design=None, title: str = ""):
             cl = design.closed_loop_eigenvalues
             ax.plot(cl.real, cl.imag, "o", ms=7, mfc="none", mew=1.5, color="C0", label="closed loop (LQR)")
         ax.axvline(0, color="0.3", lw=0.8)
+        ax.axhline(0, color="0.3", lw=0.8)
         ax.set_xscale("symlog", linthresh=1.0)
-        ax.set_yscale("symlog", linthresh=1.0)
-        ax.set_xlabel("Re(lambda) [1/s] (symlog)")
-        ax.set_ylabel("Im(lambda) [1/s] (symlog)")
+        ax.set_xlabel("Re(lambda) [1/s] (symmetric log, linear within ±1)")
+        ax.set_ylabel("Im(lambda) [1/s]")
         ax.set_title(title or f"poles: {lin.problem_name}, v = {3.6 * lin.speed:.4g} km/h")
         ax.legend(loc="best")
         return save_figure(fig, path)
@@ -496,6 +499,7 @@ def main(argv=None) -> int:
     write_text_atomic(md_path, markdown(problem, lin, design))
     png = plot_poles(lin, out / f"{problem.name}_poles.png", design=design)
     rec = report(problem, lin, design)
+    rec["speed_kmh"] = args.speed  # as given, not round-tripped through m/s
     rec["files"] = [str(md_path), str(png)]
     if args.json:
         print(json.dumps(rec))

@@ -12,16 +12,20 @@ tau, tau_w), unless given. Defaults shipped with segway_ocp::
     paper:        q = [1, 0, 100, 10, 0, 1],        r = [0.1, 0.1]
     transporter:  q = [1, 0, 1000, 100, 0, 10],     r = [0.001, 0.001]
 
-The x-position weight makes the rolling (double-integrator) mode detectable; without it the Riccati equation
-has no stabilising solution that also holds position.
+The x-position weight makes the rolling (double-integrator) mode detectable: without it the zero eigenvalue of
+x is unobserved by Q and the Riccati solution leaves it marginal (the vehicle would drift off its reference).
+The ``paper`` vehicle's tiny wheel inertia (Iw / r^2 = 0.02 kg) gives its continuous design a closed-loop pole
+near -1540 1/s; sampled at the simulation's 1 ms it is stable, at 2 ms and above it is not
+(``LQRDesign.sampled_spectral_radius``). Use ``design_dlqr`` (``--design discrete``) for longer samples.
 
 The uncontrollable vertical mode
 --------------------------------
 At upright y and y' are not controllable (``linear`` notes): the pair (A, B) has rank 4. It is stabilisable
 (the tyre mode is damped when c > 0), and ``control.lqr`` accepts the full 6-state pair; the y columns of K come
-out zero (to rounding) because the y block is decoupled and Q is diagonal. When the full-pair solver fails
-(c = 0 puts the uncontrollable mode on the imaginary axis) the design falls back to the controllable subsystem
-(x, theta, x', theta') and embeds K with zero y columns; ``LQRDesign.method`` says which was used.
+out zero to rounding (and are then set to exactly zero) because the y block is decoupled and Q is diagonal.
+When the pair is not stabilisable (c = 0 puts the uncontrollable vertical mode on the imaginary axis) or the
+full-pair solver fails, the design uses the controllable subsystem (x, theta, x', theta') and embeds K with zero
+y columns (S gets a zero y block); ``LQRDesign.method`` says which was used. K is the same either way.
 
 Margins
 -------
@@ -35,7 +39,6 @@ stays stable, found by eigenvalues and bisection. For diagonal R the continuous 
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import warnings
@@ -43,10 +46,9 @@ from dataclasses import dataclass, field
 
 import control
 import numpy as np
-import scipy.linalg
 
-from .linear import Linearization, Mode, closed_loop_modes, linearize
-from .model import INPUT_NAMES, STATE_NAMES
+from .linear import Linearization, closed_loop_modes, linearize
+from .model import INPUT_NAMES
 from .problem import Problem
 from .simulate import Controller, linear_feedback
 
@@ -231,20 +233,30 @@ def _solve(A, B, Q, R, dt):
 
 def _design(A, B, Q, R, lin: Linearization, dt):
     idx = _subsystem(lin)
-    try:
-        K, S = _solve(A, B, Q, R, dt)
-        method = "full pair"
-    except (ValueError, np.linalg.LinAlgError, control.ControlArgument, control.ControlSlycot) as exc:
-        if idx is None or idx.size == 6:
-            raise ValueError(f"LQR design failed on the full pair and no decoupled controllable subsystem "
-                             f"exists: {exc}") from None
-        Kc, Sc = _solve(A[np.ix_(idx, idx)], B[idx], Q[np.ix_(idx, idx)], R, dt)
-        K = np.zeros((B.shape[1], 6))
-        K[:, idx] = Kc
-        S = np.zeros((6, 6))
-        S[np.ix_(idx, idx)] = Sc
-        method = "controllable subsystem"
-    return K, S, method, idx
+    reducible = idx is not None and idx.size < 6
+    if lin.stabilizable:
+        try:
+            K, S = _solve(A, B, Q, R, dt)
+        except (ValueError, np.linalg.LinAlgError, control.ControlArgument, control.ControlSlycot) as exc:
+            if not reducible:
+                raise ValueError(f"LQR design failed on the full pair and no decoupled controllable subsystem "
+                                 f"exists: {exc}") from None
+        else:
+            if reducible:
+                # the decoupled uncontrollable block gets gains at rounding level: make them exactly zero
+                unc = np.setdiff1d(np.arange(6), idx)
+                if np.max(np.abs(K[:, unc])) <= 1e-9 * max(1.0, float(np.max(np.abs(K)))):
+                    K[:, unc] = 0.0
+            return K, S, "full pair", idx
+    elif not reducible:
+        raise ValueError("the pair (A, B) is not stabilisable and has no decoupled controllable subsystem; "
+                         "no LQR exists")
+    Kc, Sc = _solve(A[np.ix_(idx, idx)], B[idx], Q[np.ix_(idx, idx)], R, dt)
+    K = np.zeros((B.shape[1], 6))
+    K[:, idx] = Kc
+    S = np.zeros((6, 6))
+    S[np.ix_(idx, idx)] = Sc
+    return K, S, "controllable subsystem", idx
 
 
 _GAIN_SEARCH = (1e-6, 1e6)  # loop-gain factors searched for the stable interval [-]
@@ -427,10 +439,18 @@ def main(argv=None) -> int:
         return cli.fail(parser, exc)
     v = args.speed / 3.6
     d = design_lqr(problem, v) if args.design == "continuous" else design_dlqr(problem, args.dt, v)
+    rho = d.sampled_spectral_radius(args.dt)
+    if rho >= 1:
+        print(f"{parser.prog}: warning: the continuous design sampled every {args.dt:g} s is unstable (spectral "
+              f"radius {rho:.3g}); use --design discrete or a shorter --dt", file=sys.stderr)
     road = cli.make_road(problem, road_cls, args)
+    x0 = cli.initial_state(args)
+    # start on the road, at the static equilibrium under the wheel (y = yr(0), y' = yr'(0) v): started at
+    # y = 0 above a road at yr(0) != 0 the tyre is pre-compressed and launches a stiff-tyred vehicle
+    x0[1], x0[4] = float(road.height(0.0)), float(road.slope(0.0)) * v
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = simulate(problem, road, duration=args.duration, speed=v, dt=args.dt, controller=d.controller(),
-                       x0=cli.initial_state(args), progress=bar.update,
+                       x0=x0, progress=bar.update,
                        config={"road": road_cls, "seed": args.seed, "problem": problem.name, "controller": "lqr",
                                "speed_kmh": args.speed, "theta0_deg": args.theta0, "lqr_design": args.design})
     if not args.json:
@@ -440,7 +460,7 @@ def main(argv=None) -> int:
     summary = d.as_dict()
     overrides = {"controller": "lqr", "theta0_deg": args.theta0, "lqr": {k: summary[k] for k in (
         "design", "dt_s", "method", "K", "closed_loop_eigenvalues", "margins", "riccati_residual")},
-        "sampled_spectral_radius": d.sampled_spectral_radius(args.dt)}
+        "sampled_spectral_radius": rho}
     cli.finish(res, stem, args, title=f"lqr: {problem.name}, class {road_cls}, {args.speed:g} km/h, "
                                       f"theta0 {args.theta0:g} deg", record_overrides=overrides)
     return 0

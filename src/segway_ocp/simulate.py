@@ -348,7 +348,8 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     u_ff : (2, n_samples) array, optional
         Open-loop inputs added to the controller's output [N m].
     x0 : (6,) array, optional
-        Initial state (default: upright at rest relative to the reference, [0, 0, 0, speed, 0, 0]).
+        Initial state (default: upright at the reference speed with the tyre at its static compression on the
+        road, [0, yr(0), 0, speed, yr'(0) speed, 0]).
     contact : {"switching", "smooth"}
         Tyre law of the plant.
     stop_on_fall : bool
@@ -374,7 +375,9 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     n = int(round(duration / h))
     if n < 1:
         raise ValueError(f"duration = {duration!r} is shorter than one sample ({h:g} s)")
-    x0 = np.array([0.0, 0.0, 0.0, speed, 0.0, 0.0]) if x0 is None else np.asarray(x0, dtype=float).ravel()
+    if x0 is None:  # upright, at the reference speed, the tyre at its static compression on the road
+        x0 = np.array([0.0, road.height(0.0), 0.0, speed, road.slope(0.0) * speed, 0.0])
+    x0 = np.asarray(x0, dtype=float).ravel()
     if x0.shape != (6,) or not np.all(np.isfinite(x0)):
         raise ValueError(f"x0 = {x0!r} is not allowed; expected 6 finite numbers")
     if u_ff is None:
@@ -684,10 +687,10 @@ def main(argv=None) -> int:
     v = args.speed / 3.6
     road = cli.make_road(problem, road_cls, args)
     name = args.controller or cli.default_controller()
-    ctrl = cli.make_controller(name, problem, v)
+    ctrl = cli.make_controller(name, problem, v, dt=args.dt)
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = simulate(problem, road, duration=args.duration, speed=v, dt=args.dt, integrator=args.integrator,
-                       controller=ctrl, x0=cli.initial_state(args), progress=bar.update,
+                       controller=ctrl, x0=cli.initial_state(args, road), progress=bar.update,
                        config={"road": road_cls, "seed": args.seed, "problem": problem.name, "controller": name,
                                "speed_kmh": args.speed, "theta0_deg": args.theta0})
     out = cli.out_dir(args, "simulate")
