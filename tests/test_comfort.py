@@ -299,3 +299,31 @@ def test_windows_and_discard_must_fit_the_record():
         comfort.weighted_rms(a, FS, "Wk", discard_s=1.5)
     with pytest.raises(ValueError, match="discard_s must be >= 0"):
         comfort.vdv(a, FS, "Wk", discard_s=-1.0)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# one-pass measures
+
+
+def test_weighted_measures_equal_the_single_measures():
+    rng = np.random.default_rng(3)
+    a = np.stack([_sine(1.0, 3.0) + 0.2 * rng.standard_normal(round((SETTLE_S + EVAL_S) * FS)),
+                  _sine(0.4, 1.0)])
+    for weighting in comfort.WEIGHTINGS:
+        for record in (a, a[0]):
+            got = comfort.weighted_measures(record, FS, weighting, 2.0, discard_s=SETTLE_S)
+            np.testing.assert_array_equal(got["a_w"], comfort.weighted_rms(record, FS, weighting,
+                                                                           discard_s=SETTLE_S))
+            np.testing.assert_array_equal(got["vdv"], comfort.vdv(record, FS, weighting, discard_s=SETTLE_S))
+            np.testing.assert_array_equal(got["mtvv"], comfort.mtvv(record, FS, weighting, 2.0,
+                                                                    discard_s=SETTLE_S))
+            np.testing.assert_array_equal(got["crest_factor"], comfort.crest_factor(record, FS, weighting,
+                                                                                    discard_s=SETTLE_S))
+
+
+def test_filter_design_is_cached_but_returned_as_a_copy():
+    sos = comfort.weighting_filter(FS, "Wk")
+    sos[0, 0] = 123.0  # the caller's copy; the cached design is untouched
+    np.testing.assert_array_equal(comfort.weighting_filter(FS, "Wk")[0, 0] != 123.0, True)
+    with pytest.raises(ValueError, match="window_s must not exceed"):
+        comfort.weighted_measures(np.zeros(1500), FS, "Wk", 2.0)

@@ -43,6 +43,7 @@ Integrals are sums over samples times 1 / fs (rectangle rule).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -51,7 +52,7 @@ import numpy as np
 from scipy import signal
 
 __all__ = ["WEIGHTINGS", "FILTER_METHODS", "COMFORT_LABELS", "weighting_response", "weighting_filter",
-           "weighted_signal", "weighted_rms", "vdv", "mtvv", "crest_factor", "comfort_band"]
+           "weighted_signal", "weighted_rms", "vdv", "mtvv", "crest_factor", "weighted_measures", "comfort_band"]
 
 _Q_BUTTERWORTH = 1.0 / math.sqrt(2.0)  # quality factor of the 2nd-order Butterworth band limits [-]
 
@@ -307,10 +308,19 @@ def weighting_filter(fs: float, weighting: str, *, method: str = "matched") -> n
     Both designs are deterministic and take about a millisecond.
     """
     fs = _check_positive("fs", fs)
-    p = _check_weighting(weighting)
+    _check_weighting(weighting)
     method = _check_method(method)
+    return _designed_filter(fs, weighting, method).copy()
+
+
+@functools.lru_cache(maxsize=32)
+def _designed_filter(fs: float, weighting: str, method: str) -> np.ndarray:
+    """The designed sections, computed once per (fs, weighting, method); shared, so never modified (the public
+    ``weighting_filter`` hands out copies)."""
+    p = _PARAMETERS[weighting]
     design = _matched_section if method == "matched" else _bilinear_section
-    return np.array([design(b, a, f_pole, fs) for b, a, f_pole in _analogue_sections(p)])
+    sos = np.array([design(b, a, f_pole, fs) for b, a, f_pole in _analogue_sections(p)])
+    return sos
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -337,7 +347,9 @@ def weighted_signal(a, fs: float, weighting: str, *, method: str = "matched") ->
         a_w(t) [m/s^2], the output of ``weighting_filter(fs, weighting)`` started from rest.
     """
     arr = _check_record(a)
-    sos = weighting_filter(fs, weighting, method=method)
+    fs = _check_positive("fs", fs)
+    _check_weighting(weighting)
+    sos = _designed_filter(fs, weighting, _check_method(method))
     return signal.sosfilt(sos, arr, axis=-1)
 
 
@@ -467,6 +479,48 @@ def crest_factor(a, fs: float, weighting: str, *, discard_s: float = 0.0, method
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(rms > 0.0, peak / np.where(rms > 0.0, rms, 1.0), np.nan)
     return _scalar_or_array(ratio)
+
+
+def weighted_measures(a, fs: float, weighting: str, window_s: float = 1.0, *, discard_s: float = 0.0,
+                      method: str = "matched") -> dict:
+    """a_w, VDV, MTVV and the crest factor of one record from a single pass of the weighting filter.
+
+    Parameters
+    ----------
+    a, fs, weighting, window_s, discard_s, method
+        As for ``mtvv`` (``window_s`` is MTVV's integration time).
+
+    Returns
+    -------
+    dict
+        ``a_w`` [m/s^2], ``vdv`` [m/s^1.75], ``mtvv`` [m/s^2], ``crest_factor`` [-]: each a float for a 1-D
+        record or an array (signals,) for a 2-D one, equal to what ``weighted_rms``, ``vdv``, ``mtvv`` and
+        ``crest_factor`` return for the same arguments (the same weighted samples and formulas; one filtering
+        instead of four).
+
+    Raises
+    ------
+    ValueError
+        As for ``mtvv``.
+    """
+    window = _check_positive("window_s", window_s)
+    aw, fs = _evaluated(a, fs, weighting, discard_s, method)
+    n_win = max(1, round(window * fs))
+    n = aw.shape[-1]
+    if n_win > n:
+        raise ValueError(f"window_s must not exceed the evaluated record ({n / fs:g} s); got {window_s!r}")
+    sq = aw**2
+    rms = np.sqrt(np.mean(sq, axis=-1))
+    zeros = np.zeros(aw.shape[:-1] + (1,))
+    energy = np.concatenate([zeros, np.cumsum(sq, axis=-1)], axis=-1)
+    running_ms = (energy[..., n_win:] - energy[..., :-n_win]) / n_win
+    peak = np.max(np.abs(aw), axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        crest = np.where(rms > 0.0, peak / np.where(rms > 0.0, rms, 1.0), np.nan)
+    return {"a_w": _scalar_or_array(rms),
+            "vdv": _scalar_or_array((np.sum(aw**4, axis=-1) / fs) ** 0.25),
+            "mtvv": _scalar_or_array(np.sqrt(np.maximum(np.max(running_ms, axis=-1), 0.0))),
+            "crest_factor": _scalar_or_array(crest)}
 
 
 def comfort_band(a_w):

@@ -231,11 +231,11 @@ def _sample_function(problem: Problem, bank: ca.Function, dt: float, n_sub: int,
     xa = ca.SX.sym("xa", 7)
     t = ca.SX.sym("t")
     uff = ca.SX.sym("u_ff", 2)
-    nc = 0 if ctrl is None else ctrl.fn.size1_in(2)
+    nc = 1 if ctrl is None else max(1, ctrl.fn.size1_in(2))  # never empty: gcc warns on 0-length copies
     c = ca.SX.sym("c", nc)
     p = ca.SX.sym("p", 2)
     x, alive = xa[:6], xa[6]
-    u_raw = uff if ctrl is None else uff + ctrl.fn(t, x, c)
+    u_raw = uff if ctrl is None else uff + ctrl.fn(t, x, c[:ctrl.fn.size1_in(2)])
     u = ca.fmin(ca.fmax(u_raw, -lim), lim)
     sat = ca.fabs(u_raw) >= lim
     cand = step(x, u, p)
@@ -265,6 +265,28 @@ def plant_step(problem: Problem, road: Road, dt: float, n_sub: int = 1, *, conta
 
 def _threads() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def _dense_call(fn: ca.Function):
+    """``fn`` called on dense numpy arrays through ``Function.buffer``: no DM conversions (3x faster per chunk).
+
+    CasADi stores a (rows, cols) matrix column-major, i.e. as numpy's (cols, rows) row-major. The outputs are
+    copied out because the buffers are reused by the next call.
+    """
+    buf, evaluate = fn.buffer()
+    outs = [np.empty(fn.size_out(j)[::-1]) for j in range(fn.n_out())]
+    for j, o in enumerate(outs):
+        buf.set_res(j, memoryview(o))
+
+    def call(*args):
+        ins = [np.ascontiguousarray(np.asarray(a, dtype=float).reshape(fn.size_in(i), order="F").T)
+               for i, a in enumerate(args)]
+        for i, a in enumerate(ins):
+            buf.set_arg(i, memoryview(a))
+        evaluate()
+        return [o.T.copy() for o in outs]
+
+    return call
 
 
 # compiled chunk functions are kept for reuse (same problem, road bank, dt, controller structure)
@@ -406,7 +428,7 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
 
 
 def _run_rk4(problem, road, n, h, dt, n_sub, contact, ctrl, pyctrl, u_ff, x0, fall, jit, chunk, progress):
-    cvec = np.zeros(0) if ctrl is None else ctrl.c
+    cvec = np.zeros(1) if ctrl is None or ctrl.c.size == 0 else ctrl.c
     p = np.array([0.0, 1.0])
     xa = np.append(x0, 1.0)
     Xs, Ys = [xa[:, None]], []
@@ -416,13 +438,14 @@ def _run_rk4(problem, road, n, h, dt, n_sub, contact, ctrl, pyctrl, u_ff, x0, fa
         fn, compiled, build_s = _chunk_function(problem, [road], dt, n_sub, contact, ctrl, fall, chunk, jit)
         stats.update(compiled=compiled, build_s=build_s)
         k = 0
+        call = _dense_call(fn)
         while k < n:
             m = min(chunk, n - k)
             tt = (k + np.arange(chunk)) * h
             uu = np.zeros((2, chunk))
             uu[:, :m] = u_ff[:, k:k + m]
-            X, Y = fn(xa, tt[None, :], uu, cvec, p)
-            X, Y = X.full()[:, :m], Y.full()[:, :m]
+            X, Y = call(xa, tt[None, :], uu, cvec, p)
+            X, Y = X[:, :m], Y[:, :m]
             Xs.append(X)
             Ys.append(Y)
             xa = X[:, -1]
@@ -445,7 +468,7 @@ def _run_rk4(problem, road, n, h, dt, n_sub, contact, ctrl, pyctrl, u_ff, x0, fa
             if u.shape != (2,) or not np.all(np.isfinite(u)):
                 u = np.where(np.isfinite(u), u, 0.0) if u.shape == (2,) else np.zeros(2)
                 stats["controller_bad_outputs"] = stats.get("controller_bad_outputs", 0) + 1
-            xn, out = fn(xa, t, u, np.zeros(0), p)
+            xn, out = fn(xa, t, u, np.zeros(1), p)
             xa = xn.full().ravel()
             Xs.append(xa[:, None])
             Ys.append(out.full())
@@ -617,7 +640,7 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
                                             jit, n_runs=nr)
     nc = 0 if controller is None else controller.c.size
     XA = np.zeros((7, nr))
-    C = np.zeros((nc, nr))
+    C = np.zeros((max(1, nc), nr))
     P = np.zeros((2, nr))
     for i, r in enumerate(runs):
         v = float(r.get("speed", 0.0))
@@ -628,12 +651,13 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
         P[:, i] = [r.get("road", 0), r.get("scale", 1.0)]
     Xs, Ys = [XA.copy()], []
     k = 0
+    call = _dense_call(fn)
+    u0 = np.zeros((2, chunk * nr))
     wall0 = time.perf_counter()
     while k < n:
         m = min(chunk, n - k)
         tt = ((k + np.arange(chunk)) * h)[None, :]
-        X, Y = fn(XA, tt, np.zeros((2, chunk * nr)), C, P)
-        X, Y = X.full(), Y.full()
+        X, Y = call(XA, tt, u0, C, P)
         Xs.append(X)
         Ys.append(Y)
         XA = X[:, [(i + 1) * chunk - 1 for i in range(nr)]]
