@@ -21,7 +21,6 @@ import numpy as np
 import scipy.integrate
 
 from segway_ocp import Road, load_problem, ode
-from segway_ocp.model import contact_force  # noqa: F401  (documents the same model)
 from segway_ocp.simulate import jit_options, pd_balance, simulate, simulate_batch
 
 
@@ -53,7 +52,6 @@ def main(argv=None) -> int:
     print(f"scenario: paper problem, class H, 30 km/h, {T:g} s, dt = {dt:g} s ({n_steps} RK4 steps per run), "
           f"JIT {'on (gcc)' if jit_options() else 'unavailable'}")
 
-    t0 = time.perf_counter()
     first = simulate(p, road, duration=T, speed=v, controller=ctrl, x0=x0, dt=dt, chunk=2000)
     compile_s = first.stats.get("build_s", float("nan"))
     t_single, res = best(lambda: simulate(p, road, duration=T, speed=v, controller=ctrl, x0=x0, dt=dt,

@@ -1,15 +1,24 @@
-"""Identities for segway_ocp.analysis: spectra, KDE, Lyapunov exponents, Lorenz models, bifurcation peaks."""
+"""Identities for segway_ocp.analysis: spectra, KDE, Lyapunov exponents, Lorenz models, bifurcation peaks, and the
+vehicle's Lyapunov function, stability indicator, closed-loop exponents and speed sweep."""
 import casadi as ca
 import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from segway_ocp.analysis.bifurcation import bifurcation_peaks, distinct_values, local_maxima
+from segway_ocp import Road
+from segway_ocp.analysis.bifurcation import bifurcation_peaks, distinct_values, local_maxima, speed_sweep_peaks
 from segway_ocp.analysis.kde import gaussian_kernel, kde, kde_waterfall, silverman_bandwidth, triangular_kernel
 from segway_ocp.analysis.lorenz84 import (LORENZ84_CLASSICAL, lorenz63, lorenz84, rk4_step, simulate_autonomous,
                                           table1_parameters)
 from segway_ocp.analysis.lyapunov import lyapunov_exponents
 from segway_ocp.analysis.spectra import amplitude_spectrum, road_temporal_frequency
+from segway_ocp.analysis.stability_indicator import (closed_loop_field, closed_loop_jacobian, closed_loop_lyapunov,
+                                                     energy_rate_function, growth_rate, perturbation_energy,
+                                                     sign_changes, stability_indicator, upright_mass_matrix)
+from segway_ocp.model import contact_force
+from segway_ocp.simulate import linear_feedback, pd_balance
+
+from .problems import paper, random_states, spec_accelerations, transporter
 
 SEED_VEHICLE = dict(m=1.2, mw=0.2, Iw=0.02e-3, r=0.032, L=1.0, c=0.01, g=9.81, k=0.29)
 
@@ -163,9 +172,11 @@ def test_lorenz84_classical_is_chaotic():
 
 
 def test_lyapunov_bad_arguments():
-    with pytest.raises(ValueError, match=r"f must have 1 input\(s\)"):
+    with pytest.raises(ValueError, match="f has a parameter input 'p': pass its values as p"):
         lyapunov_exponents(lorenz84(parametric=True), [1, 0, 0], dt=0.01, t_transient=0, t_total=1)
-    with pytest.raises(ValueError, match="t_total must be finite and > t_transient = 5.0, got 2.0"):
+    with pytest.raises(ValueError, match="p was given but f has no parameter input"):
+        lyapunov_exponents(lorenz84(), [1, 0, 0], dt=0.01, t_transient=0, t_total=1, p=[1.0])
+    with pytest.raises(ValueError, match=r"t_total must be finite and > t_transient \+ t_align = 5.0, got 2.0"):
         lyapunov_exponents(lorenz84(), [1, 0, 0], dt=0.01, t_transient=5, t_total=2)
     with pytest.raises(ValueError, match="x0 must have 3 elements"):
         lyapunov_exponents(lorenz84(), [1, 0], dt=0.01, t_transient=0, t_total=1)
@@ -263,3 +274,166 @@ def test_bifurcation_bad_arguments():
         bifurcation_peaks(f, [1, 0, 0], [1.0], param_index=0, parallelization="gpu", **kw)
     with pytest.raises(ValueError, match=r"f must have 2 input\(s\)"):
         bifurcation_peaks(lorenz84(), [1, 0, 0], [1.0], param_index=0, **kw)
+
+
+# ---------------------------------------------------------------- Lyapunov exponents: parameters, basis, JIT
+
+def damped_oscillator_field():
+    """A lightly damped oscillator (pair -0.01 +- 3i, strongly elliptic in x, v) and a real mode -2."""
+    x = ca.SX.sym("x", 3)
+    A = np.array([[0.0, 1.0, 0.0], [-9.0001, -0.02, 0.0], [0.5, 0.0, -2.0]])
+    return ca.Function("osc", [x], [ca.DM(A) @ x], ["x"], ["xdot"]), A
+
+
+def test_modal_basis_removes_the_oscillation_bias_of_a_lightly_damped_pair():
+    f, A = damped_oscillator_field()
+    kw = dict(dt=0.01, t_transient=0.0, t_total=20.0, renorm_every=5)
+    plain = lyapunov_exponents(f, [1.0, 0.0, 0.0], **kw)
+    lam, vec = np.linalg.eig(A)
+    k = int(np.argmax(lam.imag))
+    v = vec[:, k] / np.linalg.norm(vec[:, k])
+    j = int(np.argmin(np.abs(lam.imag) + (lam.real > -1)))            # the real mode -2
+    V = np.column_stack([v.real, v.imag, vec[:, j].real])
+    modal = lyapunov_exponents(f, [1.0, 0.0, 0.0], basis=V, **kw)
+    expected = np.sort(lam.real)[::-1]
+    # identity frame: the pair's estimates wobble with the ellipse (error ~ log(axis ratio) / t)
+    assert np.max(np.abs(plain.exponents[:2] - expected[:2])) > 1e-3
+    # modal frame: the pair's block is a rotation with decay, so its estimates are exact up to RK4 error
+    assert np.allclose(modal.exponents, expected, atol=1e-6)
+    with pytest.raises(ValueError, match="basis must be a finite, invertible 3 x 3 matrix"):
+        lyapunov_exponents(f, [1.0, 0.0, 0.0], basis=np.zeros((3, 3)), **kw)
+
+
+def test_parametric_field_and_jit_give_the_fixed_field_exponents():
+    # a short horizon: on the chaotic attractor rounding differences grow like exp(0.9 t)
+    kw = dict(dt=0.01, t_transient=1.0, t_total=6.0, renorm_every=5)
+    fixed = lyapunov_exponents(lorenz63(), [1.0, 1.0, 1.0], **kw)
+    param = lyapunov_exponents(lorenz63(parametric=True), [1.0, 1.0, 1.0], p=[10.0, 28.0, 8.0 / 3.0], **kw)
+    compiled = lyapunov_exponents(lorenz63(), [1.0, 1.0, 1.0], jit=True, **kw)
+    assert np.allclose(param.exponents, fixed.exponents, rtol=0, atol=1e-10)
+    assert np.allclose(compiled.exponents, fixed.exponents, rtol=0, atol=1e-8)
+
+
+def test_alignment_discards_the_initial_frame():
+    # the frame aligned for t_align, then averaged: the average covers t_total - t_transient - t_align
+    r = lyapunov_exponents(lorenz84(), [1.0, 0.0, 0.0], dt=0.01, t_transient=10.0, t_total=60.0, renorm_every=5,
+                           t_align=20.0)
+    assert r.t_align == pytest.approx(20.0) and r.t_average == pytest.approx(30.0)
+
+
+# ---------------------------------------------------------------- bifurcation: settled values
+
+def test_settled_sweeps_plot_their_fixed_point():
+    # Lorenz-84 at F = 1.0 (others classical) settles on a fixed point: no peaks, the final value is plotted
+    r = bifurcation_peaks(lorenz84(parametric=True), [1.0, 0.0, 0.0], [1.0], param_index=2,
+                          base_params=LORENZ84_CLASSICAL, dt=0.02, t_transient=400.0, t_total=450.0, output=0)
+    assert r.peaks[0].size == 0
+    px, py = r.plot_points()
+    x_fixed = np.asarray(simulate_autonomous(lorenz84(0.25, 4.0, 1.0, 1.0), [1.0, 0.0, 0.0], 0.02, 22500))[0, -1]
+    assert px.tolist() == [1.0] and py[0] == pytest.approx(x_fixed, abs=1e-9)
+    # the fixed point satisfies xdot = 0
+    z = np.asarray(simulate_autonomous(lorenz84(0.25, 4.0, 1.0, 1.0), [1.0, 0.0, 0.0], 0.02, 22500))[:, -1]
+    assert np.max(np.abs(np.asarray(lorenz84(0.25, 4.0, 1.0, 1.0)(z)))) < 1e-8
+
+
+# ---------------------------------------------------------------- the vehicle: V = T + U, indicator, exponents
+
+@pytest.mark.parametrize("problem", [paper(), transporter()], ids=lambda p: p.name)
+def test_energy_rate_obeys_the_power_balance(problem):
+    # dV/dt (automatic differentiation along f) = P_in - c delta_dot^2 + F_c yr' xdot in contact
+    rng = np.random.default_rng(5)
+    fn = energy_rate_function(problem)
+    Fc = contact_force(problem)
+    v = problem.vehicle
+    X = random_states(rng, 100, problem)
+    for i in range(X.shape[1]):
+        x, u, road = X[:, i], rng.uniform(-5, 5, 2), rng.uniform(-0.05, 0.05, 2)
+        F = float(Fc(x, road))
+        delta = road[0] - x[1] + v.static_deflection
+        delta_dot = road[1] * x[3] - x[4]
+        if not (delta > 0 and v.k * delta + v.c * delta_dot > 0):
+            continue
+        V, Vdot, P_in = (float(o) for o in fn(x, u, road))
+        assert P_in == pytest.approx(u[1] * x[3] / v.r + (u[0] - u[1]) * x[5], rel=1e-12, abs=1e-12)
+        expected = P_in - v.c * delta_dot**2 + F * road[1] * x[3]
+        assert Vdot == pytest.approx(expected, rel=1e-9, abs=1e-9 * max(1.0, abs(P_in)))
+
+
+def test_perturbation_energy_uses_the_upright_mass_matrix():
+    p = paper()
+    _, M_spec = spec_accelerations(p, np.zeros(6), np.zeros(2), 0.0)
+    M0 = upright_mass_matrix(p)
+    assert np.allclose(M0, M_spec, rtol=1e-14, atol=1e-14)
+    dx = np.random.default_rng(6).standard_normal((6, 50))
+    v = p.vehicle
+    expected = 0.5 * np.einsum("it,ij,jt->t", dx[3:], M0, dx[3:]) + 0.5 * v.k * dx[1] ** 2 \
+        + 0.5 * v.m * v.g * v.L * dx[2] ** 2
+    assert np.allclose(perturbation_energy(p, dx), expected)
+    assert np.all(perturbation_energy(p, dx) > 0)
+
+
+def test_growth_rate_and_sign_changes():
+    t = np.linspace(0, 10, 1001)
+    assert growth_rate(t, 3.0 * np.exp(2 * -0.7 * t)) == pytest.approx(-0.7, rel=1e-12)
+    assert growth_rate(t, np.exp(0.4 * t), t_start=8.0) == pytest.approx(0.2, rel=1e-12)
+    assert np.allclose(sign_changes([0, 1, 2, 3, 4], [-1.0, -0.5, 0.5, 1.0, -1.0]), [1.5, 3.5])
+    assert sign_changes([0, 1, 2], [1.0, 2.0, 3.0]).size == 0
+    assert np.allclose(sign_changes([0, 1, 2], [-1.0, 0.0, 1.0]), [1.0])
+
+
+def test_open_loop_indicator_is_the_unstable_pitch_pole_at_every_speed():
+    # open loop from a tiny tilt: the perturbation grows with the pitch pole, whatever the speed (A does not
+    # depend on v); sigma is that growth rate
+    p = paper()
+    lin = np.linalg.eigvals(closed_loop_jacobian(closed_loop_field(p, Road.flat(50.0), None, saturate=False),
+                                                 np.zeros(7)))
+    si = stability_indicator(p, Road.flat(100.0), [0.0, 10.0], deltas=[0.0], theta0_deg=1e-4, duration=1.5,
+                             t_start=0.75, controller=lambda problem, v: None)
+    assert si.controller == "open loop" and not si.fell.any()
+    assert np.allclose(si.sigma, np.max(lin.real), rtol=2e-3)            # 7.96 1/s
+    assert [c.size for c in si.crossings] == [0]
+
+
+def test_closed_loop_indicator_is_negative_and_the_criterion_dVdt_fails():
+    p = paper()
+    road = Road.iso8608("H", 200.0, seed=1, problem=p)
+    si = stability_indicator(p, road, [0.0, 5.0, 10.0], duration=4.0, controller=pd_balance)
+    assert np.all(si.sigma < 0) and not si.fell.any()
+    assert all(c.size == 0 for c in si.crossings)
+    # lifting the tilted body back to upright puts energy in: dV/dt > 0 somewhere in every stable run
+    assert np.all(si.vdot_max > 0) and np.all(si.energy_injected > 0)
+
+
+def test_closed_loop_exponents_on_a_flat_road_are_the_eigenvalue_real_parts():
+    # the plant's exponents in the closed loop equal the real parts of the linearised closed loop's
+    # eigenvalues (upright is an equilibrium of the moving frame); the clock's exact 0 is removed
+    p = paper().with_vehicle(c=0.5)
+    K = np.zeros((2, 6))
+    K[0, 2], K[0, 5], K[1, 0], K[1, 3] = 60.0, 15.0, 0.5, 2.0
+    ctrl = linear_feedback(K, 3.0)
+    r = closed_loop_lyapunov(p, Road.flat(100.0), 3.0, controller=ctrl, theta0_deg=0.5, t_align=2.0,
+                             t_total=8.0, jit=False)
+    J = closed_loop_jacobian(closed_loop_field(p, Road.flat(100.0), ctrl), [0, 0, 0, 3.0, 0, 0, 0])
+    lam = np.linalg.eigvals(J[:6, :6])
+    expected = np.sort(lam.real)[::-1]
+    assert np.all(expected < 0)
+    assert np.allclose(r.linear_real_parts, expected, rtol=1e-9, atol=1e-12)
+    # RK4 maps each mode by R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24, z = lambda dt: that is what it measures
+    z = lam * r.spectrum.dt
+    rk4 = np.sort(np.log(np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)) / r.spectrum.dt)[::-1]
+    assert np.allclose(r.exponents, rk4, rtol=1e-6, atol=1e-6)
+    assert np.allclose(r.exponents, expected, rtol=1e-2)                   # dt = 0.8 / max |lambda|
+    assert np.count_nonzero(r.spectrum.exponents == 0.0) >= 1               # the clock
+
+
+def test_speed_sweep_finds_no_sustained_pitch():
+    # at theta = 0 the road cannot excite pitch: after the tilt decays no pitch peaks survive at any speed
+    p = paper()
+    r = speed_sweep_peaks(p, Road.sine(0.05, 10.0, 100.0), [1.0, 5.0, 20.0], duration=6.0, t_transient=4.0,
+                          controller=pd_balance)
+    assert r.speeds.tolist() == [1.0, 5.0, 20.0] and not r.fell.any()
+    assert np.all(r.max_abs["theta"] < 1e-3 * np.radians(5.0))
+    sx, sy = r.points("y")
+    assert sx.shape == sy.shape and sx.size == sum(q.size for q in r.peaks["y"])
+    with pytest.raises(ValueError, match="outputs must be state names"):
+        speed_sweep_peaks(p, Road.flat(10.0), [1.0], outputs=("z",))

@@ -26,7 +26,6 @@ trajectory up to the last valid sample and says so, never a NaN.
 
 from __future__ import annotations
 
-import argparse
 import collections
 import contextlib
 import hashlib
@@ -37,7 +36,6 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable, Sequence
 
 import casadi as ca
@@ -302,32 +300,33 @@ def _digest(*parts) -> str:
 
 
 def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, n_runs=1):
-    key = _digest(params(problem), problem.limits, contact, dt, n_sub, fall, chunk, jit, n_runs,
+    """The compiled chunk of ``chunk`` samples (cached), mapped over ``n_runs`` runs when more than one."""
+    key = _digest(params(problem), problem.limits, contact, dt, n_sub, fall, chunk, jit,
                   ctrl.fn.serialize() if ctrl is not None else None, len(roads),
                   *[np.concatenate([r.heights, r.slopes]) for r in roads])
     if key in _CHUNKS:
         _CHUNKS.move_to_end(key)
-        return _CHUNKS[key]
-    t0 = time.perf_counter()
-    bank = road_bank(roads)
-    sample = _sample_function(problem, bank, dt, n_sub, contact, ctrl, fall)
-    acc = sample.mapaccum("chunk", chunk)
-    xa = ca.MX.sym("xa", 7)
-    ts = ca.MX.sym("t", 1, chunk)
-    uff = ca.MX.sym("u_ff", 2, chunk)
-    c = ca.MX.sym("c", sample.size1_in(3))
-    p = ca.MX.sym("p", 2)
-    X, Y = acc(xa, ts, uff, c, p)
-    fn, compiled = compiled_function("chunk_run", [xa, ts, uff, c, p], [X, Y], ["xa", "t", "u_ff", "c", "p"],
-                             ["X", "Y"], jit)
+    else:
+        t0 = time.perf_counter()
+        bank = road_bank(roads)
+        sample = _sample_function(problem, bank, dt, n_sub, contact, ctrl, fall)
+        acc = sample.mapaccum("chunk", chunk)
+        xa = ca.MX.sym("xa", 7)
+        ts = ca.MX.sym("t", 1, chunk)
+        uff = ca.MX.sym("u_ff", 2, chunk)
+        c = ca.MX.sym("c", sample.size1_in(3))
+        p = ca.MX.sym("p", 2)
+        X, Y = acc(xa, ts, uff, c, p)
+        fn, compiled = compiled_function("chunk_run", [xa, ts, uff, c, p], [X, Y], ["xa", "t", "u_ff", "c", "p"],
+                                         ["X", "Y"], jit)
+        _CHUNKS[key] = (fn, compiled, time.perf_counter() - t0)
+        while len(_CHUNKS) > _CHUNK_CACHE_SIZE:
+            _CHUNKS.popitem(last=False)
+    fn, compiled, build_s = _CHUNKS[key]
     if n_runs > 1:
         # the compiled chunk evaluated for every run on threads; the time row is shared (not repeated)
         fn = fn.map("chunk_runs", "thread", n_runs, [1], [], {"max_num_threads": _threads()})
-    entry = (fn, compiled, time.perf_counter() - t0)
-    _CHUNKS[key] = entry
-    while len(_CHUNKS) > _CHUNK_CACHE_SIZE:
-        _CHUNKS.popitem(last=False)
-    return entry
+    return fn, compiled, build_s
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -4,6 +4,10 @@ All parameter values are integrated together as one CasADi ``map`` of a one-traj
 ``fold`` over the transient followed by a ``mapaccum`` that records the chosen output), so there is no Python
 loop over parameter values or time steps. This is how the seed's Fig. 10 ("maximum peak displacement Zpeak"
 against a, b, F or G) is drawn.
+
+:func:`speed_sweep_peaks` draws the same kind of diagram for the vehicle itself: the peaks of y or theta after a
+transient against the forward speed, closed loop on a road, all speeds as one ``simulate.simulate_batch`` (one
+compiled CasADi map over runs).
 """
 from __future__ import annotations
 
@@ -13,9 +17,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .lorenz84 import _check_count, _check_positive, check_vector_field, rk4_step
+from .lorenz84 import _check_positive, check_vector_field, rk4_step
 
-__all__ = ["BifurcationPeaks", "bifurcation_peaks", "local_maxima", "distinct_values"]
+__all__ = ["BifurcationPeaks", "bifurcation_peaks", "local_maxima", "distinct_values", "SpeedSweepPeaks",
+           "speed_sweep_peaks"]
 
 _PARALLELIZATION = ("serial", "thread", "openmp")
 
@@ -42,6 +47,9 @@ class BifurcationPeaks:
         Index of the state whose maxima are recorded.
     dt, t_transient, t_total : float
         RK4 step, discarded transient and total integrated time [time unit of f].
+    final : numpy.ndarray, shape (k,)
+        Last recorded value of the output per parameter value (nan where diverged): where there are no peaks
+        the trajectory has settled, and this is the fixed point's value to plot.
     """
 
     param_values: np.ndarray
@@ -54,6 +62,14 @@ class BifurcationPeaks:
     dt: float
     t_transient: float
     t_total: float
+    final: np.ndarray | None = None
+
+    def plot_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """(param, value) pairs for a bifurcation diagram: every peak, and the final value where none."""
+        settled = np.array([p.size == 0 for p in self.peaks]) & ~self.diverged
+        final = np.full(self.param_values.size, np.nan) if self.final is None else self.final
+        return (np.concatenate([self.param, self.param_values[settled]]),
+                np.concatenate([self.peak, final[settled]]))
 
 
 def local_maxima(y) -> list[np.ndarray]:
@@ -197,4 +213,125 @@ def bifurcation_peaks(f: ca.Function, x0, param_values, *, param_index: int, bas
     return BifurcationPeaks(param_values=values, param=np.repeat(values, counts),
                             peak=np.concatenate(peaks) if counts.sum() else np.empty(0), peaks=peaks,
                             diverged=diverged, param_index=int(param_index), output=int(output), dt=dt,
-                            t_transient=n_transient * dt, t_total=(n_transient + n_keep) * dt)
+                            t_transient=n_transient * dt, t_total=(n_transient + n_keep) * dt,
+                            final=np.where(diverged, np.nan, y[:, -1]))
+
+
+@dataclass(frozen=True)
+class SpeedSweepPeaks:
+    """Result of :func:`speed_sweep_peaks`.
+
+    Attributes
+    ----------
+    speeds : numpy.ndarray, shape (k,)
+        Forward speeds [m/s].
+    outputs : tuple of str
+        State names whose peaks were taken (``model.STATE_NAMES``).
+    peaks : dict
+        Per output name, a tuple of k arrays: the local maxima after the transient, in time order [SI unit].
+    max_abs : dict
+        Per output name, max |output| after the transient, shape (k,) [SI unit].
+    fell : numpy.ndarray of bool, shape (k,)
+        The run fell (its peaks then cover the samples before the fall).
+    duration, t_transient, dt : float
+        Run length, discarded transient and RK4 step [s].
+    controller, road : str
+        What was run.
+    """
+
+    speeds: np.ndarray
+    outputs: tuple
+    peaks: dict
+    max_abs: dict
+    fell: np.ndarray
+    duration: float
+    t_transient: float
+    dt: float
+    controller: str
+    road: str
+
+    def points(self, output: str) -> tuple[np.ndarray, np.ndarray]:
+        """Flat (speed, peak) pairs of one output, for a scatter plot."""
+        per = self.peaks[output]
+        counts = np.array([p.size for p in per])
+        return np.repeat(self.speeds, counts), (np.concatenate(per) if counts.sum() else np.empty(0))
+
+
+def speed_sweep_peaks(problem, road, speeds, *, outputs=("y", "theta"), controller=None, theta0_deg: float = 5.0,
+                      duration: float = 60.0, t_transient: float = 30.0, dt: float = 1e-3,
+                      progress=None) -> SpeedSweepPeaks:
+    """Peaks of y and theta after a transient against forward speed: the vehicle's own bifurcation diagram.
+
+    Parameters
+    ----------
+    problem : Problem
+    road : Road
+        The road (e.g. ``Road.sine`` for periodic forcing, or an ISO 8608 road), long enough for
+        ``max(speeds) * duration`` metres or periodic.
+    speeds : array_like, shape (k,)
+        Forward speeds [m/s].
+    outputs : sequence of str, optional
+        State names to take peaks of (default y and theta).
+    controller : callable, optional
+        ``controller(problem, speed) -> simulate.Controller``; default the LQR
+        (``stability_indicator.default_controller_factory``).
+    theta0_deg : float, optional
+        Initial pitch [deg] (default 5; at theta = 0 the road cannot excite pitch). Runs start on the road with
+        the tyre at its static compression (``stability_indicator.start_state``).
+    duration, t_transient : float, optional
+        Run length and discarded transient [s] (defaults 60 and 30).
+    dt : float, optional
+        RK4 step and controller sample [s] (default 1 ms).
+    progress : callable, optional
+        Called with the simulated time.
+
+    Returns
+    -------
+    SpeedSweepPeaks
+
+    Notes
+    -----
+    Peaks are the strict local maxima after ``t_transient`` (:func:`local_maxima`). A period-1 forced response
+    gives one value per speed, a period-k orbit k values, chaos a continuum. A transient that has not died out
+    (the ``paper`` problem's vertical mode decays with a time constant 2 (m + mw) / c = 280 s) also spreads
+    the peaks: compare ``t_transient`` with the slowest closed-loop time constant before reading a band as chaos.
+    """
+    from ..model import STATE_NAMES
+    from ..simulate import simulate_batch
+    from .stability_indicator import _controllers, start_state
+
+    speeds = np.asarray(speeds, dtype=float).reshape(-1)
+    if speeds.size == 0 or not np.all(np.isfinite(speeds)):
+        raise ValueError(f"speeds must be a non-empty array of finite numbers [m/s], got {speeds}")
+    outputs = tuple(outputs)
+    bad = [o for o in outputs if o not in STATE_NAMES]
+    if bad or not outputs:
+        raise ValueError(f"outputs must be state names from {STATE_NAMES}, got {outputs}")
+    if not (math.isfinite(duration) and 0.0 <= t_transient < duration):
+        raise ValueError(f"need 0 <= t_transient < duration, got t_transient = {t_transient!r}, "
+                         f"duration = {duration!r}")
+    base, ctrls = _controllers(problem, speeds, controller)
+    runs = []
+    for v, c in zip(speeds, ctrls):
+        run = {"road": 0, "speed": float(v), "x0": start_state(road, float(v), math.radians(theta0_deg))}
+        if c is not None:
+            run["c"] = c.c
+        runs.append(run)
+    results = simulate_batch(problem, [road], duration=duration, runs=runs, dt=dt, controller=base,
+                             progress=progress)
+    peaks, max_abs = {}, {}
+    for name in outputs:
+        i = STATE_NAMES.index(name)
+        per, mx = [], np.full(speeds.size, np.nan)
+        for j, res in enumerate(results):
+            keep = res.t >= t_transient
+            y = res.x[i, keep]
+            per.append(local_maxima(y)[0] if y.size >= 3 else np.empty(0))
+            if y.size:
+                mx[j] = float(np.max(np.abs(y)))
+        peaks[name] = tuple(per)
+        max_abs[name] = mx
+    return SpeedSweepPeaks(speeds=speeds, outputs=outputs, peaks=peaks, max_abs=max_abs,
+                           fell=np.array([r.fell for r in results]), duration=float(duration),
+                           t_transient=float(t_transient), dt=float(dt),
+                           controller="open loop" if base is None else base.name, road=road.label)

@@ -4,7 +4,9 @@ The state and an orthonormal frame of tangent vectors are integrated together wi
 re-orthonormalised by Gram-Schmidt (a QR decomposition) every few steps and the logarithms of the diagonal of R
 are accumulated. The Jacobian is exact (``casadi.jacobian``) and the whole step (RK4 of state and frame,
 Gram-Schmidt, log accumulation) is one CasADi Function iterated with ``fold``; Python only loops over the few
-hundred chunks at which the running estimates are recorded.
+hundred chunks at which the running estimates are recorded. With ``jit=True`` the RK4 step of state and frame
+is compiled with gcc (``-O1``: about half a second to build, several times faster to run than CasADi's virtual
+machine), which pays off for fields with many operations per step such as a closed-loop vehicle model.
 
 Exponents are in 1/(time unit of the vector field): 1/s for a physical model.
 """
@@ -93,47 +95,95 @@ def _gram_schmidt(Q, n: int):
     return ca.horzcat(*cols), ca.vertcat(*logs)
 
 
-def _stage(f: ca.Function, n: int, dt: float, renorm_every: int) -> ca.Function:
-    """One renormalisation interval: z = [x; vec(Q); s] -> same, after renorm_every RK4 steps and a QR."""
+def _jit(fn: ca.Function) -> ca.Function:
+    """``fn`` JIT-compiled (``simulate.compiled_function``), or ``fn`` itself when compilation is unavailable."""
+    from ..simulate import compiled_function
+
+    ins = fn.sx_in() if fn.is_a("SXFunction") else fn.mx_in()
+    out, compiled = compiled_function(fn.name() + "_jit", ins, fn.call(ins), fn.name_in(), fn.name_out())
+    return out if compiled else fn
+
+
+def _tangent_step(f: ca.Function, n: int, dt: float, jit: bool) -> ca.Function:
+    """One RK4 step of state and frame: (w = [x; vec(Q)], p) -> w, with ``p`` f's parameters (or empty)."""
     g, Sym = _symbolic(f)
     x = Sym.sym("x", n)
     Q = Sym.sym("Q", n, n)
-    xdot = g(x)
+    p = Sym.sym("p", f.sparsity_in(1) if f.n_in() == 2 else ca.Sparsity.dense(0, 1))
+    xdot = g(x, p) if f.n_in() == 2 else g(x)
     J = ca.jacobian(xdot, x)
-    tangent = ca.Function("tangent", [x, Q], [xdot, J @ Q])
+    tangent = ca.Function("tangent", [x, Q, p], [xdot, J @ Q])
 
     def rk4(xk, Qk):
-        k1x, k1Q = tangent(xk, Qk)
-        k2x, k2Q = tangent(xk + dt / 2 * k1x, Qk + dt / 2 * k1Q)
-        k3x, k3Q = tangent(xk + dt / 2 * k2x, Qk + dt / 2 * k2Q)
-        k4x, k4Q = tangent(xk + dt * k3x, Qk + dt * k3Q)
+        k1x, k1Q = tangent(xk, Qk, p)
+        k2x, k2Q = tangent(xk + dt / 2 * k1x, Qk + dt / 2 * k1Q, p)
+        k3x, k3Q = tangent(xk + dt / 2 * k2x, Qk + dt / 2 * k2Q, p)
+        k4x, k4Q = tangent(xk + dt * k3x, Qk + dt * k3Q, p)
         return (xk + dt / 6 * (k1x + 2 * k2x + 2 * k3x + k4x),
                 Qk + dt / 6 * (k1Q + 2 * k2Q + 2 * k3Q + k4Q))
 
     xe, Qe = rk4(x, Q)
-    step = ca.Function("tangent_rk4", [ca.vertcat(x, ca.vec(Q))], [ca.vertcat(xe, ca.vec(Qe))])
+    step = ca.Function("tangent_rk4", [ca.vertcat(x, ca.vec(Q)), p], [ca.vertcat(xe, ca.vec(Qe))])
+    # compiled, the interval is an MX fold of the one step (unrolling would make gcc's job large)
+    return _jit(step) if jit else step
 
+
+_STEPS: dict = {}
+_STEP_CACHE_SIZE = 8
+
+
+def _cached_step(f: ca.Function, n: int, dt: float, jit: bool) -> ca.Function:
+    """:func:`_tangent_step`, reused for the same field and step (a compiled step costs a gcc run)."""
+    key = (f.serialize(), float(dt), bool(jit))
+    if key not in _STEPS:
+        while len(_STEPS) >= _STEP_CACHE_SIZE:
+            _STEPS.pop(next(iter(_STEPS)))
+        _STEPS[key] = _tangent_step(f, n, dt, jit)
+    return _STEPS[key]
+
+
+def _stage(step: ca.Function, n: int, renorm_every: int, basis: np.ndarray | None,
+           compiled: bool = False) -> ca.Function:
+    """One renormalisation interval: (z = [x; vec(Q); s], p) -> z after renorm_every steps and a QR.
+
+    With a ``basis`` V the frame Q is orthonormalised in the coordinates V^-1 x (Gram-Schmidt of V^-1 Q).
+    """
     m = n + n * n
+    # small intervals of an uncompiled SX step are unrolled into one SX graph; otherwise the interval is an MX
+    # fold of the step (a compiled step inside an SX graph would be a slow call node)
+    unroll = step.is_a("SXFunction") and not compiled and renorm_every <= _MAX_UNROLL
+    Sym = ca.SX if unroll else ca.MX
     z = Sym.sym("z", m + n)
+    ps = Sym.sym("p", step.sparsity_in(1))
     w = z[:m]
-    if renorm_every <= _MAX_UNROLL:
-        for _ in range(renorm_every):
-            w = step(w)
+    if not unroll:
+        w = step.fold(renorm_every)(w, ps) if renorm_every > 1 else step(w, ps)
     else:
-        w = step.fold(renorm_every)(w)
-    Qn, logs = _gram_schmidt(ca.reshape(w[n:], n, n), n)
-    return ca.Function("benettin_stage", [z], [ca.vertcat(w[:n], ca.vec(Qn), z[m:] + logs)])
+        for _ in range(renorm_every):
+            w = step(w, ps)
+    # the QR as one SX Function: inlined in an SX stage, one fast call node in an MX stage
+    Qs = ca.SX.sym("Q", n, n)
+    if basis is None:
+        Qn_s, logs_s = _gram_schmidt(Qs, n)
+    else:
+        Wn, logs_s = _gram_schmidt(ca.DM(np.linalg.inv(basis)) @ Qs, n)
+        Qn_s = ca.DM(basis) @ Wn
+    qr = ca.Function("gram_schmidt", [Qs], [Qn_s, logs_s])
+    Qn, logs = qr(ca.reshape(w[n:], n, n))
+    return ca.Function("benettin_stage", [z, ps], [ca.vertcat(w[:n], ca.vec(Qn), z[m:] + logs)])
 
 
 def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_total: float,
-                       renorm_every: int = 1, n_history: int = 200, t_align: float = 0.0) -> LyapunovSpectrum:
+                       renorm_every: int = 1, n_history: int = 200, t_align: float = 0.0,
+                       jit: bool = False, p=None, basis=None) -> LyapunovSpectrum:
     """Full Lyapunov spectrum of an autonomous vector field by Benettin's method with QR re-orthonormalisation.
 
     Parameters
     ----------
     f : casadi.Function
-        Autonomous vector field with one input (the state ``x``, a dense column of size n) and one output
-        (``xdot``, size n). It must be differentiable: the tangent dynamics use ``casadi.jacobian``.
+        Autonomous vector field with one input (the state ``x``, a dense column of size n), or two (``x`` and
+        constant parameters ``p``), and one output (``xdot``, size n). It must be differentiable: the tangent
+        dynamics use ``casadi.jacobian``.
     x0 : array_like, shape (n,)
         Initial state.
     dt : float
@@ -155,6 +205,17 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
         starts the average aligned with the Lyapunov (Schur) directions. This removes the bias
         ``O(log cond / t)`` of an arbitrary initial frame, which is large for stiff or strongly non-normal
         fields (a closed loop with poles spread over decades) and decays only like 1/t.
+    jit : bool, optional
+        Compile the RK4 step of state and frame with gcc (default False; falls back to CasADi's virtual machine
+        without a compiler). The results agree with the uncompiled ones to rounding. Compiled steps are kept
+        for reuse by later calls with the same field and step (e.g. a sweep over ``p``).
+    p : array_like, optional
+        Values of ``f``'s parameter input (required when ``f`` has one, not allowed otherwise).
+    basis : array_like, shape (n, n), optional
+        Invertible V: the frame starts as V and is orthonormalised in the coordinates V^-1 x. The exponents do
+        not depend on a constant change of coordinates, but their convergence does: in the real modal
+        coordinates of a field's linearisation (pairs as [Re v, Im v]) the frame of its linear part does not
+        wobble, and the estimates of lightly damped oscillatory modes converge fast instead of like 1/t.
 
     Returns
     -------
@@ -171,7 +232,17 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
     For a linear field :math:`\\dot x = A x` the exponents are the real parts of the eigenvalues of A; for
     any field their sum is the time average of :math:`\\operatorname{tr} J`.
     """
-    n = check_vector_field(f, n_in=(1,))
+    n = check_vector_field(f, n_in=(1, 2))
+    if f.n_in() == 2:
+        if p is None:
+            raise ValueError(f"f has a parameter input {f.name_in(1)!r}: pass its values as p")
+        p = np.asarray(p, dtype=float).reshape(-1)
+        if p.size != f.numel_in(1):
+            raise ValueError(f"p must have {f.numel_in(1)} elements, got {p.size}")
+    elif p is not None:
+        raise ValueError("p was given but f has no parameter input")
+    else:
+        p = np.zeros(0)
     dt = _check_positive("dt", dt)
     t_transient = float(t_transient)
     if not math.isfinite(t_transient) or t_transient < 0.0:
@@ -198,24 +269,30 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
 
     x = x0
     if n_transient > 0:
-        x = np.asarray(rk4_step(f, dt).fold(n_transient)(x)).reshape(-1)
+        args = (x, p) if f.n_in() == 2 else (x,)
+        x = np.asarray(rk4_step(f, dt).fold(n_transient)(*args)).reshape(-1)
 
-    stage = _stage(f, n, dt, renorm_every)
+    if basis is not None:
+        basis = np.asarray(basis, dtype=float)
+        if basis.shape != (n, n) or not np.all(np.isfinite(basis)) or np.linalg.cond(basis) > 1e12:
+            raise ValueError(f"basis must be a finite, invertible {n} x {n} matrix, got shape {basis.shape}")
+    stage = _stage(_cached_step(f, n, dt, jit), n, renorm_every, basis, compiled=jit)
     n_chunks = min(n_history, n_renorm)
     base, extra = divmod(n_renorm, n_chunks)
     # The first `extra` chunks are one renormalisation longer, so the chunks cover n_renorm exactly.
     folds = {size: stage.fold(size) for size in {base, base + 1} if size > 0}
 
-    z = np.concatenate([x, np.eye(n).reshape(-1, order="F"), np.zeros(n)])
+    frame = np.eye(n) if basis is None else basis
+    z = np.concatenate([x, frame.reshape(-1, order="F"), np.zeros(n)])
     if n_align > 0:
-        z = np.asarray(stage.fold(n_align)(z)).reshape(-1)
+        z = np.asarray(stage.fold(n_align)(z, p)).reshape(-1)
         z[n + n * n:] = 0.0                     # keep the aligned frame, forget its logarithms
     t_hist = np.empty(n_chunks)
     hist = np.empty((n_chunks, n))
     done = 0
     for i in range(n_chunks):
         size = base + 1 if i < extra else base
-        z = np.asarray(folds[size](z)).reshape(-1)
+        z = np.asarray(folds[size](z, p)).reshape(-1)
         done += size
         t_hist[i] = done * renorm_every * dt
         hist[i] = np.sort(z[n + n * n:] / t_hist[i])[::-1]
