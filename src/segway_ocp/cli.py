@@ -14,7 +14,7 @@ from .problem import ProblemError, load_problem
 from .road import Road, RoadError, class_table
 
 __all__ = ["UsageError", "ArgParser", "add_common", "parse", "fail", "resolve_problem_and_road", "make_road",
-           "initial_state", "controller_choices", "default_controller", "make_controller", "Progress", "out_dir", "finish",
+           "add_dt", "check_dt", "initial_state", "controller_choices", "default_controller", "make_controller", "Progress", "out_dir", "finish",
            "print_table"]
 
 
@@ -86,6 +86,17 @@ def resolve_problem_and_road(args):
     return problem, cls
 
 
+def add_dt(parser: argparse.ArgumentParser) -> None:
+    """--dt: the RK4 step and sample period [s]."""
+    parser.add_argument("--dt", type=float, default=1e-3, help="RK4 step and sample period [s] (default 0.001)")
+
+
+def check_dt(args) -> None:
+    """Raise UsageError unless 0 < --dt <= 0.05 s."""
+    if not (math.isfinite(args.dt) and 0 < args.dt <= 0.05):
+        raise UsageError(f"--dt {args.dt:g} is not allowed; expected a step in (0, 0.05] s")
+
+
 def initial_state(args, road=None) -> np.ndarray:
     """[0, yr(0), theta0, v, yr'(0) v, 0] from --theta0 [deg] and --speed [km/h].
 
@@ -110,20 +121,12 @@ def make_road(problem, cls: str, args) -> Road:
 
 def controller_choices() -> list[str]:
     """Names accepted by ``--controller``."""
-    return ["pd", "open"] + (["lqr"] if _have_lqr() else [])
-
-
-def _have_lqr() -> bool:
-    try:
-        from . import lqr  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    return ["lqr", "pd", "open"]
 
 
 def default_controller() -> str:
-    """The default feedback law of ``simulate``: LQR when available, else the PD balance law."""
-    return "lqr" if _have_lqr() else "pd"
+    """The default feedback law of ``simulate``."""
+    return "lqr"
 
 
 def make_controller(name: str, problem, speed: float, dt: float | None = None):

@@ -424,7 +424,7 @@ def main(argv=None) -> int:
                            description="LQR about upright (python-control), simulated on the switching-contact "
                                        "plant over an ISO 8608 road from an initial tilt.")
     cli.add_common(parser, duration=20.0)
-    parser.add_argument("--dt", type=float, default=1e-3, help="RK4 step and sample period [s] (default 0.001)")
+    cli.add_dt(parser)
     parser.add_argument("--design", default="continuous", choices=("continuous", "discrete"),
                         help="continuous LQR (control.lqr) or discrete LQR at --dt (control.dlqr) "
                              "(default continuous)")
@@ -433,8 +433,7 @@ def main(argv=None) -> int:
         return 2
     try:
         problem, road_cls = cli.resolve_problem_and_road(args)
-        if not (math.isfinite(args.dt) and 0 < args.dt <= 0.05):
-            raise cli.UsageError(f"--dt {args.dt:g} is not allowed; expected a step in (0, 0.05] s")
+        cli.check_dt(args)
     except cli.UsageError as exc:
         return cli.fail(parser, exc)
     v = args.speed / 3.6

@@ -695,7 +695,7 @@ def main(argv=None) -> int:
                                      description="Simulate the vehicle over an ISO 8608 road (RK4 or CVODES).")
     cli.add_common(parser, duration=10.0)
     parser.add_argument("--integrator", default="rk4", choices=INTEGRATORS, help="integrator (default rk4)")
-    parser.add_argument("--dt", type=float, default=1e-3, help="RK4 step and sample period [s] (default 0.001)")
+    cli.add_dt(parser)
     parser.add_argument("--controller", default=None, choices=cli.controller_choices(),
                         help="feedback law (default: " + cli.default_controller() + ")")
     args = cli.parse(parser, argv)
@@ -703,8 +703,7 @@ def main(argv=None) -> int:
         return 2
     try:
         problem, road_cls = cli.resolve_problem_and_road(args)
-        if not (math.isfinite(args.dt) and 0 < args.dt <= 0.05):
-            raise cli.UsageError(f"--dt {args.dt:g} is not allowed; expected a step in (0, 0.05] s")
+        cli.check_dt(args)
     except cli.UsageError as exc:
         return cli.fail(parser, exc)
     v = args.speed / 3.6
