@@ -268,21 +268,21 @@ def _threads() -> int:
 def _dense_call(fn: ca.Function):
     """``fn`` called on dense numpy arrays through ``Function.buffer``: no DM conversions (3x faster per chunk).
 
-    CasADi stores a (rows, cols) matrix column-major, i.e. as numpy's (cols, rows) row-major. The outputs are
-    copied out because the buffers are reused by the next call.
+    CasADi stores a (rows, cols) matrix column-major, i.e. as numpy's (cols, rows) row-major: every call gets
+    fresh output arrays and returns their transposed views (no copies).
     """
     buf, evaluate = fn.buffer()
-    outs = [np.empty(fn.size_out(j)[::-1]) for j in range(fn.n_out())]
-    for j, o in enumerate(outs):
-        buf.set_res(j, memoryview(o))
 
     def call(*args):
         ins = [np.ascontiguousarray(np.asarray(a, dtype=float).reshape(fn.size_in(i), order="F").T)
                for i, a in enumerate(args)]
         for i, a in enumerate(ins):
             buf.set_arg(i, memoryview(a))
+        outs = [np.empty(fn.size_out(j)[::-1]) for j in range(fn.n_out())]
+        for j, o in enumerate(outs):
+            buf.set_res(j, memoryview(o))
         evaluate()
-        return [o.T.copy() for o in outs]
+        return [o.T for o in outs]
 
     return call
 
@@ -324,8 +324,9 @@ def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, 
             _CHUNKS.popitem(last=False)
     fn, compiled, build_s = _CHUNKS[key]
     if n_runs > 1:
-        # the compiled chunk evaluated for every run on threads; the time row is shared (not repeated)
-        fn = fn.map("chunk_runs", "thread", n_runs, [1], [], {"max_num_threads": _threads()})
+        # the compiled chunk evaluated for every run on threads (a map with non-repeated inputs runs serially,
+        # so the small time row is repeated per run)
+        fn = fn.map(n_runs, "thread", _threads())
     return fn, compiled, build_s
 
 
@@ -656,7 +657,7 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
     while k < n:
         m = min(chunk, n - k)
         tt = ((k + np.arange(chunk)) * h)[None, :]
-        X, Y = call(XA, tt, u0, C, P)
+        X, Y = call(XA, np.tile(tt, nr), u0, C, P)
         Xs.append(X)
         Ys.append(Y)
         XA = X[:, [(i + 1) * chunk - 1 for i in range(nr)]]
