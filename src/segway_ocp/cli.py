@@ -194,8 +194,8 @@ def print_table(rows, *, title: str | None = None, file=None) -> None:
 
 
 def finish(res, stem: Path, args, *, title: str, record_overrides: dict | None = None,
-           plot: bool = True) -> dict:
-    """Save data (npz + json) and a PNG, print the summary table and, with --json, the JSON record."""
+           plot: bool = True, extra_rows=()) -> dict:
+    """Save data (npz + json) and a PNG, print the summary table (plus ``extra_rows``) or the JSON record."""
     from .results import closed_loop_record, save_result
 
     save_result(res, stem)
@@ -211,7 +211,7 @@ def finish(res, stem: Path, args, *, title: str, record_overrides: dict | None =
                 ("max |theta| [deg]", rec["max_abs_theta_deg"]), ("rms theta [deg]", rec["rms_theta_deg"]),
                 ("speed rms error [km/h]", rec["speed_rms_error_kmh"]), ("max |tau| [N m]", rec["max_abs_tau"]),
                 ("max |tau_w| [N m]", rec["max_abs_tau_w"]), ("saturated fraction", rec["saturated_fraction"]),
-                ("flight fraction", rec["flight_fraction"]), ("wall [s]", rec["wall_s"]),
+                ("flight fraction", rec["flight_fraction"]), *extra_rows, ("wall [s]", rec["wall_s"]),
                 ("message", rec["message"]), ("files", ", ".join(rec["files"]))]
         print_table(rows, title=title)
     else:
