@@ -443,10 +443,7 @@ def main(argv=None) -> int:
         print(f"{parser.prog}: warning: the continuous design sampled every {args.dt:g} s is unstable (spectral "
               f"radius {rho:.3g}); use --design discrete or a shorter --dt", file=sys.stderr)
     road = cli.make_road(problem, road_cls, args)
-    x0 = cli.initial_state(args)
-    # start on the road, at the static equilibrium under the wheel (y = yr(0), y' = yr'(0) v): started at
-    # y = 0 above a road at yr(0) != 0 the tyre is pre-compressed and launches a stiff-tyred vehicle
-    x0[1], x0[4] = float(road.height(0.0)), float(road.slope(0.0)) * v
+    x0 = cli.initial_state(args, road)  # at the static compression on the road under the wheel
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = simulate(problem, road, duration=args.duration, speed=v, dt=args.dt, controller=d.controller(),
                        x0=x0, progress=bar.update,

@@ -1096,7 +1096,7 @@ def main(argv=None) -> int:
     road = cli.make_road(problem, road_cls, args)
     nm = build_nmpc(problem, v, mode=args.mode, horizon=args.horizon, dt=args.dt, n_sub=args.n_sub)
     with cli.Progress(args.duration, enabled=not args.json) as bar:
-        res = run_nmpc(problem, road, duration=args.duration, speed=v, x0=cli.initial_state(args), nmpc=nm,
+        res = run_nmpc(problem, road, duration=args.duration, speed=v, x0=cli.initial_state(args, road), nmpc=nm,
                        progress=bar.update, deadline=None if args.mode == "ipopt" else "dt",
                        config={"road": road_cls, "seed": args.seed, "speed_kmh": args.speed,
                                "theta0_deg": args.theta0, "tau_max": problem.limits.tau_max,
