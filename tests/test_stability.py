@@ -341,6 +341,7 @@ def test_help_exits_zero(capsys):
 @pytest.mark.parametrize("argv, needle", [
     (["--speeds", "40:5:5"], "--speeds '40:5:5' is not allowed"),
     (["--classes", "Q"], "--classes 'Q' is not allowed"),
+    (["--classes", "A-Z"], "--classes 'A-Z' is not allowed"),
     (["--problem", "paper", "--classes", "B"], "--classes 'B' is not allowed; expected classes of problem 'paper'"),
     (["--seeds", "0"], "--seeds 0 is not allowed"),
     (["--duration", "-1"], "--duration -1 is not allowed"),

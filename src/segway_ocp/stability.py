@@ -1000,7 +1000,8 @@ def parse_classes(text: str | None, problem: Problem) -> tuple:
         return tuple(allowed)
     chosen = []
     for item in str(text).upper().replace(" ", "").split(","):
-        if len(item) == 3 and item[1] == "-" and item[0].isalpha() and item[2].isalpha() and item[0] <= item[2]:
+        if len(item) == 3 and item[1] == "-" and item[0] in "ABCDEFGH" and item[2] in "ABCDEFGH" \
+                and item[0] <= item[2]:
             picked = [c for c in allowed if item[0] <= c <= item[2]]
             if not picked:
                 raise UsageError(f"--classes {text!r}: problem {problem.name!r} has no class in {item}; it has "
