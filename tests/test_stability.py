@@ -344,6 +344,8 @@ def test_help_exits_zero(capsys):
     (["--classes", "A-Z"], "--classes 'A-Z' is not allowed"),
     (["--problem", "paper", "--classes", "B"], "--classes 'B' is not allowed; expected classes of problem 'paper'"),
     (["--seeds", "0"], "--seeds 0 is not allowed"),
+    (["--seeds", "100000"], "--seeds 100000 is not allowed; expected an integer in [1, 200]"),
+    (["--seeds", "200", "--duration", "60"], "seeds x duration <= 4000 s per cell"),
     (["--duration", "-1"], "--duration -1 is not allowed"),
     (["--duration", "2", "--settle", "3"], "--settle 3 is not allowed"),
     (["--theta0", "45"], "--theta0 45 is not allowed"),

@@ -110,9 +110,12 @@ def initial_state(args, road=None) -> np.ndarray:
     return x0
 
 
+MAX_ROAD_LENGTH = 2000.0  # [m]: longer runs drive round the periodic profile again (its table is compiled in)
+
+
 def make_road(problem, cls: str, args) -> Road:
-    """The run's road: long enough for the distance travelled plus a margin."""
-    length = (args.speed / 3.6) * args.duration * 1.2 + 20.0
+    """The run's road: the distance travelled plus a margin, at most ``MAX_ROAD_LENGTH`` (the profile repeats)."""
+    length = min((args.speed / 3.6) * args.duration * 1.2 + 20.0, MAX_ROAD_LENGTH)
     try:
         return Road.iso8608(cls, length, seed=args.seed, problem=problem)
     except RoadError as exc:  # pragma: no cover - the flags are checked before

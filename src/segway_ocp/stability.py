@@ -990,6 +990,10 @@ def parse_speeds(text: str) -> tuple:
     return values
 
 
+MAX_SEEDS = 200  # road seeds per cell (all are compiled into one road bank)
+MAX_RUN_SECONDS_PER_CELL = 4000.0  # seeds x duration [s]: a cell's trajectories are held in memory at once
+
+
 def parse_classes(text: str | None, problem: Problem) -> tuple:
     """``A-H`` (the problem's classes in that range), ``A,C,H`` or a mix; None: all of the problem's classes."""
     from .cli import UsageError
@@ -1030,7 +1034,8 @@ def _parser():
                         help="road classes, a range like A-H or a list like A,C,H (default: all of the problem's)")
     parser.add_argument("--speeds", default="5:40:5",
                         help="speeds [km/h]: START:STOP:STEP with STOP included, or a list (default 5:40:5)")
-    parser.add_argument("--seeds", type=int, default=20, help="road seeds per cell, >= 1 (default 20)")
+    parser.add_argument("--seeds", type=int, default=20,
+                        help="road seeds per cell, 1-200, seeds x duration <= 4000 s (default 20)")
     parser.add_argument("--first-seed", type=int, default=0, help="first road seed, >= 0 (default 0)")
     parser.add_argument("--duration", type=float, default=20.0, help="simulated time per run [s] (default 20)")
     parser.add_argument("--dt", type=float, default=1e-3, help="RK4 step and sample period [s] (default 0.001)")
@@ -1068,8 +1073,12 @@ def _spec_from_args(args) -> SweepSpec:
                          f"this installation yet; available: {', '.join(available_controllers())}")
     classes = parse_classes(args.classes, problem)
     speeds = parse_speeds(args.speeds)
-    if not 1 <= args.seeds <= 100000:
-        raise UsageError(f"--seeds {args.seeds} is not allowed; expected an integer in [1, 100000]")
+    # a cell is one batch holding every seed's road and trajectory in memory: bound it (about 0.5 GB)
+    if not 1 <= args.seeds <= MAX_SEEDS:
+        raise UsageError(f"--seeds {args.seeds} is not allowed; expected an integer in [1, {MAX_SEEDS}]")
+    if math.isfinite(args.duration) and args.seeds * args.duration > MAX_RUN_SECONDS_PER_CELL:
+        raise UsageError(f"--seeds {args.seeds} with --duration {args.duration:g} is not allowed; expected "
+                         f"seeds x duration <= {MAX_RUN_SECONDS_PER_CELL:g} s per cell")
     if args.first_seed < 0:
         raise UsageError(f"--first-seed {args.first_seed} is not allowed; expected an integer >= 0")
     if args.workers is None:
