@@ -78,7 +78,7 @@ from .model import contact_force, ode, params
 from .problem import Problem
 from .results import SimResult
 from .road import Road
-from .simulate import compiled_function, plant_step, rk4
+from .simulate import compiled_function, plant_step, rk4, run_message
 
 __all__ = ["MODES", "NMPC", "build_nmpc", "stage_functions", "dlqr", "run_nmpc", "quality_metrics", "main",
            "DEFAULT_N_SUB"]
@@ -891,12 +891,7 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     sat_full = np.hstack([SAT, SAT[:, -1:] if m else np.zeros((2, 1), bool)])
     steady = solve_ms[1:] if m > 1 else solve_ms
     fell = code > 0
-    if code == 1:
-        msg = f"fell: |theta| passed {problem.limits.fall_angle_deg:g} deg after t = {t[-1]:.3f} s"
-    elif code == 2:
-        msg = f"diverged: non-finite or unbounded state after t = {t[-1]:.3f} s"
-    else:
-        msg = "completed"
+    msg = run_message(problem, code, t[-1])
     fb = counts["fallback_plan"] + counts["fallback_lqr"]
     if fb:
         msg += f" ({fb} fallback samples: {counts['fallback_plan']} shifted plan, {counts['fallback_lqr']} DLQR)"

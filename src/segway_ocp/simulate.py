@@ -480,6 +480,15 @@ def _run_rk4(problem, road, n, h, dt, n_sub, contact, ctrl, pyctrl, u_ff, x0, fa
     return (np.hstack(Xs), np.hstack(Ys)), stats
 
 
+def run_message(problem: Problem, code: int, t_end: float) -> str:
+    """The result message for a stop code: 0 completed, 1 fell, 2 diverged."""
+    if code == 1:
+        return f"fell: |theta| passed {problem.limits.fall_angle_deg:g} deg after t = {t_end:.3f} s"
+    if code == 2:
+        return f"diverged: non-finite or unbounded state after t = {t_end:.3f} s"
+    return "completed"
+
+
 def _assemble(problem, road, raw, h, cfg, stats, contact):
     X, Y = raw  # X: (7, 1 + m) states after each sample; Y: (8, m) outputs at the start of each sample
     codes = Y[7]
@@ -501,12 +510,7 @@ def _assemble(problem, road, raw, h, cfg, stats, contact):
     t = np.arange(x.shape[1]) * h
     fell = code > 0
     n_planned = int(round(cfg["duration_s"] / h))
-    if code == 1:
-        msg = f"fell: |theta| passed {problem.limits.fall_angle_deg:g} deg after t = {t[-1]:.3f} s"
-    elif code == 2:
-        msg = f"diverged: non-finite or unbounded state after t = {t[-1]:.3f} s"
-    else:
-        msg = "completed"
+    msg = run_message(problem, code, t[-1])
     # the smooth law never reaches exactly zero force: there contact means a compressed tyre
     if contact == "switching":
         in_contact = F_c > 0
