@@ -30,6 +30,9 @@ def test_help_exits_zero(capsys):
     (["--integrator", "euler"], "argument --integrator: invalid choice: 'euler'"),
     (["--dt", "1"], "--dt 1 is not allowed"),
     (["--seed", "-3"], "--seed -3 is not allowed"),
+    (["--theta0", "100"], "--theta0 100 is not allowed; expected a pitch in (-90, 90) deg"),
+    (["--theta0", "nan"], "--theta0 nan is not allowed"),
+    (["--controller", "pid"], "argument --controller: invalid choice: 'pid'"),
     (["--frobnicate"], "unrecognized arguments: --frobnicate"),
 ])
 def test_bad_arguments_exit_2_with_one_line(capsys, tmp_path, argv, needle):

@@ -125,9 +125,9 @@ def rk4(f: ca.Function, dt: float, n_sub: int = 1, name: str = "rk4") -> ca.Func
     return ca.Function(name, [x0, u, p], [x], ["x0", "u", "p"], ["xf"])
 
 
-def _plant_rhs(problem: Problem, bank: ca.Function, contact: str) -> ca.Function:
+def _plant_rhs(problem: Problem, bank: ca.Function, contact: str, smoothing: float | None = None) -> ca.Function:
     """Plant dynamics with the road read at the wheel: ``(x, u, p=[j, a]) -> xdot``."""
-    f = ode(problem, contact)
+    f = ode(problem, contact, smoothing=smoothing)
     x = ca.SX.sym("x", 6)
     u = ca.SX.sym("u", 2)
     p = ca.SX.sym("p", 2)
@@ -217,14 +217,14 @@ def _as_controller(controller) -> tuple[Controller | None, Callable | None]:
 
 
 def _sample_function(problem: Problem, bank: ca.Function, dt: float, n_sub: int, contact: str,
-                     ctrl: Controller | None, fall: float) -> ca.Function:
+                     ctrl: Controller | None, fall: float, smoothing: float | None = None) -> ca.Function:
     """One closed-loop sample: ``(xa[7], t, u_ff[2], c, p[2]) -> (xa_next[7], out[8])``.
 
     ``xa = [x; alive]``; out = [u applied (2), road at x (2), F_c at x, saturated (2), code], code 0 running,
     1 fell during this sample, 2 non-finite state during this sample, -1 already stopped.
     """
-    step = rk4(_plant_rhs(problem, bank, contact), dt, n_sub)
-    Fc = contact_force(problem, contact)
+    step = rk4(_plant_rhs(problem, bank, contact, smoothing), dt, n_sub)
+    Fc = contact_force(problem, contact, smoothing=smoothing)
     lim = np.array([problem.limits.tau_max, problem.limits.tau_w_max])
     xa = ca.SX.sym("xa", 7)
     t = ca.SX.sym("t")
@@ -261,7 +261,8 @@ def plant_step(problem: Problem, road: Road, dt: float, n_sub: int = 1, *, conta
     return fn
 
 
-def _threads() -> int:
+def usable_cores() -> int:
+    """Cores this process may run on."""
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
@@ -299,9 +300,9 @@ def _digest(*parts) -> str:
     return h.hexdigest()
 
 
-def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, n_runs=1):
+def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, n_runs=1, smoothing=None):
     """The compiled chunk of ``chunk`` samples (cached), mapped over ``n_runs`` runs when more than one."""
-    key = _digest(params(problem), problem.limits, contact, dt, n_sub, fall, chunk, jit,
+    key = _digest(params(problem), problem.limits, contact, smoothing, dt, n_sub, fall, chunk, jit,
                   ctrl.fn.serialize() if ctrl is not None else None, len(roads),
                   *[np.concatenate([r.heights, r.slopes]) for r in roads])
     if key in _CHUNKS:
@@ -309,7 +310,7 @@ def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, 
     else:
         t0 = time.perf_counter()
         bank = road_bank(roads)
-        sample = _sample_function(problem, bank, dt, n_sub, contact, ctrl, fall)
+        sample = _sample_function(problem, bank, dt, n_sub, contact, ctrl, fall, smoothing)
         acc = sample.mapaccum("chunk", chunk)
         xa = ca.MX.sym("xa", 7)
         ts = ca.MX.sym("t", 1, chunk)
@@ -326,7 +327,7 @@ def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, 
     if n_runs > 1:
         # the compiled chunk evaluated for every run on threads (a map with non-repeated inputs runs serially,
         # so the small time row is repeated per run)
-        fn = fn.map(n_runs, "thread", _threads())
+        fn = fn.map(n_runs, "thread", usable_cores())
     return fn, compiled, build_s
 
 
@@ -348,7 +349,8 @@ def _check_run_args(duration, dt, n_sub, speed, integrator):
 
 def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.0, dt: float = 1e-3,
              n_sub: int = 1, integrator: str = "rk4", controller=None, u_ff: np.ndarray | None = None,
-             x0: np.ndarray | None = None, contact: str = "switching", stop_on_fall: bool = True,
+             x0: np.ndarray | None = None, contact: str = "switching", smoothing: float | None = None,
+             stop_on_fall: bool = True,
              jit: bool = True, rtol: float = 1e-10, atol: float = 1e-10, chunk: int = 1000,
              progress: Callable[[float], None] | None = None, config: dict | None = None) -> SimResult:
     """Simulate the vehicle over ``road`` for ``duration`` seconds.
@@ -374,6 +376,8 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
         road, [0, yr(0), 0, speed, yr'(0) speed, 0]).
     contact : {"switching", "smooth"}
         Tyre law of the plant.
+    smoothing : float, optional
+        Smoothing length of the ``smooth`` law as a fraction of the static deflection (``model.ode``).
     stop_on_fall : bool
         End the run when |theta| passes the fall angle (a non-finite state always ends it).
     jit : bool
@@ -409,25 +413,26 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
         raise ValueError(f"u_ff has shape {u_ff.shape}; expected (2, {n}) for {n} samples")
     fall = problem.limits.fall_angle if stop_on_fall else math.inf
     cfg = {"integrator": integrator, "dt_s": dt, "sample_s": h, "duration_s": duration, "speed_m_s": speed,
-           "speed_kmh": speed * 3.6, "contact": contact, "road_label": road.label,
+           "speed_kmh": speed * 3.6, "contact": contact, "smoothing": smoothing, "road_label": road.label,
            "controller": "open loop" if ctrl is None and pyctrl is None else (
                ctrl.name if ctrl is not None else getattr(pyctrl, "__name__", "python callable")),
            "problem": problem.name}
     cfg.update(config or {})
     wall0 = time.perf_counter()
     if integrator == "rk4":
-        raw, stats = _run_rk4(problem, road, n, h, dt, n_sub, contact, ctrl, pyctrl, u_ff, x0, fall, jit, chunk,
-                              progress)
+        raw, stats = _run_rk4(problem, road, n, h, dt, n_sub, contact, smoothing, ctrl, pyctrl, u_ff, x0, fall,
+                              jit, chunk, progress)
     else:
         if contact != "switching":
             raise ValueError("integrator 'cvodes' integrates the switching contact between events; "
                              "use contact='switching'")
         raw, stats = _run_cvodes(problem, road, n, h, ctrl, pyctrl, u_ff, x0, fall, rtol, atol, progress)
     stats["wall_s"] = time.perf_counter() - wall0
-    return _assemble(problem, road, raw, h, cfg, stats, contact)
+    return _assemble(problem, road, raw, h, cfg, stats, contact, smoothing)
 
 
-def _run_rk4(problem, road, n, h, dt, n_sub, contact, ctrl, pyctrl, u_ff, x0, fall, jit, chunk, progress):
+def _run_rk4(problem, road, n, h, dt, n_sub, contact, smoothing, ctrl, pyctrl, u_ff, x0, fall, jit, chunk,
+             progress):
     cvec = np.zeros(1) if ctrl is None or ctrl.c.size == 0 else ctrl.c
     p = np.array([0.0, 1.0])
     xa = np.append(x0, 1.0)
@@ -435,7 +440,8 @@ def _run_rk4(problem, road, n, h, dt, n_sub, contact, ctrl, pyctrl, u_ff, x0, fa
     stats = {"steps": 0}
     if pyctrl is None:
         chunk = max(1, min(chunk, n))
-        fn, compiled, build_s = _chunk_function(problem, [road], dt, n_sub, contact, ctrl, fall, chunk, jit)
+        fn, compiled, build_s = _chunk_function(problem, [road], dt, n_sub, contact, ctrl, fall, chunk, jit,
+                                                smoothing=smoothing)
         stats.update(compiled=compiled, build_s=build_s)
         k = 0
         call = _dense_call(fn)
@@ -457,7 +463,7 @@ def _run_rk4(problem, road, n, h, dt, n_sub, contact, ctrl, pyctrl, u_ff, x0, fa
                 break
     else:
         bank = road_bank([road])
-        sample = _sample_function(problem, bank, dt, n_sub, contact, None, fall)
+        sample = _sample_function(problem, bank, dt, n_sub, contact, None, fall, smoothing)
         ins = sample.mx_in()
         fn, compiled = compiled_function("sample_run", ins, sample.call(ins), ["xa", "t", "u_ff", "c", "p"],
                                  ["xa_next", "out"], jit)
@@ -489,7 +495,7 @@ def run_message(problem: Problem, code: int, t_end: float) -> str:
     return "completed"
 
 
-def _assemble(problem, road, raw, h, cfg, stats, contact):
+def _assemble(problem, road, raw, h, cfg, stats, contact, smoothing=None):
     X, Y = raw  # X: (7, 1 + m) states after each sample; Y: (8, m) outputs at the start of each sample
     codes = Y[7]
     bad = np.flatnonzero(codes > 0)
@@ -502,7 +508,7 @@ def _assemble(problem, road, raw, h, cfg, stats, contact):
     x = X[:6]
     # outputs at the final state: its road and tyre force; the input is the last applied one
     rd = np.vstack([road.height(x[0, -1]), road.slope(x[0, -1])]).ravel()
-    F_end = float(contact_force(problem, contact)(x[:, -1], rd))
+    F_end = float(contact_force(problem, contact, smoothing=smoothing)(x[:, -1], rd))
     u = np.hstack([Y[0:2], Y[0:2, -1:] if Y.shape[1] else np.zeros((2, 1))])
     sat = np.hstack([Y[5:7] > 0.5, Y[5:7, -1:] > 0.5 if Y.shape[1] else np.zeros((2, 1), bool)])
     road_arr = np.hstack([Y[2:4], rd[:, None]])
