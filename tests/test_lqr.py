@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from segway_ocp import cli
+from segway_ocp.cli import common as cli
 from segway_ocp.lqr import design_dlqr, design_lqr, lqr_controller, main, riccati_residual
 from segway_ocp.problem import load_problem
 from segway_ocp.road import Road, class_table

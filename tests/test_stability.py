@@ -287,7 +287,7 @@ def test_parse_speeds(text, values):
 @pytest.mark.parametrize("text", ["40:5:5", "5:40:0", "5:40", "a:b:c", "-5,10", "10,10", "20,10", "300", "",
                                   "5:40:-5", "nan"])
 def test_parse_speeds_rejects(text):
-    from segway_ocp.cli import UsageError
+    from segway_ocp.cli.common import UsageError
 
     with pytest.raises(UsageError, match="--speeds"):
         st.parse_speeds(text)
@@ -298,7 +298,7 @@ def test_parse_classes():
     assert st.parse_classes("a-c,H", transporter()) == ("A", "B", "C", "H")
     assert st.parse_classes("A-H", paper()) == ("A", "D", "H")  # the seed's own table
     assert st.parse_classes(None, paper()) == ("A", "D", "H")
-    from segway_ocp.cli import UsageError
+    from segway_ocp.cli.common import UsageError
 
     for bad in ("Z", "B", "E-G", "A-", "H-A"):
         with pytest.raises(UsageError, match="--classes"):

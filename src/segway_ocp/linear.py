@@ -458,7 +458,7 @@ def plot_poles(lin: Linearization, path, *, design=None, title: str = ""):
 
 def main(argv=None) -> int:
     """``python -m segway_ocp.linear``: eigenvalues, natural frequencies and critical speeds."""
-    from . import cli
+    from .cli import common as cli
     from .problem import ProblemError, load_problem
     from .results import write_text_atomic
 

@@ -417,7 +417,7 @@ def _design_rows(d: LQRDesign, h: float) -> list[tuple[str, str]]:
 
 def main(argv=None) -> int:
     """``python -m segway_ocp.lqr``: design the LQR and simulate it on the switching-contact plant."""
-    from . import cli
+    from .cli import common as cli
     from .simulate import simulate
 
     parser = cli.ArgParser(prog="python -m segway_ocp.lqr",

@@ -1058,7 +1058,7 @@ def plot_nmpc(res: SimResult, road: Road, stem, *, title: str = "", nmpc: NMPC |
 
 def main(argv=None) -> int:
     """``python -m segway_ocp.nmpc``: the NMPC over an ISO 8608 road."""
-    from . import cli
+    from .cli import common as cli
 
     parser = cli.ArgParser(prog="python -m segway_ocp.nmpc",
                            description="NMPC computing tau and tau_w over a previewed ISO 8608 road, closed loop "

@@ -1145,7 +1145,7 @@ def main(argv=None) -> int:
     """``python -m segway_ocp.paper [--problem paper] [--out results/paper] [--quick]``."""
     import json
 
-    from . import cli
+    from .cli import common as cli
     from .problem import ProblemError, load_problem
 
     parser = cli.ArgParser(prog="python -m segway_ocp.paper",

@@ -26,21 +26,16 @@ trajectory up to the last valid sample and says so, never a NaN.
 
 from __future__ import annotations
 
-import collections
-import contextlib
-import hashlib
 import math
-import os
-import shutil
 import sys
-import tempfile
 import time
-from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import casadi as ca
 import numpy as np
 
+from ._casadi import BoundedCache, compiled_function, dense_call, digest, jit_options, rk4, usable_cores
+from .controllers import Controller, as_controller, linear_feedback, pd_balance
 from .model import contact_force, ode, ode_force, params
 from .problem import Problem
 from .results import SimResult
@@ -56,75 +51,6 @@ _FINITE_BOUND = 1e8  # a state entry beyond this counts as divergence [SI]
 # ----------------------------------------------------------------------------------------------------------------
 # building blocks
 
-def jit_options(jit: bool = True) -> dict:
-    """Options that JIT-compile a CasADi Function with gcc, or {} when asked not to or no gcc is found."""
-    if not jit or shutil.which("gcc") is None:
-        return {}
-    return {"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_temp_suffix": True,
-            "jit_name": "segway_ocp_jit",
-            "jit_options": {"compiler": "gcc", "flags": ["-O3", "-march=native"], "verbose": False,
-                            "cleanup": False}}
-
-
-@contextlib.contextmanager
-def _build_dir():
-    """CasADi writes its JIT sources and objects into the working folder: build in a temporary one.
-
-    The shared object is loaded once built, so the folder is emptied right after and removed at exit.
-    """
-    old = os.getcwd()
-    tmp = tempfile.mkdtemp(prefix="segway_ocp_jit_")
-    os.chdir(tmp)
-    try:
-        yield
-    finally:
-        os.chdir(old)
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-def compiled_function(name, ins, outs, in_names, out_names, jit: bool = True):
-    """A Function, JIT-compiled when possible; falls back to CasADi's virtual machine if compilation fails."""
-    opts = jit_options(jit)
-    if opts:
-        try:
-            with _build_dir():
-                return ca.Function(name, ins, outs, in_names, out_names, opts), True
-        except RuntimeError:
-            pass
-    return ca.Function(name, ins, outs, in_names, out_names), False
-
-
-def rk4(f: ca.Function, dt: float, n_sub: int = 1, name: str = "rk4") -> ca.Function:
-    """Classical RK4 over one sample of length ``dt * n_sub`` with the inputs held.
-
-    Parameters
-    ----------
-    f : casadi.Function
-        ``f(x, u, p) -> xdot`` (continuous-time dynamics).
-    dt : float
-        Step [s].
-    n_sub : int
-        Steps per sample.
-
-    Returns
-    -------
-    casadi.Function
-        ``name(x0, u, p) -> xf`` (the input and output names of ``casadi.integrator``).
-    """
-    nx = f.size1_in(0)
-    x0 = ca.SX.sym("x0", nx)
-    u = ca.SX.sym("u", f.sparsity_in(1))
-    p = ca.SX.sym("p", f.sparsity_in(2))
-    x = x0
-    for _ in range(n_sub):
-        k1 = f(x, u, p)
-        k2 = f(x + 0.5 * dt * k1, u, p)
-        k3 = f(x + 0.5 * dt * k2, u, p)
-        k4 = f(x + dt * k3, u, p)
-        x = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function(name, [x0, u, p], [x], ["x0", "u", "p"], ["xf"])
-
-
 def _plant_rhs(problem: Problem, bank: ca.Function, contact: str, smoothing: float | None = None) -> ca.Function:
     """Plant dynamics with the road read at the wheel: ``(x, u, p=[j, a]) -> xdot``."""
     f = ode(problem, contact, smoothing=smoothing)
@@ -132,88 +58,6 @@ def _plant_rhs(problem: Problem, bank: ca.Function, contact: str, smoothing: flo
     u = ca.SX.sym("u", 2)
     p = ca.SX.sym("p", 2)
     return ca.Function("plant", [x, u, p], [f(x, u, bank(x[0], p[0], p[1]))], ["x", "u", "p"], ["xdot"])
-
-
-@dataclass(frozen=True)
-class Controller:
-    """A controller compiled into the simulation loop: ``fn(t, x, c) -> u_raw`` with parameters ``c``."""
-
-    fn: ca.Function
-    c: np.ndarray
-    name: str
-
-    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
-        return np.asarray(self.fn(t, x, self.c)).ravel()
-
-
-_LINEAR_FB: dict[str, ca.Function] = {}
-
-
-def _linear_feedback_fn() -> ca.Function:
-    if "fn" not in _LINEAR_FB:
-        t = ca.SX.sym("t")
-        x = ca.SX.sym("x", 6)
-        c = ca.SX.sym("c", 16)
-        K = ca.reshape(c[:12], 2, 6)
-        v, s0 = c[12], c[13]
-        uref = c[14:16]
-        xref = ca.vertcat(s0 + v * t, 0, 0, v, 0, 0)
-        _LINEAR_FB["fn"] = ca.Function("linear_feedback", [t, x, c], [uref - K @ (x - xref)], ["t", "x", "c"],
-                                       ["u"])
-    return _LINEAR_FB["fn"]
-
-
-def linear_feedback(K, speed: float = 0.0, *, x0: float = 0.0, u_ref=(0.0, 0.0),
-                    name: str = "linear feedback") -> Controller:
-    """u = u_ref - K (x - x_ref(t)) with x_ref = [x0 + v t, 0, 0, v, 0, 0] (upright, moving at ``speed`` m/s)."""
-    K = np.asarray(K, dtype=float)
-    if K.shape != (2, 6) or not np.all(np.isfinite(K)):
-        raise ValueError(f"K has shape {K.shape}; expected a finite 2x6 gain matrix")
-    c = np.concatenate([K.ravel(order="F"), [speed, x0], np.asarray(u_ref, float)])
-    return Controller(_linear_feedback_fn(), c, name)
-
-
-def pd_balance(problem: Problem, speed: float = 0.0, *, zeta: float = 1.0, bandwidth: float | None = None,
-               speed_gain: float | None = None) -> Controller:
-    """The simple PD balance law (the default controller until an LQR is chosen).
-
-    tau = -(Kp theta + Kd thetadot) balances the body directly: with the pitch inertia J = m L^2 and the
-    gravity stiffness m g L it places the pitch poles at -zeta*wb +- ... for Kp = m g L + J wb^2 and
-    Kd = 2 zeta J wb (wb = ``bandwidth`` rad/s, default 2.5 x the open-loop pitch pole sqrt(g/L)).
-    tau_w = -Kv r (xdot - v) holds the speed (Kv = ``speed_gain``, default (m + mw) / 0.5 s, i.e. a 0.5 s
-    time constant); the reaction -tau_w on the body is rejected by the pitch loop.
-    """
-    v = problem.vehicle
-    J = v.m * v.L**2
-    wb = 2.5 * math.sqrt(v.g / v.L) if bandwidth is None else bandwidth
-    kp = v.m * v.g * v.L + J * wb**2
-    kd = 2 * zeta * J * wb
-    kv = (v.m + v.mw) / 0.5 if speed_gain is None else speed_gain
-    K = np.zeros((2, 6))
-    K[0, 2], K[0, 5] = kp, kd
-    K[1, 3] = kv * v.r
-    return linear_feedback(K, speed, name="PD balance")
-
-
-def _as_controller(controller) -> tuple[Controller | None, Callable | None]:
-    if controller is None:
-        return None, None
-    if isinstance(controller, Controller):
-        return controller, None
-    if isinstance(controller, ca.Function):
-        if controller.n_in() == 2:
-            t = ca.SX.sym("t")
-            x = ca.SX.sym("x", 6)
-            c = ca.SX.sym("c", 0)
-            fn = ca.Function("ctrl", [t, x, c], [controller(t, x)], ["t", "x", "c"], ["u"])
-            return Controller(fn, np.zeros(0), controller.name()), None
-        if controller.n_in() == 3:
-            raise ValueError("a 3-input CasADi controller needs its parameters: wrap it as Controller(fn, c, name)")
-        raise ValueError(f"controller Function {controller.name()!r} must take (t, x) or (t, x, c)")
-    if callable(controller):
-        return None, controller
-    raise ValueError(f"controller = {controller!r} is not allowed; expected None, a Controller, a CasADi "
-                     "Function (t, x) -> u, or a Python callable (t, x) -> u")
 
 
 def _sample_function(problem: Problem, bank: ca.Function, dt: float, n_sub: int, contact: str,
@@ -261,53 +105,17 @@ def plant_step(problem: Problem, road: Road, dt: float, n_sub: int = 1, *, conta
     return fn
 
 
-def usable_cores() -> int:
-    """Cores this process may run on."""
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
-
-
-def _dense_call(fn: ca.Function):
-    """``fn`` called on dense numpy arrays through ``Function.buffer``: no DM conversions (3x faster per chunk).
-
-    CasADi stores a (rows, cols) matrix column-major, i.e. as numpy's (cols, rows) row-major: every call gets
-    fresh output arrays and returns their transposed views (no copies).
-    """
-    buf, evaluate = fn.buffer()
-
-    def call(*args):
-        ins = [np.ascontiguousarray(np.asarray(a, dtype=float).reshape(fn.size_in(i), order="F").T)
-               for i, a in enumerate(args)]
-        for i, a in enumerate(ins):
-            buf.set_arg(i, memoryview(a))
-        outs = [np.empty(fn.size_out(j)[::-1]) for j in range(fn.n_out())]
-        for j, o in enumerate(outs):
-            buf.set_res(j, memoryview(o))
-        evaluate()
-        return [o.T for o in outs]
-
-    return call
-
-
 # compiled chunk functions are kept for reuse (same problem, road bank, dt, controller structure)
-_CHUNKS: collections.OrderedDict = collections.OrderedDict()
-_CHUNK_CACHE_SIZE = 6
-
-
-def _digest(*parts) -> str:
-    h = hashlib.sha1()
-    for part in parts:
-        h.update(part.tobytes() if isinstance(part, np.ndarray) else repr(part).encode())
-    return h.hexdigest()
+_CHUNKS = BoundedCache(6)
 
 
 def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, n_runs=1, smoothing=None):
     """The compiled chunk of ``chunk`` samples (cached), mapped over ``n_runs`` runs when more than one."""
-    key = _digest(params(problem), problem.limits, contact, smoothing, dt, n_sub, fall, chunk, jit,
-                  ctrl.fn.serialize() if ctrl is not None else None, len(roads),
-                  *[np.concatenate([r.heights, r.slopes]) for r in roads])
-    if key in _CHUNKS:
-        _CHUNKS.move_to_end(key)
-    else:
+    key = digest(params(problem), problem.limits, contact, smoothing, dt, n_sub, fall, chunk, jit,
+                 ctrl.fn.serialize() if ctrl is not None else None, len(roads),
+                 *[np.concatenate([r.heights, r.slopes]) for r in roads])
+
+    def build():
         t0 = time.perf_counter()
         bank = road_bank(roads)
         sample = _sample_function(problem, bank, dt, n_sub, contact, ctrl, fall, smoothing)
@@ -320,10 +128,9 @@ def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, 
         X, Y = acc(xa, ts, uff, c, p)
         fn, compiled = compiled_function("chunk_run", [xa, ts, uff, c, p], [X, Y], ["xa", "t", "u_ff", "c", "p"],
                                          ["X", "Y"], jit)
-        _CHUNKS[key] = (fn, compiled, time.perf_counter() - t0)
-        while len(_CHUNKS) > _CHUNK_CACHE_SIZE:
-            _CHUNKS.popitem(last=False)
-    fn, compiled, build_s = _CHUNKS[key]
+        return fn, compiled, time.perf_counter() - t0
+
+    fn, compiled, build_s = _CHUNKS.get(key, build)
     if n_runs > 1:
         # the compiled chunk evaluated for every run on threads (a map with non-repeated inputs runs serially,
         # so the small time row is repeated per run)
@@ -396,7 +203,7 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     SimResult
     """
     _check_run_args(duration, dt, n_sub, speed, integrator)
-    ctrl, pyctrl = _as_controller(controller)
+    ctrl, pyctrl = as_controller(controller)
     h = dt * n_sub
     n = int(round(duration / h))
     if n < 1:
@@ -444,7 +251,7 @@ def _run_rk4(problem, road, n, h, dt, n_sub, contact, smoothing, ctrl, pyctrl, u
                                                 smoothing=smoothing)
         stats.update(compiled=compiled, build_s=build_s)
         k = 0
-        call = _dense_call(fn)
+        call = dense_call(fn)
         while k < n:
             m = min(chunk, n - k)
             tt = (k + np.arange(chunk)) * h
@@ -661,7 +468,7 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
         P[:, i] = [r.get("road", 0), r.get("scale", 1.0)]
     Xs, Ys = [XA.copy()], []
     k = 0
-    call = _dense_call(fn)
+    call = dense_call(fn)
     u0 = np.zeros((2, chunk * nr))
     wall0 = time.perf_counter()
     while k < n:
@@ -700,7 +507,7 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
 
 def main(argv=None) -> int:
     """``python -m segway_ocp.simulate``: a closed-loop run over an ISO 8608 road."""
-    from . import cli
+    from .cli import common as cli
 
     parser = cli.ArgParser(prog="python -m segway_ocp.simulate",
                                      description="Simulate the vehicle over an ISO 8608 road (RK4 or CVODES).")

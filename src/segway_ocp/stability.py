@@ -967,7 +967,7 @@ def connect(address: str, timeout: float = 5.0):
 
 def parse_speeds(text: str) -> tuple:
     """``start:stop:step`` (stop included), ``a,b,c`` or one value, in km/h, each in [0, 200], increasing."""
-    from .cli import UsageError
+    from .cli.common import UsageError
 
     allowed = "expected START:STOP:STEP (stop included) or a comma list, in km/h within [0, 200], increasing"
     try:
@@ -998,7 +998,7 @@ MAX_RUN_SECONDS_PER_CELL = 4000.0  # seeds x duration [s]: a cell's trajectories
 
 def parse_classes(text: str | None, problem: Problem) -> tuple:
     """``A-H`` (the problem's classes in that range), ``A,C,H`` or a mix; None: all of the problem's classes."""
-    from .cli import UsageError
+    from .cli.common import UsageError
 
     table = class_table(problem)
     allowed = sorted(table)
@@ -1022,7 +1022,7 @@ def parse_classes(text: str | None, problem: Problem) -> tuple:
 
 
 def _parser():
-    from .cli import ArgParser
+    from .cli.common import ArgParser
 
     parser = ArgParser(prog="python -m segway_ocp.stability",
                        description="Stability maps over road class x speed x road seed (P(fall), critical "
@@ -1062,7 +1062,7 @@ def _parser():
 
 
 def _spec_from_args(args) -> SweepSpec:
-    from .cli import UsageError
+    from .cli.common import UsageError
     from .problem import ProblemError, load_problem
 
     try:
@@ -1124,7 +1124,7 @@ def _print_tables(ds, spec: SweepSpec, file=None) -> None:
 
 def main(argv=None) -> int:
     """``python -m segway_ocp.stability``: a stability map (see the module notes and ``--help``)."""
-    from . import cli
+    from .cli import common as cli
     from .results import write_json_atomic, write_text_atomic
 
     parser = _parser()

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .problem import ProblemError, load_problem
-from .road import Road, RoadError, class_table
+from ..problem import ProblemError, load_problem
+from ..road import Road, RoadError, class_table
 
 __all__ = ["UsageError", "ArgParser", "add_common", "parse", "fail", "resolve_problem_and_road", "make_road",
            "add_dt", "check_dt", "initial_state", "controller_choices", "default_controller", "make_controller", "Progress", "out_dir", "finish",
@@ -134,14 +134,14 @@ def default_controller() -> str:
 
 def make_controller(name: str, problem, speed: float, dt: float | None = None):
     """Build a named controller for ``problem`` at ``speed`` [m/s]; LQR is designed at the sample time ``dt``."""
-    from .simulate import pd_balance
+    from ..controllers import pd_balance
 
     if name == "open":
         return None
     if name == "pd":
         return pd_balance(problem, speed)
     if name == "lqr":
-        from .lqr import lqr_controller
+        from ..lqr import lqr_controller
 
         return lqr_controller(problem, speed, dt=dt)  # discrete LQR at the sample time when dt is given
     raise UsageError(f"--controller {name!r} is not allowed; expected one of {', '.join(controller_choices())}")
@@ -199,12 +199,12 @@ def print_table(rows, *, title: str | None = None, file=None) -> None:
 def finish(res, stem: Path, args, *, title: str, record_overrides: dict | None = None,
            plot: bool = True, extra_rows=()) -> dict:
     """Save data (npz + json) and a PNG, print the summary table (plus ``extra_rows``) or the JSON record."""
-    from .results import closed_loop_record, save_result
+    from ..results import closed_loop_record, save_result
 
     save_result(res, stem)
     png = None
     if plot:
-        from .plots import plot_run
+        from ..plots import plot_run
 
         png = plot_run(res, stem.with_suffix(".png"), title=title)
     rec = closed_loop_record(res, **(record_overrides or {}))

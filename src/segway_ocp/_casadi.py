@@ -1,0 +1,154 @@
+"""CasADi plumbing shared by every job: JIT compilation, buffered calls, one bounded cache, one RK4.
+
+Nothing here knows the vehicle. ``compiled_function`` JIT-compiles with gcc when it can and says whether it did
+(``compiled``); callers report that flag (SPEC section 6 key ``compiled``), never hide it.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import hashlib
+import os
+import shutil
+import tempfile
+from typing import Callable, Hashable
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["jit_options", "compiled_function", "rk4", "usable_cores", "dense_call", "digest", "BoundedCache"]
+
+
+def jit_options(jit: bool = True) -> dict:
+    """Options that JIT-compile a CasADi Function with gcc, or {} when asked not to or no gcc is found."""
+    if not jit or shutil.which("gcc") is None:
+        return {}
+    return {"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_temp_suffix": True,
+            "jit_name": "segway_ocp_jit",
+            "jit_options": {"compiler": "gcc", "flags": ["-O3", "-march=native"], "verbose": False,
+                            "cleanup": False}}
+
+
+@contextlib.contextmanager
+def _build_dir():
+    """CasADi writes its JIT sources and objects into the working folder: build in a temporary one.
+
+    The shared object is loaded once built, so the folder is emptied right after and removed at exit.
+    """
+    old = os.getcwd()
+    tmp = tempfile.mkdtemp(prefix="segway_ocp_jit_")
+    os.chdir(tmp)
+    try:
+        yield
+    finally:
+        os.chdir(old)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def compiled_function(name, ins, outs, in_names, out_names, jit: bool = True):
+    """A Function, JIT-compiled when possible; falls back to CasADi's virtual machine if compilation fails."""
+    opts = jit_options(jit)
+    if opts:
+        try:
+            with _build_dir():
+                return ca.Function(name, ins, outs, in_names, out_names, opts), True
+        except RuntimeError:
+            pass
+    return ca.Function(name, ins, outs, in_names, out_names), False
+
+
+def rk4(f: ca.Function, dt: float, n_sub: int = 1, name: str = "rk4") -> ca.Function:
+    """Classical RK4 over one sample of length ``dt * n_sub`` with the inputs held.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        ``f(x, u, p) -> xdot`` (continuous-time dynamics).
+    dt : float
+        Step [s].
+    n_sub : int
+        Steps per sample.
+
+    Returns
+    -------
+    casadi.Function
+        ``name(x0, u, p) -> xf`` (the input and output names of ``casadi.integrator``).
+    """
+    nx = f.size1_in(0)
+    x0 = ca.SX.sym("x0", nx)
+    u = ca.SX.sym("u", f.sparsity_in(1))
+    p = ca.SX.sym("p", f.sparsity_in(2))
+    x = x0
+    for _ in range(n_sub):
+        k1 = f(x, u, p)
+        k2 = f(x + 0.5 * dt * k1, u, p)
+        k3 = f(x + 0.5 * dt * k2, u, p)
+        k4 = f(x + dt * k3, u, p)
+        x = x + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(name, [x0, u, p], [x], ["x0", "u", "p"], ["xf"])
+
+
+def usable_cores() -> int:
+    """Cores this process may run on."""
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def dense_call(fn: ca.Function):
+    """``fn`` called on dense numpy arrays through ``Function.buffer``: no DM conversions (3x faster per chunk).
+
+    CasADi stores a (rows, cols) matrix column-major, i.e. as numpy's (cols, rows) row-major: every call gets
+    fresh output arrays and returns their transposed views (no copies).
+    """
+    buf, evaluate = fn.buffer()
+
+    def call(*args):
+        ins = [np.ascontiguousarray(np.asarray(a, dtype=float).reshape(fn.size_in(i), order="F").T)
+               for i, a in enumerate(args)]
+        for i, a in enumerate(ins):
+            buf.set_arg(i, memoryview(a))
+        outs = [np.empty(fn.size_out(j)[::-1]) for j in range(fn.n_out())]
+        for j, o in enumerate(outs):
+            buf.set_res(j, memoryview(o))
+        evaluate()
+        return [o.T for o in outs]
+
+    return call
+
+
+
+def digest(*parts) -> str:
+    """A SHA-1 hex digest of arrays (their bytes) and other values (their repr), for cache keys."""
+    h = hashlib.sha1()
+    for part in parts:
+        h.update(part.tobytes() if isinstance(part, np.ndarray) else repr(part).encode())
+    return h.hexdigest()
+
+
+class BoundedCache:
+    """A least-recently-used map of at most ``size`` entries (compiled Functions are large: keep few).
+
+    ``get(key, build)`` returns the cached value or stores and returns ``build()``.
+    """
+
+    def __init__(self, size: int):
+        if size < 1:
+            raise ValueError(f"size = {size!r} is not allowed; expected an integer >= 1")
+        self.size = size
+        self._items: collections.OrderedDict = collections.OrderedDict()
+
+    def get(self, key: Hashable, build: Callable[[], object]):
+        if key in self._items:
+            self._items.move_to_end(key)
+            return self._items[key]
+        value = build()
+        self._items[key] = value
+        while len(self._items) > self.size:
+            self._items.popitem(last=False)
+        return value
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def clear(self) -> None:
+        self._items.clear()

@@ -1,0 +1,122 @@
+"""Controllers for the closed loop, and the one start state every run begins from.
+
+- ``Controller``: a CasADi Function ``(t, x, c) -> u`` with its parameter vector ``c``, compiled into the
+  simulation loop; ``linear_feedback`` builds u = u_ref - K (x - x_ref(t)) this way and ``pd_balance`` is the
+  simple PD balance law.
+- ``start_state``: SPEC section 3a, the flat-road equilibrium plus the tilt, x0 = [0, 0, theta0, v, 0, 0]. Every
+  road is faded in over its lead-in, so this state is an equilibrium of the road under the wheel at s = 0; no job
+  builds its own start.
+
+Units: SI (m, rad, s, N m); speeds in m/s.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+from .problem import Problem
+
+__all__ = ["Controller", "linear_feedback", "pd_balance", "as_controller", "start_state"]
+
+
+def start_state(speed: float = 0.0, theta0: float = 0.0) -> np.ndarray:
+    """The start of every run (SPEC section 3a): ``[0, 0, theta0, speed, 0, 0]``.
+
+    Parameters
+    ----------
+    speed : float
+        Forward speed [m/s].
+    theta0 : float
+        Initial pitch [rad] (the disturbance to reject).
+
+    Returns
+    -------
+    ndarray (6,)
+        The state ``[x, y, theta, xdot, ydot, thetadot]`` (m, m, rad, m/s, m/s, rad/s).
+    """
+    if not (math.isfinite(speed) and math.isfinite(theta0)):
+        raise ValueError(f"speed = {speed!r}, theta0 = {theta0!r} are not allowed; expected finite numbers")
+    return np.array([0.0, 0.0, float(theta0), float(speed), 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A controller compiled into the simulation loop: ``fn(t, x, c) -> u_raw`` with parameters ``c``."""
+
+    fn: ca.Function
+    c: np.ndarray
+    name: str
+
+    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        return np.asarray(self.fn(t, x, self.c)).ravel()
+
+
+@functools.cache
+def _linear_feedback_fn() -> ca.Function:
+    t = ca.SX.sym("t")
+    x = ca.SX.sym("x", 6)
+    c = ca.SX.sym("c", 16)
+    K = ca.reshape(c[:12], 2, 6)
+    v, s0 = c[12], c[13]
+    uref = c[14:16]
+    xref = ca.vertcat(s0 + v * t, 0, 0, v, 0, 0)
+    return ca.Function("linear_feedback", [t, x, c], [uref - K @ (x - xref)], ["t", "x", "c"], ["u"])
+
+
+def linear_feedback(K, speed: float = 0.0, *, x0: float = 0.0, u_ref=(0.0, 0.0),
+                    name: str = "linear feedback") -> Controller:
+    """u = u_ref - K (x - x_ref(t)) with x_ref = [x0 + v t, 0, 0, v, 0, 0] (upright, moving at ``speed`` m/s)."""
+    K = np.asarray(K, dtype=float)
+    if K.shape != (2, 6) or not np.all(np.isfinite(K)):
+        raise ValueError(f"K has shape {K.shape}; expected a finite 2x6 gain matrix")
+    c = np.concatenate([K.ravel(order="F"), [speed, x0], np.asarray(u_ref, float)])
+    return Controller(_linear_feedback_fn(), c, name)
+
+
+def pd_balance(problem: Problem, speed: float = 0.0, *, zeta: float = 1.0, bandwidth: float | None = None,
+               speed_gain: float | None = None) -> Controller:
+    """The simple PD balance law (the default controller until an LQR is chosen).
+
+    tau = -(Kp theta + Kd thetadot) balances the body directly: with the pitch inertia J = m L^2 and the
+    gravity stiffness m g L it places the pitch poles at -zeta*wb +- ... for Kp = m g L + J wb^2 and
+    Kd = 2 zeta J wb (wb = ``bandwidth`` rad/s, default 2.5 x the open-loop pitch pole sqrt(g/L)).
+    tau_w = -Kv r (xdot - v) holds the speed (Kv = ``speed_gain``, default (m + mw) / 0.5 s, i.e. a 0.5 s
+    time constant); the reaction -tau_w on the body is rejected by the pitch loop.
+    """
+    v = problem.vehicle
+    J = v.m * v.L**2
+    wb = 2.5 * math.sqrt(v.g / v.L) if bandwidth is None else bandwidth
+    kp = v.m * v.g * v.L + J * wb**2
+    kd = 2 * zeta * J * wb
+    kv = (v.m + v.mw) / 0.5 if speed_gain is None else speed_gain
+    K = np.zeros((2, 6))
+    K[0, 2], K[0, 5] = kp, kd
+    K[1, 3] = kv * v.r
+    return linear_feedback(K, speed, name="PD balance")
+
+
+def as_controller(controller) -> tuple[Controller | None, Callable | None]:
+    if controller is None:
+        return None, None
+    if isinstance(controller, Controller):
+        return controller, None
+    if isinstance(controller, ca.Function):
+        if controller.n_in() == 2:
+            t = ca.SX.sym("t")
+            x = ca.SX.sym("x", 6)
+            c = ca.SX.sym("c", 0)
+            fn = ca.Function("ctrl", [t, x, c], [controller(t, x)], ["t", "x", "c"], ["u"])
+            return Controller(fn, np.zeros(0), controller.name()), None
+        if controller.n_in() == 3:
+            raise ValueError("a 3-input CasADi controller needs its parameters: wrap it as Controller(fn, c, name)")
+        raise ValueError(f"controller Function {controller.name()!r} must take (t, x) or (t, x, c)")
+    if callable(controller):
+        return None, controller
+    raise ValueError(f"controller = {controller!r} is not allowed; expected None, a Controller, a CasADi "
+                     "Function (t, x) -> u, or a Python callable (t, x) -> u")

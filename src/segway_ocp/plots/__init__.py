@@ -1,0 +1,5 @@
+"""Figures: the only modules that import matplotlib (headless Agg backend, never shown)."""
+
+from .common import STYLE, plot_run, plt, save_figure
+
+__all__ = ["STYLE", "plot_run", "save_figure"]
