@@ -1,0 +1,149 @@
+"""``python -m segway_ocp.nmpc``: the NMPC over a road, beside the DLQR on the same road from the same start."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+
+from ..controllers import linear_feedback, start_state
+from ..nmpc import MODES, NMPCOptions, build_nmpc, closed_loop_cost, run_nmpc
+from ..results import closed_loop_record, save_result
+from ..simulate import simulate
+from . import common as cli
+
+__all__ = ["main"]
+
+_PLANT_DT = 1e-3  # plant RK4 step [s]
+
+
+def _parser():
+    parser = cli.ArgParser(prog="python -m segway_ocp.nmpc",
+                           description="NMPC computing tau and tau_w over a previewed ISO 8608 road, closed loop "
+                                       "on the switching-contact plant (1 ms RK4), beside the DLQR.")
+    cli.add_common(parser, duration=20.0)
+    parser.add_argument("--mode", default="rti", choices=MODES,
+                        help="rti: one Gauss-Newton SQP step per sample (default); converged: SQP to tolerance; "
+                             "ipopt: the same OCP on IPOPT (reference: no deadline, not real time)")
+    parser.add_argument("--horizon", type=int, default=None, help="shooting intervals N (default: the problem's)")
+    parser.add_argument("--dt", type=float, default=None, help="NMPC sample time [s] (default: the problem's; a "
+                        "multiple of the 1 ms plant step)")
+    parser.add_argument("--n-sub", type=int, default=NMPCOptions().n_sub,
+                        help=f"RK4 steps per shooting interval (default {NMPCOptions().n_sub})")
+    parser.add_argument("--no-compare", action="store_true", help="skip the DLQR run beside the NMPC's")
+    return parser
+
+
+def _options(args, problem) -> NMPCOptions:
+    """The NMPC options from the flags; raises UsageError naming the flag."""
+    if args.horizon is not None and not (2 <= args.horizon <= 400):
+        raise cli.UsageError(f"--horizon {args.horizon} is not allowed; expected an integer in [2, 400]")
+    if args.dt is not None and not (math.isfinite(args.dt) and 0.001 <= args.dt <= 0.2
+                                    and abs(round(args.dt / 1e-3) * 1e-3 - args.dt) < 1e-12):
+        raise cli.UsageError(f"--dt {args.dt:g} is not allowed; expected a multiple of 0.001 s in [0.001, 0.2]")
+    if not (1 <= args.n_sub <= 20):
+        raise cli.UsageError(f"--n-sub {args.n_sub} is not allowed; expected an integer in [1, 20]")
+    try:
+        opts = NMPCOptions.from_problem(problem, horizon=args.horizon, dt=args.dt, n_sub=args.n_sub, mode=args.mode)
+    except ValueError as exc:
+        raise cli.UsageError(f"--problem {args.problem}: nmpc settings: {exc}") from None
+    if args.duration < opts.dt * (1 - 1e-9):
+        raise cli.UsageError(f"--duration {args.duration:g} is not allowed; expected at least one NMPC sample "
+                             f"({opts.dt:g} s)")
+    return opts
+
+
+def _stem(args, problem, opts):
+    return (f"{problem.name}_{args.road}_{args.speed:g}kmh_seed{args.seed}_N{opts.horizon}_dt{1e3 * opts.dt:g}ms_"
+            f"{opts.mode}_{args.duration:g}s")
+
+
+def _compare(problem, road, nm, v, x0, args):
+    """The DLQR of the NMPC (its terminal-cost design, same sample time) on the same road from the same start."""
+    res = simulate(problem, road, duration=args.duration, speed=v, dt=_PLANT_DT,
+                   n_sub=int(round(nm.dt / _PLANT_DT)), controller=linear_feedback(nm.K, v, name="DLQR"), x0=x0,
+                   config={"road": args.road, "seed": args.seed, "speed_kmh": args.speed, "controller": "dlqr"})
+    rec = closed_loop_record(res)
+    rec["closed_loop_cost"] = closed_loop_cost(res, problem, speed=v)
+    return rec
+
+
+_ROWS = (("fell", "fell"), ("t_end [s]", "t_end_s"), ("max |theta| [deg]", "max_abs_theta_deg"),
+         ("rms theta [deg]", "rms_theta_deg"), ("speed rms error [km/h]", "speed_rms_error_kmh"),
+         ("max |tau| [N m]", "max_abs_tau"), ("max |tau_w| [N m]", "max_abs_tau_w"),
+         ("saturated fraction", "saturated_fraction"), ("flight fraction", "flight_fraction"),
+         ("closed-loop cost", "closed_loop_cost"), ("solve median [ms]", "solve_ms_median"),
+         ("solve p95 [ms]", "solve_ms_p95"), ("step median [ms]", "step_ms_median"), ("step p99 [ms]", "step_ms_p99"),
+         ("solver failures", "solver_failures"), ("fallbacks", "fallbacks"), ("overruns", "overruns"),
+         ("compiled (JIT)", "compiled"), ("wall [s]", "wall_s"))
+
+
+def _fmt(v):
+    if v is None:
+        return "-"
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def _summary(title, rec, lqr):
+    print(title)
+    w = max(len(r[0]) for r in _ROWS)
+    print(f"  {'':<{w}}  {'NMPC':>12}  {'DLQR' if lqr is not None else '':>12}")
+    for name, key in _ROWS:
+        other = _fmt(lqr.get(key)) if lqr is not None else ""
+        print(f"  {name:<{w}}  {_fmt(rec.get(key)):>12}  {other:>12}")
+    if not rec["compiled"]:
+        print("  note: the NMPC ran on CasADi's virtual machine (JIT compilation unavailable): 5-10x slower")
+    print(f"  message: {rec['message']}")
+    print(f"  files: {', '.join(rec['files'])}")
+
+
+def _run(args, problem, opts) -> int:
+    v = args.speed / 3.6
+    road = cli.make_road(problem, args.road, args)
+    out = cli.out_dir(args, "nmpc")
+    nm = build_nmpc(problem, v, options=opts,
+                    on_compile=lambda: print("compiling the NMPC (once) ...", file=sys.stderr, flush=True))
+    x0 = start_state(v, math.radians(args.theta0))
+    with cli.Progress(args.duration, enabled=not args.json) as bar:
+        res = run_nmpc(problem, road, duration=args.duration, speed=v, x0=x0, nmpc=nm, progress=bar.update,
+                       deadline=None if opts.mode == "ipopt" else "dt",
+                       config={"road": args.road, "seed": args.seed, "speed_kmh": args.speed,
+                               "theta0_deg": args.theta0, "tau_max": problem.limits.tau_max,
+                               "tau_w_max": problem.limits.tau_w_max})
+    stem = out / _stem(args, problem, opts)
+    save_result(res, stem)
+    from ..plots.nmpc import plot_nmpc
+
+    pngs = plot_nmpc(res, road, stem, title=f"nmpc ({opts.mode}): {problem.name}, class {args.road}, "
+                     f"{args.speed:g} km/h", nmpc=nm)
+    st = res.stats
+    keys = ("step_ms_median", "step_ms_p99", "fallbacks", "overruns", "closed_loop_cost", "solver_failures",
+            "compiled", "first_solve_ms", "real_time_factor", "fallback_plan", "fallback_lqr", "statuses")
+    rec = closed_loop_record(res, mode=opts.mode, horizon=opts.horizon, nmpc_dt_s=opts.dt,
+                             **{k: st[k] for k in keys})
+    rec["files"] = [str(stem.with_suffix(".npz")), str(stem.with_suffix(".json"))] + [str(p) for p in pngs]
+    rec["lqr"] = None if args.no_compare else _compare(problem, road, nm, v, x0, args)
+    if args.json:
+        print(json.dumps(rec, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
+    else:
+        _summary(f"nmpc ({opts.mode}): {problem.name}, class {args.road}, {args.speed:g} km/h, "
+                 f"{args.duration:g} s", rec, rec["lqr"])
+    return 0
+
+
+def main(argv=None) -> int:
+    """``python -m segway_ocp.nmpc``: the NMPC over an ISO 8608 road (exit 0; 2 bad flags; 130 interrupted)."""
+    parser = _parser()
+    args = cli.parse(parser, argv)
+    if args is None:
+        return 2
+    try:
+        problem, args.road = cli.resolve_problem_and_road(args)
+        opts = _options(args, problem)
+    except cli.UsageError as exc:
+        return cli.fail(parser, exc)
+    try:
+        return _run(args, problem, opts)
+    except KeyboardInterrupt:
+        print(f"{parser.prog}: interrupted", file=sys.stderr)
+        return 130

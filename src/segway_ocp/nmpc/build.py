@@ -1,0 +1,243 @@
+"""Building the NMPC: the compiled solve Functions (cached in memory and on disk) and the ``NMPC`` record.
+
+Road preview: heights and slopes are sampled along the reference path ``s(t) = x(t_0) + v (t - t_0)`` on the
+half-step grid of the horizon and enter the OCP as a parameter (``NMPC.preview``). The stored road is a
+piecewise-linear table (its slope piecewise constant), so reading it at the predicted positions would add
+nothing but kinks to the Jacobians.
+
+Compiled code is kept on disk: the C source of every Function of one NMPC is generated into one shared
+library under ``cache_dir()`` named by a digest of the serialised Functions, the CasADi version and the compiler
+flags, and loaded with ``casadi.external``; a second run with the same model and options skips gcc.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .._casadi import BoundedCache, dense_call, digest
+from ..model import params
+from ..problem import Problem
+from ..road import Road
+from .ipopt import IpoptSolve
+from .ocp import NU, NX, OCP, NMPCOptions, dlqr
+from .sqp import SOLVE_OUTPUTS, sqp_function
+
+__all__ = ["NMPC", "build_nmpc", "cache_dir", "FunctionSolve"]
+
+_BUILT = BoundedCache(8)
+_CFLAGS = ("-O2", "-march=native", "-shared", "-fPIC")
+
+
+def cache_dir() -> Path:
+    """Folder of the compiled NMPC libraries: ``$SEGWAY_OCP_CACHE`` or the user cache folder."""
+    env = os.environ.get("SEGWAY_OCP_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "segway_ocp"
+
+
+class FunctionSolve:
+    """A compiled solve Function called on numpy arrays; returns its named outputs as a dict."""
+
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
+        self._call = dense_call(fn)
+
+    def __call__(self, x0, ref, preview, plan, u_prev) -> dict:
+        outs = self._call(x0, ref, preview, plan, u_prev)
+        d = {}
+        for name, o in zip(SOLVE_OUTPUTS, outs):
+            a = np.asarray(o, dtype=float)
+            d[name] = a.ravel(order="F").copy() if a.size > 1 else float(a.ravel()[0])
+        d["status"] = int(d["status"]) if np.isfinite(d["status"]) else 3
+        return d
+
+
+def _compile(fns: list[ca.Function], jit: bool, on_compile=None) -> tuple[list[ca.Function], bool]:
+    """Compile Functions into one shared library (cached on disk), or return them for the VM."""
+    if not jit or shutil.which("gcc") is None:
+        return fns, False
+    key = digest(ca.__version__, _CFLAGS, *[f.serialize() for f in fns])[:20]
+    lib = cache_dir() / f"nmpc_{key}.so"
+    if not lib.exists():
+        if on_compile is not None:
+            on_compile()
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix="segway_ocp_nmpc_") as tmp:
+            gen = ca.CodeGenerator("nmpc_lib.c", {"with_header": False})
+            for f in fns:
+                gen.add(f)
+            gen.generate(tmp + os.sep)
+            so = Path(tmp) / "nmpc_lib.so"
+            try:
+                subprocess.run(["gcc", *_CFLAGS, "-o", str(so), str(Path(tmp) / "nmpc_lib.c"), "-lm"],
+                               check=True, capture_output=True)
+            except (subprocess.CalledProcessError, OSError):
+                return fns, False
+            part = lib.with_name(f".{lib.name}.{os.getpid()}.tmp")
+            shutil.copyfile(so, part)
+            os.replace(part, lib)  # atomic: a concurrent build never sees half a library
+    return [ca.external(f.name(), str(lib)) for f in fns], True
+
+
+@dataclass(frozen=True, eq=False)
+class NMPC:
+    """A built NMPC: its solve callables and what the closed loop needs around them.
+
+    Attributes
+    ----------
+    problem : Problem
+    options : NMPCOptions
+    solve : callable
+        ``solve(x0, ref, preview, plan, u_prev) -> dict`` with the named outputs ``sqp.SOLVE_OUTPUTS``
+        (``status`` a ``SolveStatus`` code). ``ref = [s_ref, v]`` (reference position [m], speed [m/s]).
+    first : callable
+        The solve of the first sample (``converged`` for ``rti``; otherwise ``solve``).
+    shift : casadi.Function
+        ``shift(plan, ref, preview) -> plan``: drops the first interval and appends one DLQR step.
+    initial : casadi.Function
+        ``initial(x0, ref, preview) -> plan``: a DLQR rollout from x0 (the guess of the first sample).
+    K, P : ndarray
+        DLQR gain (2x6) and terminal cost (6x6).
+    limits : ndarray
+        Torque limits [tau_max, tau_w_max] [N m].
+    compiled : bool
+        True when the solve runs compiled code (JIT), False on CasADi's virtual machine.
+    build_s : float
+        Build time [s].
+    """
+
+    problem: Problem
+    options: NMPCOptions
+    solve: object
+    first: object
+    shift: ca.Function
+    initial: ca.Function
+    K: np.ndarray
+    P: np.ndarray
+    limits: np.ndarray
+    compiled: bool
+    build_s: float
+    design_speed: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    mode = property(lambda self: self.options.mode)
+    horizon = property(lambda self: self.options.horizon)
+    dt = property(lambda self: self.options.dt)
+    n_sub = property(lambda self: self.options.n_sub)
+
+    @property
+    def n_plan(self) -> int:
+        """Length of the plan vector: states 6 x (N + 1) then inputs 2 x N, column-major."""
+        return NX * (self.horizon + 1) + NU * self.horizon
+
+    @property
+    def n_preview(self) -> int:
+        """Preview samples per row: the half-step grid of the horizon, 2 n_sub N + 1."""
+        return 2 * self.n_sub * self.horizon + 1
+
+    def preview_times(self) -> np.ndarray:
+        """Times of the preview samples relative to now [s]."""
+        return np.arange(self.n_preview) * (self.dt / self.n_sub / 2)
+
+    def preview(self, road: Road, x_pos: float, speed: float) -> np.ndarray:
+        """Road heights and slopes (2, 2 n_sub N + 1) along the reference path s = x_pos + speed t [m]."""
+        s = x_pos + speed * self.preview_times()
+        return np.vstack([road.height(s), road.slope(s)])
+
+    def states(self, plan) -> np.ndarray:
+        """Planned states (6, N + 1)."""
+        return np.asarray(plan, dtype=float).ravel()[:NX * (self.horizon + 1)].reshape(self.horizon + 1, NX).T
+
+    def inputs(self, plan) -> np.ndarray:
+        """Planned inputs (2, N) [N m]."""
+        return np.asarray(plan, dtype=float).ravel()[NX * (self.horizon + 1):].reshape(self.horizon, NU).T
+
+    def lqr(self, x: np.ndarray, ref) -> np.ndarray:
+        """The DLQR fallback u = clip(-K (x - x_ref)) with x_ref = [s_ref, 0, 0, v, 0, 0] [N m]."""
+        xr = np.array([ref[0], 0.0, 0.0, ref[1], 0.0, 0.0])
+        return np.clip(-self.K @ (np.asarray(x, float) - xr), -self.limits, self.limits)
+
+    def first_move(self, x0, *, road: Road | None = None, speed: float = 0.0, u_prev=(0.0, 0.0),
+                   converged: bool = True, guess=None) -> dict:
+        """Solve once from x0 at t = 0 (reference position 0); returns the solve's named outputs (numpy).
+
+        ``converged`` uses the first-sample solver (``converged`` for ``rti``); ``guess`` a plan (default
+        the DLQR rollout).
+        """
+        x0 = np.asarray(x0, dtype=float)
+        ref = np.array([0.0, speed])
+        pv = self.preview(road, x0[0], speed) if road is not None else np.zeros((2, self.n_preview))
+        if guess is None:
+            guess = np.asarray(self.initial(x0, ref, pv)).ravel()
+        fn = self.first if converged else self.solve
+        out = dict(fn(x0, ref, pv, np.asarray(guess, float), np.asarray(u_prev, float)))
+        out["plan"] = out["plan_out"]
+        return out
+
+
+def build_nmpc(problem: Problem, speed: float = 0.0, *, options: NMPCOptions | None = None,
+               ipopt_options: dict | None = None, on_compile=None, **changes) -> NMPC:
+    """Build (and compile) the NMPC of ``problem``.
+
+    Parameters
+    ----------
+    problem : Problem
+        Weights and soft bound from ``problem.nmpc``, limits from ``problem.limits``.
+    speed : float
+        Speed [m/s] of the equilibrium the DLQR terminal cost is designed at (the reference speed itself is an
+        input of the solve).
+    options : NMPCOptions, optional
+        How to solve (default ``NMPCOptions.from_problem(problem)``).
+    ipopt_options : dict, optional
+        Extra IPOPT options for ``mode="ipopt"``.
+    on_compile : callable, optional
+        Called (no arguments) just before gcc runs (not when the compiled library is on disk already).
+    **changes
+        Fields of ``NMPCOptions`` to override (``mode=``, ``horizon=``, ``dt=``, ``jit=``, ...; None keeps).
+
+    Returns
+    -------
+    NMPC
+    """
+    opts = options if options is not None else NMPCOptions.from_problem(problem)
+    if changes:
+        opts = opts.replace(**{k: (float(v) if k == "dt" else v) for k, v in changes.items() if v is not None})
+    key = digest(params(problem), problem.limits, problem.nmpc, opts, float(speed),
+                 repr(sorted((ipopt_options or {}).items())))
+    return _BUILT.get(key, lambda: _build(problem, float(speed), opts, ipopt_options, on_compile))
+
+
+def _build(problem, speed, opts: NMPCOptions, ipopt_options, on_compile) -> NMPC:
+    t0 = time.perf_counter()
+    lq = dlqr(problem, speed, dt=opts.dt, n_sub=opts.n_sub, smoothing=opts.smoothing)
+    ocp = OCP(problem, opts, lq)
+    fns = [ocp.shift_function(), ocp.initial_function()]
+    qp = {"qp_iter": opts.qp_iter, "qp_tol": opts.qp_tol}
+    if opts.mode != "ipopt":
+        fns.insert(0, sqp_function(ocp, "nmpc_" + opts.mode, max_iter=None if opts.mode == "rti" else
+                                   opts.max_iter, tol=opts.tol, **qp))
+        if opts.mode == "rti":
+            fns.insert(1, sqp_function(ocp, "nmpc_first", max_iter=opts.max_iter, tol=opts.tol, **qp))
+    fns, compiled = _compile(fns, opts.jit, on_compile)
+    if opts.mode == "ipopt":
+        solve = first = IpoptSolve(ocp, ipopt_options)
+        compiled = False
+        shift, initial = fns
+    else:
+        solve = FunctionSolve(fns[0])
+        first = FunctionSolve(fns[1]) if opts.mode == "rti" else solve
+        shift, initial = fns[-2:]
+    return NMPC(problem=problem, options=opts, solve=solve, first=first, shift=shift, initial=initial, K=lq["K"],
+                P=lq["P"], limits=ocp.lim.copy(), compiled=compiled, build_s=time.perf_counter() - t0,
+                design_speed=speed)

@@ -1,0 +1,303 @@
+"""The NMPC's optimal control problem: options, shooting map, cost, DLQR terminal cost, and its Gauss-Newton QP.
+
+Multiple shooting over N intervals of dt, each ``n_sub`` steps of ``_casadi.rk4`` on the smooth-contact
+``model.ode`` with the road held at each step's midpoint::
+
+    min  sum_{k<N} l_k(x_k, u_{k-1}, u_k) + (x_N - r_N)' P (x_N - r_N) + pen(x_N)
+    s.t. x_0 = x(t),  x_{k+1} = F(x_k, u_k, road_k),  |u_k| <= u_max
+    l_k = (x_k - r_k)' Q (x_k - r_k) + u_k' R u_k + (u_k - u_{k-1})' R_rate (u_k - u_{k-1}) + pen(x_k)
+    pen(x) = w_s relu(|theta| - theta_soft)^2        (the soft pitch bound, its slack eliminated)
+
+``r_k = [s_ref + v t_k, 0, 0, v, 0, 0]``, ``u_{-1}`` the previously applied input. ``P`` is the DARE solution of
+the DLQR of the shooting map linearised at the moving upright equilibrium (``casadi.jacobian``), so near
+equilibrium with inactive bounds and ``R_rate = 0`` the first move is the DLQR's ``-K x0``.
+
+The Gauss-Newton QP in the step (dx, du) has the augmented stage state z_k = (dx_k, du_{k-1}) (the input rate
+couples neighbouring stages) and is handed to ``riccati_qp`` as a generic stage-wise QP.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.linalg as sla
+
+from .._casadi import rk4
+from ..model import ode
+from ..problem import Problem
+
+__all__ = ["NMPCOptions", "MODES", "OCP", "stage_functions", "stage_cost", "dlqr", "NX", "NU"]
+
+MODES = ("rti", "converged", "ipopt")
+NX, NU = 6, 2
+_NA = NX + NU  # augmented stage state (dx, du_prev)
+
+
+@dataclass(frozen=True, kw_only=True)
+class NMPCOptions:
+    """How the OCP is solved (the method, not the vehicle); ``from_problem`` takes N and dt from the file.
+
+    Attributes
+    ----------
+    horizon : int
+        Shooting intervals N.
+    dt : float
+        Sample time and shooting interval [s].
+    n_sub : int
+        RK4 steps per interval.
+    mode : {"rti", "converged", "ipopt"}
+    qp_iter : int
+        Interior-point iterations at most per QP.
+    qp_tol : float
+        QP KKT tolerance (stationarity and complementarity, the cost's units).
+    max_iter : int
+        SQP iteration cap (``converged`` and the first sample of ``rti``); 0 makes every such solve fail.
+    tol : float
+        SQP step tolerance: max |du| / u_max and max |dx| [SI].
+    smoothing : float or None
+        Smoothing length of the predictor's contact law (``model.ode``), None: the model's default.
+    jit : bool
+        JIT-compile the solve Function.
+    replay_samples : int
+        At most this many consecutive samples replay the shifted plan after a failed solve; then the DLQR.
+    replay_tol : tuple of 6 floats
+        The plan is replayed only while |x - x_planned| <= replay_tol componentwise [SI].
+    """
+
+    horizon: int = 40
+    dt: float = 0.02
+    n_sub: int = 4
+    mode: str = "rti"
+    qp_iter: int = 30
+    qp_tol: float = 1e-8
+    max_iter: int = 20
+    tol: float = 1e-7
+    smoothing: float | None = None
+    jit: bool = True
+    replay_samples: int = 5
+    replay_tol: tuple = (math.inf, 0.05, math.radians(2.0), 0.5, 0.5, math.radians(20.0))
+
+    def __post_init__(self):
+        checks = [("mode", self.mode in MODES, f"one of {', '.join(MODES)}"),
+                  ("horizon", isinstance(self.horizon, int) and 2 <= self.horizon <= 400, "an integer in [2, 400]"),
+                  ("dt", isinstance(self.dt, float) and math.isfinite(self.dt) and 0 < self.dt <= 0.2,
+                   "a sample time in (0, 0.2] s"),
+                  ("n_sub", isinstance(self.n_sub, int) and 1 <= self.n_sub <= 20, "an integer in [1, 20]"),
+                  ("qp_iter", isinstance(self.qp_iter, int) and self.qp_iter >= 1, "an integer >= 1"),
+                  ("max_iter", isinstance(self.max_iter, int) and self.max_iter >= 0, "an integer >= 0"),
+                  ("tol", self.tol > 0, "a number > 0"), ("qp_tol", self.qp_tol > 0, "a number > 0"),
+                  ("replay_samples", isinstance(self.replay_samples, int) and self.replay_samples >= 0,
+                   "an integer >= 0"),
+                  ("replay_tol", len(self.replay_tol) == NX, "6 numbers")]
+        for name, ok, allowed in checks:
+            if not ok:
+                raise ValueError(f"{name} = {getattr(self, name)!r} is not allowed; expected {allowed}")
+
+    @classmethod
+    def from_problem(cls, problem: Problem, **changes) -> "NMPCOptions":
+        """The problem file's N and dt, the defaults for the rest; ``changes`` override (None: keep)."""
+        base = {"horizon": int(problem.nmpc.horizon), "dt": float(problem.nmpc.dt)}
+        base.update({k: v for k, v in changes.items() if v is not None or k == "smoothing"})
+        if "dt" in base:
+            base["dt"] = float(base["dt"])
+        return cls(**base)
+
+    def replace(self, **changes) -> "NMPCOptions":
+        return dataclasses.replace(self, **changes)
+
+
+def stage_functions(problem: Problem, dt: float, n_sub: int = 4, *, smoothing: float | None = None):
+    """The shooting map and its exact Jacobians.
+
+    Returns
+    -------
+    F : casadi.Function
+        ``F(x[6], u[2], road[2 x n_sub]) -> xn[6]``: ``n_sub`` RK4 steps of ``dt / n_sub`` [s] on the
+        smooth-contact ``model.ode``, column i of ``road`` ([yr, yr'] at the midpoint of step i) held over step i.
+    Fj : casadi.Function
+        ``Fj(x, u, road) -> (xn, A[6x6], B[6x2])``, A = dxn/dx and B = dxn/du by ``casadi.jacobian``.
+    """
+    step = rk4(ode(problem, "smooth", smoothing=smoothing), dt / n_sub, 1)
+    x, u, rd = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("road", 2, n_sub)
+    xn = x
+    for i in range(n_sub):
+        xn = step(xn, u, rd[:, i])
+    F = ca.Function("shoot", [x, u, rd], [xn], ["x", "u", "road"], ["xn"])
+    Fj = ca.Function("shoot_jac", [x, u, rd], [xn, ca.jacobian(xn, x), ca.jacobian(xn, u)],
+                     ["x", "u", "road"], ["xn", "A", "B"], {"cse": True})
+    return F, Fj
+
+
+def dlqr(problem: Problem, speed: float = 0.0, *, dt: float | None = None, n_sub: int = 4, Q=None, R=None,
+         smoothing: float | None = None) -> dict:
+    """DLQR of the shooting map linearised at the moving upright equilibrium (flat road, u = 0).
+
+    The vertical subsystem (y, ydot) is decoupled from the rest at upright and unweighted; the Riccati equation
+    is solved on the coupled subsystem (x, theta, xdot, thetadot) when the decoupling holds.
+
+    Returns
+    -------
+    dict with ``K`` (2x6, u = -K (x - x_ref)), ``P`` (6x6 cost-to-go), ``Ad``, ``Bd``, ``Q``, ``R``.
+    """
+    dt = problem.nmpc.dt if dt is None else dt
+    Q = np.diag(problem.nmpc.q) if Q is None else np.asarray(Q, float)
+    R = np.diag(problem.nmpc.r) if R is None else np.asarray(R, float)
+    _, Fj = stage_functions(problem, dt, n_sub, smoothing=smoothing)
+    _, A, B = Fj(np.array([0.0, 0.0, 0.0, speed, 0.0, 0.0]), np.zeros(2), np.zeros((2, n_sub)))
+    A, B = np.array(A), np.array(B)
+    c, v = [0, 2, 3, 5], [1, 4]
+    decoupled = (np.abs(A[np.ix_(c, v)]).max() < 1e-12 and np.abs(A[np.ix_(v, c)]).max() < 1e-12
+                 and np.abs(B[v]).max() < 1e-12 and np.abs(Q[np.ix_(c, v)]).max() == 0
+                 and np.abs(Q[np.ix_(v, v)]).max() == 0)
+    idx = c if decoupled else list(range(NX))
+    P = np.zeros((NX, NX))
+    P[np.ix_(idx, idx)] = sla.solve_discrete_are(A[np.ix_(idx, idx)], B[idx], Q[np.ix_(idx, idx)], R)
+    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    K[:, [i for i in range(NX) if i not in idx]] = 0.0
+    return {"K": K, "P": 0.5 * (P + P.T), "Ad": A, "Bd": B, "Q": Q, "R": R}
+
+
+def _penalty(problem: Problem, x):
+    """The soft pitch bound: value, exact gradient and Gauss-Newton Hessian (CasADi differentiation)."""
+    s = problem.nmpc
+    rho = ca.fmax(ca.fabs(x[2]) - math.radians(s.theta_soft_deg), 0)
+    J = ca.jacobian(rho, x)
+    pen = float(s.slack_weight) * rho**2
+    return pen, ca.gradient(pen, x), 2 * float(s.slack_weight) * (J.T @ J)
+
+
+def stage_cost(problem: Problem) -> ca.Function:
+    """The NMPC's stage cost ``stage_cost(x, u_prev, u, x_ref) -> l`` (module notes; weights of the problem)."""
+    s = problem.nmpc
+    Q, R, Rr = np.diag(s.q), np.diag(s.r), np.diag(s.r_rate)
+    x, up, u, xr = ca.SX.sym("x", NX), ca.SX.sym("up", NU), ca.SX.sym("u", NU), ca.SX.sym("xr", NX)
+    ex, du = x - xr, u - up
+    ell = ca.bilin(Q, ex, ex) + ca.bilin(R, u, u) + ca.bilin(Rr, du, du) + _penalty(problem, x)[0]
+    return ca.Function("stage_cost", [x, up, u, xr], [ell], ["x", "u_prev", "u", "x_ref"], ["l"])
+
+
+class OCP:
+    """Symbolic pieces of the OCP for one problem and options (construction only, no state kept)."""
+
+    def __init__(self, problem: Problem, opts: NMPCOptions, lq: dict):
+        self.problem, self.opts = problem, opts
+        self.N, self.dt, self.n_sub = opts.horizon, opts.dt, opts.n_sub
+        s = problem.nmpc
+        self.Q, self.R, self.Rr = np.diag(s.q), np.diag(s.r), np.diag(s.r_rate)
+        self.P, self.K = lq["P"], lq["K"]
+        self.lim = np.array([problem.limits.tau_max, problem.limits.tau_w_max])
+        self.F, self.Fj = stage_functions(problem, opts.dt, opts.n_sub, smoothing=opts.smoothing)
+        self.t_nodes = opts.dt * np.arange(self.N + 1)
+        self._stage_pieces()
+
+    # -- stage functions ------------------------------------------------------------------------------------
+
+    def _stage_pieces(self):
+        Q, R, Rr, P = self.Q, self.R, self.Rr, self.P
+        x, up, u = ca.SX.sym("x", NX), ca.SX.sym("up", NU), ca.SX.sym("u", NU)
+        rdm, xr = ca.SX.sym("rdm", 2, self.n_sub), ca.SX.sym("xr", NX)
+        xn, A, B = self.Fj(x, u, rdm)
+        _, pg, ph = _penalty(self.problem, x)
+        ex, du = x - xr, u - up
+        self.cost = stage_cost(self.problem)
+        ell = self.cost(x, up, u, xr)
+        # the QP's stage blocks in z = (dx, du_prev), du: A_z, B_z, Q_z, S_z, R_z and the gradients q_z, r_z
+        Az = ca.diagcat(A, ca.SX(NU, NU))
+        Bz = ca.vertcat(B, ca.SX.eye(NU))
+        Qz = ca.diagcat(2 * Q + ph, 2 * Rr)
+        Sz = ca.horzcat(ca.SX(NU, NX), -2 * Rr)
+        Rz = 2 * (R + Rr)
+        qz = ca.vertcat(2 * Q @ ex + pg, -2 * Rr @ du)
+        rz = 2 * R @ u + 2 * Rr @ du
+        self.lin = ca.Function("lin_stage", [x, up, u, rdm, xr], [xn, Az, Bz, Qz, Sz, Rz, qz, rz, ell])
+        penN, pgN, phN = _penalty(self.problem, x)
+        self.term = ca.Function("lin_term", [x, xr], [ca.diagcat(2 * P + phN, ca.SX(NU, NU)),
+                                                      ca.vertcat(2 * P @ (x - xr) + pgN, ca.SX(NU, 1)),
+                                                      ca.bilin(P, x - xr, x - xr) + penN])
+
+    # -- MX graphs ------------------------------------------------------------------------------------------
+
+    def symbols(self):
+        """Symbols of the solve Function's inputs: x0, ref = [s_ref, v], preview, plan, u_prev."""
+        N = self.N
+        return (ca.MX.sym("x0", NX), ca.MX.sym("ref", 2), ca.MX.sym("preview", 2, 2 * self.n_sub * N + 1),
+                ca.MX.sym("plan", NX * (N + 1) + NU * N), ca.MX.sym("u_prev", NU))
+
+    def unpack(self, plan):
+        N = self.N
+        return ca.reshape(plan[:NX * (N + 1)], NX, N + 1), ca.reshape(plan[NX * (N + 1):], NU, N)
+
+    @staticmethod
+    def pack(X, U):
+        return ca.vertcat(ca.vec(X), ca.vec(U))
+
+    def preview_parts(self, preview):
+        """Midpoint roads (2, n_sub N) of the stages."""
+        return preview[:, 1::2]
+
+    def refs(self, ref):
+        """Reference states (6, N + 1): moving upright at ref[1] m/s from ref[0] m."""
+        N = self.N
+        t = ca.DM(self.t_nodes).T
+        z = ca.DM.zeros(1, N + 1)
+        return ca.vertcat(ref[0] + ref[1] * t, z, z, ref[1] * ca.DM.ones(1, N + 1), z, z)
+
+    def objective_and_gaps(self, x0, ref, preview, plan, u_prev):
+        """NLP objective and shooting gaps (6, N) of a plan (the IPOPT reference's functions)."""
+        N = self.N
+        X, U = self.unpack(plan)
+        XR = self.refs(ref)
+        UP = ca.horzcat(u_prev, U[:, :N - 1])
+        ell = self.cost.map(N)(X[:, :N], UP, U, XR[:, :N])
+        ellN = self.term(X[:, N], XR[:, N])[2]
+        gaps = self.F.map(N)(X[:, :N], U, self.preview_parts(preview)) - X[:, 1:]
+        return ca.sum2(ell) + ellN, gaps
+
+    def qp_data(self, x0, ref, preview, plan, u_prev):
+        """The Gauss-Newton QP at a plan as ``riccati_qp`` data (dict), with the plan's X, U and objective."""
+        N = self.N
+        X, U = self.unpack(plan)
+        XR = self.refs(ref)
+        UP = ca.horzcat(u_prev, U[:, :N - 1])
+        Xn, A, B, Qz, Sz, Rz, qz, rz, ell = self.lin.map(N)(X[:, :N], UP, U, self.preview_parts(preview), XR[:, :N])
+        QN, qN, ellN = self.term(X[:, N], XR[:, N])
+        lim = ca.repmat(ca.DM(self.lim), 1, N)
+        data = {"x0": ca.vertcat(x0 - X[:, 0], ca.MX.zeros(NU)), "A": A, "B": B,
+                "c": ca.vertcat(Xn - X[:, 1:], ca.MX.zeros(NU, N)), "Q": Qz, "S": Sz, "R": Rz, "q": qz, "r": rz,
+                "QN": QN, "qN": qN, "lb": -lim - U, "ub": lim - U, "u_init": ca.MX.zeros(NU, N)}
+        return data, X, U, ca.sum2(ell) + ellN
+
+    def dlqr_roll(self):
+        """One closed-loop DLQR interval: (x, xr, road) -> (x_next, u), u saturated."""
+        x, xr, rd = ca.SX.sym("x", NX), ca.SX.sym("xr", NX), ca.SX.sym("rd", 2, self.n_sub)
+        u = ca.fmin(ca.fmax(-ca.mtimes(ca.DM(self.K), x - xr), -self.lim), self.lim)
+        return ca.Function("dlqr_roll", [x, xr, rd], [self.F(x, u, rd), u])
+
+    def initial_function(self):
+        """``initial(x0, ref, preview) -> plan``: a DLQR rollout from x0 (the first sample's guess)."""
+        x0, ref, preview, _, _ = self.symbols()
+        XR = self.refs(ref)
+        Xs, Us = self.dlqr_roll().mapaccum("dlqr_rollout", self.N)(x0, XR[:, :self.N], self.preview_parts(preview))
+        return ca.Function("initial", [x0, ref, preview], [self.pack(ca.horzcat(x0, Xs), Us)],
+                           ["x0", "ref", "preview"], ["plan"])
+
+    def shift_function(self, samples: int = 1):
+        """``shift(plan, ref, preview) -> plan``: drops ``samples`` intervals and appends DLQR steps."""
+        N, ns = self.N, self.n_sub
+        _, ref, preview, plan, _ = self.symbols()
+        X, U = self.unpack(plan)
+        mids = self.preview_parts(preview)
+        XR = self.refs(ref)
+        roll = self.dlqr_roll()
+        Xs, Us = X[:, samples:], U[:, samples:]
+        x = X[:, N]
+        for j in range(samples):
+            k = N - samples + j
+            x, u = roll(x, XR[:, k], mids[:, k * ns:(k + 1) * ns])
+            Xs, Us = ca.horzcat(Xs, x), ca.horzcat(Us, u)
+        return ca.Function("shift", [plan, ref, preview], [self.pack(Xs, Us)], ["plan", "ref", "preview"],
+                           ["plan_out"])

@@ -1,0 +1,51 @@
+"""Status enums of the NMPC: one solve, and where a sample's input came from."""
+
+from __future__ import annotations
+
+import enum
+
+__all__ = ["SolveStatus", "Fallback"]
+
+
+class SolveStatus(enum.IntEnum):
+    """Outcome of one NMPC solve (the ``status`` output of the solve Function is this code)."""
+
+    SUCCESS = 0
+    MAX_ITER = 1
+    QP_NOT_CONVERGED = 2
+    NONFINITE = 3
+    IPOPT_FAILED = 4
+    RAISED = 5
+    INJECTED = 6
+
+    @property
+    def message(self) -> str:
+        return _SOLVE_MESSAGES[self]
+
+    @property
+    def ok(self) -> bool:
+        return self is SolveStatus.SUCCESS
+
+
+_SOLVE_MESSAGES = {
+    SolveStatus.SUCCESS: "solved: the QP's KKT residual below its tolerance (and, in converged mode, the SQP step)",
+    SolveStatus.MAX_ITER: "not converged: the SQP iteration cap was reached before the step fell below tol",
+    SolveStatus.QP_NOT_CONVERGED: "not converged: the QP's interior-point iteration cap was reached",
+    SolveStatus.NONFINITE: "failed: a non-finite value in the plan",
+    SolveStatus.IPOPT_FAILED: "failed: IPOPT did not report success (its return status is in the result)",
+    SolveStatus.RAISED: "failed: the solver raised an exception",
+    SolveStatus.INJECTED: "failed: a fault injected by the caller",
+}
+
+
+class Fallback(enum.IntEnum):
+    """Where the input of a closed-loop sample came from."""
+
+    NONE = 0
+    PLAN = 1
+    LQR = 2
+
+    @property
+    def message(self) -> str:
+        return {Fallback.NONE: "the NMPC solve", Fallback.PLAN: "the previous plan, shifted (replayed)",
+                Fallback.LQR: "the DLQR fallback"}[self]
