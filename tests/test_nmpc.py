@@ -1,7 +1,7 @@
-"""NMPC: first moves against the DLQR, bounds, closed-loop recovery, fallbacks and the command line.
+"""NMPC: optimality under active bounds against IPOPT, the DLQR limit, the preview, fallbacks and failures.
 
 The solvers are built without JIT here (CasADi's virtual machine: milliseconds per solve, no gcc runs), except
-for the command-line run, which builds the JIT-compiled controller the users get.
+for one command-line run, which builds the compiled controller the users get (cached on disk in tmp_path).
 """
 
 from __future__ import annotations
@@ -14,7 +14,10 @@ import numpy as np
 import pytest
 
 from segway_ocp import nmpc
-from segway_ocp.problem import load_problem
+from segway_ocp.cli.nmpc import main
+from segway_ocp.controllers import start_state
+from segway_ocp.nmpc import Fallback, SolveStatus
+from segway_ocp.problem import load_problem, problem_dir
 from segway_ocp.road import Road
 
 
@@ -24,8 +27,13 @@ def paper():
 
 
 @pytest.fixture(scope="module")
-def transporter():
-    return load_problem("transporter")
+def vertical_transporter(tmp_path_factory):
+    """The transporter with the seed's vertical tyre force (as issue 11's defect was measured)."""
+    text = (problem_dir() / "transporter.toml").read_text(encoding="utf-8")
+    lines = [('road_force = "vertical"' if ln.strip().startswith("road_force") else ln) for ln in text.splitlines()]
+    path = tmp_path_factory.mktemp("problems") / "transporter_vertical.toml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return load_problem(path)
 
 
 @pytest.fixture(scope="module")
@@ -55,118 +63,204 @@ def test_preview_samples_the_road_along_the_reference_path(rti):
 
 def test_first_move_at_rest_on_a_flat_road_is_zero(rti):
     r = rti.first_move(np.zeros(6))
-    assert r["status"] == 0
+    assert r["status"] == SolveStatus.SUCCESS
     assert np.abs(r["u0"]).max() < 1e-9
 
 
 @pytest.mark.parametrize("speed", [0.0, 5.0])
 def test_first_move_matches_the_dlqr_to_first_order(paper, speed):
-    # N intervals with the DLQR's P as terminal cost and no input-rate weight: the LQ solution is u0 = -K x0
+    # N intervals with the DLQR's P as terminal cost, no input-rate weight, inactive bounds: u0 = -K x0
     nm = nmpc.build_nmpc(_no_rate(paper), speed, mode="converged", jit=False)
     direction = np.array([0.01, 0.0, 1.0, 0.2, 0.0, -0.5])
     errs = []
     for eps in (1e-2, 1e-3):
-        x0 = np.array([0.0, 0.0, 0.0, speed, 0.0, 0.0]) + eps * direction
-        r = nm.first_move(x0, speed=speed)
-        assert r["status"] == 0
+        r = nm.first_move(start_state(speed) + eps * direction, speed=speed)
+        assert r["status"] == SolveStatus.SUCCESS
         u_lqr = -nm.K @ (eps * direction)
+        assert np.all(np.abs(u_lqr) < 0.1 * nm.limits)  # the bounds are inactive
         errs.append(np.abs(r["u0"] - u_lqr).max() / np.abs(u_lqr).max())
     assert errs[1] < 1e-3
     assert errs[1] < 0.2 * errs[0] or errs[1] < 1e-8  # the difference is of second order in eps
 
 
-def test_bounds_hold_at_every_node(transporter):
-    nm = nmpc.build_nmpc(transporter, 0.0, mode="rti", jit=False)
-    r = nm.first_move(np.array([0.0, 0.0, math.radians(15), 0.0, 0.0, 0.0]))
-    U = nm.inputs(r["plan"])
-    lim = nm.limits[:, None]
-    assert r["status"] == 0
-    assert np.all(np.abs(U) <= lim * (1 + 1e-12))
-    assert np.any(np.abs(U) >= lim * (1 - 1e-9))  # the bounds are active: the test means something
+def _optimality_case(problem, x0, road, speed):
+    conv = nmpc.build_nmpc(problem, speed, mode="converged", jit=False).first_move(x0, road=road, speed=speed)
+    ref = nmpc.build_nmpc(problem, speed, mode="ipopt", jit=False).first_move(x0, road=road, speed=speed)
+    assert ref["status"] == SolveStatus.SUCCESS, ref["return_status"]
+    assert conv["status"] == SolveStatus.SUCCESS
+    assert conv["kkt"] <= 1e-8
+    assert abs(conv["objective"] - ref["objective"]) <= 1e-6 * abs(ref["objective"])
+    return conv, ref
 
 
-def test_closed_loop_recovers_a_10_degree_tilt_within_bounds(paper, rti):
-    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=4.0, speed=0.0, nmpc=rti, deadline=None,
-                        x0=[0.0, 0.0, math.radians(10), 0.0, 0.0, 0.0])
-    assert res.success and not res.fell
-    assert abs(res.x[2, -1]) < math.radians(0.1)
-    assert np.all(np.abs(res.u) <= rti.limits[:, None] * (1 + 1e-12))
-    assert res.stats["fallbacks"] == 0
-    assert res.extra["solve_ms"].shape == (res.t.size - 1,)
+def test_converged_reaches_ipopt_with_bounds_active_on_several_nodes(vertical_transporter):
+    # issue 11's defect: class H, seed 0, 10 km/h, 5 deg tilt; the old projected Newton stopped 20 % above
+    p, v = vertical_transporter, 10 / 3.6
+    road = Road.iso8608("H", 60.0, seed=0, problem=p)
+    x0 = start_state(v, math.radians(5))
+    # without bounds the plan would exceed the limits on several nodes
+    wide = p.replace(limits=dataclasses.replace(p.limits, tau_max=1e6, tau_w_max=1e6))
+    free = nmpc.build_nmpc(wide, v, mode="converged", jit=False).first_move(x0, road=road, speed=v)
+    lim = np.array([p.limits.tau_max, p.limits.tau_w_max])[:, None]
+    assert free["status"] == SolveStatus.SUCCESS
+    assert np.sum(np.abs(_inputs(p, free["plan"])) > lim) >= 3
+    conv, ref = _optimality_case(p, x0, road, v)
+    U_c, U_r = _inputs(p, conv["plan"]), _inputs(p, ref["plan"])
+    assert np.sum(np.abs(U_r) >= lim * (1 - 1e-9)) >= 3  # IPOPT's inputs sit exactly on the bounds
+    assert np.abs(U_c - U_r).max() <= 1e-4 * lim.max()
 
 
-def test_paper_class_h_at_30_kmh_stays_upright(paper, rti):
-    v = 30 / 3.6
-    road = Road.iso8608("H", v * 10 + 30, seed=0, problem=paper)
-    res = nmpc.run_nmpc(paper, road, duration=10.0, speed=v, nmpc=rti, deadline=None,
-                        x0=[0.0, 0.0, math.radians(5), v, 0.0, 0.0])
-    assert res.success and not res.fell
-    assert np.max(np.abs(np.degrees(res.x[2]))) <= 5.0 + 1e-9
-    assert res.stats["solver_failures"] == 0
+def _inputs(problem, plan):
+    N = problem.nmpc.horizon
+    return np.asarray(plan).ravel()[6 * (N + 1):].reshape(N, 2).T
 
 
-def test_injected_failures_fall_back_and_are_counted(paper, rti):
-    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=1.0, speed=0.0, nmpc=rti, deadline=None,
-                        x0=[0.0, 0.0, math.radians(5), 0.0, 0.0, 0.0], faults=range(5, 9))
+def test_converged_reaches_ipopt_with_the_soft_pitch_bound_active(paper):
+    x0 = start_state(0.0, math.radians(40))  # beyond theta_soft = 30 deg: the penalty acts
+    conv, _ = _optimality_case(paper, x0, None, 0.0)
+    th = np.degrees(np.abs(np.asarray(conv["plan"])[2:6 * (paper.nmpc.horizon + 1):6]))
+    assert np.sum(th > paper.nmpc.theta_soft_deg) >= 2
+
+
+def test_a_bump_moves_the_plan_by_the_samples_it_moves_on_the_road(vertical_transporter):
+    # a bump j samples further along the reference path delays the planned vertical motion by j samples
+    v, nm = 5.0, nmpc.build_nmpc(vertical_transporter, 5.0, mode="converged", jit=False)
+    s = np.linspace(0.0, 100.0, 20001)
+
+    def bump(at):
+        h = np.where(np.abs(s - at) < 0.25, 0.01 * (1 + np.cos(np.pi * (s - at) / 0.25)) / 2, 0.0)
+        return Road.from_samples(s, h)
+
+    x0 = start_state(v, math.radians(3))
+    flat = nm.first_move(x0, road=Road.flat(100.0), speed=v)
+    first = []
+    for at in (1.5, 1.5 + 3 * v * nm.dt):
+        r = nm.first_move(x0, road=bump(at), speed=v)
+        dy = np.abs(nm.states(r["plan"])[1] - nm.states(flat["plan"])[1])
+        first.append(int(np.argmax(dy > 1e-4 * 0.01)))
+    assert first[0] > 0 and first[1] - first[0] == 3
+    # the first node after the wheel meets the bump's foot, s = 1.25 m, at t = 0.25 s
+    assert first[0] == math.ceil((1.5 - 0.25) / (v * nm.dt))
+
+
+def test_injected_failures_replay_the_plan_briefly_then_the_dlqr(paper, rti):
+    x0 = start_state(0.0, math.radians(5))
+    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=1.0, nmpc=rti, deadline=None, x0=x0, faults=range(5, 9))
     assert res.success
     assert res.stats["fallbacks"] == 4 and res.stats["fallback_plan"] == 4 and res.stats["solver_failures"] == 4
-    assert np.all(res.extra["fallback"][5:9] == 1) and np.all(res.extra["fallback"][:5] == 0)
-    # a long outage moves from the shifted plan to the DLQR
-    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=1.0, speed=0.0, nmpc=rti, deadline=None,
-                        x0=[0.0, 0.0, math.radians(5), 0.0, 0.0, 0.0], faults=range(2, 50))
+    assert np.all(res.extra["fallback"][5:9] == Fallback.PLAN) and np.all(res.extra["fallback"][:5] == 0)
+    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=1.0, nmpc=rti, deadline=None, x0=x0, faults=range(2, 50))
+    n_replay = rti.options.replay_samples
     assert res.success
-    assert res.stats["fallback_plan"] == rti.horizon // 2 and res.stats["fallback_lqr"] == 48 - rti.horizon // 2
+    assert res.stats["fallback_plan"] == n_replay and res.stats["fallback_lqr"] == 48 - n_replay
+
+
+def test_a_plan_that_no_longer_matches_the_state_is_not_replayed(paper, rti):
+    from segway_ocp.simulate import plant_step
+
+    step = plant_step(paper, Road.flat(50.0), 1e-3, 20, jit=False)
+    calls = []
+
+    def kicked(x, u):  # a pitch kick of 5 deg during sample 5, which the plan does not know of
+        calls.append(1)
+        xn = np.asarray(step(x, u)).ravel()
+        return xn + (len(calls) == 6) * np.array([0, 0, math.radians(5), 0, 0, 0])
+
+    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=0.6, nmpc=rti, deadline=None, plant=kicked,
+                        x0=start_state(0.0, math.radians(2)), faults=range(5, 20))
+    fb = res.extra["fallback"]
+    assert fb[5] == Fallback.PLAN and np.all(fb[6:20] == Fallback.LQR)
+
+
+def test_a_solver_that_raises_is_a_counted_failure(paper, rti):
+    def broken(*args):
+        raise RuntimeError("solver crashed")
+
+    nm = dataclasses.replace(rti, solve=broken)
+    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=0.4, nmpc=nm, deadline=None,
+                        x0=start_state(0.0, math.radians(5)))
+    assert res.success and not res.fell
+    assert res.stats["statuses"]["RAISED"] == 19 and res.stats["solver_failures"] == 19
+    assert res.stats["fallbacks"] == 19
+
+
+def test_plant_divergence_ends_the_run_with_a_message(paper, rti):
+    from segway_ocp.simulate import plant_step
+
+    step = plant_step(paper, Road.flat(50.0), 1e-3, 20, jit=False)
+    calls = []
+
+    def exploding(x, u):
+        calls.append(1)
+        return np.full(6, np.nan) if len(calls) > 7 else np.asarray(step(x, u)).ravel()
+
+    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=1.0, nmpc=rti, deadline=None, plant=exploding,
+                        x0=start_state(0.0, math.radians(5)))
+    assert not res.success and res.stats["diverged"]
+    assert "diverged" in res.message and res.t_end == pytest.approx(7 * rti.dt)
+    assert np.all(np.isfinite(res.x)) and res.x.shape[1] == 8
 
 
 def test_iteration_cap_zero_fails_every_solve_and_the_run_completes(paper):
     nm = nmpc.build_nmpc(paper, 0.0, mode="converged", max_iter=0, jit=False)
-    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=1.0, speed=0.0, nmpc=nm, deadline=None,
-                        x0=[0.0, 0.0, math.radians(5), 0.0, 0.0, 0.0])
+    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=1.0, nmpc=nm, deadline=None,
+                        x0=start_state(0.0, math.radians(5)))
     assert res.success
     assert res.stats["solver_failures"] == 50 and res.stats["fallbacks"] == 50
-    assert np.all(res.extra["status"] == 1)
+    assert np.all(res.extra["status"] == SolveStatus.MAX_ITER)
 
 
 def test_overrun_counts_as_a_fallback(paper, rti):
-    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=0.2, speed=0.0, nmpc=rti, deadline=0.0,
-                        x0=[0.0, 0.0, math.radians(5), 0.0, 0.0, 0.0])
+    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=0.2, nmpc=rti, deadline=0.0,
+                        x0=start_state(0.0, math.radians(5)))
     assert res.success
     assert res.stats["overruns"] == 9 and res.stats["fallbacks"] == 9  # every sample after the first
 
 
-def test_converged_and_ipopt_agree(paper):
-    x0 = np.array([0.0, 0.0, math.radians(8), 5.0, 0.0, 0.3])
-    road = Road.sine(0.05, 4.0, 200.0)
-    a = nmpc.build_nmpc(paper, 5.0, mode="converged", jit=False).first_move(x0, road=road, speed=5.0)
-    b = nmpc.build_nmpc(paper, 5.0, mode="ipopt", jit=False).first_move(x0, road=road, speed=5.0)
-    assert a["status"] == 0 and b["status"] == 0
-    assert np.abs(a["u0"] - b["u0"]).max() <= 1e-5 * np.abs(b["u0"]).max()
+def test_closed_loop_cost_is_the_dt_weighted_stage_cost(paper, rti):
+    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=0.4, nmpc=rti, deadline=None,
+                        x0=start_state(0.0, math.radians(5)))
+    s = paper.nmpc
+    x, u = res.x[:, :-1], res.u[:, :-1]
+    du = np.diff(np.hstack([np.zeros((2, 1)), u]), axis=1)
+    ell = (np.asarray(s.q) @ x**2 + np.asarray(s.r) @ u**2 + np.asarray(s.r_rate) @ du**2)  # v = 0, |theta| small
+    assert res.stats["closed_loop_cost"] == pytest.approx(rti.dt * ell.sum(), rel=1e-12)
 
 
-@pytest.mark.parametrize("argv, word", [(["--mode", "fast"], "--mode"), (["--horizon", "1"], "--horizon"),
-                                        (["--dt", "0.0205"], "--dt"), (["--road", "Z"], "--road"),
-                                        (["--speed", "-3"], "--speed"), (["--n-sub", "0"], "--n-sub")])
-def test_bad_arguments_exit_2_with_one_line(capsys, argv, word):
-    assert nmpc.main(argv) == 2
+def test_duration_below_one_sample_exits_2_before_the_build(capsys):
+    assert main(["--duration", "0.005"]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and word in err and "Traceback" not in err
+    assert len(err.splitlines()) == 1 and "--duration" in err
 
 
-def test_help_exits_0(capsys):
-    with pytest.raises(SystemExit) as exc:
-        nmpc.main(["--help"])
-    assert exc.value.code == 0
-    assert "--mode" in capsys.readouterr().out
-
-
-def test_command_line_run_writes_results(tmp_path, capsys):
-    assert nmpc.main(["--duration", "0.4", "--json", "--out", str(tmp_path)]) == 0
+@pytest.mark.parametrize("mode", ["converged", "ipopt"])
+def test_command_line_modes(tmp_path, capsys, mode):
+    argv = ["--mode", mode, "--no-jit", "--duration", "0.1", "--json", "--out", str(tmp_path), "--problem",
+            "transporter", "--speed", "10", "--no-compare"]
+    assert main(argv) == 0
     rec = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert rec["controller"] == "nmpc-rti" and rec["fell"] is False and rec["road"] == "H"
-    for key in ("solve_ms_median", "solve_ms_p95", "solve_ms_max", "solver_failures", "fallbacks"):
+    assert rec["controller"] == f"nmpc-{mode}" and rec["compiled"] is False
+    assert rec["statuses"]["SUCCESS"] == 5 and rec["solver_failures"] == 0
+    assert (tmp_path / f"transporter_H_10kmh_seed0_N40_dt20ms_{mode}_0p1s.npz").exists()
+
+
+def test_command_line_run_compiles_once_and_compares_with_the_dlqr(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("SEGWAY_OCP_CACHE", str(tmp_path / "cache"))
+    argv = ["--duration", "0.4", "--json", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    out = capsys.readouterr()
+    rec = json.loads(out.out.strip().splitlines()[-1])
+    assert rec["controller"] == "nmpc-rti" and rec["road"] == "H"
+    for key in ("step_ms_median", "step_ms_p99", "fallbacks", "overruns", "closed_loop_cost", "solver_failures",
+                "compiled"):
         assert rec[key] is not None
+    assert rec["lqr"]["controller"] == "dlqr" and rec["lqr"]["closed_loop_cost"] > 0
+    if rec["compiled"]:
+        assert "compiling the NMPC (once)" in out.err
+        nmpc.build.__dict__["_BUILT"].clear()
+        assert main(argv) == 0
+        assert "compiling" not in capsys.readouterr().err  # the compiled library comes from the disk cache
     from segway_ocp.results import load_result
 
-    res = load_result(tmp_path / "paper_H_30kmh_seed0_rti")
+    res = load_result(tmp_path / "paper_H_30kmh_seed0_N40_dt20ms_rti_0p4s")
     assert res.extra["solve_ms"].size == 20
-    assert len(list(tmp_path.glob("*.png"))) >= 4

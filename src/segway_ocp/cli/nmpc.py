@@ -31,6 +31,8 @@ def _parser():
     parser.add_argument("--n-sub", type=int, default=NMPCOptions().n_sub,
                         help=f"RK4 steps per shooting interval (default {NMPCOptions().n_sub})")
     parser.add_argument("--no-compare", action="store_true", help="skip the DLQR run beside the NMPC's")
+    parser.add_argument("--no-jit", action="store_true",
+                        help="run on CasADi's virtual machine, no gcc (5-10x slower; for debugging)")
     return parser
 
 
@@ -44,7 +46,8 @@ def _options(args, problem) -> NMPCOptions:
     if not (1 <= args.n_sub <= 20):
         raise cli.UsageError(f"--n-sub {args.n_sub} is not allowed; expected an integer in [1, 20]")
     try:
-        opts = NMPCOptions.from_problem(problem, horizon=args.horizon, dt=args.dt, n_sub=args.n_sub, mode=args.mode)
+        opts = NMPCOptions.from_problem(problem, horizon=args.horizon, dt=args.dt, n_sub=args.n_sub, mode=args.mode,
+                                        jit=not args.no_jit)
     except ValueError as exc:
         raise cli.UsageError(f"--problem {args.problem}: nmpc settings: {exc}") from None
     if args.duration < opts.dt * (1 - 1e-9):
@@ -54,8 +57,10 @@ def _options(args, problem) -> NMPCOptions:
 
 
 def _stem(args, problem, opts):
-    return (f"{problem.name}_{args.road}_{args.speed:g}kmh_seed{args.seed}_N{opts.horizon}_dt{1e3 * opts.dt:g}ms_"
+    """Output name from what was run (no dots: results append their suffixes; 0.5 s is written 0p5s)."""
+    name = (f"{problem.name}_{args.road}_{args.speed:g}kmh_seed{args.seed}_N{opts.horizon}_dt{1e3 * opts.dt:g}ms_"
             f"{opts.mode}_{args.duration:g}s")
+    return name.replace(".", "p")
 
 
 def _compare(problem, road, nm, v, x0, args):
@@ -121,7 +126,7 @@ def _run(args, problem, opts) -> int:
             "compiled", "first_solve_ms", "real_time_factor", "fallback_plan", "fallback_lqr", "statuses")
     rec = closed_loop_record(res, mode=opts.mode, horizon=opts.horizon, nmpc_dt_s=opts.dt,
                              **{k: st[k] for k in keys})
-    rec["files"] = [str(stem.with_suffix(".npz")), str(stem.with_suffix(".json"))] + [str(p) for p in pngs]
+    rec["files"] = [str(stem) + ".npz", str(stem) + ".json"] + [str(p) for p in pngs]
     rec["lqr"] = None if args.no_compare else _compare(problem, road, nm, v, x0, args)
     if args.json:
         print(json.dumps(rec, default=lambda o: o.item() if hasattr(o, "item") else str(o)))

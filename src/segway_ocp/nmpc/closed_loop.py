@@ -113,7 +113,7 @@ def _controller_step(lp: _Loop, k: int, x, ref, road: Road, v: float, deadline, 
 
 def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.0, x0=None, mode: str = "rti",
              nmpc: NMPC | None = None, deadline: float | None | str = "dt", faults: Sequence[int] = (),
-             plant_dt: float = 1e-3, jit: bool = True, progress: Callable[[float], None] | None = None,
+             plant_dt: float = 1e-3, jit: bool | None = None, progress: Callable[[float], None] | None = None,
              config: dict | None = None, plant=None, **build_options) -> SimResult:
     """Closed loop: the NMPC at its sample time on the switching-contact plant, input held (zero-order hold).
 
@@ -137,6 +137,8 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
         Sample indices whose solve is declared failed (``SolveStatus.INJECTED``), to exercise the fallbacks.
     plant_dt : float
         Plant RK4 step [s]; the sample time must be a whole number of steps.
+    jit : bool, optional
+        Compile the plant (and the NMPC, when built here); default the NMPC's ``options.jit``.
     plant : callable, optional
         ``plant(x, u) -> x_next`` over one sample instead of ``simulate.plant_step`` (tests).
 
@@ -150,7 +152,10 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
         + ``fallback_lqr``), ``overruns``, ``statuses`` (count per ``SolveStatus`` name), ``diverged``,
         ``closed_loop_cost``, ``compiled``, ``build_s``, ``wall_s``, ``real_time_factor``.
     """
-    nm = nmpc if nmpc is not None else build_nmpc(problem, speed, mode=mode, jit=jit, **build_options)
+    if nmpc is None:
+        nmpc = build_nmpc(problem, speed, mode=mode, **({} if jit is None else {"jit": jit}), **build_options)
+    nm = nmpc
+    jit = nm.options.jit if jit is None else jit
     v = float(speed)
     n, n_plant, x = _check_run(nm, duration, v, x0, plant_dt)
     deadline = nm.dt if deadline == "dt" else deadline

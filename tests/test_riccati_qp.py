@@ -1,0 +1,107 @@
+"""The Riccati interior-point QP against a dense solve of the same QP (condensed by numpy, solved by qpOASES)."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from segway_ocp.nmpc.riccati_qp import QP_INPUTS, QPDims, qp_solver
+
+NX, NU, N = 4, 2, 15
+
+
+def _random_qp(seed: int, bound: float = 0.6) -> dict:
+    rng = np.random.default_rng(seed)
+    A = [sla.expm(0.15 * rng.standard_normal((NX, NX))) for _ in range(N)]
+    H = []
+    for _ in range(N):
+        M = rng.standard_normal((NX + NU, NX + NU))
+        H.append(M @ M.T / (NX + NU) + 0.1 * np.eye(NX + NU))
+    M = rng.standard_normal((NX, NX))
+    return {"x0": 3 * rng.standard_normal((NX, 1)), "A": np.hstack(A),
+            "B": np.hstack([rng.standard_normal((NX, NU)) for _ in range(N)]),
+            "c": 0.1 * rng.standard_normal((NX, N)), "Q": np.hstack([h[:NX, :NX] for h in H]),
+            "S": np.hstack([h[NX:, :NX] for h in H]), "R": np.hstack([h[NX:, NX:] for h in H]),
+            "q": rng.standard_normal((NX, N)), "r": rng.standard_normal((NU, N)), "QN": M @ M.T / NX + np.eye(NX),
+            "qN": rng.standard_normal((NX, 1)), "lb": -bound * np.ones((NU, N)), "ub": 1.2 * bound * np.ones((NU, N)),
+            "u_init": np.zeros((NU, N))}
+
+
+def _condense(d: dict):
+    """The QP in the inputs alone: 1/2 u' H u + g' u + c0, states x = Phi x0 + Gam u + e (written out densely)."""
+    nX = NX * (N + 1)
+    Phi, Gam, e = np.zeros((nX, NX)), np.zeros((nX, NU * N)), np.zeros(nX)
+    Phi[:NX] = np.eye(NX)
+    for k in range(N):
+        Ak, Bk = d["A"][:, k * NX:(k + 1) * NX], d["B"][:, k * NU:(k + 1) * NU]
+        rows, prev = slice((k + 1) * NX, (k + 2) * NX), slice(k * NX, (k + 1) * NX)
+        Phi[rows] = Ak @ Phi[prev]
+        Gam[rows] = Ak @ Gam[prev]
+        Gam[rows, k * NU:(k + 1) * NU] += Bk
+        e[rows] = Ak @ e[prev] + d["c"][:, k]
+    Hx, Hxu, Hu = np.zeros((nX, nX)), np.zeros((nX, NU * N)), np.zeros((NU * N, NU * N))
+    gx, gu = np.zeros(nX), np.zeros(NU * N)
+    for k in range(N):
+        xs, us = slice(k * NX, (k + 1) * NX), slice(k * NU, (k + 1) * NU)
+        Hx[xs, xs] = d["Q"][:, xs]
+        Hxu[xs, us] = d["S"][:, xs].T
+        Hu[us, us] = d["R"][:, us]
+        gx[xs], gu[us] = d["q"][:, k], d["r"][:, k]
+    Hx[N * NX:, N * NX:] = d["QN"]
+    gx[N * NX:] = d["qN"].ravel()
+    xc = Phi @ d["x0"].ravel() + e
+    H = Gam.T @ Hx @ Gam + Gam.T @ Hxu + Hxu.T @ Gam + Hu
+    return H, Gam.T @ (Hx @ xc + gx) + Hxu.T @ xc + gu, 0.5 * xc @ Hx @ xc + gx @ xc
+
+
+def _dense_solve(H, g, lb, ub):
+    qp = ca.conic("dense", "qpoases", {"h": ca.Sparsity.dense(H.shape[0], H.shape[0]),
+                                       "a": ca.Sparsity(0, H.shape[0])}, {"printLevel": "none", "verbose": False})
+    return np.asarray(qp(h=H, g=g, lbx=lb, ubx=ub)["x"]).ravel()
+
+
+@pytest.fixture(scope="module")
+def solver():
+    return qp_solver(QPDims(NX, NU, N), max_iter=40, tol=1e-10)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_matches_the_dense_qp_with_active_bounds(solver, seed):
+    d = _random_qp(seed)
+    out = solver.call({k: d[k] for k in QP_INPUTS})
+    u = np.asarray(out["u"]).ravel(order="F")
+    H, g, c0 = _condense(d)
+    lb, ub = d["lb"].ravel(order="F"), d["ub"].ravel(order="F")
+    ud = _dense_solve(H, g, lb, ub)
+    active = np.sum((ud <= lb + 1e-9) | (ud >= ub - 1e-9))
+    assert active >= 3  # the bounds matter: several inputs sit at them
+    obj, obj_d = 0.5 * u @ H @ u + g @ u + c0, 0.5 * ud @ H @ ud + g @ ud + c0
+    assert abs(obj - obj_d) <= 1e-9 * abs(obj_d)
+    assert abs(float(out["objective"]) - obj) <= 1e-9 * abs(obj)
+    # KKT residual of the dense QP at our solution: projected gradient (stationarity and complementarity)
+    assert np.abs(u - np.clip(u - (H @ u + g), lb, ub)).max() <= 1e-8
+    assert float(out["converged"]) == 1 and float(out["stationarity"]) <= 1e-10
+    # the states are the dynamics' rollout of the inputs
+    X = np.asarray(out["x"])
+    for k in range(N):
+        xk = d["A"][:, k * NX:(k + 1) * NX] @ X[:, k] + d["B"][:, k * NU:(k + 1) * NU] @ u[k * NU:(k + 1) * NU]
+        assert np.allclose(X[:, k + 1], xk + d["c"][:, k], atol=1e-12)
+
+
+def test_without_active_bounds_it_is_the_linear_solve(solver):
+    d = _random_qp(7, bound=1e3)
+    out = solver.call({k: d[k] for k in QP_INPUTS})
+    H, g, _ = _condense(d)
+    u_lin = np.linalg.solve(H, -g)
+    assert np.abs(u_lin).max() < 1e2  # inactive bounds
+    assert np.abs(np.asarray(out["u"]).ravel(order="F") - u_lin).max() <= 1e-8 * np.abs(u_lin).max()
+    assert np.abs(np.asarray(out["lam"])).max() <= 1e-8  # no bound multiplier left
+
+
+def test_an_iteration_cap_is_reported_not_hidden():
+    d = _random_qp(0)
+    out = qp_solver(QPDims(NX, NU, N), max_iter=1, tol=1e-10).call({k: d[k] for k in QP_INPUTS})
+    assert float(out["converged"]) == 0
+    assert max(float(out["stationarity"]), float(out["complementarity"])) > 1e-10
