@@ -20,6 +20,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from .._casadi import dense_call
 from ..model import contact_force
 from ..problem import Problem
 from ..results import SimResult
@@ -53,6 +54,7 @@ class _Loop:
 
     def __init__(self, nm: NMPC, n: int):
         self.nm, self.plan, self.streak = nm, None, 0
+        self.shift, self.initial = dense_call(nm.shift), dense_call(nm.initial)  # buffered: no DM conversions
         self.u_prev = np.zeros(2)
         self.counts = Counter()
         self.rec = {"solve_ms": np.zeros(n), "step_ms": np.zeros(n), "status": np.zeros(n, np.int8),
@@ -92,7 +94,7 @@ def _controller_step(lp: _Loop, k: int, x, ref, road: Road, v: float, deadline, 
     """Preview, shift, solve, check: the input of sample k (records into ``lp``)."""
     nm, rec = lp.nm, lp.rec
     pv = nm.preview(road, x[0], v)
-    guess = np.asarray(nm.initial(x, ref, pv) if lp.plan is None else nm.shift(lp.plan, ref, pv)).ravel()
+    guess = np.asarray((lp.initial(x, ref, pv) if lp.plan is None else lp.shift(lp.plan, ref, pv))[0]).ravel()
     out, status, elapsed = _solve(nm.first if k == 0 else nm.solve, x, ref, pv, guess, lp.u_prev, injected)
     overrun = deadline is not None and k > 0 and elapsed > deadline
     rec["solve_ms"][k], rec["status"][k] = 1e3 * elapsed, int(status)
