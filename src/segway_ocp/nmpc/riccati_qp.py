@@ -6,21 +6,24 @@ Nothing here knows the vehicle. The QP (stage k = 0 .. N-1, states x_k in R^nx, 
          + 1/2 x_N' Q_N x_N + q_N' x_N
     s.t. x_0 given,  x_{k+1} = A_k x_k + B_k u_k + c_k,  lb_k <= u_k <= ub_k
 
-The states are eliminated by the dynamics (every iterate is dynamically feasible), so the iterate is the input
-sequence u with the bound multipliers lam_lb, lam_ub >= 0 and the slacks s_lb = u - lb, s_ub = ub - u > 0.
-One iteration (Mehrotra's predictor-corrector, as in HPIPM's Riccati IPM):
+The iterate is the states X, the inputs U, the costates Pi of the dynamics, the bound multipliers
+lam_lb, lam_ub >= 0 and the slacks s_lb = u - lb, s_ub = ub - u > 0 (kept positive). The states are not
+eliminated: a rollout through open-loop unstable dynamics over a long horizon loses every digit (the pitch
+mode grows e^64-fold over 8 s), the Riccati recursion does not. One iteration (Mehrotra's predictor-corrector,
+as in HPIPM's Riccati IPM):
 
 1. the barrier Hessian D = lam_lb / s_lb + lam_ub / s_ub is added to R_k and the Riccati recursion is
    factored once (P_k, the gains K_k and (R_k + D_k + B_k' P_{k+1} B_k)^-1);
-2. the affine (predictor) step solves the LQ subproblem with the stage gradients at the iterate; the
+2. the affine (predictor) step solves the LQ subproblem with the stage gradients and the dynamics defects at
+   the iterate (its costates are the new Pi); the
    centring sigma = (mu_aff / mu)^3 and the second-order term Ds_aff Dlam_aff give the corrector right-hand
    side, solved by a second backward sweep on the same factors;
 3. one step length for primal and dual (fraction to the boundary 0.995).
 
 Convergence is measured by the KKT residual, never by a short step: the stationarity
-``max |g_k + B_k' pi_{k+1} - lam_lb + lam_ub|`` (g the stage input gradient, pi the costates of the adjoint
-recursion) and the complementarity ``max(s lam)``. Iterations stop (``Function.conditional``: the remaining
-ones pass the iterate through) once both are below ``tol``.
+``max |r_k + B_k' pi_{k+1} - lam_lb + lam_ub|`` and ``max |q_k + A_k' pi_{k+1} - pi_k|`` (r, q the stage
+gradients at the iterate), the complementarity ``max(s lam)`` and the dynamics defect. Iterations stop
+(``Function.conditional``: the remaining ones pass the iterate through) once all are below ``tol``.
 
 The solver is one CasADi Function of MX graphs around small SX stage functions (``mapaccum`` over the stages),
 so it embeds in a larger graph (the SQP) and JIT-compiles with it.
@@ -37,7 +40,8 @@ __all__ = ["QPDims", "qp_solver", "QP_INPUTS", "QP_OUTPUTS"]
 #: Inputs of the solve Function, in order (shapes for dims nx, nu, N).
 QP_INPUTS = ("x0", "A", "B", "c", "Q", "S", "R", "q", "r", "QN", "qN", "lb", "ub", "u_init")
 #: Outputs of the solve Function.
-QP_OUTPUTS = ("u", "x", "lam", "objective", "stationarity", "complementarity", "iterations", "converged")
+QP_OUTPUTS = ("u", "x", "lam", "objective", "stationarity", "complementarity", "feasibility", "iterations",
+              "converged")
 _TAU = 0.995  # fraction to the boundary (at least)
 
 
@@ -68,19 +72,19 @@ class _Stages:
 
     def __init__(self, d: QPDims):
         nx, nu = d.nx, d.nu
-        x, dx = ca.SX.sym("x", nx), ca.SX.sym("dx", nx)
+        x, xn, dx = ca.SX.sym("x", nx), ca.SX.sym("xn", nx), ca.SX.sym("dx", nx)
         u = ca.SX.sym("u", nu)
         A, B, c = ca.SX.sym("A", nx, nx), ca.SX.sym("B", nx, nu), ca.SX.sym("c", nx)
         Q, S, R = ca.SX.sym("Q", nx, nx), ca.SX.sym("S", nu, nx), ca.SX.sym("R", nu, nu)
         q, r = ca.SX.sym("q", nx), ca.SX.sym("r", nu)
-        self.roll = ca.Function("qp_roll", [x, A, B, c, u], [A @ x + B @ u + c])
+        # gradients, defect and objective of a stage at the iterate
         gq = Q @ x + S.T @ u + q
         gr = S @ x + R @ u + r
         val = 0.5 * ca.bilin(Q, x, x) + ca.dot(u, S @ x) + 0.5 * ca.bilin(R, u, u) + ca.dot(q, x) + ca.dot(r, u)
-        self.grad = ca.Function("qp_grad", [x, u, Q, S, R, q, r], [gq, gr, val])
-        # adjoint (backward): pi_k = gq_k + A' pi_{k+1}; reduced input gradient gr_k + B' pi_{k+1}
-        pi = ca.SX.sym("pi", nx)
-        self.adjoint = ca.Function("qp_adjoint", [pi, A, B, q, r], [q + A.T @ pi, r + B.T @ pi])
+        self.grad = ca.Function("qp_grad", [x, u, xn, A, B, c, Q, S, R, q, r], [gq, gr, A @ x + B @ u + c - xn, val])
+        # stationarity of a stage: d/du and d/dx of the Lagrangian with costates pi_k, pi_{k+1}
+        pi, pin = ca.SX.sym("pi", nx), ca.SX.sym("pin", nx)
+        self.stat = ca.Function("qp_stat", [A, B, q, r, pi, pin], [r + B.T @ pin, q + A.T @ pin - pi])
         # Riccati factorisation (backward) with the barrier Hessian D added to R
         P = ca.SX.sym("P", nx * nx)
         D = ca.SX.sym("D", nu)
@@ -91,67 +95,76 @@ class _Stages:
         K = -Ri @ Rux
         Pn = Q + A.T @ Pm @ A + Rux.T @ K
         Pn = 0.5 * (Pn + Pn.T)
-        self.factor = ca.Function("qp_factor", [P, A, B, Q, S, R, D], [ca.vec(Pn), ca.vec(K), ca.vec(Ri)])
-        # backward solve for a linear term (q, r) on the factors; forward sweep of the step (dx_0 = 0)
+        self.factor = ca.Function("qp_factor", [P, A, B, Q, S, R, D], [ca.vec(Pn), ca.vec(K), ca.vec(Ri), P])
+        # backward solve for the linear terms (q, r) and defects c on the factors (P_{k+1} given)
         p = ca.SX.sym("p", nx)
         Kv, Riv = ca.SX.sym("K", nu * nx), ca.SX.sym("Ri", nu * nu)
         Km, Rim = ca.reshape(Kv, nu, nx), ca.reshape(Riv, nu, nu)
-        ru = r + B.T @ p
-        self.backsolve = ca.Function("qp_backsolve", [p, A, B, Kv, Riv, q, r],
-                                     [q + A.T @ p + Km.T @ ru, -Rim @ ru])
+        pc = p + Pm @ c
+        ru = r + B.T @ pc
+        self.backsolve = ca.Function("qp_backsolve", [p, A, B, c, P, Kv, Riv, q, r],
+                                     [q + A.T @ pc + Km.T @ ru, -Rim @ ru, p])
+        # forward sweep of the step (dx_0 = 0) and the new costates pi_{k+1} = P_{k+1} dx_{k+1} + p_{k+1}
         kff = ca.SX.sym("kff", nu)
         du = Km @ dx + kff
-        self.forward = ca.Function("qp_forward", [dx, A, B, Kv, kff], [A @ dx + B @ du, du])
+        dxn = A @ dx + B @ du + c
+        self.forward = ca.Function("qp_forward", [dx, A, B, c, Kv, kff, P, p], [dxn, du, Pm @ dxn + p])
 
 
 class _IPM:
-    """MX graphs of one interior-point iteration on symbolic QP data."""
+    """MX graphs of one interior-point iteration on symbolic QP data; the iterate is (X, U, Pi, lam_lb, lam_ub).
+
+    The states are iterates too (the dynamics are constraints with costates Pi, as in HPIPM), so the long,
+    open-loop unstable horizons stay well conditioned: nothing is rolled out through the open-loop dynamics.
+    """
 
     def __init__(self, d: QPDims):
         self.d = d
         self.st = _Stages(d)
         self.data = {k: ca.MX.sym(k, *s) for k, s in d.shapes().items() if k != "u_init"}
 
-    def rollout(self, u):
-        D = self.data
-        X = self.st.roll.mapaccum("qp_rollout", self.d.N)(D["x0"], D["A"], D["B"], D["c"], u)
-        return ca.horzcat(D["x0"], X)
+    def _r(self, M, blk):
+        return _rev(M, blk)
 
-    def gradients(self, u):
-        """States, stage gradients (gq, gr), objective and the reduced input gradient at the inputs u."""
-        D, N, nx, nu = self.data, self.d.N, self.d.nx, self.d.nu
-        X = self.rollout(u)
-        gq, gr, val = self.st.grad.map(N)(X[:, :N], u, D["Q"], D["S"], D["R"], D["q"], D["r"])
+    def local(self, X, U):
+        """Stage gradients (gq, gr), terminal gradient, defects and objective at (X, U)."""
+        D, N = self.data, self.d.N
+        gq, gr, dfc, val = self.st.grad.map(N)(X[:, :N], U, X[:, 1:], D["A"], D["B"], D["c"], D["Q"], D["S"],
+                                               D["R"], D["q"], D["r"])
         xN = X[:, N]
         gN = D["QN"] @ xN + D["qN"]
         obj = ca.sum2(val) + 0.5 * ca.bilin(D["QN"], xN, xN) + ca.dot(D["qN"], xN)
-        _, gred = self.st.adjoint.mapaccum("qp_adjoint", N)(gN, _rev(D["A"], nx), _rev(D["B"], nu),
-                                                             _rev(gq, 1), _rev(gr, 1))
-        return X, gq, gr, gN, obj, _rev(gred, 1)
+        return gq, gr, gN, dfc, obj
 
-    def residuals(self, u, ll, lu):
-        """(stationarity, complementarity, objective) at an iterate."""
-        D = self.data
-        X, _, _, _, obj, gred = self.gradients(u)
-        stat = ca.mmax(ca.fabs(gred - ll + lu))
-        comp = ca.fmax(ca.mmax((u - D["lb"]) * ll), ca.mmax((D["ub"] - u) * lu))
-        return stat, comp, obj, X
+    def residuals(self, X, U, Pi, ll, lu):
+        """(stationarity, complementarity, feasibility, objective) at an iterate."""
+        D, N = self.data, self.d.N
+        gq, gr, gN, dfc, obj = self.local(X, U)
+        Pin = ca.horzcat(ca.MX.zeros(self.d.nx, 1), Pi)  # pi_0 (of the fixed x_0) is not needed
+        su, sx = self.st.stat.map(N)(D["A"], D["B"], gq, gr, Pin[:, :N], Pi)
+        stat = ca.fmax(ca.mmax(ca.fabs(su - ll + lu)), ca.mmax(ca.fabs(sx[:, 1:])))
+        stat = ca.fmax(stat, ca.mmax(ca.fabs(gN - Pi[:, N - 1])))
+        comp = ca.fmax(ca.mmax((U - D["lb"]) * ll), ca.mmax((D["ub"] - U) * lu))
+        return stat, comp, ca.mmax(ca.fabs(dfc)), obj
 
     def _factor(self, Dg):
         D, N, nx, nu = self.data, self.d.N, self.d.nx, self.d.nu
         fac = self.st.factor.mapaccum("qp_factor", N)
-        _, Ks, Ris = fac(ca.vec(D["QN"]), _rev(D["A"], nx), _rev(D["B"], nu), _rev(D["Q"], nx),
-                         _rev(D["S"], nx), _rev(D["R"], nu), _rev(Dg, 1))
-        return Ks, Ris  # in backward order
+        _, Ks, Ris, Ps = fac(ca.vec(D["QN"]), _rev(D["A"], nx), _rev(D["B"], nu), _rev(D["Q"], nx),
+                             _rev(D["S"], nx), _rev(D["R"], nu), _rev(Dg, 1))
+        return Ks, Ris, Ps  # in backward order; Ps[:, j] is P_{k+1} of the j-th stage from the end
 
-    def _solve(self, Ks, Ris, gq, gr, gN):
-        """Input step of the LQ subproblem with stage linear terms (gq, gr), dx_0 = 0."""
+    def _solve(self, fac, gq, gr, gN, dfc):
+        """Step (dX, dU) and new costates of the LQ subproblem with linear terms (gq, gr) and defects dfc."""
         D, N, nx, nu = self.data, self.d.N, self.d.nx, self.d.nu
-        _, kff = self.st.backsolve.mapaccum("qp_backsolve", N)(gN, _rev(D["A"], nx), _rev(D["B"], nu), Ks, Ris,
-                                                               _rev(gq, 1), _rev(gr, 1))
-        _, du = self.st.forward.mapaccum("qp_forward", N)(ca.MX.zeros(nx), D["A"], D["B"], _rev(Ks, 1),
-                                                          _rev(kff, 1))
-        return du
+        Ks, Ris, Ps = fac
+        A_r, B_r = _rev(D["A"], nx), _rev(D["B"], nu)
+        _, kff, pn = self.st.backsolve.mapaccum("qp_backsolve", N)(gN, A_r, B_r, _rev(dfc, 1), Ps, Ks, Ris,
+                                                                   _rev(gq, 1), _rev(gr, 1))
+        dX, dU, Pi = self.st.forward.mapaccum("qp_forward", N)(ca.MX.zeros(nx), D["A"], D["B"], dfc,
+                                                                _rev(Ks, 1), _rev(kff, 1), _rev(Ps, 1),
+                                                                _rev(pn, 1))
+        return ca.horzcat(ca.MX.zeros(nx, 1), dX), dU, Pi
 
     @staticmethod
     def _max_step(v, dv):
@@ -159,44 +172,44 @@ class _IPM:
         ratio = ca.if_else(dv < 0, -v / ca.fmin(dv, -1e-300), 1e300)
         return ca.fmin(1.0, ca.mmin(ratio))
 
-    def step(self, u, ll, lu):
-        """One predictor-corrector iteration: (u, lam_lb, lam_ub) -> the next iterate."""
+    def _alpha(self, sl, su, ll, lu, du, dll, dlu):
+        return ca.fmin(ca.fmin(self._max_step(sl, du), self._max_step(su, -du)),
+                       ca.fmin(self._max_step(ll, dll), self._max_step(lu, dlu)))
+
+    def step(self, X, U, Pi, ll, lu):
+        """One predictor-corrector iteration -> the next iterate (X, U, Pi, lam_lb, lam_ub)."""
         D = self.data
-        _, gq, gr, gN, _, _ = self.gradients(u)
-        sl, su = u - D["lb"], D["ub"] - u
-        m = 2 * u.numel()
+        gq, gr, gN, dfc, _ = self.local(X, U)
+        sl, su = U - D["lb"], D["ub"] - U
+        m = 2 * U.numel()
         mu = (ca.dot(sl, ll) + ca.dot(su, lu)) / m
-        Ks, Ris = self._factor(ll / sl + lu / su)
+        fac = self._factor(ll / sl + lu / su)
         # predictor (affine scaling)
-        du_a = self._solve(Ks, Ris, gq, gr, gN)
-        dll_a = -ll - ll / sl * du_a
-        dlu_a = -lu + lu / su * du_a
-        a_a = ca.fmin(ca.fmin(self._max_step(sl, du_a), self._max_step(su, -du_a)),
-                      ca.fmin(self._max_step(ll, dll_a), self._max_step(lu, dlu_a)))
+        _, du_a, _ = self._solve(fac, gq, gr, gN, dfc)
+        dll_a, dlu_a = -ll - ll / sl * du_a, -lu + lu / su * du_a
+        a_a = self._alpha(sl, su, ll, lu, du_a, dll_a, dlu_a)
         mu_a = (ca.dot(sl + a_a * du_a, ll + a_a * dll_a) + ca.dot(su - a_a * du_a, lu + a_a * dlu_a)) / m
         sigma = ca.fmin(1.0, (mu_a / ca.fmax(mu, 1e-300)) ** 3)
         # corrector: complementarity targets sigma mu minus the predictor's second-order term
-        wl = sigma * mu - du_a * dll_a
-        wu = sigma * mu + du_a * dlu_a
-        du = self._solve(Ks, Ris, gq, gr - wl / sl + wu / su, gN)
-        dll = wl / sl - ll - ll / sl * du
-        dlu = wu / su - lu + lu / su * du
+        wl, wu = sigma * mu - du_a * dll_a, sigma * mu + du_a * dlu_a
+        dX, du, Pi_n = self._solve(fac, gq, gr - wl / sl + wu / su, gN, dfc)
+        dll, dlu = wl / sl - ll - ll / sl * du, wu / su - lu + lu / su * du
         tau = ca.fmax(_TAU, 1 - 10 * mu)  # closer to the boundary as the barrier vanishes
-        a = tau * ca.fmin(ca.fmin(self._max_step(sl, du), self._max_step(su, -du)),
-                          ca.fmin(self._max_step(ll, dll), self._max_step(lu, dlu)))
-        new = [u + a * du, ll + a * dll, lu + a * dlu]
-        ok = ca.logic_and(ca.sum1(ca.sum2(ca.fabs(ca.vertcat(*new)))) < 1e300, a > 0)  # NaN compares false
-        return tuple(ca.if_else(ok, n, o) for n, o in zip(new, (u, ll, lu)))
+        a = tau * self._alpha(sl, su, ll, lu, du, dll, dlu)
+        new = [X + a * dX, U + a * du, Pi + a * (Pi_n - Pi), ll + a * dll, lu + a * dlu]
+        ok = ca.logic_and(ca.sum1(ca.sum2(ca.fabs(ca.vertcat(*[ca.vec(v) for v in new])))) < 1e300, a > 0)
+        return tuple(ca.if_else(ok, n, o) for n, o in zip(new, (X, U, Pi, ll, lu)))  # NaN compares false
 
     def start(self, u_init):
-        """A strictly interior start: u_init pushed 1 % of the box inside, multipliers on a central path."""
-        D = self.data
+        """A strictly interior start: u_init pushed 1 % of the box inside, states x_0 then 0, costates 0."""
+        D, N, nx = self.data, self.d.N, self.d.nx
         lb, ub = D["lb"], D["ub"]
         w = ub - lb
-        u = ca.fmin(ca.fmax(u_init, lb + 0.01 * w), ub - 0.01 * w)
-        _, _, gr, _, _, gred = self.gradients(u)
-        mu0 = ca.fmax(1e-6, ca.mmax(ca.fabs(gred)) * 0.01 * ca.mmax(w))
-        return u, mu0 / (u - lb), mu0 / (ub - u)
+        U = ca.fmin(ca.fmax(u_init, lb + 0.01 * w), ub - 0.01 * w)
+        X = ca.horzcat(D["x0"], ca.MX.zeros(nx, N))
+        gq, gr, _, _, _ = self.local(X, U)
+        mu0 = ca.fmax(1e-6, ca.fmax(ca.mmax(ca.fabs(gr)), ca.mmax(ca.fabs(gq))) * 0.01 * ca.mmax(w))
+        return X, U, ca.MX.zeros(nx, N), mu0 / (U - lb), mu0 / (ub - U)
 
 
 def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, name: str = "riccati_qp") -> ca.Function:
@@ -218,8 +231,9 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, name: str 
         Inputs ``QP_INPUTS`` (shapes ``dims.shapes()``; stage matrices side by side, e.g. A is
         (nx, nx N); ``u_init`` a guess of the inputs, projected inside the box), outputs ``QP_OUTPUTS``:
         ``u`` (nu, N), ``x`` (nx, N + 1), ``lam`` (nu, N) = lam_ub - lam_lb (the bound multipliers, positive
-        at an active upper bound), ``objective``, ``stationarity``, ``complementarity``, ``iterations`` and
-        ``converged`` (1 when both residuals are below ``tol``).
+        at an active upper bound), ``objective``, ``stationarity`` (max |dL/du|, |dL/dx|), ``complementarity``
+        (max s lam), ``feasibility`` (max dynamics defect), ``iterations`` and ``converged`` (1 when all three
+        residuals are below ``tol``).
 
     Notes
     -----
@@ -230,26 +244,26 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, name: str 
     ipm = _IPM(dims)
     names = [k for k in QP_INPUTS if k != "u_init"]
     data = [ipm.data[k] for k in names]
-    nu, N = dims.nu, dims.N
-    u_s, ll_s, lu_s = ca.MX.sym("u", nu, N), ca.MX.sym("ll", nu, N), ca.MX.sym("lu", nu, N)
-    it_in = [u_s, ll_s, lu_s] + data
-    un, lln, lun = ipm.step(u_s, ll_s, lu_s)
-    stat, comp, _, _ = ipm.residuals(un, lln, lun)
-    step = ca.Function(name + "_step", it_in, [un, lln, lun, stat, comp])
-    keep = ca.Function(name + "_keep", it_in, [u_s, ll_s, lu_s, ca.MX(0), ca.MX(0)])
+    nx, nu, N = dims.nx, dims.nu, dims.N
+    it = [ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N), ca.MX.sym("Pi", nx, N), ca.MX.sym("ll", nu, N),
+          ca.MX.sym("lu", nu, N)]
+    nxt = ipm.step(*it)
+    step = ca.Function(name + "_step", it + data, list(nxt) + list(ipm.residuals(*nxt)[:3]))
+    keep = ca.Function(name + "_keep", it + data, it + [ca.MX(0), ca.MX(0), ca.MX(0)])
     lazy = ca.Function.conditional(name + "_lazy", [step], keep)
     u_init = ca.MX.sym("u_init", nu, N)
-    u, ll, lu = ipm.start(u_init)
-    stat, comp, _, _ = ipm.residuals(u, ll, lu)
-    done = ca.logic_and(stat <= tol, comp <= tol)
+    cur = list(ipm.start(u_init))
+    res = list(ipm.residuals(*cur)[:3])
+    done = ca.logic_and(ca.logic_and(res[0] <= tol, res[1] <= tol), res[2] <= tol)
     iters = ca.MX(0)
     for _ in range(max_iter):
-        u_n, ll_n, lu_n, st_n, cp_n = lazy(done, u, ll, lu, *data)
+        out = lazy(done, *cur, *data)
         ran = 1 - done
         iters = iters + ran
-        stat, comp = ca.if_else(ran, st_n, stat), ca.if_else(ran, cp_n, comp)
-        u, ll, lu = u_n, ll_n, lu_n
-        done = ca.logic_and(stat <= tol, comp <= tol)
-    _, _, obj, X = ipm.residuals(u, ll, lu)
-    return ca.Function(name, data[:] + [u_init], [u, X, lu - ll, obj, stat, comp, iters, done],
+        cur = out[:5]
+        res = [ca.if_else(ran, o, r) for o, r in zip(out[5:], res)]
+        done = ca.logic_and(ca.logic_and(res[0] <= tol, res[1] <= tol), res[2] <= tol)
+    X, U, _, ll, lu = cur
+    obj = ipm.local(X, U)[4]
+    return ca.Function(name, data + [u_init], [U, X, lu - ll, obj, *res, iters, done],
                        list(names) + ["u_init"], list(QP_OUTPUTS))

@@ -34,7 +34,7 @@ def _sqp_step(ocp: OCP, qp: ca.Function) -> ca.Function:
     DU, DX = sol["u"], sol["x"][:NX, :]
     Un = ca.fmin(ca.fmax(U + DU, -lim), lim)  # the QP keeps U + DU inside; this only removes round-off
     step = ca.fmax(ca.mmax(ca.fabs(DU) / lim), ca.mmax(ca.fabs(DX[:, 1:])))
-    kkt = ca.fmax(sol["stationarity"], sol["complementarity"])
+    kkt = ca.fmax(ca.fmax(sol["stationarity"], sol["complementarity"]), sol["feasibility"])
     return ca.Function("sqp_step", list(syms), [ocp.pack(X + DX, Un), obj, kkt, sol["converged"],
                                                 sol["iterations"], step],
                        list(SOLVE_INPUTS), ["plan_out", "objective", "kkt", "qp_ok", "qp_iterations", "step_inf"])
