@@ -8,6 +8,7 @@ import sys
 
 from ..controllers import linear_feedback, start_state
 from ..nmpc import MODES, NMPCOptions, build_nmpc, closed_loop_cost, run_nmpc
+from ..plots.nmpc import plot_nmpc
 from ..results import closed_loop_record, save_result
 from ..simulate import simulate
 from . import common as cli
@@ -102,6 +103,19 @@ def _summary(title, rec, lqr):
     print(f"  files: {', '.join(rec['files'])}")
 
 
+def _strict(o):
+    """The record as strict JSON values: numpy scalars as numbers, non-finite numbers (a fell run's cost) null."""
+    if isinstance(o, dict):
+        return {k: _strict(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_strict(v) for v in o]
+    if hasattr(o, "item") and not isinstance(o, (str, bytes)):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
 def _run(args, problem, opts) -> int:
     v = args.speed / 3.6
     road = cli.make_road(problem, args.road, args)
@@ -117,8 +131,6 @@ def _run(args, problem, opts) -> int:
                                "tau_w_max": problem.limits.tau_w_max})
     stem = out / _stem(args, problem, opts)
     save_result(res, stem)
-    from ..plots.nmpc import plot_nmpc
-
     pngs = plot_nmpc(res, road, stem, title=f"nmpc ({opts.mode}): {problem.name}, class {args.road}, "
                      f"{args.speed:g} km/h", nmpc=nm)
     st = res.stats
@@ -129,7 +141,7 @@ def _run(args, problem, opts) -> int:
     rec["files"] = [str(stem) + ".npz", str(stem) + ".json"] + [str(p) for p in pngs]
     rec["lqr"] = None if args.no_compare else _compare(problem, road, nm, v, x0, args)
     if args.json:
-        print(json.dumps(rec, default=lambda o: o.item() if hasattr(o, "item") else str(o)))
+        print(json.dumps(_strict(rec), allow_nan=False))
     else:
         _summary(f"nmpc ({opts.mode}): {problem.name}, class {args.road}, {args.speed:g} km/h, "
                  f"{args.duration:g} s", rec, rec["lqr"])
