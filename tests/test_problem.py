@@ -34,7 +34,7 @@ def _write(tmp_path, text_transform):
 @pytest.mark.parametrize("transform,msg", [
     (lambda s: s.replace("m = 85.0", "mm = 85.0"), r"bad.toml: unknown key 'vehicle.mm'"),
     (lambda s: s.replace("m = 85.0", ""), r"bad.toml: missing key 'vehicle.m'"),
-    (lambda s: s.replace("m = 85.0", 'm = "heavy"'), r"bad.toml: vehicle.m = 'heavy' is not allowed; expected a finite number > 0"),
+    (lambda s: s.replace("m = 85.0", 'm = "heavy"'), r"bad.toml: vehicle.m = 'heavy' is not allowed; expected a number in \[1e-06, 100000\]"),
     (lambda s: s.replace("m = 85.0", "m = -1.0"), r"bad.toml: vehicle.m = -1.0 is not allowed"),
     (lambda s: s.replace("L = 0.8", "L = 0.0"), r"bad.toml: vehicle.L = 0.0 is not allowed"),
     (lambda s: s.replace("k = 150000.0", "k = nan"), r"bad.toml: vehicle.k = nan is not allowed"),

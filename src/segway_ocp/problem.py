@@ -35,23 +35,38 @@ The TOML layout (every key required unless marked optional; unknown keys are err
     q = [...]          # diagonal state weights, order x, y, theta, xdot, ydot, thetadot (SI units)
     r = [...]          # diagonal input weights, order tau, tau_w
 
+    [contact]          # optional table; absent -> road_force = "vertical"
+    road_force = "gradient"    # "gradient" (the road pushes the wheel back) or "vertical" (the seed's law)
+
     [nmpc]
-    horizon = 40       # shooting intervals [-]
-    dt = 0.02          # sample time [s]
+    horizon = 40       # shooting intervals [-], an integer in [2, 400] (the nmpc --horizon limits)
+    dt = 0.02          # sample time [s], a multiple of 0.001 s in [0.001, 0.2] (the nmpc --dt limits)
     q = [...]          # stage weights on the state error (6)
     r = [...]          # stage weights on the inputs (2)
     r_rate = [...]     # stage weights on the input increments (2)
     theta_soft_deg = 30.0      # soft pitch bound [deg]
     slack_weight = 1e4         # weight of the soft-bound slacks (linear and quadratic)
+
+Checks beyond the types (each error names the file, the key, the value and what is allowed):
+
+- the file must be UTF-8; ``name`` is a plain identifier (letters, digits, ``_`` and ``-``, at most 64
+  characters, starting with a letter or digit), so it can name output files without leaving ``--out``;
+- magnitudes are held to physically meaningful ranges (``BOUNDS``): masses in [1e-6, 1e5] kg, inertia in
+  [1e-12, 1e5] kg m^2, r and L in [1e-4, 100] m, k in [1e-6, 1e9] N/m, c in [0, 1e9] N s/m, g in [0.1, 100]
+  m/s^2, torque limits in (0, 1e6] N m, weights at most 1e12, Gd(n0) at most 1 m^3, frequencies at most
+  100 cycles/m. Outside these the model's mass matrix or static deflection is numerically meaningless.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 __all__ = [
     "Vehicle",
@@ -59,6 +74,11 @@ __all__ = [
     "RoadSpec",
     "LQRWeights",
     "NMPCSettings",
+    "Contact",
+    "ROAD_FORCES",
+    "NMPC_HORIZON_RANGE",
+    "NMPC_DT_RANGE",
+    "BOUNDS",
     "Problem",
     "ProblemError",
     "load_problem",
@@ -69,6 +89,14 @@ __all__ = [
 
 class ProblemError(ValueError):
     """A problem file is missing, malformed or holds a value out of range."""
+
+
+#: the tyre-force laws of SPEC section 2a (``[contact] road_force``)
+ROAD_FORCES = ("gradient", "vertical")
+#: the NMPC horizon the problem file and ``nmpc --horizon`` allow [-]
+NMPC_HORIZON_RANGE = (2, 400)
+#: the NMPC sample time the problem file and ``nmpc --dt`` allow [s] (a multiple of 0.001 s)
+NMPC_DT_RANGE = (0.001, 0.2)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -102,6 +130,11 @@ class Limits:
     def fall_angle(self) -> float:
         """Fall angle [rad]."""
         return math.radians(self.fall_angle_deg)
+
+    @property
+    def u_max(self) -> np.ndarray:
+        """The input bound vector [tau_max, tau_w_max] [N m] (order of ``u``); a new array on every call."""
+        return np.array([self.tau_max, self.tau_w_max], dtype=float)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -137,6 +170,20 @@ class NMPCSettings:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Contact:
+    """Tyre-road contact options (SPEC section 2a)."""
+
+    #: "vertical": the tyre force acts on y only (the seed's law); "gradient": the generalised force is
+    #: -F_c d(delta)/dq, so the road also pushes the wheel back (Q_x gets -F_c yr')
+    road_force: str = "vertical"
+
+    def __post_init__(self):
+        if self.road_force not in ROAD_FORCES:
+            raise ProblemError(f"contact.road_force = {self.road_force!r} is not allowed; expected one of "
+                               f"{', '.join(repr(r) for r in ROAD_FORCES)}")
+
+
+@dataclass(frozen=True, kw_only=True)
 class Problem:
     """A complete problem: vehicle, limits, road spectrum and controller weights."""
 
@@ -147,6 +194,7 @@ class Problem:
     road: RoadSpec
     lqr: LQRWeights
     nmpc: NMPCSettings
+    contact: Contact = Contact()  #: tyre-road contact options ([contact], optional in the file)
     source: str = ""  #: the TOML text the problem was loaded from (kept for result metadata)
 
     def replace(self, **changes) -> "Problem":
@@ -164,12 +212,16 @@ class Problem:
 # loading and validation
 
 def problem_dir() -> Path:
-    """The folder holding the bundled problem files (the repository's ``problems/``)."""
+    """The folder holding the bundled problem files.
+
+    Inside the package (``segway_ocp/problems``, shipped in the wheel; in the source tree a link to the
+    repository's top-level ``problems/``), else the repository's ``problems/`` next to ``src/``.
+    """
     here = Path(__file__).resolve().parent
-    for cand in (here.parents[1] / "problems", here / "problems"):
-        if cand.is_dir():
+    for cand in (here / "problems", here.parents[1] / "problems"):
+        if cand.is_dir() and any(cand.glob("*.toml")):
             return cand
-    return here.parents[1] / "problems"
+    return here / "problems"
 
 
 def available_problems() -> list[str]:
@@ -177,53 +229,71 @@ def available_problems() -> list[str]:
     return sorted(p.stem for p in problem_dir().glob("*.toml"))
 
 
-_POSITIVE = "a finite number > 0"
-_NONNEG = "a finite number >= 0"
+#: (low, high, low inclusive) of every number in a problem file; the units are those of the module docstring
+BOUNDS = {
+    "vehicle.m": (1e-6, 1e5, True), "vehicle.mw": (1e-6, 1e5, True), "vehicle.Iw": (1e-12, 1e5, True),
+    "vehicle.r": (1e-4, 100.0, True), "vehicle.L": (1e-4, 100.0, True), "vehicle.k": (1e-6, 1e9, True),
+    "vehicle.c": (0.0, 1e9, True), "vehicle.g": (0.1, 100.0, True),
+    "limits.tau_max": (0.0, 1e6, False), "limits.tau_w_max": (0.0, 1e6, False),
+    "limits.fall_angle_deg": (0.0, 180.0, False),
+    "road.n0": (0.0, 100.0, False), "road.w": (0.0, 10.0, False), "road.n_min": (0.0, 100.0, False),
+    "road.n_max": (0.0, 100.0, False), "road.classes": (0.0, 1.0, False),
+    "lqr.q": (0.0, 1e12, True), "lqr.r": (0.0, 1e12, False),
+    "nmpc.q": (0.0, 1e12, True), "nmpc.r": (0.0, 1e12, True), "nmpc.r_rate": (0.0, 1e12, True),
+    "nmpc.theta_soft_deg": (0.0, 180.0, False), "nmpc.slack_weight": (0.0, 1e12, False),
+}
+
+
+def _range_text(key: str) -> str:
+    lo, hi, inc = BOUNDS[key]
+    return f"a number in {'[' if inc else '('}{lo:g}, {hi:g}]"
+
 
 _SCHEMA = {
-    "vehicle": {"m": _POSITIVE, "mw": _POSITIVE, "Iw": _POSITIVE, "r": _POSITIVE, "L": _POSITIVE,
-                "k": _POSITIVE, "c": _NONNEG, "g": _POSITIVE},
-    "limits": {"tau_max": _POSITIVE, "tau_w_max": _POSITIVE, "fall_angle_deg": "a number in (0, 180]"},
-    "road": {"n0": _POSITIVE, "w": _POSITIVE, "n_min": _POSITIVE, "n_max": _POSITIVE},
-    "lqr": {"q": "6 finite numbers >= 0", "r": "2 finite numbers > 0"},
-    "nmpc": {"horizon": "an integer >= 1", "dt": _POSITIVE, "q": "6 finite numbers >= 0",
-             "r": "2 finite numbers >= 0", "r_rate": "2 finite numbers >= 0",
-             "theta_soft_deg": "a number in (0, 180]", "slack_weight": _POSITIVE},
+    "vehicle": ("m", "mw", "Iw", "r", "L", "k", "c", "g"),
+    "limits": ("tau_max", "tau_w_max", "fall_angle_deg"),
+    "road": ("n0", "w", "n_min", "n_max"),
+    "lqr": ("q", "r"),
+    "nmpc": ("horizon", "dt", "q", "r", "r_rate", "theta_soft_deg", "slack_weight"),
 }
+_VECTORS = {"lqr.q": 6, "lqr.r": 2, "nmpc.q": 6, "nmpc.r": 2, "nmpc.r_rate": 2}
 _OPTIONAL = {"road": {"classes"}}
-_TOP = {"name", "description", "vehicle", "limits", "road", "lqr", "nmpc"}
+_OPTIONAL_TABLES = {"contact": ("road_force",)}
+_TOP = {"name", "description", "vehicle", "limits", "road", "lqr", "nmpc", "contact"}
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 
 
 def _err(file: str, key: str, value, allowed: str) -> ProblemError:
     return ProblemError(f"{file}: {key} = {value!r} is not allowed; expected {allowed}")
 
 
-def _number(file: str, key: str, value, allowed: str, *, lo=None, lo_open=True, hi=None) -> float:
+def _number(file: str, key: str, value, allowed: str | None = None, *, bound: str | None = None) -> float:
+    """A finite number within ``BOUNDS[bound or key]``."""
+    base = bound or key
+    lo, hi, inc = BOUNDS[base]
+    allowed = allowed or _range_text(base)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise _err(file, key, value, allowed)
     x = float(value)
-    if not math.isfinite(x):
-        raise _err(file, key, value, allowed)
-    if lo is not None and (x <= lo if lo_open else x < lo):
-        raise _err(file, key, value, allowed)
-    if hi is not None and x > hi:
+    if not math.isfinite(x) or (x < lo if inc else x <= lo) or x > hi:
         raise _err(file, key, value, allowed)
     return x
 
 
-def _vector(file: str, key: str, value, n: int, allowed: str, *, positive: bool) -> tuple[float, ...]:
+def _vector(file: str, key: str, value) -> tuple[float, ...]:
+    n = _VECTORS[key]
+    allowed = f"{n} numbers, each {_range_text(key)}"
     if not isinstance(value, list) or len(value) != n:
         raise _err(file, key, value, allowed)
-    return tuple(_number(file, key, v, allowed, lo=0.0, lo_open=positive) for v in value)
+    return tuple(_number(file, key, v, allowed) for v in value)
 
 
 def _check_vehicle(v: Vehicle, file: str) -> None:
     for f in dataclasses.fields(v):
-        allowed = _SCHEMA["vehicle"][f.name]
-        _number(file, f"vehicle.{f.name}", getattr(v, f.name), allowed, lo=0.0, lo_open=allowed == _POSITIVE)
+        _number(file, f"vehicle.{f.name}", getattr(v, f.name))
 
 
-def _parse(data: dict, file: str, text: str) -> Problem:
+def _tables(data: dict, file: str) -> dict:
     unknown = set(data) - _TOP
     if unknown:
         k = sorted(unknown)[0]
@@ -233,9 +303,14 @@ def _parse(data: dict, file: str, text: str) -> Problem:
             raise ProblemError(f"{file}: missing key {key!r} (a string)")
         if not isinstance(data[key], str):
             raise _err(file, key, data[key], "a string")
+    if not _NAME.fullmatch(data["name"]):
+        raise _err(file, "name", data["name"], "a plain identifier of at most 64 letters, digits, '_' and '-' "
+                   "starting with a letter or digit (no path separators, no '..')")
     sections = {}
-    for sec, fields in _SCHEMA.items():
+    for sec, fields in (_SCHEMA | _OPTIONAL_TABLES).items():
         if sec not in data:
+            if sec in _OPTIONAL_TABLES:
+                continue
             raise ProblemError(f"{file}: missing table [{sec}] with keys {', '.join(fields)}")
         tab = data[sec]
         if not isinstance(tab, dict):
@@ -247,21 +322,14 @@ def _parse(data: dict, file: str, text: str) -> Problem:
                                    f"{', '.join(sorted(allowed_keys))}")
         for k in fields:
             if k not in tab:
-                raise ProblemError(f"{file}: missing key '{sec}.{k}' ({fields[k]})")
+                raise ProblemError(f"{file}: missing key '{sec}.{k}'")
         sections[sec] = tab
+    return sections
 
-    veh = {k: _number(file, f"vehicle.{k}", sections["vehicle"][k], a, lo=0.0, lo_open=a == _POSITIVE)
-           for k, a in _SCHEMA["vehicle"].items()}
-    lim = sections["limits"]
-    limits = Limits(
-        tau_max=_number(file, "limits.tau_max", lim["tau_max"], _POSITIVE, lo=0.0),
-        tau_w_max=_number(file, "limits.tau_w_max", lim["tau_w_max"], _POSITIVE, lo=0.0),
-        fall_angle_deg=_number(file, "limits.fall_angle_deg", lim["fall_angle_deg"], "a number in (0, 180]",
-                               lo=0.0, hi=180.0),
-    )
-    rd = sections["road"]
-    road_vals = {k: _number(file, f"road.{k}", rd[k], _POSITIVE, lo=0.0) for k in _SCHEMA["road"]}
-    if road_vals["n_min"] >= road_vals["n_max"]:
+
+def _road_spec(rd: dict, file: str) -> RoadSpec:
+    vals = {k: _number(file, f"road.{k}", rd[k]) for k in _SCHEMA["road"]}
+    if vals["n_min"] >= vals["n_max"]:
         raise _err(file, "road.n_min", rd["n_min"], f"a number below road.n_max = {rd['n_max']}")
     classes = None
     if "classes" in rd:
@@ -272,27 +340,52 @@ def _parse(data: dict, file: str, text: str) -> Problem:
         for cls, val in tab.items():
             if cls not in "ABCDEFGH" or len(cls) != 1:
                 raise ProblemError(f"{file}: unknown road class 'road.classes.{cls}'; allowed: A B C D E F G H")
-            pairs.append((cls, _number(file, f"road.classes.{cls}", val, _POSITIVE, lo=0.0)))
+            pairs.append((cls, _number(file, f"road.classes.{cls}", val,
+                                       f"{_range_text('road.classes')} [m^3]", bound="road.classes")))
         classes = tuple(sorted(pairs))
-    lq = sections["lqr"]
-    lqr = LQRWeights(q=_vector(file, "lqr.q", lq["q"], 6, _SCHEMA["lqr"]["q"], positive=False),
-                     r=_vector(file, "lqr.r", lq["r"], 2, _SCHEMA["lqr"]["r"], positive=True))
-    nm = sections["nmpc"]
+    return RoadSpec(**vals, classes=classes)
+
+
+def _nmpc_settings(nm: dict, file: str) -> NMPCSettings:
     hz = nm["horizon"]
-    if isinstance(hz, bool) or not isinstance(hz, int) or hz < 1:
-        raise _err(file, "nmpc.horizon", hz, "an integer >= 1")
-    nmpc = NMPCSettings(
-        horizon=hz,
-        dt=_number(file, "nmpc.dt", nm["dt"], _POSITIVE, lo=0.0),
-        q=_vector(file, "nmpc.q", nm["q"], 6, _SCHEMA["nmpc"]["q"], positive=False),
-        r=_vector(file, "nmpc.r", nm["r"], 2, _SCHEMA["nmpc"]["r"], positive=False),
-        r_rate=_vector(file, "nmpc.r_rate", nm["r_rate"], 2, _SCHEMA["nmpc"]["r_rate"], positive=False),
-        theta_soft_deg=_number(file, "nmpc.theta_soft_deg", nm["theta_soft_deg"], "a number in (0, 180]",
-                               lo=0.0, hi=180.0),
-        slack_weight=_number(file, "nmpc.slack_weight", nm["slack_weight"], _POSITIVE, lo=0.0),
+    lo, hi = NMPC_HORIZON_RANGE
+    if isinstance(hz, bool) or not isinstance(hz, int) or not lo <= hz <= hi:
+        raise _err(file, "nmpc.horizon", hz, f"an integer in [{lo}, {hi}] (as nmpc --horizon)")
+    dt = nm["dt"]
+    lo, hi = NMPC_DT_RANGE
+    allowed = f"a multiple of 0.001 s in [{lo:g}, {hi:g}] (as nmpc --dt)"
+    if (isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt)
+            or not lo <= dt <= hi or abs(round(dt / 1e-3) * 1e-3 - dt) >= 1e-12):
+        raise _err(file, "nmpc.dt", dt, allowed)
+    return NMPCSettings(
+        horizon=hz, dt=float(dt),
+        q=_vector(file, "nmpc.q", nm["q"]), r=_vector(file, "nmpc.r", nm["r"]),
+        r_rate=_vector(file, "nmpc.r_rate", nm["r_rate"]),
+        theta_soft_deg=_number(file, "nmpc.theta_soft_deg", nm["theta_soft_deg"]),
+        slack_weight=_number(file, "nmpc.slack_weight", nm["slack_weight"]),
     )
+
+
+def _contact(tab: dict | None, file: str) -> Contact:
+    if tab is None:
+        return Contact()
+    rf = tab["road_force"]
+    if rf not in ROAD_FORCES:
+        raise _err(file, "contact.road_force", rf, f"one of {', '.join(repr(r) for r in ROAD_FORCES)}")
+    return Contact(road_force=rf)
+
+
+def _parse(data: dict, file: str, text: str) -> Problem:
+    sections = _tables(data, file)
+    veh = {k: _number(file, f"vehicle.{k}", sections["vehicle"][k]) for k in _SCHEMA["vehicle"]}
+    lim = sections["limits"]
+    limits = Limits(**{k: _number(file, f"limits.{k}", lim[k]) for k in _SCHEMA["limits"]})
+    lq = sections["lqr"]
+    lqr = LQRWeights(q=_vector(file, "lqr.q", lq["q"]), r=_vector(file, "lqr.r", lq["r"]))
     return Problem(name=data["name"], description=data["description"], vehicle=Vehicle(**veh), limits=limits,
-                   road=RoadSpec(**road_vals, classes=classes), lqr=lqr, nmpc=nmpc, source=text)
+                   road=_road_spec(sections["road"], file), lqr=lqr,
+                   nmpc=_nmpc_settings(sections["nmpc"], file),
+                   contact=_contact(sections.get("contact"), file), source=text)
 
 
 def load_problem(name_or_path: str | Path) -> Problem:
@@ -301,8 +394,8 @@ def load_problem(name_or_path: str | Path) -> Problem:
     Raises
     ------
     ProblemError
-        The file does not exist, is not valid TOML, or a key is unknown, missing, of the wrong type or out of
-        range; the message names the file, the key, the value and what is allowed.
+        The file does not exist, is not UTF-8 or not valid TOML, or a key is unknown, missing, of the wrong
+        type or out of range; the one-line message names the file, the key, the value and what is allowed.
     """
     if isinstance(name_or_path, Problem):
         return name_or_path
@@ -310,14 +403,19 @@ def load_problem(name_or_path: str | Path) -> Problem:
     path = Path(s)
     if not (s.endswith(".toml") or path.is_file()):
         path = problem_dir() / f"{s}.toml"
-        if not path.is_file():
+        if not _NAME.fullmatch(s) or not path.is_file():
             raise ProblemError(f"problem {s!r} not found; bundled problems: {', '.join(available_problems())} "
                                "(or give a path to a .toml file)")
     if not path.is_file():
         raise ProblemError(f"problem file {s!r} not found")
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ProblemError(f"{path.name}: not a UTF-8 text file (byte {exc.start}: {exc.reason})") from None
+    except OSError as exc:
+        raise ProblemError(f"{path.name}: cannot be read ({exc.strerror})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ProblemError(f"{path.name}: not valid TOML: {exc}") from None
+        raise ProblemError(f"{path.name}: not valid TOML: {' '.join(str(exc).split())}") from None
     return _parse(data, path.name, text)
