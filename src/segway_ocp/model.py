@@ -11,7 +11,7 @@ The kinetic and potential energies are (SPEC section 2)::
     T = 1/2 m [(xd + L thd cos th)^2 + (yd - L thd sin th)^2] + 1/2 mw (xd^2 + yd^2) + 1/2 Iw (xd/r)^2
     U = m g (y + L cos th) + mw g y
 
-with generalised forces Q = [tau_w / r, F_c, tau - tau_w]. With L = T - U the Euler-Lagrange equations
+with the input's generalised forces Q_u = [tau_w / r, 0, tau - tau_w] and the tyre's Q_tyre (below). With L = T - U the Euler-Lagrange equations
 d/dt(dL/dqd) - dL/dq = Q are written M(q) qdd = Q + dL/dq - (d^2 L / dqd dq) qd, where M = d^2 L / dqd^2; every
 term is obtained with ``casadi.jacobian`` and M is solved for qdd. Nothing here types an equation of motion.
 
@@ -24,6 +24,24 @@ The tyre force F_c (Kelvin-Voigt, the seed's Eqs. 5-6) acts on the compression `
   e -> 0, and differs from it by at most k e log 2 at touchdown and by less than k d0 exp(-d0/e) (relative)
   in static contact. The default smoothing length is e = 0.02 d0 (tests/test_model.py measures the difference
   on a class-C road).
+- ``linear`` (``contact_force`` only): the in-contact branch k delta + c delta_dot, no switching, any sign.
+
+Where the tyre force points (SPEC section 2a, ``problem.contact.road_force``). The tyre potential
+1/2 k delta^2 and the Rayleigh dissipation 1/2 c delta_dot^2 are functions of q through
+delta(q) = yr(q_x) - q_y + d0, so the generalised tyre force is Q_tyre = -F_c d(delta)/dq. The model receives
+the road only as its value and slope at the wheel, road = [yr, yr'], so d(delta)/dq is obtained by
+``casadi.jacobian`` of the first-order expansion delta(q) = yr + yr' (q_x - x) - q_y + d0 about the current
+position (its first derivative is exact): d(delta)/dq = (yr', -1, 0), and delta_dot = d(delta)/dq . qd.
+
+- ``gradient``: Q_tyre = -F_c (yr', -1, 0): Q_x = tau_w / r - F_c yr', Q_y = F_c, Q_th = tau - tau_w.
+  The undamped, unforced vehicle conserves T + U + 1/2 k max(delta, 0)^2 over a static road, flights
+  included: dE/dt = P_in - c delta_dot^2 in contact. The road's slope must then be the exact derivative of
+  its height (``road`` interpolates both by one cubic Hermite spline, module ``road``).
+- ``vertical`` (the seed's): only the y component, Q_tyre = (0, F_c, 0); the road does work on the vehicle,
+  dE/dt = P_in - c delta_dot^2 + F_c yr' xd.
+
+At upright on a flat road (yr' = 0) both laws give the same equations and Jacobians: the linearisation does
+not depend on the law.
 """
 
 from __future__ import annotations
@@ -31,7 +49,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .problem import Problem
+from .problem import ROAD_FORCES, Problem
 
 __all__ = [
     "STATE_NAMES",
@@ -41,11 +59,15 @@ __all__ = [
     "ROAD_NAMES",
     "PARAM_NAMES",
     "CONTACT_MODES",
+    "FORCE_MODES",
+    "ROAD_FORCES",
     "params",
     "ode",
     "energy",
     "contact_force",
     "ode_force",
+    "compression",
+    "body_acceleration",
     "mechanics",
     "equilibrium_state",
 ]
@@ -56,7 +78,8 @@ INPUT_NAMES = ("tau", "tau_w")
 INPUT_UNITS = ("N m", "N m")
 ROAD_NAMES = ("yr", "yr_slope")
 PARAM_NAMES = ("m", "mw", "Iw", "r", "L", "k", "c", "g")
-CONTACT_MODES = ("switching", "smooth")
+CONTACT_MODES = ("switching", "smooth")  # the user-facing contact laws (ode, simulate, --contact)
+FORCE_MODES = CONTACT_MODES + ("linear",)  # accepted by contact_force: plus the in-contact branch
 DEFAULT_SMOOTHING = 0.02  # smoothing length as a fraction of the static deflection d0 [-]
 
 
@@ -103,6 +126,31 @@ def _compression(x, road, P):
     return delta, delta_dot, d0
 
 
+def _compression_gradient(x, road, P):
+    """d(delta)/dq (3,) by ``casadi.jacobian`` of delta(q) = yr(q_x) - q_y + d0 (module notes)."""
+    qs = ca.SX.sym("q", 3)
+    # the road enters as its value and slope at the current wheel position: its first-order expansion in q_x
+    # has the exact first derivative there, which is all the generalised force needs
+    delta_q = road[0] + road[1] * (qs[0] - x[0]) - qs[1] + (P["m"] + P["mw"]) * P["g"] / P["k"]
+    return ca.substitute(ca.jacobian(delta_q, qs), qs, x[:3]).T
+
+
+def _check_contact(contact: str, allowed=CONTACT_MODES) -> None:
+    if contact not in allowed:
+        raise ValueError(f"contact = {contact!r} is not allowed; expected one of {', '.join(allowed)}")
+
+
+def _check_road_force(road_force: str) -> None:
+    if road_force not in ROAD_FORCES:
+        raise ValueError(f"road_force = {road_force!r} is not allowed; expected one of {', '.join(ROAD_FORCES)}")
+
+
+def _road_force_of(problem: Problem, road_force: str | None) -> str:
+    rf = problem.contact.road_force if road_force is None else road_force
+    _check_road_force(rf)
+    return rf
+
+
 def _tyre_force(x, road, P, contact: str, smoothing: float | None):
     delta, delta_dot, d0 = _compression(x, road, P)
     k, c = P["k"], P["c"]
@@ -112,18 +160,38 @@ def _tyre_force(x, road, P, contact: str, smoothing: float | None):
         e = (DEFAULT_SMOOTHING if smoothing is None else smoothing) * d0
         gate = 0.5 * (1 + ca.tanh(delta / (2 * e)))  # logistic sig(delta / e)
         return _softplus(k * _softplus(delta, e) + c * delta_dot * gate, k * e)
-    raise ValueError(f"contact = {contact!r} is not allowed; expected one of {', '.join(CONTACT_MODES)}")
+    if contact == "linear":
+        return k * delta + c * delta_dot
+    raise ValueError(f"contact = {contact!r} is not allowed; expected one of {', '.join(FORCE_MODES)}")
 
 
 def mechanics(x, u, road, p, *, contact: str = "switching", smoothing: float | None = None,
-              force=None) -> dict:
+              force=None, road_force: str = "vertical") -> dict:
     """The derived mechanics as CasADi expressions of the given symbols.
 
-    Returns a dict with ``M`` (3x3 mass matrix), ``rhs`` (so that M qdd = rhs), ``qdd``, ``xdot``,
-    ``F_c`` (tyre force [N]), ``T``, ``U`` (gravity only), ``E`` (T + U + tyre spring energy [J]) and
-    ``P_in`` (input power tau_w xd / r + (tau - tau_w) thd [W]). ``force`` replaces the contact law by a
-    given tyre force expression (used by the event-located CVODES integration).
+    Parameters
+    ----------
+    x, u, road, p : casadi.SX
+        State (6), input (2), road [yr, yr'] (2) at s = x, parameters (8, order ``PARAM_NAMES``).
+    contact : {"switching", "smooth", "linear"}
+        Tyre force law (module notes); ignored when ``force`` is given.
+    smoothing : float, optional
+        Smoothing length of ``smooth`` as a fraction of d0.
+    force : casadi.SX, optional
+        Replaces the contact law by a given tyre force expression F_c [N] (event-located CVODES).
+    road_force : {"vertical", "gradient"}
+        Direction of the tyre's generalised force (SPEC section 2a; module notes). The default is the
+        seed's law; the Functions below take it from the problem.
+
+    Returns
+    -------
+    dict
+        ``M`` (3x3 mass matrix [kg, kg m, kg m^2]), ``rhs`` (M qdd = rhs), ``qdd``, ``xdot``, ``F_c`` (tyre
+        force [N]), ``Q_tyre`` (its generalised force (3) [N, N, N m]), ``delta``, ``delta_dot`` [m, m/s],
+        ``T``, ``U`` (gravity only) [J], ``E`` (T + U + tyre spring energy [J]) and ``P_in`` (input power
+        tau_w xd / r + (tau - tau_w) thd [W]).
     """
+    _check_road_force(road_force)
     P = _unpack(p)
     q, qd = x[:3], x[3:]
     T, U = _lagrangian(q, qd, P)
@@ -133,15 +201,20 @@ def mechanics(x, u, road, p, *, contact: str = "switching", smoothing: float | N
     C_qd = ca.jacobian(dL_dqd, q) @ qd
     dL_dq = ca.gradient(Lag, q)
     F_c = _tyre_force(x, road, P, contact, smoothing) if force is None else force
+    ddelta_dq = _compression_gradient(x, road, P)
+    if road_force == "vertical":
+        # the seed's law: only the y component of -F_c d(delta)/dq acts (the road height is a time input)
+        ddelta_dq = ca.vertcat(0, ddelta_dq[1], 0)
+    Q_tyre = -F_c * ddelta_dq
     tau, tau_w = u[0], u[1]
-    Q = ca.vertcat(tau_w / P["r"], F_c, tau - tau_w)
+    Q = ca.vertcat(tau_w / P["r"], 0, tau - tau_w) + Q_tyre
     rhs = Q + dL_dq - C_qd
     qdd = ca.solve(M, rhs)
-    delta, _, _ = _compression(x, road, P)
+    delta, delta_dot, _ = _compression(x, road, P)
     E = T + U + 0.5 * P["k"] * ca.fmax(delta, 0) ** 2
     P_in = tau_w * qd[0] / P["r"] + (tau - tau_w) * qd[2]
-    return {"M": M, "rhs": rhs, "qdd": qdd, "xdot": ca.vertcat(qd, qdd), "F_c": F_c, "T": T, "U": U, "E": E,
-            "P_in": P_in}
+    return {"M": M, "rhs": rhs, "qdd": qdd, "xdot": ca.vertcat(qd, qdd), "F_c": F_c, "Q_tyre": Q_tyre,
+            "delta": delta, "delta_dot": delta_dot, "T": T, "U": U, "E": E, "P_in": P_in}
 
 
 def _finish(name, ins, in_names, outs, out_names, problem, parametric):
@@ -154,13 +227,14 @@ def _finish(name, ins, in_names, outs, out_names, problem, parametric):
 
 
 def ode(problem: Problem, contact: str = "switching", *, parametric: bool = False,
-        smoothing: float | None = None) -> ca.Function:
+        smoothing: float | None = None, road_force: str | None = None) -> ca.Function:
     """The equations of motion as a ``casadi.Function`` named ``ode``.
 
     Parameters
     ----------
     problem : Problem
-        Supplies the physical parameters (embedded as constants unless ``parametric``).
+        Supplies the physical parameters (embedded as constants unless ``parametric``) and the tyre-force
+        direction ``problem.contact.road_force``.
     contact : {"switching", "smooth"}
         Tyre contact law (module notes).
     parametric : bool
@@ -168,49 +242,110 @@ def ode(problem: Problem, contact: str = "switching", *, parametric: bool = Fals
         problem's values, so a sweep changes numbers, not graphs.
     smoothing : float, optional
         Smoothing length of the ``smooth`` contact as a fraction of the static deflection (default 0.02).
+    road_force : {"gradient", "vertical"}, optional
+        Overrides ``problem.contact.road_force`` (SPEC section 2a).
 
     Returns
     -------
     casadi.Function
-        ``ode(x[6], u[2], road[2]) -> xdot[6]`` (plus input ``p`` when parametric).
+        ``ode(x[6], u[2], road[2]) -> xdot[6]`` (plus input ``p`` when parametric); units of SPEC section 1.
     """
-    if contact not in CONTACT_MODES:
-        raise ValueError(f"contact = {contact!r} is not allowed; expected one of {', '.join(CONTACT_MODES)}")
+    _check_contact(contact)
+    rf = _road_force_of(problem, road_force)
     x, u, road, p = _symbols()
-    mech = mechanics(x, u, road, p, contact=contact, smoothing=smoothing)
+    mech = mechanics(x, u, road, p, contact=contact, smoothing=smoothing, road_force=rf)
     return _finish("ode", [x, u, road, p], ["x", "u", "road", "p"], [mech["xdot"]], ["xdot"], problem,
                    parametric)
 
 
-def ode_force(problem: Problem) -> ca.Function:
-    """The equations of motion with the tyre force given: ``ode_force(x[6], u[2], F_c) -> xdot[6]``."""
+def ode_force(problem: Problem, *, road_force: str | None = None, parametric: bool = False) -> ca.Function:
+    """The equations of motion with the tyre force given as an input.
+
+    Parameters
+    ----------
+    problem : Problem
+        Parameters and ``contact.road_force`` (overridden by ``road_force``).
+    road_force : {"gradient", "vertical"}, optional
+        Direction of the tyre's generalised force (SPEC section 2a).
+    parametric : bool
+        Add an input ``p`` (8) instead of embedding the parameters.
+
+    Returns
+    -------
+    casadi.Function
+        ``ode_force(x[6], u[2], road[2], F_c) -> xdot[6]``: ``road = [yr, yr']`` at s = x [m, -] (the slope
+        is needed by the ``gradient`` law), ``F_c`` the tyre force [N], e.g. the ``linear`` branch of
+        ``contact_force`` in contact and 0 in flight (event-located CVODES).
+    """
+    rf = _road_force_of(problem, road_force)
     x, u, road, p = _symbols()
     F = ca.SX.sym("F_c")
-    mech = mechanics(x, u, road, p, force=F)
-    xdot = ca.substitute(mech["xdot"], p, params(problem))
-    return ca.Function("ode_force", [x, u, F], [xdot], ["x", "u", "F_c"], ["xdot"])
+    mech = mechanics(x, u, road, p, force=F, road_force=rf)
+    return _finish("ode_force", [x, u, road, F, p], ["x", "u", "road", "F_c", "p"], [mech["xdot"]], ["xdot"],
+                   problem, parametric)
 
 
 def energy(problem: Problem, *, parametric: bool = False) -> ca.Function:
     """Total mechanical energy ``energy(x[6], road[2]) -> e``: T + U + 1/2 k max(delta, 0)^2 [J].
 
-    The tyre spring energy counts while the tyre is compressed (delta > 0); it makes ``e`` conserved by the
-    undamped (c = 0), unforced motion on a flat road, flight phases included.
+    The tyre spring energy counts while the tyre is compressed (delta > 0). With c = 0 and u = 0 it is
+    conserved on a flat road by both laws, flight phases included, and on a static bumpy road by the
+    ``gradient`` law; under ``vertical`` the road does the work F_c yr' xd (module notes).
     """
     x, u, road, p = _symbols()
     mech = mechanics(x, u, road, p)
     return _finish("energy", [x, road, p], ["x", "road", "p"], [mech["E"]], ["e"], problem, parametric)
 
 
+def compression(problem: Problem, *, parametric: bool = False) -> ca.Function:
+    """Tyre compression and its rate: ``compression(x[6], road[2]) -> (delta [m], delta_dot [m/s])``.
+
+    delta = yr - y + d0 with d0 = (m + mw) g / k, delta_dot = yr' xd - yd (positive delta: in contact).
+    """
+    x, u, road, p = _symbols()
+    delta, delta_dot, _ = _compression(x, road, _unpack(p))
+    return _finish("compression", [x, road, p], ["x", "road", "p"], [delta, delta_dot], ["delta", "delta_dot"],
+                   problem, parametric)
+
+
 def contact_force(problem: Problem, contact: str = "switching", *, parametric: bool = False,
                   smoothing: float | None = None) -> ca.Function:
-    """Tyre force ``contact_force(x[6], road[2]) -> F_c`` [N] (>= 0)."""
-    if contact not in CONTACT_MODES:
-        raise ValueError(f"contact = {contact!r} is not allowed; expected one of {', '.join(CONTACT_MODES)}")
+    """Tyre force ``contact_force(x[6], road[2]) -> F_c`` [N].
+
+    Parameters
+    ----------
+    contact : {"switching", "smooth", "linear"}
+        ``switching`` and ``smooth`` are the user-facing laws (``CONTACT_MODES``, F_c >= 0); ``linear`` is
+        the in-contact Kelvin-Voigt branch k delta + c delta_dot without switching (it can be negative), for
+        mode-fixed integration between contact events and for the NMPC's contact constraint.
+    """
+    _check_contact(contact, FORCE_MODES)
     x, u, road, p = _symbols()
     P = _unpack(p)
     F = _tyre_force(x, road, P, contact, smoothing)
     return _finish("contact_force", [x, road, p], ["x", "road", "p"], [F], ["F_c"], problem, parametric)
+
+
+def body_acceleration(problem: Problem, contact: str = "switching", smoothing: float | None = None, *,
+                      road_force: str | None = None) -> ca.Function:
+    """Acceleration of the body point mass: ``body_acceleration(x[6], u[2], road[2]) -> a_body[2]`` [m/s^2].
+
+    The body position pb(q) = (x + L sin th, y + L cos th) is differentiated by ``casadi.jtimes``: its
+    velocity is (dpb/dq) qd, its acceleration d/dt of that along the state derivative of ``ode`` (same
+    ``contact``, ``smoothing`` and ``road_force``). Output order: horizontal, vertical (positive up; gravity
+    not included, i.e. what an accelerometer reads minus g).
+    """
+    _check_contact(contact)
+    rf = _road_force_of(problem, road_force)
+    x, u, road, p = _symbols()
+    mech = mechanics(x, u, road, p, contact=contact, smoothing=smoothing, road_force=rf)
+    L = _unpack(p)["L"]
+    q, qd = x[:3], x[3:]
+    pb = ca.vertcat(q[0] + L * ca.sin(q[2]), q[1] + L * ca.cos(q[2]))
+    vb = ca.jtimes(pb, q, qd)
+    ab = ca.jtimes(vb, x, mech["xdot"])
+    return _finish("body_acceleration", [x, u, road, p], ["x", "u", "road", "p"], [ab], ["a_body"], problem,
+                   False)
 
 
 def equilibrium_state(speed: float = 0.0, x_pos: float = 0.0) -> np.ndarray:
