@@ -28,8 +28,11 @@ def random_states(rng: np.random.Generator, n: int, problem, *, in_contact: bool
     return x
 
 
-def spec_accelerations(problem, x, u, F_c):
-    """Solve SPEC section 2's three equations (typed here, in the test only) for (xdd, ydd, thdd)."""
+def spec_accelerations(problem, x, u, F_c, slope=0.0, road_force="vertical"):
+    """Solve SPEC section 2's three equations (typed here, in the test only) for (xdd, ydd, thdd).
+
+    With ``road_force = "gradient"`` the x equation gets SPEC section 2a's -F_c yr' (``slope`` = yr').
+    """
     v = problem.vehicle
     m, mw, Iw, r, L, g = v.m, v.mw, v.Iw, v.r, v.L, v.g
     th, thd = x[2], x[5]
@@ -37,7 +40,8 @@ def spec_accelerations(problem, x, u, F_c):
     M = np.array([[m + mw + Iw / r**2, 0.0, m * L * c],
                   [0.0, m + mw, -m * L * s],
                   [m * L * c, -m * L * s, m * L**2]])
-    rhs = np.array([u[1] / r + m * L * s * thd**2,
+    Qx = u[1] / r - (F_c * slope if road_force == "gradient" else 0.0)
+    rhs = np.array([Qx + m * L * s * thd**2,
                     F_c + m * L * c * thd**2 - (m + mw) * g,
                     u[0] - u[1] + m * g * L * s])
     return np.linalg.solve(M, rhs), M
