@@ -66,11 +66,12 @@ def test_long_enough_for_a_minute_at_40_kmh():
 
 
 def test_slope_is_derivative_of_height():
+    """The Hermite spline's slope is the exact derivative of its height (central differences, h = 1e-5 m)."""
     road = Road.iso8608("E", 300.0, seed=1)
-    s = np.linspace(10, 290, 5001)
-    d = (road.height(s + 1e-4) - road.height(s - 1e-4)) / 2e-4
-    # linear interpolation: the table slope and the chord slope agree to the interpolation error
-    assert np.sqrt(np.mean((d - road.slope(s)) ** 2)) < 0.05 * np.sqrt(np.mean(road.slope(s) ** 2))
+    s = np.linspace(10, 290, 5001) + 1e-3 * np.pi  # off the nodes
+    d = (road.height(s + 1e-5) - road.height(s - 1e-5)) / 2e-5
+    # error of the difference quotient: h^2 / 6 times the third derivative (~1e3 m^-2 here), plus rounding
+    np.testing.assert_allclose(d, road.slope(s), rtol=0, atol=1e-6)
 
 
 def test_casadi_form_matches_numpy_and_is_periodic():

@@ -28,7 +28,8 @@ steps). A periodic grid cannot hold a curb that stays up for ever: the curb stay
 lowers it smoothly over the last ``lead_in`` metres of the period; make the road at least as long as the run.
 
 Wheel envelope (SPEC section 3a), applied to every road built for a problem whose ``contact.road_force`` is
-``gradient`` (``envelope=False`` skips it): the axle height of the lowest circle of radius r that clears the
+``gradient`` (``envelope=False`` skips it; the window is applied before and after it, so the enveloped road
+is exactly flat at s = 0 and a curb comes down smoothly before its envelope is taken): the axle height of the lowest circle of radius r that clears the
 profile, y_env(s) = max over |s' - s| <= r of [yr(s') + sqrt(r^2 - (s' - s)^2)] - r, evaluated at the grid
 nodes for the piecewise-linear profile through the grid heights: the max over the grid vertices within r (a
 circle on a corner, slope (s' - s) / sqrt(r^2 - (s' - s)^2)) and over the chords it can rest on (tangent to a
@@ -278,10 +279,11 @@ class Road:
         w = spec.w if spec else ISO8608_W
         n_min, n_max = (spec.n_min, spec.n_max) if spec else ISO8608_BAND
         gd0 = table[road_class]
-        road = cls.spectrum(gd0, length, seed, n0=n0, w=w, band=(n_min, n_max), ds=ds, lead_in=lead_in,
+        road = cls.spectrum(gd0, length, seed, n0=n0, w=w, band=(n_min, n_max), ds=ds, lead_in=0.0,
                             label=f"ISO 8608 class {road_class}, Gd(n0) = {gd0:.3e} m^3, seed {seed}",
                             meta={"class": road_class})
-        return road._maybe_enveloped(problem, envelope)
+        _check_lead_in(lead_in, road.period)
+        return road._finish(problem, envelope, lead_in)
 
     @classmethod
     def spectrum(cls, gd0: float, length: float, seed: int = 0, *, n0: float = ISO8608_N0,
@@ -360,8 +362,8 @@ class Road:
             label = f"{choice.kind} {H:g} m {what}, {L:g} m long, at s = {s0:g} m"
         meta = {"obstacle": choice.kind, "height_m": H, "length_m": choice.length, "start_m": s0,
                 "period_m": period, "ds_m": ds}
-        road = cls._from_periodic(h, sl, ds, label, meta, lead_in=lead_in)
-        return road._maybe_enveloped(problem, envelope)
+        road = cls._from_periodic(h, sl, ds, label, meta)
+        return road._finish(problem, envelope, lead_in)
 
     @classmethod
     def from_spec(cls, text: "str | RoadChoice", length: float, seed: int = 0, *, problem: Problem | None = None,
@@ -426,11 +428,24 @@ class Road:
     def _from_periodic(cls, h, sl, ds, label, meta, *, lead_in: float = 0.0) -> "Road":
         n = h.size
         s = np.arange(n + 1) * ds
-        meta = dict(meta, lead_in_m=float(lead_in))
-        if lead_in > 0:
-            w, dw = _lead_in_window(s[:-1], n * ds, lead_in)
-            h, sl = w * h, dw * h + w * sl
-        return cls(s=s, heights=np.append(h, h[0]), slopes=np.append(sl, sl[0]), label=label, meta=meta)
+        road = cls(s=s, heights=np.append(h, h[0]), slopes=np.append(sl, sl[0]), label=label,
+                   meta=dict(meta, lead_in_m=0.0))
+        return road.faded(lead_in)
+
+    def faded(self, lead_in: float) -> "Road":
+        """This road faded in over [0, lead_in] and out over the last ``lead_in`` metres (module notes) [m].
+
+        The constructors fade after enveloping, so an enveloped road is also exactly flat at s = 0.
+        """
+        _check_lead_in(lead_in, self.period)
+        if lead_in == 0:
+            return self
+        w, dw = _lead_in_window(self.s[:-1], self.period, float(lead_in))
+        h, sl = self.heights[:-1], self.slopes[:-1]
+        h, sl = w * h, dw * h + w * sl
+        meta = dict(self.meta, lead_in_m=float(lead_in))
+        return Road(s=self.s.copy(), heights=np.append(h, h[0]), slopes=np.append(sl, sl[0]), label=self.label,
+                    meta=meta)
 
     def enveloped(self, radius: float) -> "Road":
         """This road replaced by the wheel's envelope for a wheel of radius ``radius`` [m] (module notes)."""
@@ -441,14 +456,16 @@ class Road:
         return Road(s=self.s.copy(), heights=np.append(h, h[0]), slopes=np.append(sl, sl[0]),
                     label=f"{self.label}, wheel envelope r = {radius:g} m", meta=meta)
 
-    def _maybe_enveloped(self, problem: Problem | None, envelope: bool | None) -> "Road":
+    def _finish(self, problem: Problem | None, envelope: bool | None, lead_in: float) -> "Road":
+        """Fade (and, for ``gradient`` problems, envelope the faded road and fade again: exactly flat at 0)."""
         if envelope is None:
             envelope = problem is not None and problem.contact.road_force == "gradient"
-        if not envelope:
-            return self
-        if problem is None:
+        if envelope and problem is None:
             raise RoadError("envelope = True needs a problem (its wheel radius); or call Road.enveloped(r)")
-        return self.enveloped(problem.vehicle.r)
+        road = self.faded(lead_in)
+        if not envelope:
+            return road
+        return road.enveloped(problem.vehicle.r).faded(lead_in)
 
     # ----------------------------------------------------------------------------------------------------------
     # evaluation
