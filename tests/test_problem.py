@@ -47,10 +47,71 @@ def _write(tmp_path, text_transform):
     (lambda s: s.replace("[limits]", "[limitz]"), r"unknown key 'limitz'"),
     (lambda s: s.replace("[lqr]", "[road.classes]\nZ = 1e-6\n\n[lqr]"), r"unknown road class 'road.classes.Z'"),
     (lambda s: s + "\n[[[", r"bad.toml: not valid TOML"),
+    # issue 13: names, magnitudes, the NMPC's horizon and sample time as the CLI holds them, the road force
+    (lambda s: s.replace('name = "transporter"', 'name = "../../evil/x"'),
+     r"bad.toml: name = '../../evil/x' is not allowed; expected a plain identifier"),
+    (lambda s: s.replace('name = "transporter"', 'name = "a/b"'), r"name = 'a/b' is not allowed"),
+    (lambda s: s.replace('name = "transporter"', 'name = ".."'), r"name = '..' is not allowed"),
+    (lambda s: s.replace('name = "transporter"', 'name = ""'), r"name = '' is not allowed"),
+    (lambda s: s.replace("m = 85.0", "m = 1e300"), r"vehicle.m = 1e\+300 is not allowed; expected a number in "
+                                                   r"\[1e-06, 100000\]"),
+    (lambda s: s.replace("k = 150000.0", "k = 1e12"), r"vehicle.k = 1000000000000.0 is not allowed; expected a "
+                                                      r"number in \[1e-06, 1e\+09\]"),
+    (lambda s: s.replace("L = 0.8", "L = 1000.0"), r"vehicle.L = 1000.0 is not allowed; expected a number in "
+                                                   r"\[0.0001, 100\]"),
+    (lambda s: s.replace("Iw = 0.6", "Iw = 1e-300"), r"vehicle.Iw = 1e-300 is not allowed"),
+    (lambda s: s.replace("tau_max = 100.0", "tau_max = 1e9"), r"limits.tau_max = 1000000000.0 is not allowed"),
+    (lambda s: s.replace("horizon = 40", "horizon = 100000000"),
+     r"nmpc.horizon = 100000000 is not allowed; expected an integer in \[2, 400\]"),
+    (lambda s: s.replace("horizon = 40", "horizon = 1"), r"nmpc.horizon = 1 is not allowed"),
+    (lambda s: s.replace("dt = 0.02", "dt = 0.0005"),
+     r"nmpc.dt = 0.0005 is not allowed; expected a multiple of 0.001 s in \[0.001, 0.2\]"),
+    (lambda s: s.replace("dt = 0.02", "dt = 0.0215"), r"nmpc.dt = 0.0215 is not allowed"),
+    (lambda s: s.replace("dt = 0.02", "dt = 0.5"), r"nmpc.dt = 0.5 is not allowed"),
+    (lambda s: s.replace('road_force = "gradient"', 'road_force = "sideways"'),
+     r"bad.toml: contact.road_force = 'sideways' is not allowed; expected one of 'gradient', 'vertical'"),
+    (lambda s: s.replace('road_force = "gradient"', 'road_force = 1'), r"contact.road_force = 1 is not allowed"),
+    (lambda s: s.replace('road_force = "gradient"', 'road_forces = "gradient"'),
+     r"unknown key 'contact.road_forces'"),
+    (lambda s: s.replace('road_force = "gradient"', ''), r"missing key 'contact.road_force'"),
+    (lambda s: s.replace("[road.classes]", "[road.classes]").replace("# no [road.classes]", "[road.classes]\nA = 5.0\n#"),
+     r"road.classes.A = 5.0 is not allowed"),
 ])
 def test_bad_files_name_file_key_value_and_range(tmp_path, transform, msg):
     with pytest.raises(ProblemError, match=msg):
         load_problem(_write(tmp_path, transform))
+
+
+def test_a_file_that_is_not_utf8_is_a_one_line_error(tmp_path):
+    f = tmp_path / "latin.toml"
+    f.write_bytes((problem_dir() / "transporter.toml").read_bytes().replace(b"rider", b"r\xe9der"))
+    with pytest.raises(ProblemError) as exc:
+        load_problem(f)
+    assert str(exc.value).startswith("latin.toml: not a UTF-8 text file") and "\n" not in str(exc.value)
+
+
+def test_contact_table_is_optional_and_defaults_to_vertical(tmp_path):
+    src = (problem_dir() / "transporter.toml").read_text()
+    start = src.index("[contact]")
+    f = tmp_path / "old.toml"
+    f.write_text(src[:start] + src[src.index("[lqr]"):])
+    p = load_problem(f)
+    assert p.contact.road_force == "vertical"
+    assert load_problem("transporter").contact.road_force == "gradient"
+    assert load_problem("paper").contact.road_force == "vertical"
+
+
+def test_limit_vector_is_a_fresh_array():
+    lim = load_problem("transporter").limits
+    u = lim.u_max
+    assert u.tolist() == [lim.tau_max, lim.tau_w_max]
+    u[0] = 0.0
+    assert lim.u_max[0] == lim.tau_max
+
+
+def test_problem_names_cannot_leave_the_problem_folder():
+    with pytest.raises(ProblemError, match="problem '../paper' not found"):
+        load_problem("../paper")
 
 
 def test_unknown_problem_name_lists_the_bundled_ones():
