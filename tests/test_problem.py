@@ -1,6 +1,7 @@
 """Problem files: both bundled problems load; every kind of bad file gives a clear error naming file and key."""
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -125,3 +126,16 @@ def test_overrides_make_new_objects():
     assert q.vehicle.c == 0.0 and p.vehicle.c == 0.01
     with pytest.raises(ValueError, match="vehicle.m = -2"):
         p.with_vehicle(m=-2.0)
+
+
+def test_bundled_files_ship_inside_the_package():
+    """The package's ``problems`` folder (package data, so a wheel carries it) holds the repository's files."""
+    import segway_ocp
+
+    pkg = Path(segway_ocp.__file__).resolve().parent / "problems"
+    assert problem_dir().resolve() == pkg.resolve()
+    repo = Path(__file__).resolve().parents[1] / "problems"
+    if repo.is_dir():  # a source checkout: the top-level problems/ is the same content
+        assert sorted(p.name for p in repo.glob("*.toml")) == sorted(p.name for p in pkg.glob("*.toml"))
+        for f in repo.glob("*.toml"):
+            assert (pkg / f.name).read_bytes() == f.read_bytes()
