@@ -4,6 +4,8 @@ import math
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from segway_ocp import ProblemError, load_problem
 from segway_ocp.problem import available_problems, problem_dir
@@ -139,3 +141,29 @@ def test_bundled_files_ship_inside_the_package():
         assert sorted(p.name for p in repo.glob("*.toml")) == sorted(p.name for p in pkg.glob("*.toml"))
         for f in repo.glob("*.toml"):
             assert (pkg / f.name).read_bytes() == f.read_bytes()
+
+
+_KEYS = ["m = 85.0", "L = 0.8", "k = 150000.0", "c = 400.0", "tau_max = 100.0", "horizon = 40", "dt = 0.02",
+         "slack_weight = 1e5", "n0 = 0.1", 'road_force = "gradient"']
+
+
+@given(key=st.sampled_from(_KEYS),
+       value=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**20, 10**20),
+                       st.text(max_size=8), st.booleans()))
+@settings(max_examples=200, deadline=None)
+def test_random_edits_load_or_fail_with_one_line(tmp_path_factory, key, value):
+    import json
+
+    src = (problem_dir() / "transporter.toml").read_text()
+    # TOML literals: strings quoted, booleans lower case; Python's float repr (inf, nan, 1e+300) is valid TOML
+    lit = json.dumps(value) if isinstance(value, str) else str(value).lower() if isinstance(value, bool) else \
+        repr(value)
+    f = tmp_path_factory.mktemp("fuzz") / "fuzz.toml"
+    f.write_text(src.replace(key, key.split(" = ")[0] + " = " + lit))
+    try:
+        p = load_problem(f)
+    except ProblemError as exc:
+        assert "\n" not in str(exc) and str(exc).startswith("fuzz.toml: ")
+    else:
+        assert p.vehicle.m <= 1e5 and 2 <= p.nmpc.horizon <= 400 and p.contact.road_force in ("gradient",
+                                                                                              "vertical")

@@ -4,6 +4,8 @@ import casadi as ca
 import numpy as np
 import pytest
 import scipy.signal
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from segway_ocp import Road, RoadError
 from segway_ocp.road import (DEFAULT_LEAD_IN, ISO8608_CLASSES, OBSTACLE_GAP, envelope, parse_road_spec,
@@ -205,3 +207,14 @@ def test_envelope_leaves_a_long_sine_unchanged():
     s = np.linspace(0, 200, 4001) + 0.003
     np.testing.assert_allclose(env.height(s), road.height(s), rtol=0, atol=1e-6)
     np.testing.assert_allclose(env.slope(s), road.slope(s), rtol=0, atol=1e-5)
+
+
+@given(st.text(max_size=20))
+@settings(max_examples=300, deadline=None)
+def test_parse_road_spec_answers_any_text_with_a_choice_or_a_road_error(text):
+    try:
+        c = parse_road_spec(text)
+    except RoadError as exc:
+        assert "\n" not in str(exc)
+    else:
+        assert c.kind in ("iso", "bump", "curb", "pothole")
