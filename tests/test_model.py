@@ -108,11 +108,10 @@ def test_contact_force_never_negative(th, yd, y, yr, sl, xd):
 @pytest.mark.parametrize("problem", PROBLEMS, ids=lambda p: p.name)
 @pytest.mark.parametrize("speed", [0.0, 7.0])
 def test_linearisation_at_upright_on_flat_road_does_not_depend_on_the_law(problem, speed):
-    """yr' = 0: Jacobians of ode wrt x, u and road at [0, 0, 0, v, 0, 0] agree to 1e-12 between the laws.
+    """yr' = 0: the Jacobians of ode wrt x and u (A, B) at [0, 0, 0, v, 0, 0] agree to 1e-12 between the laws.
 
-    The road Jacobian's slope column is where the laws could differ (-F_c d yr'/... enters Q_x); at the
-    static equilibrium F_c = (m + mw) g, so it does not vanish: the laws differ in how the road *forces*
-    the vehicle, not in its linear dynamics (A, B)."""
+    The laws differ only in how the road forces the vehicle: the slope column of the road Jacobian gets
+    -F_c0 M^-1 e_x under gradient, F_c0 = (m + mw) g (next test)."""
     x, u, road = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("road", 2)
     jac = {}
     for law in ("vertical", "gradient"):
