@@ -93,15 +93,18 @@ def _optimality_case(problem, x0, road, speed):
     return conv, ref
 
 
-def test_converged_reaches_ipopt_with_bounds_active_on_several_nodes(vertical_transporter):
-    # issue 11's defect: class H, seed 0, 10 km/h, 5 deg tilt; the old projected Newton stopped 20 % above
+@pytest.mark.parametrize("theta0_deg, lead_in", [(5.0, 0.0), (10.0, None)])
+def test_converged_reaches_ipopt_with_bounds_active_on_several_nodes(vertical_transporter, theta0_deg, lead_in):
+    # issue 11's defect: class H, seed 0, 10 km/h, 5 deg tilt on the raw road (no lead-in: the wheel starts on a
+    # 0.24 m rise), where the old projected Newton stopped 20 % above IPOPT; and a 10 deg tilt from the start
+    # state on the faded-in road
     p, v = vertical_transporter, 10 / 3.6
-    road = Road.iso8608("H", 60.0, seed=0, problem=p)
-    x0 = start_state(v, math.radians(5))
+    road = Road.iso8608("H", 60.0, seed=0, problem=p, **({} if lead_in is None else {"lead_in": lead_in}))
+    x0 = start_state(v, math.radians(theta0_deg))
     # without bounds the plan would exceed the limits on several nodes
     wide = p.replace(limits=dataclasses.replace(p.limits, tau_max=1e6, tau_w_max=1e6))
     free = nmpc.build_nmpc(wide, v, mode="converged", jit=False).first_move(x0, road=road, speed=v)
-    lim = np.array([p.limits.tau_max, p.limits.tau_w_max])[:, None]
+    lim = p.limits.u_max[:, None]
     assert free["status"] == SolveStatus.SUCCESS
     assert np.sum(np.abs(_inputs(p, free["plan"])) > lim) >= 3
     conv, ref = _optimality_case(p, x0, road, v)

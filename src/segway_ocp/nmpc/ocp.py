@@ -189,7 +189,7 @@ class OCP:
         s = problem.nmpc
         self.Q, self.R, self.Rr = np.diag(s.q), np.diag(s.r), np.diag(s.r_rate)
         self.P, self.K = lq["P"], lq["K"]
-        self.lim = np.array([problem.limits.tau_max, problem.limits.tau_w_max])
+        self.lim = np.asarray(problem.limits.u_max, dtype=float)
         self.F, self.Fj = stage_functions(problem, opts.dt, opts.n_sub, smoothing=opts.smoothing)
         self.t_nodes = opts.dt * np.arange(self.N + 1)
         self._stage_pieces()
