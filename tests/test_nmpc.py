@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -267,3 +268,28 @@ def test_command_line_run_compiles_once_and_compares_with_the_dlqr(tmp_path, cap
 
     res = load_result(tmp_path / "paper_H_30kmh_seed0_N40_dt20ms_rti_0p4s")
     assert res.extra["solve_ms"].size == 20
+
+
+def test_interrupt_during_the_compile_stops_with_130(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("SEGWAY_OCP_CACHE", str(tmp_path / "cache"))
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(nmpc.build.subprocess, "run", interrupted)
+    nmpc.build.__dict__["_BUILT"].clear()
+    assert main(["--duration", "0.1", "--out", str(tmp_path / "out"), "--horizon", "7"]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith("interrupted") and "Traceback" not in "".join(err)
+    assert not list((tmp_path / "cache").glob("*.so"))  # nothing half-built left behind
+
+
+def test_a_failed_compile_runs_on_the_vm_and_says_so(tmp_path, capsys, monkeypatch):
+    import subprocess
+
+    monkeypatch.setenv("SEGWAY_OCP_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(nmpc.build.subprocess, "run", lambda *a, **k: subprocess.CompletedProcess(a, 1))
+    nmpc.build.__dict__["_BUILT"].clear()
+    assert main(["--duration", "0.1", "--out", str(tmp_path), "--horizon", "7", "--no-compare"]) == 0
+    out = capsys.readouterr().out
+    assert "virtual machine" in out and re.search(r"compiled \(JIT\)\s+False", out)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -80,10 +81,14 @@ def _compile(fns: list[ca.Function], jit: bool, on_compile=None) -> tuple[list[c
             gen.generate(tmp + os.sep)
             so = Path(tmp) / "nmpc_lib.so"
             try:
-                subprocess.run(["gcc", *_CFLAGS, "-o", str(so), str(Path(tmp) / "nmpc_lib.c"), "-lm"],
-                               check=True, capture_output=True)
-            except (subprocess.CalledProcessError, OSError):
+                run = subprocess.run(["gcc", *_CFLAGS, "-o", str(so), str(Path(tmp) / "nmpc_lib.c"), "-lm"],
+                                     capture_output=True)
+            except OSError:
                 return fns, False
+            if run.returncode == -signal.SIGINT:  # Ctrl-C reached gcc first: stop, never fall back to the VM
+                raise KeyboardInterrupt
+            if run.returncode != 0:
+                return fns, False  # reported: NMPC.compiled is False
             part = lib.with_name(f".{lib.name}.{os.getpid()}.tmp")
             shutil.copyfile(so, part)
             os.replace(part, lib)  # atomic: a concurrent build never sees half a library
