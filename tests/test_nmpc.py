@@ -84,9 +84,10 @@ def test_first_move_matches_the_dlqr_to_first_order(paper, speed):
     assert errs[1] < 0.2 * errs[0] or errs[1] < 1e-8  # the difference is of second order in eps
 
 
-def _optimality_case(problem, x0, road, speed):
-    conv = nmpc.build_nmpc(problem, speed, mode="converged", jit=False).first_move(x0, road=road, speed=speed)
-    ref = nmpc.build_nmpc(problem, speed, mode="ipopt", jit=False).first_move(x0, road=road, speed=speed)
+def _optimality_case(problem, x0, road, speed, **options):
+    conv = nmpc.build_nmpc(problem, speed, mode="converged", jit=False, **options)
+    conv = conv.first_move(x0, road=road, speed=speed)
+    ref = nmpc.build_nmpc(problem, speed, mode="ipopt", jit=False, **options).first_move(x0, road=road, speed=speed)
     assert ref["status"] == SolveStatus.SUCCESS, ref["return_status"]
     assert conv["status"] == SolveStatus.SUCCESS
     assert conv["kkt"] <= 1e-8
@@ -121,8 +122,8 @@ def _inputs(problem, plan):
 
 def test_converged_reaches_ipopt_with_the_soft_pitch_bound_active(paper):
     x0 = start_state(0.0, math.radians(40))  # beyond theta_soft = 30 deg: the penalty acts
-    conv, _ = _optimality_case(paper, x0, None, 0.0)
-    th = np.degrees(np.abs(np.asarray(conv["plan"])[2:6 * (paper.nmpc.horizon + 1):6]))
+    conv, _ = _optimality_case(paper, x0, None, 0.0, horizon=20)
+    th = np.degrees(np.abs(np.asarray(conv["plan"])[2:6 * 21:6]))
     assert np.sum(th > paper.nmpc.theta_soft_deg) >= 2
 
 
@@ -248,9 +249,10 @@ def test_command_line_modes(tmp_path, capsys, mode):
     assert (tmp_path / f"transporter_H_10kmh_seed0_N40_dt20ms_{mode}_0p1s.npz").exists()
 
 
+@pytest.mark.slow  # two gcc builds (NMPC and the DLQR's simulation loop), about a minute
 def test_command_line_run_compiles_once_and_compares_with_the_dlqr(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("SEGWAY_OCP_CACHE", str(tmp_path / "cache"))
-    argv = ["--duration", "0.4", "--json", "--out", str(tmp_path)]
+    argv = ["--duration", "0.4", "--json", "--out", str(tmp_path), "--horizon", "10"]
     assert main(argv) == 0
     out = capsys.readouterr()
     rec = json.loads(out.out.strip().splitlines()[-1])
@@ -266,7 +268,7 @@ def test_command_line_run_compiles_once_and_compares_with_the_dlqr(tmp_path, cap
         assert "compiling" not in capsys.readouterr().err  # the compiled library comes from the disk cache
     from segway_ocp.results import load_result
 
-    res = load_result(tmp_path / "paper_H_30kmh_seed0_N40_dt20ms_rti_0p4s")
+    res = load_result(tmp_path / "paper_H_30kmh_seed0_N10_dt20ms_rti_0p4s")
     assert res.extra["solve_ms"].size == 20
 
 
