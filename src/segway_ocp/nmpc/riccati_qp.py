@@ -23,7 +23,8 @@ as in HPIPM's Riccati IPM):
 Convergence is measured by the KKT residual, never by a short step: the stationarity
 ``max |r_k + B_k' pi_{k+1} - lam_lb + lam_ub|`` and ``max |q_k + A_k' pi_{k+1} - pi_k|`` (r, q the stage
 gradients at the iterate), the complementarity ``max(s lam)`` and the dynamics defect. Iterations stop
-(``Function.conditional``: the remaining ones pass the iterate through) once all are below ``tol``.
+(``Function.conditional``: the remaining ones pass the iterate through) once all are below ``tol`` (not
+below round-off: see ``qp_solver``).
 
 The solver is one CasADi Function of MX graphs around small SX stage functions (``mapaccum`` over the stages),
 so it embeds in a larger graph (the SQP) and JIT-compiles with it.
@@ -43,6 +44,7 @@ QP_INPUTS = ("x0", "A", "B", "c", "Q", "S", "R", "q", "r", "QN", "qN", "lb", "ub
 QP_OUTPUTS = ("u", "x", "lam", "objective", "stationarity", "complementarity", "feasibility", "iterations",
               "converged")
 _TAU = 0.995  # fraction to the boundary (at least)
+_FLOOR = 1e4 * 2.220446049250313e-16  # tolerance floor relative to the data's largest entry (round-off level)
 
 
 @dataclass(frozen=True)
@@ -222,7 +224,9 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, name: str 
     max_iter : int
         Interior-point iterations at most; once the KKT residual is below ``tol`` the rest pass through.
     tol : float
-        Tolerance on the stationarity and the complementarity (absolute, in the QP's units).
+        Tolerance on the stationarity, complementarity and feasibility (absolute, in the QP's units), but not
+        below 1e4 machine epsilons times the largest entry of Q, R, Q_N, q, r, q_N (round-off: a QP with a
+        1e5 penalty weight cannot reach 1e-8 absolute).
     name : str
 
     Returns
@@ -254,7 +258,10 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, name: str 
     u_init = ca.MX.sym("u_init", nu, N)
     cur = list(ipm.start(u_init))
     res = list(ipm.residuals(*cur)[:3])
-    done = ca.logic_and(ca.logic_and(res[0] <= tol, res[1] <= tol), res[2] <= tol)
+    D = ipm.data
+    scale = ca.fmax(1.0, ca.mmax(ca.vertcat(*[ca.mmax(ca.fabs(D[k])) for k in ("Q", "R", "QN", "q", "r", "qN")])))
+    tol_eff = ca.fmax(tol, _FLOOR * scale)  # nothing below round-off of the QP's own numbers is asked for
+    done = ca.logic_and(ca.logic_and(res[0] <= tol_eff, res[1] <= tol_eff), res[2] <= tol_eff)
     iters = ca.MX(0)
     for _ in range(max_iter):
         out = lazy(done, *cur, *data)
@@ -262,7 +269,7 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, name: str 
         iters = iters + ran
         cur = out[:5]
         res = [ca.if_else(ran, o, r) for o, r in zip(out[5:], res)]
-        done = ca.logic_and(ca.logic_and(res[0] <= tol, res[1] <= tol), res[2] <= tol)
+        done = ca.logic_and(ca.logic_and(res[0] <= tol_eff, res[1] <= tol_eff), res[2] <= tol_eff)
     X, U, _, ll, lu = cur
     obj = ipm.local(X, U)[4]
     return ca.Function(name, data + [u_init], [U, X, lu - ll, obj, *res, iters, done],
