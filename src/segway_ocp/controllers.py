@@ -6,6 +6,8 @@
 - ``start_state``: SPEC section 3a, the flat-road equilibrium plus the tilt, x0 = [0, 0, theta0, v, 0, 0]. Every
   road is faded in over its lead-in, so this state is an equilibrium of the road under the wheel at s = 0; no job
   builds its own start.
+- ``Run``: one run of a batch (``simulate.simulate_batch``): speed, tilt, road index and scale, controller
+  parameters; its start is ``start_state(speed, theta0)``. ``simulate.batch_runs`` builds the list.
 
 Units: SI (m, rad, s, N m); speeds in m/s.
 """
@@ -14,7 +16,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import casadi as ca
@@ -22,7 +24,7 @@ import numpy as np
 
 from .problem import Problem
 
-__all__ = ["Controller", "linear_feedback", "pd_balance", "as_controller", "start_state"]
+__all__ = ["Controller", "Run", "linear_feedback", "pd_balance", "as_controller", "start_state"]
 
 
 def start_state(speed: float = 0.0, theta0: float = 0.0) -> np.ndarray:
@@ -45,15 +47,67 @@ def start_state(speed: float = 0.0, theta0: float = 0.0) -> np.ndarray:
     return np.array([0.0, 0.0, float(theta0), float(speed), 0.0, 0.0])
 
 
+@dataclass(frozen=True, eq=False)
+class Run:
+    """One run of a batch, starting at ``start_state(speed, theta0)`` (SPEC section 3a).
+
+    Attributes
+    ----------
+    speed : float
+        Reference and initial forward speed [m/s].
+    theta0 : float
+        Initial pitch [rad].
+    road : int
+        Index into the batch's roads.
+    scale : float
+        Height factor applied to that road (dimensionless; 0 is a flat road).
+    c : ndarray or None
+        Controller parameters (None: the batch controller's own ``c``).
+    config : dict
+        Extra entries for the run's result ``config`` (seed, tag, ...).
+    """
+
+    speed: float
+    theta0: float = 0.0
+    road: int = 0
+    scale: float = 1.0
+    c: np.ndarray | None = None
+    config: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name in ("speed", "theta0", "scale"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float, np.floating, np.integer)) and math.isfinite(value)):
+                raise ValueError(f"Run.{name} = {value!r} is not allowed; expected a finite number")
+        if not (isinstance(self.road, (int, np.integer)) and self.road >= 0):
+            raise ValueError(f"Run.road = {self.road!r} is not allowed; expected an index >= 0")
+
+    @property
+    def x0(self) -> np.ndarray:
+        """The start state ``[0, 0, theta0, speed, 0, 0]`` (m, m, rad, m/s, m/s, rad/s)."""
+        return start_state(self.speed, self.theta0)
+
+
 @dataclass(frozen=True)
 class Controller:
-    """A controller compiled into the simulation loop: ``fn(t, x, c) -> u_raw`` with parameters ``c``."""
+    """A controller compiled into the simulation loop: ``fn(t, x, c) -> u_raw`` with parameters ``c``.
+
+    Attributes
+    ----------
+    fn : casadi.Function
+        ``fn(t [s], x (6,) SI state, c) -> u (2,) [N m]``.
+    c : ndarray
+        Parameter vector (units as ``fn`` defines them).
+    name : str
+        Shown in results and summaries.
+    """
 
     fn: ca.Function
     c: np.ndarray
     name: str
 
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        """u = fn(t, x, c) [N m] at time ``t`` [s] and state ``x`` (SI)."""
         return np.asarray(self.fn(t, x, self.c)).ravel()
 
 
@@ -102,6 +156,11 @@ def pd_balance(problem: Problem, speed: float = 0.0, *, zeta: float = 1.0, bandw
 
 
 def as_controller(controller) -> tuple[Controller | None, Callable | None]:
+    """Sort a controller argument into (compiled Controller or None, Python callable or None).
+
+    Accepts None (open loop), a ``Controller``, a CasADi Function ``(t [s], x) -> u [N m]``, or a Python
+    callable ``(t [s], x) -> u [N m]``; anything else is a ValueError naming what is allowed.
+    """
     if controller is None:
         return None, None
     if isinstance(controller, Controller):

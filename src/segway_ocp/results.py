@@ -1,7 +1,15 @@
-"""Frozen result types, the SPEC section 6 JSON record, and atomic save/load (npz + JSON sidecar, no pickles)."""
+"""Frozen result types, run statuses, the SPEC section 6 JSON record, and atomic save/load (npz + JSON, no pickles).
+
+- ``RunStatus``: how a run ended, an enum whose members carry their message (as diffrax's ``RESULTS``).
+- ``write_atomic``: THE atomic writer (a uniquely named temporary file in the target folder, then a rename);
+  figures, npz, JSON and text all go through it, so two runs writing into one folder never collide and an
+  interrupted write leaves no partial file.
+- ``strict_json``: JSON text without NaN or Infinity (non-finite numbers become null).
+"""
 
 from __future__ import annotations
 
+import enum
 import json
 import math
 import os
@@ -9,14 +17,51 @@ import platform
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO, Callable
 
 import numpy as np
 
-__all__ = ["SimResult", "closed_loop_record", "save_result", "load_result", "write_json_atomic",
-           "write_text_atomic", "versions"]
+__all__ = ["RunStatus", "SimResult", "closed_loop_record", "save_result", "load_result", "write_atomic",
+           "write_json_atomic", "write_text_atomic", "strict_json", "json_safe", "versions"]
 
 STATE_LABELS = ("x [m]", "y [m]", "theta [rad]", "xdot [m/s]", "ydot [m/s]", "thetadot [rad/s]")
 INPUT_LABELS = ("tau [N m]", "tau_w [N m]")
+
+
+class RunStatus(enum.IntEnum):
+    """How a run ended; each member's ``describe`` gives the result message.
+
+    The integer values are what the compiled sample functions output (a double per sample), so a status can
+    cross a CasADi Function without a lookup table.
+    """
+
+    COMPLETED = 0  #: ran for the whole duration
+    FELL = 1  #: |theta| passed the problem's fall angle
+    DIVERGED = 2  #: a state became non-finite or passed the divergence bound
+    INTEGRATOR_FAILED = 3  #: the integrator (CVODES) raised an error
+
+    def describe(self, t_end: float, fall_angle_deg: float | None = None) -> str:
+        """The result message for a run that ended with this status at ``t_end`` [s].
+
+        Parameters
+        ----------
+        t_end : float
+            Time of the last valid sample [s].
+        fall_angle_deg : float, optional
+            The problem's fall angle [deg], named in the FELL message.
+        """
+        if self is RunStatus.FELL:
+            return f"fell: |theta| passed {fall_angle_deg:g} deg after t = {t_end:.3f} s"
+        if self is RunStatus.DIVERGED:
+            return f"diverged: non-finite or unbounded state after t = {t_end:.3f} s"
+        if self is RunStatus.INTEGRATOR_FAILED:
+            return f"integrator failed: CVODES raised an error after t = {t_end:.3f} s"
+        return "completed"
+
+    @property
+    def stopped_early(self) -> bool:
+        """True for every status but COMPLETED (dimensionless flag)."""
+        return self is not RunStatus.COMPLETED
 
 
 @dataclass(frozen=True, eq=False)
@@ -36,7 +81,11 @@ class SimResult:
     t_end : simulated time reached [s]
     success, message : whether the run completed as asked, and why not
     config : what was run (problem, road, speed, seed, integrator, dt, controller, ...)
-    stats : how it ran (wall time, steps, compile time, solver statistics)
+    stats : how it ran (wall time, steps, compile time, solver statistics, counts of hidden failures:
+        ``compiled``, ``controller_bad_outputs``, ``event_cap_hits``)
+    extra : job-specific arrays, e.g. solve times (name -> ndarray)
+    status : RunStatus or None
+        How the run ended (None: the producer did not say; ``message`` still does)
     """
 
     t: np.ndarray
@@ -53,6 +102,7 @@ class SimResult:
     config: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)  #: job-specific arrays, e.g. solve times (name -> ndarray)
+    status: RunStatus | None = None
 
     @property
     def theta_deg(self) -> np.ndarray:
@@ -105,6 +155,15 @@ def closed_loop_record(res: SimResult, **overrides) -> dict:
         "solve_ms_p95": st.get("solve_ms_p95"),
         "solve_ms_max": st.get("solve_ms_max"),
         "solver_failures": st.get("solver_failures"),
+        "step_ms_median": st.get("step_ms_median"),
+        "step_ms_p99": st.get("step_ms_p99"),
+        "fallbacks": st.get("fallbacks"),
+        "overruns": st.get("overruns"),
+        "closed_loop_cost": st.get("closed_loop_cost"),
+        "compiled": st.get("compiled"),
+        "controller_bad_outputs": st.get("controller_bad_outputs", 0),
+        "event_cap_hits": st.get("event_cap_hits"),
+        "status": None if res.status is None else res.status.name.lower(),
         "success": bool(res.success),
         "message": res.message,
         "wall_s": st.get("wall_s"),
@@ -131,7 +190,24 @@ def versions() -> dict:
     return out
 
 
-def _atomic_write(path: Path, write) -> None:
+def write_atomic(path, write: Callable[[BinaryIO], None]) -> Path:
+    """Write ``path`` atomically: ``write(fh)`` fills a uniquely named temporary file, then it is renamed.
+
+    The temporary file (``.<name>.<random>.tmp`` in the same folder) is removed if writing fails or is
+    interrupted (KeyboardInterrupt included), so neither a partial file nor a stale temporary stays behind.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to write (its folder is created).
+    write : callable
+        ``write(fh)`` writes the content to the binary file object ``fh``.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -146,16 +222,46 @@ def _atomic_write(path: Path, write) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    return path
 
 
-def write_text_atomic(path, text: str) -> None:
-    """Write a text file atomically (temporary file in the same folder, then rename)."""
-    _atomic_write(Path(path), lambda fh: fh.write(text.encode("utf-8")))
+_atomic_write = write_atomic  # the old private name
 
 
-def write_json_atomic(path, obj) -> None:
-    """Write a JSON file atomically."""
-    write_text_atomic(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
+def write_text_atomic(path, text: str) -> Path:
+    """Write a UTF-8 text file atomically (``write_atomic``)."""
+    return write_atomic(Path(path), lambda fh: fh.write(text.encode("utf-8")))
+
+
+def write_json_atomic(path, obj) -> Path:
+    """Write a strict JSON file atomically (non-finite numbers become null; ``strict_json``)."""
+    return write_text_atomic(path, strict_json(obj, indent=2) + "\n")
+
+
+def json_safe(obj):
+    """``obj`` with numpy values made plain and non-finite floats replaced by None (JSON has no NaN)."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, enum.Enum):
+        return obj.name.lower()
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def strict_json(obj, **kwargs) -> str:
+    """``json.dumps`` of ``json_safe(obj)`` that refuses NaN and Infinity (``allow_nan=False``)."""
+    return json.dumps(json_safe(obj), allow_nan=False, default=_json_default, **kwargs)
 
 
 def _json_default(o):
@@ -175,8 +281,9 @@ def save_result(res: SimResult, stem) -> tuple[Path, Path]:
               "saturated": res.saturated}
     arrays.update({f"extra_{k}": np.asarray(v) for k, v in res.extra.items()})
     npz = stem.with_suffix(".npz")
-    _atomic_write(npz, lambda fh: np.savez_compressed(fh, **arrays))
+    write_atomic(npz, lambda fh: np.savez_compressed(fh, **arrays))
     meta = {"fell": res.fell, "t_end": res.t_end, "success": res.success, "message": res.message,
+            "status": None if res.status is None else res.status.name,
             "config": res.config, "stats": res.stats, "versions": versions(),
             "signals": {"x": STATE_LABELS, "u": INPUT_LABELS, "road": ("yr [m]", "yr' [-]")}}
     js = stem.with_suffix(".json")
@@ -194,4 +301,5 @@ def load_result(stem) -> SimResult:
     return SimResult(t=arr["t"], x=arr["x"], u=arr["u"], road=arr["road"], contact=arr["contact"],
                      F_c=arr["F_c"], saturated=arr["saturated"], fell=meta["fell"], t_end=meta["t_end"],
                      success=meta["success"], message=meta["message"], config=meta["config"],
-                     stats=meta["stats"], extra=extra)
+                     stats=meta["stats"], extra=extra,
+                     status=RunStatus[meta["status"]] if meta.get("status") else None)

@@ -1,6 +1,7 @@
 """Simulation: fixed-step RK4 (compiled CasADi loops) and CVODES, open or closed loop, over a road.
 
-Conventions: SPEC section 1. Speeds are m/s in the library and km/h on the command line.
+Conventions: SPEC section 1. Speeds are m/s in the library (km/h only on the command line). Every run starts at
+``controllers.start_state`` (SPEC section 3a) unless ``x0`` is given.
 
 How the switching contact is handled
 ------------------------------------
@@ -8,8 +9,10 @@ How the switching contact is handled
   its order (local error O(dt^2) instead of O(dt^5)); with the default 1 ms step, short against the tyre's
   time constants, the global error stays at the level CVODES confirms in the tests.
 - **CVODES** integrates between contact events: within a segment the contact mode is fixed and the force
-  law smooth (contact: F = k delta + c delta_dot, flight: F = 0); the event g = min(delta, k delta + c delta_dot)
-  = 0 is located by bisection to 1e-12 of the sample and the integration restarts in the new mode.
+  law smooth (contact: the model's ``linear`` law k delta + c delta_dot, flight: F = 0); the event
+  g = min(delta, k delta + c delta_dot) = 0 is located by bisection to 1e-12 of the sample and the integration
+  restarts in the new mode. At most ``EVENT_CAP`` events are located per sample; a sample that needs more is
+  finished in its current mode and counted (``stats["event_cap_hits"]``), never cut short.
 
 Controllers
 -----------
@@ -20,8 +23,13 @@ The input is held over each sample (zero-order hold) and saturated at the proble
   the loop (``linear_feedback`` builds u = -K (x - x_ref(t)) this way);
 - a Python callable ``(t, x) -> u``, called once per sample.
 
-A fall (|theta| beyond the problem's fall angle) or a non-finite state ends the run; the result holds the
-trajectory up to the last valid sample and says so, never a NaN.
+A non-finite controller output is replaced by zero torque for that sample and counted
+(``stats["controller_bad_outputs"]``, shown in summaries and ``--json``). A fall (|theta| beyond the problem's
+fall angle) or a non-finite state ends the run; the result's ``status`` (``results.RunStatus``) says why, and
+the trajectory ends at the last valid sample, never a NaN.
+
+Limits: a run holds at most ``MAX_SAMPLES`` samples and ``MAX_STEPS`` RK4 steps (checked before anything is
+allocated).
 """
 
 from __future__ import annotations
@@ -34,22 +42,36 @@ from typing import Callable, Sequence
 import casadi as ca
 import numpy as np
 
+from . import model
 from ._casadi import BoundedCache, compiled_function, dense_call, digest, jit_options, rk4, usable_cores
-from .controllers import Controller, as_controller, linear_feedback, pd_balance
+from .controllers import Controller, Run, as_controller, linear_feedback, pd_balance, start_state
 from .model import contact_force, ode, ode_force, params
 from .problem import Problem
-from .results import SimResult
+from .results import RunStatus, SimResult
 from .road import Road, road_bank
 
-__all__ = ["Controller", "linear_feedback", "pd_balance", "rk4", "simulate", "simulate_batch", "plant_step",
-           "jit_options", "compiled_function", "INTEGRATORS", "main"]
+__all__ = ["Controller", "Run", "linear_feedback", "pd_balance", "rk4", "simulate", "simulate_batch",
+           "batch_runs", "plant_step", "check_run_length", "jit_options", "compiled_function", "run_message",
+           "INTEGRATORS", "MAX_SAMPLES", "MAX_STEPS", "EVENT_CAP", "SAMPLE_OUTPUTS"]
 
 INTEGRATORS = ("rk4", "cvodes")
+MAX_SAMPLES = 4_000_000  # samples one run may store (3600 s at 1 ms; about 0.5 GB of arrays) [-]
+MAX_STEPS = 40_000_000  # RK4 steps one run may take [-]
+EVENT_CAP = 50  # contact events located per CVODES sample [-]
+SAMPLE_OUTPUTS = ("xa_next", "u", "road", "F_c", "saturated", "status", "bad_u")
 _FINITE_BOUND = 1e8  # a state entry beyond this counts as divergence [SI]
+_STOPPED = -1.0  # status output of a sample after the run has stopped (not a RunStatus)
 
 
 # ----------------------------------------------------------------------------------------------------------------
 # building blocks
+
+def _u_max(problem: Problem) -> np.ndarray:
+    lim = problem.limits
+    if hasattr(lim, "u_max"):
+        return np.asarray(lim.u_max, dtype=float)
+    return np.array([lim.tau_max, lim.tau_w_max])  # TRANSITION: until the physics branch (Limits.u_max) lands
+
 
 def _plant_rhs(problem: Problem, bank: ca.Function, contact: str, smoothing: float | None = None) -> ca.Function:
     """Plant dynamics with the road read at the wheel: ``(x, u, p=[j, a]) -> xdot``."""
@@ -60,16 +82,26 @@ def _plant_rhs(problem: Problem, bank: ca.Function, contact: str, smoothing: flo
     return ca.Function("plant", [x, u, p], [f(x, u, bank(x[0], p[0], p[1]))], ["x", "u", "p"], ["xdot"])
 
 
+def _finite_input(u_raw):
+    """(u with non-finite entries set to 0, 1 if any entry was non-finite): |u| < inf is false for NaN too."""
+    fin = ca.fabs(u_raw) < ca.inf
+    bad = 0
+    for i in range(u_raw.numel()):
+        bad = ca.logic_or(bad, ca.logic_not(fin[i]))
+    return ca.if_else(fin, u_raw, 0), bad
+
+
 def _sample_function(problem: Problem, bank: ca.Function, dt: float, n_sub: int, contact: str,
                      ctrl: Controller | None, fall: float, smoothing: float | None = None) -> ca.Function:
-    """One closed-loop sample: ``(xa[7], t, u_ff[2], c, p[2]) -> (xa_next[7], out[8])``.
+    """One closed-loop sample ``(xa[7], t, u_ff[2], c, p[2])`` -> the named ``SAMPLE_OUTPUTS``.
 
-    ``xa = [x; alive]``; out = [u applied (2), road at x (2), F_c at x, saturated (2), code], code 0 running,
-    1 fell during this sample, 2 non-finite state during this sample, -1 already stopped.
+    ``xa = [x; alive]``. Outputs: ``xa_next``; ``u`` applied [N m]; ``road`` [yr, yr'] and ``F_c`` [N] at the
+    sample's start; ``saturated`` (2) 1 where the input is at its bound; ``status`` a ``RunStatus`` value for
+    this sample (``_STOPPED`` once the run has ended); ``bad_u`` 1 if the controller output was non-finite.
     """
     step = rk4(_plant_rhs(problem, bank, contact, smoothing), dt, n_sub)
     Fc = contact_force(problem, contact, smoothing=smoothing)
-    lim = np.array([problem.limits.tau_max, problem.limits.tau_w_max])
+    lim = _u_max(problem)
     xa = ca.SX.sym("xa", 7)
     t = ca.SX.sym("t")
     uff = ca.SX.sym("u_ff", 2)
@@ -77,26 +109,28 @@ def _sample_function(problem: Problem, bank: ca.Function, dt: float, n_sub: int,
     c = ca.SX.sym("c", nc)
     p = ca.SX.sym("p", 2)
     x, alive = xa[:6], xa[6]
-    u_raw = uff if ctrl is None else uff + ctrl.fn(t, x, c[:ctrl.fn.size1_in(2)])
+    u_raw, bad = (uff, 0) if ctrl is None else _finite_input(uff + ctrl.fn(t, x, c[:ctrl.fn.size1_in(2)]))
     u = ca.fmin(ca.fmax(u_raw, -lim), lim)
-    sat = ca.fabs(u_raw) >= lim
     cand = step(x, u, p)
     finite = 1
     for i in range(6):
         finite = ca.logic_and(finite, ca.fabs(cand[i]) < _FINITE_BOUND)
     upright = ca.fabs(cand[2]) <= fall
     ok = ca.logic_and(ca.logic_and(alive > 0.5, finite), upright)
-    xn = ca.if_else(ok, cand, x)
-    code = ca.if_else(alive < 0.5, -1, ca.if_else(finite, ca.if_else(upright, 0, 1), 2))
+    status = ca.if_else(alive < 0.5, _STOPPED,
+                        ca.if_else(finite, ca.if_else(upright, int(RunStatus.COMPLETED), int(RunStatus.FELL)),
+                                   int(RunStatus.DIVERGED)))
     rd = bank(x[0], p[0], p[1])
-    out = ca.vertcat(u, rd, Fc(x, rd), sat, code)
-    return ca.Function("sample", [xa, t, uff, c, p], [ca.vertcat(xn, ok), out],
-                       ["xa", "t", "u_ff", "c", "p"], ["xa_next", "out"])
+    outs = [ca.vertcat(ca.if_else(ok, cand, x), ok), u, rd, Fc(x, rd), ca.fabs(u_raw) >= lim, status, bad]
+    return ca.Function("sample", [xa, t, uff, c, p], outs, ["xa", "t", "u_ff", "c", "p"], list(SAMPLE_OUTPUTS))
 
 
 def plant_step(problem: Problem, road: Road, dt: float, n_sub: int = 1, *, contact: str = "switching",
                jit: bool = True) -> ca.Function:
-    """The plant over one held-input sample on ``road``: ``(x0[6], u[2]) -> xf[6]`` (RK4, ``n_sub`` steps)."""
+    """The plant over one held-input sample on ``road``: ``(x0[6] SI, u[2] N m) -> xf[6]``.
+
+    RK4 with ``n_sub`` steps of ``dt`` [s]; JIT-compiled when ``jit`` and a compiler are available.
+    """
     bank = road_bank([road])
     step = rk4(_plant_rhs(problem, bank, contact), dt, n_sub)
     x0 = ca.SX.sym("x0", 6)
@@ -117,17 +151,12 @@ def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, 
 
     def build():
         t0 = time.perf_counter()
-        bank = road_bank(roads)
-        sample = _sample_function(problem, bank, dt, n_sub, contact, ctrl, fall, smoothing)
+        sample = _sample_function(problem, road_bank(roads), dt, n_sub, contact, ctrl, fall, smoothing)
         acc = sample.mapaccum("chunk", chunk)
-        xa = ca.MX.sym("xa", 7)
-        ts = ca.MX.sym("t", 1, chunk)
-        uff = ca.MX.sym("u_ff", 2, chunk)
-        c = ca.MX.sym("c", sample.size1_in(3))
-        p = ca.MX.sym("p", 2)
-        X, Y = acc(xa, ts, uff, c, p)
-        fn, compiled = compiled_function("chunk_run", [xa, ts, uff, c, p], [X, Y], ["xa", "t", "u_ff", "c", "p"],
-                                         ["X", "Y"], jit)
+        ins = [ca.MX.sym("xa", 7), ca.MX.sym("t", 1, chunk), ca.MX.sym("u_ff", 2, chunk),
+               ca.MX.sym("c", sample.size1_in(3)), ca.MX.sym("p", 2)]
+        fn, compiled = compiled_function("chunk_run", ins, acc(*ins), ["xa", "t", "u_ff", "c", "p"],
+                                         list(SAMPLE_OUTPUTS), jit)
         return fn, compiled, time.perf_counter() - t0
 
     fn, compiled, build_s = _CHUNKS.get(key, build)
@@ -139,7 +168,34 @@ def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, 
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# runs
+# arguments
+
+def check_run_length(duration: float, sample_time: float, steps_per_sample: int = 1) -> int:
+    """The number of samples of a run, or ValueError when it is below one or beyond the bounds.
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time [s].
+    sample_time : float
+        Sample (controller) period [s].
+    steps_per_sample : int
+        Integration steps per sample (dimensionless).
+
+    Returns
+    -------
+    int
+        round(duration / sample_time), at least 1, at most ``MAX_SAMPLES`` and ``MAX_STEPS / steps_per_sample``.
+    """
+    n = int(round(duration / sample_time))
+    if n < 1:
+        raise ValueError(f"duration = {duration!r} is shorter than one sample ({sample_time:g} s)")
+    if n > MAX_SAMPLES or n * steps_per_sample > MAX_STEPS:
+        raise ValueError(f"duration = {duration!r} s at {sample_time:g} s per sample is {n} samples and "
+                         f"{n * steps_per_sample} steps; at most {MAX_SAMPLES} samples and {MAX_STEPS} steps "
+                         "are allowed")
+    return n
+
 
 def _check_run_args(duration, dt, n_sub, speed, integrator):
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
@@ -152,7 +208,28 @@ def _check_run_args(duration, dt, n_sub, speed, integrator):
         raise ValueError(f"speed = {speed!r} is not allowed; expected a finite number [m/s]")
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator = {integrator!r} is not allowed; expected one of {', '.join(INTEGRATORS)}")
+    return check_run_length(duration, dt * n_sub, n_sub)
 
+
+def _check_vectors(x0, u_ff, n, speed):
+    x0 = start_state(speed) if x0 is None else np.asarray(x0, dtype=float).ravel()
+    if x0.shape != (6,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0 = {x0!r} is not allowed; expected 6 finite numbers")
+    u_ff = np.zeros((2, n)) if u_ff is None else np.asarray(u_ff, dtype=float)
+    if u_ff.shape != (2, n) or not np.all(np.isfinite(u_ff)):
+        raise ValueError(f"u_ff has shape {u_ff.shape} or non-finite entries; expected (2, {n}) finite "
+                         f"torques [N m] for {n} samples")
+    return x0, u_ff
+
+
+def _controller_name(ctrl, pyctrl) -> str:
+    if ctrl is not None:
+        return ctrl.name
+    return "open loop" if pyctrl is None else getattr(pyctrl, "__name__", "python callable")
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# single runs
 
 def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.0, dt: float = 1e-3,
              n_sub: int = 1, integrator: str = "rk4", controller=None, u_ff: np.ndarray | None = None,
@@ -166,172 +243,185 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     ----------
     problem : Problem
     road : Road
-        The road, read at the wheel position s = x.
+        The road, read at the wheel position s = x [m].
     duration : float
         Simulated time [s].
     speed : float
         Reference forward speed [m/s]; also the initial speed unless ``x0`` is given.
     dt : float
         RK4 step [s]; the sample (controller) period is ``dt * n_sub``.
+    n_sub : int
+        RK4 steps per sample (dimensionless).
     integrator : {"rk4", "cvodes"}
     controller : None, Controller, casadi.Function or callable
         See the module notes.
     u_ff : (2, n_samples) array, optional
         Open-loop inputs added to the controller's output [N m].
     x0 : (6,) array, optional
-        Initial state (default: upright at the reference speed with the tyre at its static compression on the
-        road, [0, yr(0), 0, speed, yr'(0) speed, 0]).
+        Initial state (SI; default ``controllers.start_state(speed)`` = [0, 0, 0, speed, 0, 0]).
     contact : {"switching", "smooth"}
         Tyre law of the plant.
     smoothing : float, optional
-        Smoothing length of the ``smooth`` law as a fraction of the static deflection (``model.ode``).
+        Smoothing length of the ``smooth`` law as a fraction of the static deflection (dimensionless).
     stop_on_fall : bool
         End the run when |theta| passes the fall angle (a non-finite state always ends it).
     jit : bool
-        JIT-compile the RK4 loop with gcc (falls back to CasADi's VM without a compiler).
+        JIT-compile the RK4 loop with gcc; a failed build runs on CasADi's VM and says so
+        (``stats["compiled"]`` False).
     rtol, atol : float
-        CVODES tolerances.
+        CVODES tolerances (dimensionless; atol in SI state units).
     chunk : int
         Samples per compiled RK4 chunk (the Python loop runs over chunks, never over steps).
     progress : callable, optional
-        Called with the simulated time after each chunk or sample batch.
+        Called with the simulated time [s] after each chunk or sample batch.
     config : dict, optional
         Extra entries for the result's ``config`` (problem name, road label, ...).
 
     Returns
     -------
     SimResult
+        With ``status`` (``RunStatus``) and ``stats`` holding ``compiled``, ``controller_bad_outputs`` and, for
+        CVODES, ``events`` and ``event_cap_hits``.
     """
-    _check_run_args(duration, dt, n_sub, speed, integrator)
+    n = _check_run_args(duration, dt, n_sub, speed, integrator)
+    if integrator == "cvodes" and contact != "switching":
+        raise ValueError("integrator 'cvodes' integrates the switching contact between events; "
+                         "use contact='switching'")
     ctrl, pyctrl = as_controller(controller)
+    x0, u_ff = _check_vectors(x0, u_ff, n, speed)
     h = dt * n_sub
-    n = int(round(duration / h))
-    if n < 1:
-        raise ValueError(f"duration = {duration!r} is shorter than one sample ({h:g} s)")
-    if x0 is None:  # upright, at the reference speed, the tyre at its static compression on the road
-        x0 = np.array([0.0, road.height(0.0), 0.0, speed, road.slope(0.0) * speed, 0.0])
-    x0 = np.asarray(x0, dtype=float).ravel()
-    if x0.shape != (6,) or not np.all(np.isfinite(x0)):
-        raise ValueError(f"x0 = {x0!r} is not allowed; expected 6 finite numbers")
-    if u_ff is None:
-        u_ff = np.zeros((2, n))
-    u_ff = np.asarray(u_ff, dtype=float)
-    if u_ff.shape != (2, n):
-        raise ValueError(f"u_ff has shape {u_ff.shape}; expected (2, {n}) for {n} samples")
     fall = problem.limits.fall_angle if stop_on_fall else math.inf
     cfg = {"integrator": integrator, "dt_s": dt, "sample_s": h, "duration_s": duration, "speed_m_s": speed,
            "speed_kmh": speed * 3.6, "contact": contact, "smoothing": smoothing, "road_label": road.label,
-           "controller": "open loop" if ctrl is None and pyctrl is None else (
-               ctrl.name if ctrl is not None else getattr(pyctrl, "__name__", "python callable")),
-           "problem": problem.name}
-    cfg.update(config or {})
+           "controller": _controller_name(ctrl, pyctrl), "problem": problem.name, **(config or {})}
     wall0 = time.perf_counter()
-    if integrator == "rk4":
-        raw, stats = _run_rk4(problem, road, n, h, dt, n_sub, contact, smoothing, ctrl, pyctrl, u_ff, x0, fall,
-                              jit, chunk, progress)
+    if integrator == "cvodes":
+        X, Y, stats = _run_cvodes(problem, road, n, h, ctrl, pyctrl, u_ff, x0, fall, rtol, atol, progress)
+    elif pyctrl is None:
+        X, Y, stats = _run_rk4(problem, road, n, h, (dt, n_sub, contact, smoothing, fall, jit, chunk), ctrl,
+                               u_ff, x0, progress)
     else:
-        if contact != "switching":
-            raise ValueError("integrator 'cvodes' integrates the switching contact between events; "
-                             "use contact='switching'")
-        raw, stats = _run_cvodes(problem, road, n, h, ctrl, pyctrl, u_ff, x0, fall, rtol, atol, progress)
+        X, Y, stats = _run_rk4_python(problem, road, n, h, (dt, n_sub, contact, smoothing, fall, jit), pyctrl,
+                                      u_ff, x0, progress)
     stats["wall_s"] = time.perf_counter() - wall0
-    return _assemble(problem, road, raw, h, cfg, stats, contact, smoothing)
+    return _assemble(problem, road, X, Y, h, cfg, stats, contact, smoothing)
 
 
-def _run_rk4(problem, road, n, h, dt, n_sub, contact, smoothing, ctrl, pyctrl, u_ff, x0, fall, jit, chunk,
-             progress):
+def _run_rk4(problem, road, n, h, how, ctrl, u_ff, x0, progress):
+    """Compiled chunks of samples; the Python loop runs over chunks."""
+    dt, n_sub, contact, smoothing, fall, jit, chunk = how
     cvec = np.zeros(1) if ctrl is None or ctrl.c.size == 0 else ctrl.c
     p = np.array([0.0, 1.0])
     xa = np.append(x0, 1.0)
+    chunk = max(1, min(chunk, n))
+    fn, compiled, build_s = _chunk_function(problem, [road], dt, n_sub, contact, ctrl, fall, chunk, jit,
+                                            smoothing=smoothing)
+    stats = {"steps": 0, "compiled": compiled, "jit_requested": bool(jit and jit_options()), "build_s": build_s}
+    call = dense_call(fn)
+    Xs, Ys, k = [xa[:, None]], [], 0
+    while k < n:
+        m = min(chunk, n - k)
+        uu = np.zeros((2, chunk))
+        uu[:, :m] = u_ff[:, k:k + m]
+        outs = call(xa, ((k + np.arange(chunk)) * h)[None, :], uu, cvec, p)
+        Xs.append(outs[0][:, :m])
+        Ys.append([o[:, :m] for o in outs[1:]])
+        xa = Xs[-1][:, -1]
+        k += m
+        stats["steps"] += m * n_sub
+        if progress is not None:
+            progress(k * h)
+        if xa[6] < 0.5:
+            break
+    return np.hstack(Xs), _stack_outputs(Ys), stats
+
+
+def _stack_outputs(chunks: list[list[np.ndarray]]) -> dict:
+    """Per-chunk output lists (order ``SAMPLE_OUTPUTS[1:]``) -> name -> (rows, samples) array."""
+    names = SAMPLE_OUTPUTS[1:]
+    if not chunks:
+        rows = (2, 2, 1, 2, 1, 1)
+        return {name: np.zeros((r, 0)) for name, r in zip(names, rows)}
+    return {name: np.hstack([np.atleast_2d(c[i]) for c in chunks]) for i, name in enumerate(names)}
+
+
+def _python_input(pyctrl, t, x, uff):
+    """A Python controller's output plus ``uff``, with non-finite entries zeroed; (u, bad: bool)."""
+    u = np.asarray(pyctrl(t, x), dtype=float).ravel()
+    if u.shape != (2,):
+        return np.zeros(2) + uff, True
+    bad = not np.all(np.isfinite(u))
+    return np.where(np.isfinite(u), u, 0.0) + uff, bad
+
+
+def _run_rk4_python(problem, road, n, h, how, pyctrl, u_ff, x0, progress):
+    """A Python controller: one compiled sample per call, the controller called in between."""
+    dt, n_sub, contact, smoothing, fall, jit = how
+    sample = _sample_function(problem, road_bank([road]), dt, n_sub, contact, None, fall, smoothing)
+    ins = sample.mx_in()
+    fn, compiled = compiled_function("sample_run", ins, sample.call(ins), ["xa", "t", "u_ff", "c", "p"],
+                                     list(SAMPLE_OUTPUTS), jit)
+    stats = {"steps": 0, "compiled": compiled, "jit_requested": bool(jit and jit_options())}
+    call = dense_call(fn)
+    p = np.array([0.0, 1.0])
+    xa = np.append(x0, 1.0)
     Xs, Ys = [xa[:, None]], []
-    stats = {"steps": 0}
-    if pyctrl is None:
-        chunk = max(1, min(chunk, n))
-        fn, compiled, build_s = _chunk_function(problem, [road], dt, n_sub, contact, ctrl, fall, chunk, jit,
-                                                smoothing=smoothing)
-        stats.update(compiled=compiled, build_s=build_s)
-        k = 0
-        call = dense_call(fn)
-        while k < n:
-            m = min(chunk, n - k)
-            tt = (k + np.arange(chunk)) * h
-            uu = np.zeros((2, chunk))
-            uu[:, :m] = u_ff[:, k:k + m]
-            X, Y = call(xa, tt[None, :], uu, cvec, p)
-            X, Y = X[:, :m], Y[:, :m]
-            Xs.append(X)
-            Ys.append(Y)
-            xa = X[:, -1]
-            k += m
-            stats["steps"] += m * n_sub
-            if progress is not None:
-                progress(k * h)
-            if xa[6] < 0.5:
-                break
-    else:
-        bank = road_bank([road])
-        sample = _sample_function(problem, bank, dt, n_sub, contact, None, fall, smoothing)
-        ins = sample.mx_in()
-        fn, compiled = compiled_function("sample_run", ins, sample.call(ins), ["xa", "t", "u_ff", "c", "p"],
-                                 ["xa_next", "out"], jit)
-        stats.update(compiled=compiled)
-        for k in range(n):
-            t = k * h
-            u = np.asarray(pyctrl(t, xa[:6]), dtype=float).ravel() + u_ff[:, k]
-            if u.shape != (2,) or not np.all(np.isfinite(u)):
-                u = np.where(np.isfinite(u), u, 0.0) if u.shape == (2,) else np.zeros(2)
-                stats["controller_bad_outputs"] = stats.get("controller_bad_outputs", 0) + 1
-            xn, out = fn(xa, t, u, np.zeros(1), p)
-            xa = xn.full().ravel()
-            Xs.append(xa[:, None])
-            Ys.append(out.full())
-            stats["steps"] += n_sub
-            if progress is not None and k % 100 == 0:
-                progress(t)
-            if xa[6] < 0.5:
-                break
-    return (np.hstack(Xs), np.hstack(Ys)), stats
+    for k in range(n):
+        t = k * h
+        u, bad = _python_input(pyctrl, t, xa[:6], u_ff[:, k])
+        outs = call(xa, t, u, np.zeros(1), p)
+        outs[-1] = outs[-1] + bad  # bad_u: the compiled sample saw a clean input
+        xa = outs[0].ravel()
+        Xs.append(xa[:, None])
+        Ys.append(outs[1:])
+        stats["steps"] += n_sub
+        if progress is not None and k % 100 == 0:
+            progress(t)
+        if xa[6] < 0.5:
+            break
+    return np.hstack(Xs), _stack_outputs(Ys), stats
 
 
 def run_message(problem: Problem, code: int, t_end: float) -> str:
-    """The result message for a stop code: 0 completed, 1 fell, 2 diverged."""
-    if code == 1:
-        return f"fell: |theta| passed {problem.limits.fall_angle_deg:g} deg after t = {t_end:.3f} s"
-    if code == 2:
-        return f"diverged: non-finite or unbounded state after t = {t_end:.3f} s"
-    return "completed"
+    """The result message of a stop code (kept for old callers): ``RunStatus(code).describe``."""
+    status = RunStatus(code) if code in tuple(RunStatus) else RunStatus.COMPLETED
+    return status.describe(t_end, problem.limits.fall_angle_deg)
 
 
-def _assemble(problem, road, raw, h, cfg, stats, contact, smoothing=None):
-    X, Y = raw  # X: (7, 1 + m) states after each sample; Y: (8, m) outputs at the start of each sample
-    codes = Y[7]
-    bad = np.flatnonzero(codes > 0)
+def _end_status(status_row: np.ndarray) -> tuple[RunStatus, int | None]:
+    """(how the run ended, index of the failing sample or None)."""
+    bad = np.flatnonzero(status_row > 0)
     if bad.size:
-        k = int(bad[0])  # the sample that failed: the valid trajectory ends at its start
-        X, Y = X[:, :k + 1], Y[:, :k]
-        code = int(codes[bad[0]])
-    else:
-        code = 0
+        return RunStatus(int(status_row[bad[0]])), int(bad[0])
+    return RunStatus.COMPLETED, None
+
+
+def _assemble(problem, road, X, Y, h, cfg, stats, contact, smoothing=None):
+    """SimResult from the states after each sample X (7, 1 + m) and the named sample outputs Y (., m)."""
+    status, k = _end_status(Y["status"][0])
+    if k is not None:  # the sample that failed: the valid trajectory ends at its start
+        X = X[:, :k + 1]
+        Y = {name: a[:, :k] for name, a in Y.items()}
+    stats["controller_bad_outputs"] = int(np.sum(Y["bad_u"] > 0.5))
     x = X[:6]
     # outputs at the final state: its road and tyre force; the input is the last applied one
-    rd = np.vstack([road.height(x[0, -1]), road.slope(x[0, -1])]).ravel()
+    rd = np.array([float(road.height(x[0, -1])), float(road.slope(x[0, -1]))])
     F_end = float(contact_force(problem, contact, smoothing=smoothing)(x[:, -1], rd))
-    u = np.hstack([Y[0:2], Y[0:2, -1:] if Y.shape[1] else np.zeros((2, 1))])
-    sat = np.hstack([Y[5:7] > 0.5, Y[5:7, -1:] > 0.5 if Y.shape[1] else np.zeros((2, 1), bool)])
-    road_arr = np.hstack([Y[2:4], rd[:, None]])
-    F_c = np.append(Y[4], F_end)
+    last = (lambda a: a[:, -1:]) if Y["u"].shape[1] else (lambda a: np.zeros((a.shape[0], 1)))
+    u = np.hstack([Y["u"], last(Y["u"])])
+    sat = np.hstack([Y["saturated"], last(Y["saturated"])]) > 0.5
+    road_arr = np.hstack([Y["road"], rd[:, None]])
+    F_c = np.append(Y["F_c"][0], F_end)
     t = np.arange(x.shape[1]) * h
-    fell = code > 0
-    n_planned = int(round(cfg["duration_s"] / h))
-    msg = run_message(problem, code, t[-1])
     # the smooth law never reaches exactly zero force: there contact means a compressed tyre
-    if contact == "switching":
-        in_contact = F_c > 0
-    else:
-        in_contact = road_arr[0] - x[1] + problem.vehicle.static_deflection > 0
-    return SimResult(t=t, x=x, u=u, road=road_arr, contact=in_contact, F_c=F_c, saturated=sat, fell=fell,
-                     t_end=float(t[-1]), success=(not fell) and x.shape[1] == n_planned + 1, message=msg,
-                     config=cfg, stats=stats)
+    in_contact = F_c > 0 if contact == "switching" else (
+        road_arr[0] - x[1] + problem.vehicle.static_deflection > 0)
+    n_planned = int(round(cfg["duration_s"] / h))
+    return SimResult(t=t, x=x, u=u, road=road_arr, contact=in_contact, F_c=F_c, saturated=sat,
+                     fell=status.stopped_early, t_end=float(t[-1]),
+                     success=not status.stopped_early and x.shape[1] == n_planned + 1,
+                     message=status.describe(float(t[-1]), problem.limits.fall_angle_deg), config=cfg,
+                     stats=stats, status=status)
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -340,96 +430,191 @@ def _assemble(problem, road, raw, h, cfg, stats, contact, smoothing=None):
 def _cvodes_pieces(problem: Problem, road: Road, rtol, atol):
     """Mode-fixed, time-scaled dynamics for CVODES, p = [u (2), mode, h]: dx/dtau = h f(x, u, mode F_lin).
 
-    In contact (mode 1) the force is the smooth branch F_lin = k delta + c delta_dot, in flight (mode 0) zero;
-    ``guard`` g = min(delta, F_lin) is positive exactly where the switching law is in contact.
+    In contact (mode 1) the force is the model's ``linear`` law F_lin = k delta + c delta_dot, in flight
+    (mode 0) zero; ``guard`` g = min(delta, F_lin) is positive exactly where the switching law is in contact.
     """
-    f = ode_force(problem)
-    rd_f = road.casadi_function()
-    v = problem.vehicle
     x = ca.SX.sym("x", 6)
     p = ca.SX.sym("p", 4)
-    rd = rd_f(x[0])
-    delta = rd[0] - x[1] + v.static_deflection
-    F_lin = v.k * delta + v.c * (rd[1] * x[3] - x[4])
-    dae = {"x": x, "p": p, "ode": p[3] * f(x, p[:2], p[2] * F_lin)}
+    rd = road.casadi_function()(x[0])
+    delta, F_lin, xdot = _mode_fixed(problem, x, p[:2], rd, p[2])
+    dae = {"x": x, "p": p, "ode": p[3] * xdot}
     opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000}
     intg = ca.integrator("cvodes_sample", "cvodes", dae, 0.0, 1.0, opts)
     guard = ca.Function("guard", [x], [ca.fmin(delta, F_lin)])
     return intg, guard
 
 
+def _mode_fixed(problem, x, u, rd, mode):
+    """(delta, F_lin, xdot with the force mode * F_lin) from the model's Functions."""
+    if hasattr(model, "compression"):
+        delta = model.compression(problem)(x, rd)[0]
+        F_lin = contact_force(problem, "linear")(x, rd)
+        return delta, F_lin, ode_force(problem)(x, u, rd, mode * F_lin)
+    # TRANSITION: until the physics branch (model.compression, contact_force "linear") lands
+    v = problem.vehicle
+    delta = rd[0] - x[1] + v.static_deflection
+    F_lin = v.k * delta + v.c * (rd[1] * x[3] - x[4])
+    return delta, F_lin, ode_force(problem)(x, u, mode * F_lin)
+
+
+class _Cvodes:
+    """One CVODES sample at a time, with contact events located by bisection (module notes)."""
+
+    def __init__(self, problem, road, h, rtol, atol):
+        self.intg, self.guard = _cvodes_pieces(problem, road, rtol, atol)
+        self.h = h
+        self.stats = {"events": 0, "integrator_calls": 0, "event_cap_hits": 0}
+
+    def _integrate(self, x, u, mode, dur):
+        self.stats["integrator_calls"] += 1
+        return self.intg(x0=x, p=np.r_[u, mode, dur])["xf"].full().ravel()
+
+    def _in_mode(self, x, mode) -> bool:
+        return (float(self.guard(x)) > 0) == (mode > 0.5)
+
+    def _event(self, xs, u, mode, left):
+        """Bisect the first mode change within ``left`` [s]; returns (state just after it, time to it)."""
+        lo, hi = 0.0, left
+        while hi - lo > 1e-12 * self.h:
+            mid = 0.5 * (lo + hi)
+            if self._in_mode(self._integrate(xs, u, mode, mid), mode):
+                lo = mid
+            else:
+                hi = mid
+        return self._integrate(xs, u, mode, hi), hi
+
+    def sample(self, x, u) -> tuple[np.ndarray, RunStatus]:
+        """Integrate one held-input sample from ``x``; (state after it, COMPLETED or INTEGRATOR_FAILED)."""
+        xs, left = x.copy(), self.h
+        try:
+            for _ in range(EVENT_CAP):
+                mode = 1.0 if float(self.guard(xs)) > 0 else 0.0
+                xe = self._integrate(xs, u, mode, left)
+                if self._in_mode(xe, mode):
+                    return xe, RunStatus.COMPLETED
+                xs, dur = self._event(xs, u, mode, left)
+                left -= dur
+                self.stats["events"] += 1
+                if left <= 1e-12 * self.h:
+                    return xs, RunStatus.COMPLETED
+            # more events than the cap: finish the sample in its current mode, and count it
+            self.stats["event_cap_hits"] += 1
+            return self._integrate(xs, u, 1.0 if float(self.guard(xs)) > 0 else 0.0, left), RunStatus.COMPLETED
+        except RuntimeError:
+            return xs, RunStatus.INTEGRATOR_FAILED
+
+
+def _cvodes_input(ctrl, pyctrl, t, x, uff):
+    """(input before saturation with non-finite entries zeroed [N m], bad: bool)."""
+    if pyctrl is not None:
+        return _python_input(pyctrl, t, x, uff)
+    u = ctrl(t, x) if ctrl is not None else np.zeros(2)
+    bad = not np.all(np.isfinite(u))
+    return np.where(np.isfinite(u), u, 0.0) + uff, bad
+
+
 def _run_cvodes(problem, road, n, h, ctrl, pyctrl, u_ff, x0, fall, rtol, atol, progress):
-    intg, guard = _cvodes_pieces(problem, road, rtol, atol)
+    cv = _Cvodes(problem, road, h, rtol, atol)
     Fc = contact_force(problem, "switching")
-    lim = np.array([problem.limits.tau_max, problem.limits.tau_w_max])
+    lim = _u_max(problem)
     x = x0.copy()
     Xs, Ys = [np.append(x, 1.0)[:, None]], []
-    stats = {"events": 0, "integrator_calls": 0}
-
-    def integrate(x, u, mode, dur):
-        stats["integrator_calls"] += 1
-        return intg(x0=x, p=np.r_[u, mode, dur])["xf"].full().ravel()
-
     for k in range(n):
         t = k * h
-        if ctrl is not None:
-            u_raw = ctrl(t, x) + u_ff[:, k]
-        elif pyctrl is not None:
-            u_raw = np.asarray(pyctrl(t, x), dtype=float).ravel() + u_ff[:, k]
-        else:
-            u_raw = u_ff[:, k].copy()
-        if not np.all(np.isfinite(u_raw)):
-            u_raw = np.nan_to_num(u_raw, nan=0.0, posinf=0.0, neginf=0.0)
+        u_raw, bad = _cvodes_input(ctrl, pyctrl, t, x, u_ff[:, k])
         u = np.clip(u_raw, -lim, lim)
-        sat = np.abs(u_raw) >= lim
-        rd = np.array([road.height(x[0]), road.slope(x[0])])
-        out = np.r_[u, rd, float(Fc(x, rd)), sat, 0.0]
-        # integrate the sample in segments between contact events
-        xs, left, code = x.copy(), h, 0
-        for _ in range(50):
-            mode = 1.0 if float(guard(xs)) > 0 else 0.0
-            try:
-                xe = integrate(xs, u, mode, left)
-            except RuntimeError:
-                code = 2
-                break
-            if (float(guard(xe)) > 0) == (mode > 0.5):
-                xs = xe
-                break
-            lo, hi = 0.0, left  # bisection on the first mode change
-            while hi - lo > 1e-12 * h:
-                mid = 0.5 * (lo + hi)
-                xm = integrate(xs, u, mode, mid)
-                if (float(guard(xm)) > 0) == (mode > 0.5):
-                    lo = mid
-                else:
-                    hi = mid
-            xs = integrate(xs, u, mode, hi)
-            left -= hi
-            stats["events"] += 1
-            if left <= 1e-12 * h:
-                break
-        if code == 0 and not (np.all(np.isfinite(xs)) and np.all(np.abs(xs) < _FINITE_BOUND)):
-            code = 2
-        if code == 0 and abs(xs[2]) > fall:
-            code = 1
-        out[7] = code
-        Ys.append(out[:, None])
-        if code:
+        rd = np.array([float(road.height(x[0])), float(road.slope(x[0]))])
+        xs, status = cv.sample(x, u)
+        if status is RunStatus.COMPLETED and not (np.all(np.isfinite(xs)) and np.all(np.abs(xs) < _FINITE_BOUND)):
+            status = RunStatus.DIVERGED
+        if status is RunStatus.COMPLETED and abs(xs[2]) > fall:
+            status = RunStatus.FELL
+        Ys.append([u[:, None], rd[:, None], np.array([[float(Fc(x, rd))]]), (np.abs(u_raw) >= lim)[:, None],
+                   np.array([[float(status)]]), np.array([[float(bad)]])])
+        if status.stopped_early:
             Xs.append(np.append(x, 0.0)[:, None])
             break
         x = xs
         Xs.append(np.append(x, 1.0)[:, None])
         if progress is not None and k % 100 == 0:
             progress(t)
-    stats["steps"] = stats["integrator_calls"]
-    return (np.hstack(Xs), np.hstack(Ys)), stats
+    stats = dict(cv.stats, steps=cv.stats["integrator_calls"], compiled=False, jit_requested=False)
+    return np.hstack(Xs), _stack_outputs(Ys), stats
 
 
 # ---------------------------------------------------------------------------------------------------------------
 # batches
 
-def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, runs: Sequence[dict],
+def batch_runs(speeds, *, theta0=0.0, controllers=None, road=0, scale=1.0, config=None) -> list[Run]:
+    """The run list of ``simulate_batch``: one ``Run`` per speed, each starting at ``start_state``.
+
+    Every argument but ``speeds`` is either one value for all runs or a sequence with one value per run.
+
+    Parameters
+    ----------
+    speeds : sequence of float
+        Forward speeds [m/s].
+    theta0 : float or sequence
+        Initial pitch [rad].
+    controllers : None or sequence of Controller (or None entries)
+        Per run, the controller whose parameters ``c`` the run uses (None: the batch controller's own).
+    road : int or sequence of int
+        Index into the batch's roads.
+    scale : float or sequence
+        Road height factor (dimensionless).
+    config : dict or sequence of dict
+        Extra result ``config`` entries per run.
+
+    Returns
+    -------
+    list of Run
+    """
+    speeds = [float(v) for v in np.atleast_1d(np.asarray(speeds, dtype=float))]
+    n = len(speeds)
+
+    def per_run(value, name):
+        if isinstance(value, (list, tuple, np.ndarray)):
+            if len(value) != n:
+                raise ValueError(f"{name} has {len(value)} entries; expected one per speed ({n})")
+            return list(value)
+        return [value] * n
+
+    th, ctrls, rd, sc = (per_run(theta0, "theta0"), per_run(controllers, "controllers"), per_run(road, "road"),
+                         per_run(scale, "scale"))
+    cfg = per_run(config if config is not None else {}, "config")
+    return [Run(speed=v, theta0=float(a), road=int(j), scale=float(s), c=None if c is None else np.asarray(c.c),
+                config=dict(g)) for v, a, c, j, s, g in zip(speeds, th, ctrls, rd, sc, cfg)]
+
+
+def _as_run(r) -> Run:
+    """A ``Run``; old-style dicts (``road``, ``scale``, ``speed``, ``x0``, ``c``, ``config``) still work."""
+    if isinstance(r, Run):
+        return r
+    if not isinstance(r, dict):
+        raise ValueError(f"run = {r!r} is not allowed; expected a controllers.Run (see simulate.batch_runs)")
+    return Run(speed=float(r.get("speed", 0.0)), theta0=float(r["x0"][2]) if "x0" in r else 0.0,
+               road=int(r.get("road", 0)), scale=float(r.get("scale", 1.0)),
+               c=None if r.get("c") is None else np.asarray(r["c"]), config=dict(r.get("config", {})))
+
+
+def _batch_inputs(runs: list[Run], raw: list, controller):
+    """Initial augmented states (7, nr), parameters (nc, nr) and road selectors (2, nr) of the runs."""
+    nr = len(runs)
+    nc = 0 if controller is None else controller.c.size
+    XA = np.zeros((7, nr))
+    C = np.zeros((max(1, nc), nr))
+    P = np.zeros((2, nr))
+    for i, (r, orig) in enumerate(zip(runs, raw)):
+        # an old-style dict may still give its own x0: kept for the transition, SPEC 3a's start otherwise
+        XA[:6, i] = orig["x0"] if isinstance(orig, dict) and "x0" in orig else r.x0
+        XA[6, i] = 1.0
+        if nc:
+            C[:, i] = controller.c if r.c is None else r.c
+        P[:, i] = [r.road, r.scale]
+    return XA, C, P
+
+
+def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, runs: Sequence,
                    dt: float = 1e-3, n_sub: int = 1, controller: Controller | None = None,
                    contact: str = "switching", stop_on_fall: bool = True, jit: bool = True, chunk: int = 1000,
                    progress: Callable[[float], None] | None = None) -> list[SimResult]:
@@ -439,108 +624,73 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
     ----------
     roads : sequence of Road
         Roads on a common grid, embedded once; each run picks one (``road``) and scales it (``scale``).
-    runs : sequence of dict
-        Per run: ``road`` (index into ``roads``), ``scale`` (height factor, default 1), ``speed`` [m/s],
-        ``x0`` (default [0, 0, 0, speed, 0, 0]), ``c`` (controller parameters, default ``controller.c``).
+    duration : float
+        Simulated time of every run [s].
+    runs : sequence of Run
+        From ``batch_runs`` (old-style dicts are still accepted during the transition).
+    dt, n_sub : float, int
+        RK4 step [s] and steps per sample.
     controller : Controller, optional
         One compiled controller structure; runs differ by their ``c``.
+    contact, stop_on_fall, jit, chunk, progress
+        As for ``simulate``.
+
+    Returns
+    -------
+    list of SimResult
+        One per run, in order.
     """
-    _check_run_args(duration, dt, n_sub, 0.0, "rk4")
-    h = dt * n_sub
-    n = int(round(duration / h))
-    nr = len(runs)
-    if nr < 1:
+    n = _check_run_args(duration, dt, n_sub, 0.0, "rk4")
+    raw = list(runs)
+    if not raw:
         raise ValueError("runs is empty; expected at least one run")
+    rlist = [_as_run(r) for r in raw]
+    if max(r.road for r in rlist) >= len(roads):
+        raise ValueError(f"a run names road {max(r.road for r in rlist)}; only {len(roads)} roads are given")
+    h, nr = dt * n_sub, len(rlist)
     fall = problem.limits.fall_angle if stop_on_fall else math.inf
     chunk = max(1, min(chunk, n))
     fn, compiled, build_s = _chunk_function(problem, list(roads), dt, n_sub, contact, controller, fall, chunk,
                                             jit, n_runs=nr)
-    nc = 0 if controller is None else controller.c.size
-    XA = np.zeros((7, nr))
-    C = np.zeros((max(1, nc), nr))
-    P = np.zeros((2, nr))
-    for i, r in enumerate(runs):
-        v = float(r.get("speed", 0.0))
-        XA[:6, i] = r.get("x0", [0.0, 0.0, 0.0, v, 0.0, 0.0])
-        XA[6, i] = 1.0
-        if nc:
-            C[:, i] = r.get("c", controller.c)
-        P[:, i] = [r.get("road", 0), r.get("scale", 1.0)]
-    Xs, Ys = [XA.copy()], []
-    k = 0
+    XA, C, P = _batch_inputs(rlist, raw, controller)
+    Xs, Ys, k = [XA.copy()], [], 0
     call = dense_call(fn)
     u0 = np.zeros((2, chunk * nr))
     wall0 = time.perf_counter()
     while k < n:
-        m = min(chunk, n - k)
-        tt = ((k + np.arange(chunk)) * h)[None, :]
-        X, Y = call(XA, np.tile(tt, nr), u0, C, P)
-        Xs.append(X)
-        Ys.append(Y)
-        XA = X[:, [(i + 1) * chunk - 1 for i in range(nr)]]
-        k += m
+        outs = call(XA, np.tile(((k + np.arange(chunk)) * h)[None, :], nr), u0, C, P)
+        Xs.append(outs[0])
+        Ys.append(outs[1:])
+        XA = outs[0][:, [(i + 1) * chunk - 1 for i in range(nr)]]
+        k += min(chunk, n - k)
         if progress is not None:
             progress(k * h)
         if np.all(XA[6] < 0.5):
             break
-    wall = time.perf_counter() - wall0
-    results = []
-    for i, r in enumerate(runs):
-        Xi = np.hstack([Xs[0][:, i:i + 1]] + [X[:, i * chunk:(i + 1) * chunk] for X in Xs[1:]])[:, :n + 1]
-        Yi = np.hstack([Y[:, i * chunk:(i + 1) * chunk] for Y in Ys])[:, :n]
-        rd = roads[int(r.get("road", 0))]
-        sc = float(r.get("scale", 1.0))
-        scaled = Road(s=rd.s, heights=sc * rd.heights, slopes=sc * rd.slopes, label=rd.label, meta=rd.meta)
-        v = float(r.get("speed", 0.0))
-        cfg = {"integrator": "rk4", "dt_s": dt, "sample_s": h, "duration_s": duration, "speed_m_s": v,
-               "speed_kmh": 3.6 * v, "contact": contact, "problem": problem.name,
-               "controller": "open loop" if controller is None else controller.name}
-        cfg.update(r.get("config", {}))
-        stats = {"compiled": compiled, "build_s": build_s, "batch_wall_s": wall, "batch_runs": nr}
-        res = _assemble(problem, scaled, (Xi, Yi), h, cfg, stats, contact)
-        results.append(res)
-    return results
+    stats = {"compiled": compiled, "jit_requested": bool(jit and jit_options()), "build_s": build_s,
+             "batch_wall_s": time.perf_counter() - wall0, "batch_runs": nr}
+    return [_batch_result(problem, roads, r, i, (Xs, Ys, chunk, n), (duration, dt, h, contact, controller),
+                          dict(stats)) for i, r in enumerate(rlist)]
 
 
-# ---------------------------------------------------------------------------------------------------------------
-# command line
-
-def main(argv=None) -> int:
-    """``python -m segway_ocp.simulate``: a closed-loop run over an ISO 8608 road."""
-    from .cli import common as cli
-
-    parser = cli.ArgParser(prog="python -m segway_ocp.simulate",
-                                     description="Simulate the vehicle over an ISO 8608 road (RK4 or CVODES).")
-    cli.add_common(parser, duration=10.0)
-    parser.add_argument("--integrator", default="rk4", choices=INTEGRATORS, help="integrator (default rk4)")
-    cli.add_dt(parser)
-    parser.add_argument("--controller", default=None, choices=cli.controller_choices(),
-                        help="feedback law (default: " + cli.default_controller() + ")")
-    args = cli.parse(parser, argv)
-    if args is None:
-        return 2
-    try:
-        problem, road_cls = cli.resolve_problem_and_road(args)
-        cli.check_dt(args)
-    except cli.UsageError as exc:
-        return cli.fail(parser, exc)
-    v = args.speed / 3.6
-    road = cli.make_road(problem, road_cls, args)
-    name = args.controller or cli.default_controller()
-    ctrl = cli.make_controller(name, problem, v, dt=args.dt)
-    with cli.Progress(args.duration, enabled=not args.json) as bar:
-        res = simulate(problem, road, duration=args.duration, speed=v, dt=args.dt, integrator=args.integrator,
-                       controller=ctrl, x0=cli.initial_state(args, road), progress=bar.update,
-                       config={"road": road_cls, "seed": args.seed, "problem": problem.name, "controller": name,
-                               "speed_kmh": args.speed, "theta0_deg": args.theta0})
-    out = cli.out_dir(args, "simulate")
-    stem = out / f"{problem.name}_{road_cls}_{args.speed:g}kmh_seed{args.seed}_{args.integrator}"
-    cli.finish(res, stem, args, title=f"simulate: {problem.name}, class {road_cls}, {args.speed:g} km/h")
-    return 0
+def _batch_result(problem, roads, r: Run, i, raw, how, stats) -> SimResult:
+    """Run ``i``'s columns of the batch's chunks as a SimResult."""
+    Xs, Ys, chunk, n = raw
+    duration, dt, h, contact, controller = how
+    cols = slice(i * chunk, (i + 1) * chunk)
+    X = np.hstack([Xs[0][:, i:i + 1]] + [Xc[:, cols] for Xc in Xs[1:]])[:, :n + 1]
+    Y = _stack_outputs([[o[:, cols] for o in Yc] for Yc in Ys])
+    Y = {name: a[:, :n] for name, a in Y.items()}
+    rd = roads[r.road]
+    scaled = Road(s=rd.s, heights=r.scale * rd.heights, slopes=r.scale * rd.slopes, label=rd.label, meta=rd.meta)
+    cfg = {"integrator": "rk4", "dt_s": dt, "sample_s": h, "duration_s": duration, "speed_m_s": r.speed,
+           "speed_kmh": 3.6 * r.speed, "contact": contact, "problem": problem.name,
+           "controller": "open loop" if controller is None else controller.name, **r.config}
+    return _assemble(problem, scaled, X, Y, h, cfg, stats, contact)
 
 
 if __name__ == "__main__":
-    # run the package's module, not a second copy of it under the name __main__
-    from segway_ocp.simulate import main as _main
+    # run the command line (the package's module, not a second copy of this one under the name __main__)
+    from segway_ocp.cli.simulate import main as _main
 
     sys.exit(_main())
