@@ -41,9 +41,7 @@ vertical mode and 12.68 m/s for |w| of the unstable pitch mode of the ``paper`` 
 
 from __future__ import annotations
 
-import json
 import math
-import sys
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -54,7 +52,8 @@ from .model import CONTACT_MODES, STATE_NAMES, mechanics, ode, params
 from .problem import Problem
 
 __all__ = ["Linearization", "Mode", "linearize", "natural_modes", "closed_loop_modes", "critical_speed",
-           "excitation_band", "seed_claim", "SEED_CRITICAL_SPEED", "COORDINATES", "main"]
+           "excitation_band", "seed_claim", "controllability", "report", "markdown", "SEED_CRITICAL_SPEED",
+           "COORDINATES"]
 
 COORDINATES = ("x", "y", "theta")
 SEED_CRITICAL_SPEED = 19.165  # the seed's Fig. 8b critical velocity [m/s]
@@ -291,27 +290,49 @@ class Linearization:
         return tuple(i for i, s in enumerate(STATE_NAMES) if s not in self.uncontrollable_states)
 
 
-def _controllability(A: np.ndarray, B: np.ndarray) -> tuple[int, tuple[str, ...], bool]:
+def controllability(A: np.ndarray, B: np.ndarray, *, discrete: bool = False) -> tuple[int, tuple[int, ...], bool]:
+    """Controllability rank, uncontrollable state indices and stabilisability of any pair (A, B).
+
+    Parameters
+    ----------
+    A : (n, n) array
+        State matrix ([1/s] when continuous, dimensionless when discrete).
+    B : (n, m) array
+        Input matrix.
+    discrete : bool
+        Stabilisability in the discrete sense (|z| < 1) instead of Re s < 0.
+
+    Returns
+    -------
+    rank : int
+        Rank of [B, AB, ..., A^(n-1) B] (blocks scaled to unit norm, so the units of time do not matter).
+    uncontrollable : tuple of int
+        States with a component in the uncontrollable subspace.
+    stabilizable : bool
+        PBH rank test at every eigenvalue on or outside the stability boundary.
+    """
     n = A.shape[0]
     blocks = [B]
     for _ in range(n - 1):
         blocks.append(A @ blocks[-1])
-    # scale each block to unit norm: the rank must not depend on the units of time
     Wc = np.hstack([b / max(np.linalg.norm(b), 1e-300) for b in blocks])
     U, s, _ = np.linalg.svd(Wc)
     tol = max(Wc.shape) * np.finfo(float).eps * s[0] * 1e3
     rank = int(np.sum(s > tol))
-    Uperp = U[:, rank:]  # orthonormal basis of the uncontrollable directions
-    weight = np.sum(Uperp**2, axis=1)
-    unc = tuple(STATE_NAMES[i] for i in range(n) if weight[i] > 1e-8)
+    weight = np.sum(U[:, rank:] ** 2, axis=1)  # share of each state in the uncontrollable directions
+    unc = tuple(i for i in range(n) if weight[i] > 1e-8)
     stab = True
     for lam in np.linalg.eigvals(A):
-        if lam.real >= -1e-12:
-            pbh = np.hstack([A - lam * np.eye(n), B])
-            sv = np.linalg.svd(pbh, compute_uv=False)
+        if (abs(lam) >= 1 - 1e-12) if discrete else (lam.real >= -1e-12):
+            sv = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]), compute_uv=False)
             if sv[-1] <= 1e-9 * max(1.0, sv[0]):
                 stab = False
     return rank, unc, stab
+
+
+def _controllability(A: np.ndarray, B: np.ndarray) -> tuple[int, tuple[str, ...], bool]:
+    rank, unc, stab = controllability(A, B)
+    return rank, tuple(STATE_NAMES[i] for i in unc), stab
 
 
 def linearize(problem: Problem, speed: float = 0.0, *, contact: str = "switching") -> Linearization:
@@ -434,82 +455,10 @@ def markdown(problem: Problem, lin: Linearization, design=None) -> str:
     return "\n".join(lines)
 
 
-def plot_poles(lin: Linearization, path, *, design=None, title: str = ""):
-    """Pole map: open-loop eigenvalues (x) and closed-loop eigenvalues (o); symmetric-log axes."""
-    from .plots import STYLE, save_figure
-    import matplotlib.pyplot as plt
-
-    with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(6.0, 4.5))
-        ev = lin.eigenvalues
-        ax.plot(ev.real, ev.imag, "x", ms=9, mew=2, color="C3", label="open loop")
-        if design is not None:
-            cl = design.closed_loop_eigenvalues
-            ax.plot(cl.real, cl.imag, "o", ms=7, mfc="none", mew=1.5, color="C0", label="closed loop (LQR)")
-        ax.axvline(0, color="0.3", lw=0.8)
-        ax.axhline(0, color="0.3", lw=0.8)
-        ax.set_xscale("symlog", linthresh=1.0)
-        ax.set_xlabel("Re(lambda) [1/s] (symmetric log, linear within ±1)")
-        ax.set_ylabel("Im(lambda) [1/s]")
-        ax.set_title(title or f"poles: {lin.problem_name}, v = {3.6 * lin.speed:.4g} km/h")
-        ax.legend(loc="best")
-        return save_figure(fig, path)
-
-
-def main(argv=None) -> int:
-    """``python -m segway_ocp.linear``: eigenvalues, natural frequencies and critical speeds."""
-    from .cli import common as cli
-    from .problem import ProblemError, load_problem
-    from .results import write_text_atomic
-
-    parser = cli.ArgParser(prog="python -m segway_ocp.linear",
-                           description="Linearise about upright (moving at --speed on a flat road): eigenvalues, "
-                                       "natural frequencies, critical speeds, and the LQR closed loop.")
-    parser.add_argument("--problem", default="paper", help="problem name under problems/ or a TOML path "
-                        "(default paper)")
-    parser.add_argument("--speed", type=float, default=30.0, help="forward speed of the operating point [km/h] "
-                        "(default 30)")
-    parser.add_argument("--contact", default="switching", choices=CONTACT_MODES,
-                        help="tyre law (default switching)")
-    parser.add_argument("--no-lqr", action="store_true", help="skip the closed-loop (LQR) modes")
-    parser.add_argument("--out", default=None, help="output folder (default results/linear/)")
-    parser.add_argument("--json", action="store_true",
-                        help="print one JSON record on the last line of standard output")
-    args = cli.parse(parser, argv)
-    if args is None:
-        return 2
-    try:
-        try:
-            problem = load_problem(args.problem)
-        except ProblemError as exc:
-            raise cli.UsageError(f"--problem: {exc}") from None
-        if not (math.isfinite(args.speed) and 0 <= args.speed <= 200):
-            raise cli.UsageError(f"--speed {args.speed:g} is not allowed; expected a speed in [0, 200] km/h")
-    except cli.UsageError as exc:
-        return cli.fail(parser, exc)
-    v = args.speed / 3.6
-    lin = linearize(problem, v, contact=args.contact)
-    design = None
-    if not args.no_lqr:
-        from .lqr import design_lqr
-
-        design = design_lqr(problem, v, contact=args.contact)
-    out = cli.out_dir(args, "linear")
-    md_path = out / f"{problem.name}.md"
-    write_text_atomic(md_path, markdown(problem, lin, design))
-    png = plot_poles(lin, out / f"{problem.name}_poles.png", design=design)
-    rec = report(problem, lin, design)
-    rec["speed_kmh"] = args.speed  # as given, not round-tripped through m/s
-    rec["files"] = [str(md_path), str(png)]
-    if args.json:
-        print(json.dumps(rec))
-    else:
-        print(markdown(problem, lin, design))
-        print(f"files: {md_path}, {png}")
-    return 0
-
-
 if __name__ == "__main__":
-    from segway_ocp.linear import main as _main
+    # run the command line (the package's module, not a second copy of this one under the name __main__)
+    import sys
+
+    from segway_ocp.cli.linear import main as _main
 
     sys.exit(_main())

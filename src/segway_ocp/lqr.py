@@ -20,40 +20,44 @@ near -1540 1/s; sampled at the simulation's 1 ms it is stable, at 2 ms and above
 
 The uncontrollable vertical mode
 --------------------------------
-At upright y and y' are not controllable (``linear`` notes): the pair (A, B) has rank 4. It is stabilisable
-(the tyre mode is damped when c > 0), and ``control.lqr`` accepts the full 6-state pair; the y columns of K come
-out zero to rounding (and are then set to exactly zero) because the y block is decoupled and Q is diagonal.
-When the pair is not stabilisable (c = 0 puts the uncontrollable vertical mode on the imaginary axis) or the
-full-pair solver fails, the design uses the controllable subsystem (x, theta, x', theta') and embeds K with zero
-y columns (S gets a zero y block); ``LQRDesign.method`` says which was used. K is the same either way.
+At upright y and y' are not controllable (``linear`` notes): the pair (A, B) has rank 4. Whenever the
+uncontrollable states form a block decoupled from the rest (in A, B and Q) the Riccati equation is solved on the
+controllable subsystem (x, theta, x', theta') and K is embedded with exactly zero y columns (S gets a zero y
+block); this also covers c = 0, where the vertical mode sits on the imaginary axis and the full pair is not
+stabilisable. Otherwise the full pair is used if it is stabilisable. ``LQRDesign.method`` says which.
+``lqr_gain`` / ``dlqr_gain`` are this one implementation for any (A, B, Q, R), e.g. the NMPC's shooting map.
 
 Margins
 -------
 Each input loop is broken in turn with the other loop closed: L_i(s) = K_i (sI - A + B_j K_j)^-1 B_i, and
 ``control.stability_margins`` gives its gain and phase margins (computed on the controllable subsystem, where
-L_i is minimal). The open loop L_i is unstable (the pendulum), so a gain margin below 1 (a reduction limit) is
-expected; ``gain_interval`` is the range of loop-gain factors k (u_i = -k K_i x) for which the closed loop
-stays stable, found by eigenvalues and bisection. For diagonal R the continuous LQR guarantees
+L_i is minimal). ``gain_interval`` is the range of loop-gain factors k (u_i = -k K_i x) for which the closed loop
+stays stable, found by eigenvalues and bisection; it is the reference for the gain margin. python-control's
+gain margin is kept only when it is one of the interval's edges (relative 1e-6): a phase crossover where |L| is
+unbounded (w = 0 on the rolling integrator) gives 1/|L| at rounding level (7e-17 on the transporter's tau_w
+loop), which is no margin, and is reported as ``gm = inf`` ("none"). The open loop L_tau is unstable (the
+pendulum), so its gain margin is a reduction limit below 1. For diagonal R the continuous LQR guarantees
 [1/2, inf) and at least 60 deg per loop.
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import warnings
 from dataclasses import dataclass, field
 
 import control
 import numpy as np
 
-from .linear import Linearization, closed_loop_modes, linearize
+from .controllers import Controller, linear_feedback
+from .linear import Linearization, closed_loop_modes, controllability, linearize
 from .model import INPUT_NAMES
 from .problem import Problem
-from .simulate import Controller, linear_feedback
 
-__all__ = ["LQRDesign", "LoopMargin", "design_lqr", "design_dlqr", "lqr_controller", "riccati_residual",
-           "main"]
+__all__ = ["LQRDesign", "LoopMargin", "design_lqr", "design_dlqr", "lqr_controller", "lqr_gain", "dlqr_gain",
+           "riccati_residual", "GAIN_MARGIN_RTOL"]
+
+GAIN_MARGIN_RTOL = 1e-6  # python-control's gain margin counts when within this of a gain-interval edge [-]
 
 
 @dataclass(frozen=True)
@@ -65,8 +69,8 @@ class LoopMargin:
     input : str
         ``tau`` or ``tau_w``.
     gm : float
-        Gain margin from ``control.stability_margins`` (a factor; < 1 is a gain-reduction limit; inf if the
-        phase never crosses -180 deg).
+        Gain margin (a factor, dimensionless; < 1 is a gain-reduction limit): python-control's value when it is
+        an edge of ``gain_interval``, inf when there is no finite margin (module notes).
     pm_deg : float
         Phase margin [deg] (inf if |L| never crosses 1).
     sm : float
@@ -89,7 +93,19 @@ class LoopMargin:
     gain_interval: tuple[float, float]
     open_loop_unstable_poles: int
 
+    def describe(self) -> str:
+        """One line: gain margin (or "none"), phase margin [deg], the stable gain interval (dimensionless)."""
+        lo, hi = self.gain_interval
+        gm = "none" if not math.isfinite(self.gm) else f"x{self.gm:.3g}"
+        if not math.isfinite(lo):
+            interval = "unstable at the design gain"
+        else:
+            interval = f"stable for gain x {lo:.3g} .. {hi:.3g}" + (" (every gain > 0)" if lo == 0 and
+                                                                       hi == math.inf else "")
+        return f"gm {gm}, pm {self.pm_deg:.3g} deg, {interval}"
+
     def as_dict(self) -> dict:
+        """JSON-ready fields (non-finite values as None; gm also in dB)."""
         def f(v):
             return None if not math.isfinite(v) else float(v)
 
@@ -145,6 +161,7 @@ class LQRDesign:
 
     @property
     def discrete(self) -> bool:
+        """True for a discrete design (dimensionless flag)."""
         return self.dt is not None
 
     @property
@@ -212,51 +229,85 @@ def riccati_residual(A, B, Q, R, S, *, dt: float | None = None) -> float:
     return float(np.linalg.norm(res) / max(sum(np.linalg.norm(t) for t in terms), 1e-300))
 
 
-def _subsystem(lin: Linearization) -> np.ndarray | None:
-    """Indices of the controllable states when the uncontrollable ones form a decoupled block, else None."""
-    idx = np.array(lin.controllable_indices)
-    unc = np.array([i for i in range(6) if i not in idx])
+def _decoupled_block(A, B, Q, idx: np.ndarray) -> bool:
+    """True when the states outside ``idx`` neither drive nor are driven by the rest (A, B, Q)."""
+    unc = np.setdiff1d(np.arange(A.shape[0]), idx)
     if unc.size == 0:
-        return idx
-    if np.any(lin.A[np.ix_(idx, unc)] != 0) or np.any(lin.A[np.ix_(unc, idx)] != 0) or np.any(lin.B[unc] != 0):
-        return None
-    return idx
+        return True
+    tol = 1e-12 * max(1.0, float(np.max(np.abs(A))))
+    return bool(np.all(np.abs(A[np.ix_(idx, unc)]) <= tol) and np.all(np.abs(A[np.ix_(unc, idx)]) <= tol)
+                and np.all(np.abs(B[unc]) <= 1e-12 * max(1.0, float(np.max(np.abs(B)))))
+                and np.all(Q[np.ix_(idx, unc)] == 0))
 
 
-def _solve(A, B, Q, R, dt):
-    if dt is None:
-        K, S, _ = control.lqr(A, B, Q, R)
-    else:
-        K, S, _ = control.dlqr(A, B, Q, R)
+def _solve(A, B, Q, R, discrete: bool):
+    K, S, _ = control.dlqr(A, B, Q, R) if discrete else control.lqr(A, B, Q, R)
     return np.asarray(K, dtype=float), np.asarray(S, dtype=float)
 
 
-def _design(A, B, Q, R, lin: Linearization, dt):
-    idx = _subsystem(lin)
-    reducible = idx is not None and idx.size < 6
-    if lin.stabilizable:
-        try:
-            K, S = _solve(A, B, Q, R, dt)
-        except (ValueError, np.linalg.LinAlgError, control.ControlArgument, control.ControlSlycot) as exc:
-            if not reducible:
-                raise ValueError(f"LQR design failed on the full pair and no decoupled controllable subsystem "
-                                 f"exists: {exc}") from None
-        else:
-            if reducible:
-                # the decoupled uncontrollable block gets gains at rounding level: make them exactly zero
-                unc = np.setdiff1d(np.arange(6), idx)
-                if np.max(np.abs(K[:, unc])) <= 1e-9 * max(1.0, float(np.max(np.abs(K)))):
-                    K[:, unc] = 0.0
-            return K, S, "full pair", idx
-    elif not reducible:
+def _gain(A, B, Q, R, discrete: bool):
+    """The one LQR implementation: (K, S, method, controllable indices or None)."""
+    A, B, Q, R = (np.asarray(M, dtype=float) for M in (A, B, Q, R))
+    n = A.shape[0]
+    rank, unc, stab = controllability(A, B, discrete=discrete)
+    idx = np.setdiff1d(np.arange(n), unc)
+    if 0 < len(unc) < n and _decoupled_block(A, B, Q, idx):
+        Kc, Sc = _solve(A[np.ix_(idx, idx)], B[idx], Q[np.ix_(idx, idx)], R, discrete)
+        K = np.zeros((B.shape[1], n))
+        K[:, idx] = Kc
+        S = np.zeros((n, n))
+        S[np.ix_(idx, idx)] = Sc
+        return K, 0.5 * (S + S.T), "controllable subsystem", idx
+    if not stab:
         raise ValueError("the pair (A, B) is not stabilisable and has no decoupled controllable subsystem; "
                          "no LQR exists")
-    Kc, Sc = _solve(A[np.ix_(idx, idx)], B[idx], Q[np.ix_(idx, idx)], R, dt)
-    K = np.zeros((B.shape[1], 6))
-    K[:, idx] = Kc
-    S = np.zeros((6, 6))
-    S[np.ix_(idx, idx)] = Sc
-    return K, S, "controllable subsystem", idx
+    K, S = _solve(A, B, Q, R, discrete)
+    return K, 0.5 * (S + S.T), "full pair", None
+
+
+def lqr_gain(A, B, Q, R, *, discrete: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """LQR gain and Riccati solution of any pair, on its controllable subsystem when that is decoupled.
+
+    Parameters
+    ----------
+    A : (n, n) array
+        State matrix (continuous [1/s], or discrete, dimensionless).
+    B : (n, m) array
+        Input matrix (state units per input unit, per second when continuous).
+    Q : (n, n) array
+        State weight (PSD; cost per squared state unit).
+    R : (m, m) array
+        Input weight (PD; cost per squared input unit).
+    discrete : bool
+        Solve the DARE (``control.dlqr``) instead of the CARE (``control.lqr``).
+
+    Returns
+    -------
+    K : (m, n) array
+        u = -K x; exactly zero columns for uncontrollable, decoupled states (e.g. y, y' at upright).
+    S : (n, n) array
+        Symmetric Riccati solution (the cost-to-go x' S x), zero on the uncontrollable block.
+    """
+    K, S, _, _ = _gain(A, B, Q, R, discrete)
+    return K, S
+
+
+def dlqr_gain(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete LQR gain and DARE solution, u_k = -K x_k: ``lqr_gain(A, B, Q, R, discrete=True)``.
+
+    Parameters
+    ----------
+    A, B : arrays
+        The discrete pair x_{k+1} = A x_k + B u_k (dimensionless, state units per input unit).
+    Q, R : arrays
+        Stage weights x' Q x + u' R u (cost per squared state and input unit).
+
+    Returns
+    -------
+    K : (m, n) array, S : (n, n) array
+        The gain and the terminal cost-to-go matrix (e.g. an NMPC's terminal cost).
+    """
+    return lqr_gain(A, B, Q, R, discrete=True)
 
 
 _GAIN_SEARCH = (1e-6, 1e6)  # loop-gain factors searched for the stable interval [-]
@@ -316,6 +367,15 @@ def _gain_interval(A, Bi, Ki, dt) -> tuple[float, float]:
     return (edge(-1), edge(+1))
 
 
+def _checked_gm(gm: float, interval: tuple[float, float]) -> float:
+    """python-control's gain margin if it is an edge of the stable gain interval, else inf (no margin)."""
+    for edge in interval:
+        if math.isfinite(gm) and gm > 0 and math.isfinite(edge) and edge > 0 and \
+                abs(gm - edge) <= GAIN_MARGIN_RTOL * edge:
+            return gm
+    return math.inf
+
+
 def _margins(A, B, K, idx, dt) -> tuple[LoopMargin, ...]:
     if idx is not None:
         A, B, K = A[np.ix_(idx, idx)], B[idx], K[:, idx]
@@ -330,14 +390,15 @@ def _margins(A, B, K, idx, dt) -> tuple[LoopMargin, ...]:
             warnings.filterwarnings("ignore", message="stability_margins: Falling back")
             gm, pm, _, wpc, wgc, _ = control.stability_margins(sys_i)
         sm = _stability_margin(sys_i, dt, (wpc, wgc))
-        out.append(LoopMargin(input=INPUT_NAMES[i], gm=float(gm), pm_deg=float(pm), sm=float(sm), w_pc=float(wpc),
-                              w_gc=float(wgc), gain_interval=_gain_interval(Aj, B[:, i], K[i], dt),
+        interval = _gain_interval(Aj, B[:, i], K[i], dt)
+        out.append(LoopMargin(input=INPUT_NAMES[i], gm=_checked_gm(float(gm), interval), pm_deg=float(pm),
+                              sm=float(sm), w_pc=float(wpc), w_gc=float(wgc), gain_interval=interval,
                               open_loop_unstable_poles=n_unst))
     return tuple(out)
 
 
 def _finish(problem, lin, Q, R, A, B, dt):
-    K, S, method, idx = _design(A, B, Q, R, lin, dt)
+    K, S, method, idx = _gain(A, B, Q, R, dt is not None)
     Acl = A - B @ K
     ev, vec = np.linalg.eig(Acl)
     order = np.lexsort((ev.imag, ev.real))
@@ -394,75 +455,10 @@ def lqr_controller(problem: Problem, speed: float = 0.0, *, dt: float | None = N
     return d.controller()
 
 
-# ----------------------------------------------------------------------------------------------------------------
-# command line
-
-def _design_rows(d: LQRDesign, h: float) -> list[tuple[str, str]]:
-    def c(z):
-        z = complex(z)
-        return f"{z.real:.4g}" if abs(z.imag) < 1e-12 else f"{z.real:.4g}{z.imag:+.4g}j"
-
-    rows = [("design", f"{'continuous' if d.dt is None else f'discrete, dt = {d.dt:g} s'} ({d.method})")]
-    for i, name in enumerate(INPUT_NAMES):
-        rows.append((f"K[{name}]", "  ".join(f"{k:.4g}" for k in d.K[i])))
-    rows.append(("closed-loop eigenvalues", ", ".join(c(z) for z in d.closed_loop_eigenvalues)))
-    for m in d.margins:
-        lo, hi = m.gain_interval
-        rows.append((f"margins, {m.input} loop", f"gm {m.gm:.3g}, pm {m.pm_deg:.3g} deg, stable for gain x "
-                     f"{lo:.3g} .. {hi:.3g}"))
-    rows.append(("Riccati residual (rel.)", f"{d.riccati_residual:.2e}"))
-    rows.append((f"sampled loop, dt = {h:g} s", f"spectral radius {d.sampled_spectral_radius(h):.6f}"))
-    return rows
-
-
-def main(argv=None) -> int:
-    """``python -m segway_ocp.lqr``: design the LQR and simulate it on the switching-contact plant."""
-    from .cli import common as cli
-    from .simulate import simulate
-
-    parser = cli.ArgParser(prog="python -m segway_ocp.lqr",
-                           description="LQR about upright (python-control), simulated on the switching-contact "
-                                       "plant over an ISO 8608 road from an initial tilt.")
-    cli.add_common(parser, duration=20.0)
-    cli.add_dt(parser)
-    parser.add_argument("--design", default="continuous", choices=("continuous", "discrete"),
-                        help="continuous LQR (control.lqr) or discrete LQR at --dt (control.dlqr) "
-                             "(default continuous)")
-    args = cli.parse(parser, argv)
-    if args is None:
-        return 2
-    try:
-        problem, road_cls = cli.resolve_problem_and_road(args)
-        cli.check_dt(args)
-    except cli.UsageError as exc:
-        return cli.fail(parser, exc)
-    v = args.speed / 3.6
-    d = design_lqr(problem, v) if args.design == "continuous" else design_dlqr(problem, args.dt, v)
-    rho = d.sampled_spectral_radius(args.dt)
-    if rho >= 1:
-        print(f"{parser.prog}: warning: the continuous design sampled every {args.dt:g} s is unstable (spectral "
-              f"radius {rho:.3g}); use --design discrete or a shorter --dt", file=sys.stderr)
-    road = cli.make_road(problem, road_cls, args)
-    x0 = cli.initial_state(args, road)  # at the static compression on the road under the wheel
-    with cli.Progress(args.duration, enabled=not args.json) as bar:
-        res = simulate(problem, road, duration=args.duration, speed=v, dt=args.dt, controller=d.controller(),
-                       x0=x0, progress=bar.update,
-                       config={"road": road_cls, "seed": args.seed, "problem": problem.name, "controller": "lqr",
-                               "speed_kmh": args.speed, "theta0_deg": args.theta0, "lqr_design": args.design})
-    if not args.json:
-        cli.print_table(_design_rows(d, args.dt), title=f"LQR design: {problem.name}, {args.speed:g} km/h")
-    out = cli.out_dir(args, "lqr")
-    stem = out / f"{problem.name}_{road_cls}_{args.speed:g}kmh_seed{args.seed}_{args.design}"
-    summary = d.as_dict()
-    overrides = {"controller": "lqr", "theta0_deg": args.theta0, "lqr": {k: summary[k] for k in (
-        "design", "dt_s", "method", "K", "closed_loop_eigenvalues", "margins", "riccati_residual")},
-        "sampled_spectral_radius": rho}
-    cli.finish(res, stem, args, title=f"lqr: {problem.name}, class {road_cls}, {args.speed:g} km/h, "
-                                      f"theta0 {args.theta0:g} deg", record_overrides=overrides)
-    return 0
-
-
 if __name__ == "__main__":
-    from segway_ocp.lqr import main as _main
+    # run the command line (the package's module, not a second copy of this one under the name __main__)
+    import sys
+
+    from segway_ocp.cli.lqr import main as _main
 
     sys.exit(_main())

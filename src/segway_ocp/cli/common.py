@@ -1,21 +1,56 @@
-"""Shared command-line pieces: common flags, one-line errors (exit status 2), progress, output and summaries."""
+"""Shared command-line pieces: common flags, one-line errors (exit status 2), checks made before the work,
+output names, progress, Ctrl-C handling, summaries and the strict JSON record.
+
+Every job's ``main`` follows the same steps::
+
+    @cli.job_main(PROG)                       # Ctrl-C: one line, exit 130; temporaries removed
+    def main(argv=None) -> int:
+        parser = cli.ArgParser(prog=PROG, ...)
+        cli.add_common(parser); ...
+        args = cli.parse(parser, argv)        # None after a one-line error
+        try:
+            problem, road = cli.resolve_problem_and_road(args)    # --problem, --road, --speed, --theta0, ...
+            cli.check_run_length(args, sample_time)               # --duration vs one sample, step bound
+            out = cli.check_out(args, JOB)                        # --out usable, BEFORE the work
+        except cli.UsageError as exc:
+            return cli.fail(parser, exc)
+        ...
+        stem = cli.output_stem(out, problem=..., road=..., speed_kmh=..., seed=..., controller=..., ...)
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
+import functools
 import math
+import os
+import re
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from .. import road as road_mod
+from ..controllers import pd_balance, start_state
+from ..lqr import lqr_controller
+from ..plots import plot_run
 from ..problem import ProblemError, load_problem
+from ..results import closed_loop_record, save_result, strict_json
 from ..road import Road, RoadError, class_table
+from ..simulate import MAX_SAMPLES, MAX_STEPS, check_run_length as _check_samples
 
 __all__ = ["UsageError", "ArgParser", "add_common", "parse", "fail", "resolve_problem_and_road", "make_road",
-           "add_dt", "check_dt", "initial_state", "controller_choices", "default_controller", "make_controller", "Progress", "out_dir", "finish",
-           "print_table"]
+           "add_dt", "check_dt", "check_theta0", "check_run_length", "check_out", "initial_state",
+           "make_controller", "Progress", "out_dir", "output_stem", "job_main", "finish", "print_table",
+           "print_json", "status_line", "CONTROLLERS", "DEFAULT_CONTROLLER", "MAX_ROAD_LENGTH", "EXIT_USAGE",
+           "EXIT_INTERRUPTED"]
+
+CONTROLLERS = ("lqr", "pd", "open")  #: names accepted by ``--controller`` of simulate
+DEFAULT_CONTROLLER = "lqr"  #: simulate's default feedback law
+MAX_ROAD_LENGTH = 2000.0  # [m]: longer runs drive round the periodic profile again (its table is compiled in)
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+_LONG_RUN = 200_000  # samples beyond which saving and plotting say so on stderr [-]
 
 
 class UsageError(Exception):
@@ -26,22 +61,23 @@ class ArgParser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are one line (``prog: error: ...``) and raise ``UsageError``."""
 
     def error(self, message):  # noqa: D401 - argparse API
+        """Raise UsageError(message) instead of printing the usage and exiting."""
         raise UsageError(message)
 
 
 def add_common(parser: argparse.ArgumentParser, *, duration: float = 10.0, road: str = "H",
                speed: float = 30.0, problem: str = "paper") -> None:
-    """--problem, --road, --speed [km/h], --duration [s], --seed, --out, --json."""
+    """--problem, --road, --speed [km/h], --duration [s], --theta0 [deg], --seed, --out, --json."""
     parser.add_argument("--problem", default=problem, help=f"problem name under problems/ or a TOML path "
                         f"(default {problem})")
-    parser.add_argument("--road", default=road, help=f"ISO 8608 road class A-H from the problem's table "
-                        f"(default {road})")
+    parser.add_argument("--road", default=road, help=f"ISO 8608 road class from the problem's table, or an "
+                        f"obstacle bump:H:L, curb:H, pothole:D:L [m] (default {road})")
     parser.add_argument("--speed", type=float, default=speed, help=f"forward speed [km/h] (default {speed:g})")
     parser.add_argument("--duration", type=float, default=duration,
                         help=f"simulated time [s] (default {duration:g})")
     parser.add_argument("--theta0", type=float, default=5.0,
-                        help="initial pitch [deg], the disturbance to reject (default 5; upright on any road "
-                             "stays exactly upright in this model, the road acting on pitch only through it)")
+                        help="initial pitch [deg], the disturbance to reject, inside the problem's fall angle "
+                             "(default 5; every run starts at [0, 0, theta0, v, 0, 0], SPEC 3a)")
     parser.add_argument("--seed", type=int, default=0, help="road realisation seed, an integer >= 0 (default 0)")
     parser.add_argument("--out", default=None, help="output folder (default results/<job>/)")
     parser.add_argument("--json", action="store_true",
@@ -61,29 +97,89 @@ def fail(parser: argparse.ArgumentParser, exc) -> int:
     """Print ``prog: error: message`` on one line to stderr; return exit status 2."""
     msg = " ".join(str(exc).split())
     print(f"{parser.prog}: error: {msg}", file=sys.stderr)
-    return 2
+    return EXIT_USAGE
+
+
+def job_main(prog: str):
+    """Decorator for a job's ``main``: Ctrl-C prints one line and returns 130 (no traceback).
+
+    Files being written are temporaries of ``results.write_atomic``, which removes them on the interrupt.
+    """
+    def wrap(main):
+        @functools.wraps(main)
+        def run(argv=None) -> int:
+            try:
+                return main(argv)
+            except KeyboardInterrupt:
+                print(f"{prog}: interrupted", file=sys.stderr)
+                return EXIT_INTERRUPTED
+        return run
+    return wrap
+
+
+def _parse_road(problem, text: str) -> str:
+    """The canonical road text: the class letter, or the obstacle spec as given (lower case)."""
+    if hasattr(road_mod, "parse_road_spec"):
+        try:
+            choice = road_mod.parse_road_spec(text, problem)
+        except RoadError as exc:
+            raise UsageError(f"--road: {exc}") from None
+        return choice.road_class if choice.kind == "iso" else str(text).strip().lower()
+    table = class_table(problem)  # TRANSITION: until the physics branch (road.parse_road_spec) lands
+    cls = str(text).upper()
+    if cls not in table:
+        raise UsageError(f"--road {text!r} is not allowed; problem {problem.name!r} has classes "
+                         f"{', '.join(sorted(table))}")
+    return cls
 
 
 def resolve_problem_and_road(args):
-    """Load the problem and check the common numeric flags; raises UsageError with a one-line message."""
+    """Load the problem and check the common flags; raises UsageError with a one-line message.
+
+    Returns
+    -------
+    (Problem, str)
+        The problem and the canonical ``--road`` text (class letter or obstacle spec).
+    """
     try:
         problem = load_problem(args.problem)
     except ProblemError as exc:
         raise UsageError(f"--problem: {exc}") from None
-    table = class_table(problem)
-    cls = str(args.road).upper()
-    if cls not in table:
-        raise UsageError(f"--road {args.road!r} is not allowed; problem {problem.name!r} has classes "
-                         f"{', '.join(sorted(table))}")
+    cls = _parse_road(problem, args.road)
     if not (math.isfinite(args.speed) and 0 <= args.speed <= 200):
         raise UsageError(f"--speed {args.speed:g} is not allowed; expected a speed in [0, 200] km/h")
     if not (math.isfinite(args.duration) and 0 < args.duration <= 3600):
         raise UsageError(f"--duration {args.duration:g} is not allowed; expected a time in (0, 3600] s")
-    if not (math.isfinite(args.theta0) and abs(args.theta0) < 90):
-        raise UsageError(f"--theta0 {args.theta0:g} is not allowed; expected a pitch in (-90, 90) deg")
+    check_theta0(args, problem)
     if args.seed < 0:
         raise UsageError(f"--seed {args.seed} is not allowed; expected an integer >= 0")
     return problem, cls
+
+
+def check_theta0(args, problem) -> None:
+    """Raise UsageError unless |--theta0| [deg] is finite and inside the problem's fall angle."""
+    fall = problem.limits.fall_angle_deg
+    if not (math.isfinite(args.theta0) and abs(args.theta0) < fall):
+        raise UsageError(f"--theta0 {args.theta0:g} is not allowed; expected a pitch in (-{fall:g}, {fall:g}) deg "
+                         f"(inside problem {problem.name!r}'s fall angle)")
+
+
+def check_run_length(args, sample_time: float, steps_per_sample: int = 1) -> int:
+    """The number of samples of ``--duration`` at ``sample_time`` [s]; UsageError when below one or too many.
+
+    A run holds at most ``simulate.MAX_SAMPLES`` samples and ``simulate.MAX_STEPS`` integration steps
+    (``steps_per_sample`` per sample); the check runs before anything is allocated.
+    """
+    try:
+        return _check_samples(args.duration, sample_time, steps_per_sample)
+    except ValueError:
+        n = int(round(args.duration / sample_time))
+        if n < 1:
+            raise UsageError(f"--duration {args.duration:g} is not allowed; it is shorter than one sample "
+                             f"({sample_time:g} s)") from None
+        raise UsageError(f"--duration {args.duration:g} is not allowed at a {sample_time:g} s sample: "
+                         f"{n} samples, {n * steps_per_sample} steps; at most {MAX_SAMPLES} samples and "
+                         f"{MAX_STEPS} steps") from None
 
 
 def add_dt(parser: argparse.ArgumentParser) -> None:
@@ -98,53 +194,34 @@ def check_dt(args) -> None:
 
 
 def initial_state(args, road=None) -> np.ndarray:
-    """[0, yr(0), theta0, v, yr'(0) v, 0] from --theta0 [deg] and --speed [km/h].
+    """``controllers.start_state`` from --speed [km/h] and --theta0 [deg] (``road`` is ignored; transition alias).
 
-    The tyre starts at its static compression on the road under the wheel (y = ydot = 0 without a road), so
-    the run does not begin with a spurious impact.
+    Every run starts at [0, 0, theta0, v, 0, 0] (SPEC section 3a); roads fade in over their lead-in.
     """
-    v = args.speed / 3.6
-    x0 = np.array([0.0, 0.0, math.radians(args.theta0), v, 0.0, 0.0])
-    if road is not None:
-        x0[1], x0[4] = float(road.height(0.0)), float(road.slope(0.0)) * v
-    return x0
-
-
-MAX_ROAD_LENGTH = 2000.0  # [m]: longer runs drive round the periodic profile again (its table is compiled in)
+    del road  # the start no longer depends on the road
+    return start_state(args.speed / 3.6, math.radians(args.theta0))
 
 
 def make_road(problem, cls: str, args) -> Road:
-    """The run's road: the distance travelled plus a margin, at most ``MAX_ROAD_LENGTH`` (the profile repeats)."""
+    """The run's road: the distance travelled plus a margin, at most ``MAX_ROAD_LENGTH`` [m] (it repeats)."""
     length = min((args.speed / 3.6) * args.duration * 1.2 + 20.0, MAX_ROAD_LENGTH)
     try:
+        if hasattr(Road, "from_spec"):
+            return Road.from_spec(cls, length, seed=args.seed, problem=problem)
         return Road.iso8608(cls, length, seed=args.seed, problem=problem)
-    except RoadError as exc:  # pragma: no cover - the flags are checked before
-        raise UsageError(str(exc)) from None
-
-
-def controller_choices() -> list[str]:
-    """Names accepted by ``--controller``."""
-    return ["lqr", "pd", "open"]
-
-
-def default_controller() -> str:
-    """The default feedback law of ``simulate``."""
-    return "lqr"
+    except RoadError as exc:
+        raise UsageError(f"--road: {exc}") from None
 
 
 def make_controller(name: str, problem, speed: float, dt: float | None = None):
-    """Build a named controller for ``problem`` at ``speed`` [m/s]; LQR is designed at the sample time ``dt``."""
-    from ..controllers import pd_balance
-
+    """A named controller (``CONTROLLERS``) for ``problem`` at ``speed`` [m/s]; the LQR is discrete at ``dt`` [s]."""
     if name == "open":
         return None
     if name == "pd":
         return pd_balance(problem, speed)
     if name == "lqr":
-        from ..lqr import lqr_controller
-
         return lqr_controller(problem, speed, dt=dt)  # discrete LQR at the sample time when dt is given
-    raise UsageError(f"--controller {name!r} is not allowed; expected one of {', '.join(controller_choices())}")
+    raise UsageError(f"--controller {name!r} is not allowed; expected one of {', '.join(CONTROLLERS)}")
 
 
 class Progress:
@@ -166,6 +243,7 @@ class Progress:
         return self
 
     def update(self, t: float) -> None:
+        """Advance the bar to simulated time ``t`` [s]."""
         if self.bar is not None:
             t = min(float(t), self.total)
             self.bar.update(t - self.last)
@@ -177,11 +255,61 @@ class Progress:
         return False
 
 
-def out_dir(args, job: str) -> Path:
-    """``--out`` or results/<job>/, created."""
+def check_out(args, job: str) -> Path:
+    """``--out`` (default results/<job>/) created and writable, checked before the work; UsageError otherwise."""
     p = Path(args.out) if args.out else Path("results") / job
-    p.mkdir(parents=True, exist_ok=True)
+    flag = f"--out {args.out!r}" if args.out else f"the output folder {str(p)!r}"
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{flag} is not allowed; it exists and is not a folder (expected a folder to write "
+                         "results into)")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{flag} is not allowed; it cannot be created ({exc.strerror or exc})") from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag} is not allowed; the folder is not writable")
     return p
+
+
+out_dir = check_out  # the old name
+
+
+def _token(value) -> str:
+    """A file-name token: a number as %g with its point written 'p' and its minus 'm' (-0.5 -> m0p5: no dot,
+    so nothing is mistaken for a suffix), text with every run of characters outside [A-Za-z0-9+] as '-'."""
+    if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
+        return f"{float(value):g}".replace(".", "p").replace("-", "m")
+    return re.sub(r"[^A-Za-z0-9+]+", "-", str(value)).strip("-") or "x"
+
+
+def output_stem(out: Path, *, problem: str, road: str | None = None, speed_kmh: float | None = None,
+                seed: int | None = None, controller: str | None = None, duration_s: float | None = None,
+                dt_s: float | None = None, **settings) -> Path:
+    """The output path stem naming what was run, always inside ``out``.
+
+    ``<problem>_<road>_<speed>kmh_seed<seed>_<controller>_<duration>s_dt<dt>[_<key>-<value>...]``: entries
+    given as None are left out, ``settings`` (e.g. ``horizon=40``, ``integrator="cvodes"``) follow in
+    their keyword order. Every part is reduced to [A-Za-z0-9+-] (numbers write their point as 'p'), so no
+    name (``../x``) leaves ``out`` and no part looks like a file suffix.
+    """
+    parts = [_token(problem)]
+    if road is not None:
+        parts.append(_token(road))
+    if speed_kmh is not None:
+        parts.append(f"{_token(float(speed_kmh))}kmh")
+    if seed is not None:
+        parts.append(f"seed{_token(seed)}")
+    if controller is not None:
+        parts.append(_token(controller))
+    if duration_s is not None:
+        parts.append(f"{_token(float(duration_s))}s")
+    if dt_s is not None:
+        parts.append(f"dt{_token(float(dt_s))}")
+    parts += [f"{_token(k)}-{_token(v)}" for k, v in settings.items() if v is not None]
+    stem = Path(out) / "_".join(parts)
+    if stem.resolve().parent != Path(out).resolve():  # pragma: no cover - the tokens cannot hold separators
+        raise UsageError(f"output name {stem.name!r} would leave {str(out)!r}")
+    return stem
 
 
 def print_table(rows, *, title: str | None = None, file=None) -> None:
@@ -196,33 +324,50 @@ def print_table(rows, *, title: str | None = None, file=None) -> None:
         print(f"  {str(name):<{w}}  {val}", file=file)
 
 
+def print_json(record: dict) -> None:
+    """Print the record as strict JSON (no NaN or Infinity) on one line of standard output."""
+    print(strict_json(record))
+
+
+def status_line(rec: dict) -> str:
+    """How the code ran, for summaries: compiled or VM, and any hidden-failure counts."""
+    parts = ["compiled (JIT)" if rec.get("compiled") else "CasADi VM (no JIT: slower)"]
+    if rec.get("controller_bad_outputs"):
+        parts.append(f"{rec['controller_bad_outputs']} samples with a non-finite controller output (zero torque)")
+    if rec.get("event_cap_hits"):
+        parts.append(f"{rec['event_cap_hits']} samples beyond the contact-event cap")
+    return "; ".join(parts)
+
+
+def _say(args, text: str) -> None:
+    if not args.json:
+        print(text, file=sys.stderr, flush=True)
+
+
 def finish(res, stem: Path, args, *, title: str, record_overrides: dict | None = None,
            plot: bool = True, extra_rows=()) -> dict:
     """Save data (npz + json) and a PNG, print the summary table (plus ``extra_rows``) or the JSON record."""
-    from ..results import closed_loop_record, save_result
-
+    long_run = res.t.size > _LONG_RUN
+    if long_run:
+        _say(args, f"saving {res.t.size} samples to {stem}.npz ...")
     save_result(res, stem)
     png = None
     if plot:
-        from ..plots import plot_run
-
+        if long_run:
+            _say(args, f"plotting {stem}.png ...")
         png = plot_run(res, stem.with_suffix(".png"), title=title)
     rec = closed_loop_record(res, **(record_overrides or {}))
     rec["files"] = [str(stem.with_suffix(".npz")), str(stem.with_suffix(".json"))] + ([str(png)] if png else [])
+    if rec.get("compiled") is False and res.stats.get("jit_requested"):
+        _say(args, "warning: the JIT build failed; the run used CasADi's virtual machine (5-10x slower)")
     if not args.json:
         rows = [("fell", rec["fell"]), ("t_end [s]", rec["t_end_s"]),
                 ("max |theta| [deg]", rec["max_abs_theta_deg"]), ("rms theta [deg]", rec["rms_theta_deg"]),
                 ("speed rms error [km/h]", rec["speed_rms_error_kmh"]), ("max |tau| [N m]", rec["max_abs_tau"]),
                 ("max |tau_w| [N m]", rec["max_abs_tau_w"]), ("saturated fraction", rec["saturated_fraction"]),
-                ("flight fraction", rec["flight_fraction"]), *extra_rows, ("wall [s]", rec["wall_s"]),
-                ("message", rec["message"]), ("files", ", ".join(rec["files"]))]
+                ("flight fraction", rec["flight_fraction"]), *extra_rows, ("ran on", status_line(rec)),
+                ("wall [s]", rec["wall_s"]), ("message", rec["message"]), ("files", ", ".join(rec["files"]))]
         print_table(rows, title=title)
     else:
-        print(json.dumps(rec, default=_default))
+        print_json(rec)
     return rec
-
-
-def _default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(type(o).__name__)

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..results import SimResult  # noqa: E402
+from ..results import SimResult, write_atomic  # noqa: E402
 
 __all__ = ["plot_run", "save_figure", "STYLE"]
 
@@ -19,18 +19,30 @@ STYLE = {"figure.dpi": 110, "axes.grid": True, "grid.alpha": 0.3, "font.size": 9
 
 
 def save_figure(fig, path) -> Path:
-    """Save atomically-enough (write then rename) and close."""
+    """Save ``fig`` atomically (``results.write_atomic``: a unique temporary name, then a rename) and close it.
+
+    The format follows the suffix of ``path`` (``.png``, ``.pdf``, ``.svg``).
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, bbox_inches="tight")
-    plt.close(fig)
-    tmp.replace(path)
+    fmt = path.suffix.lstrip(".").lower() or "png"
+    try:
+        write_atomic(path, lambda fh: fig.savefig(fh, format=fmt, bbox_inches="tight"))
+    finally:
+        plt.close(fig)
     return path
 
 
 def plot_run(res: SimResult, path, *, title: str = "") -> Path:
-    """Road, vertical displacement, pitch, torques and tyre force of a run, against time."""
+    """Road [mm], vertical displacement [mm], pitch [deg], torques [N m] and tyre force [N] against time [s].
+
+    Parameters
+    ----------
+    res : SimResult
+    path : path-like
+        PNG to write (atomically).
+    title : str
+        Figure title (default the road label); a fall is appended.
+    """
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(5, 1, figsize=(7.5, 8.5), sharex=True)
         t = res.t

@@ -1,0 +1,52 @@
+"""``python -m segway_ocp.simulate``: a closed- or open-loop run over a road (RK4 or CVODES)."""
+
+from __future__ import annotations
+
+import math
+
+from ..simulate import INTEGRATORS, simulate
+from . import common as cli
+
+PROG = "python -m segway_ocp.simulate"
+
+
+def _parser() -> cli.ArgParser:
+    parser = cli.ArgParser(prog=PROG, description="Simulate the vehicle over a road (RK4 or CVODES).")
+    cli.add_common(parser, duration=10.0)
+    parser.add_argument("--integrator", default="rk4", choices=INTEGRATORS, help="integrator (default rk4)")
+    cli.add_dt(parser)
+    parser.add_argument("--controller", default=cli.DEFAULT_CONTROLLER, choices=cli.CONTROLLERS,
+                        help=f"feedback law (default {cli.DEFAULT_CONTROLLER})")
+    return parser
+
+
+@cli.job_main(PROG)
+def main(argv=None) -> int:
+    """Parse ``argv``, run one simulation, save it and print the summary (or the JSON record); exit status."""
+    parser = _parser()
+    args = cli.parse(parser, argv)
+    if args is None:
+        return 2
+    try:
+        problem, road_cls = cli.resolve_problem_and_road(args)
+        cli.check_dt(args)
+        cli.check_run_length(args, args.dt)
+        out = cli.check_out(args, "simulate")
+    except cli.UsageError as exc:
+        return cli.fail(parser, exc)
+    v = args.speed / 3.6
+    road = cli.make_road(problem, road_cls, args)
+    ctrl = cli.make_controller(args.controller, problem, v, dt=args.dt)
+    with cli.Progress(args.duration, enabled=not args.json) as bar:
+        res = simulate(problem, road, duration=args.duration, speed=v, dt=args.dt, integrator=args.integrator,
+                       controller=ctrl, x0=cli.initial_state(args), progress=bar.update,
+                       config={"road": road_cls, "seed": args.seed, "problem": problem.name,
+                               "controller": args.controller, "speed_kmh": args.speed,
+                               "theta0_deg": args.theta0})
+    stem = cli.output_stem(out, problem=problem.name, road=road_cls, speed_kmh=args.speed, seed=args.seed,
+                           controller=args.controller, duration_s=args.duration, dt_s=args.dt,
+                           integrator=args.integrator, theta0=args.theta0)
+    cli.finish(res, stem, args, title=f"simulate: {problem.name}, road {road_cls}, {args.speed:g} km/h, "
+                                      f"{args.controller}, theta0 {args.theta0:g} deg",
+               record_overrides={"theta0_deg": args.theta0, "theta0_rad": math.radians(args.theta0)})
+    return 0
