@@ -1,8 +1,8 @@
-"""Tests of segway_ocp.linear: exact Jacobians, closed-form poles, modes, critical speeds, ZOH, CLI."""
+"""Tests of segway_ocp.linear: exact Jacobians, closed-form poles, modes, critical speeds, ZOH (the command
+line is tested in test_cli)."""
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -10,8 +10,8 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 
-from segway_ocp.linear import (SEED_CRITICAL_SPEED, critical_speed, excitation_band, linearize, main,
-                               seed_claim)
+from segway_ocp.linear import SEED_CRITICAL_SPEED, controllability, critical_speed, excitation_band, linearize, \
+    seed_claim
 from segway_ocp.model import ode
 from segway_ocp.problem import load_problem
 
@@ -194,30 +194,14 @@ def test_smooth_contact_linearises(problem):
         linearize(problem, contact="rigid")
 
 
-# ----------------------------------------------------------------------------------------------------------------
-# command line
-
-def test_cli_help_exits_0(capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(["--help"])
-    assert exc.value.code == 0
-    assert "--speed" in capsys.readouterr().out
-
-
-@pytest.mark.parametrize("argv", [["--bogus"], ["--speed", "-5"], ["--speed", "abc"], ["--problem", "nope"]])
-def test_cli_bad_args_exit_2_one_line(argv, capsys):
-    assert main(argv) == 2
-    err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "error" in err
-
-
-@pytest.mark.parametrize("name", PROBLEMS)
-def test_cli_json_and_files(name, tmp_path, capsys):
-    assert main(["--problem", name, "--speed", "30", "--json", "--out", str(tmp_path)]) == 0
-    rec = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert rec["problem"] == name and rec["speed_kmh"] == pytest.approx(30)
-    assert rec["seed_v_cri_m_s"] == SEED_CRITICAL_SPEED
-    assert {m["label"] for m in rec["modes"]} == {"x", "y", "theta"}
-    assert all(re < 0 for re, _ in rec["closed_loop_eigenvalues"])
-    assert (tmp_path / f"{name}.md").is_file() and (tmp_path / f"{name}_poles.png").stat().st_size > 0
-    assert "19.165" in (tmp_path / f"{name}.md").read_text()
+def test_controllability_of_a_known_pair():
+    """A double integrator beside a damped, unforced mode: rank 2, the third state uncontrollable; stabilisable
+    in both senses; with the extra mode undamped (eigenvalue 0 / z = 1) not stabilisable."""
+    B = np.array([[0.0], [1.0], [0.0]])
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -2.0]])
+    assert controllability(A, B) == (2, (2,), True)
+    Ad = scipy.linalg.expm(A * 0.1)
+    assert controllability(Ad, B, discrete=True) == (2, (2,), True)
+    A[2, 2] = 0.0
+    assert controllability(A, B)[2] is False
+    assert controllability(np.eye(3), B, discrete=True)[2] is False

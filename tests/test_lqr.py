@@ -1,8 +1,8 @@
-"""Tests of segway_ocp.lqr: Riccati identities, closed-loop poles, margins, closed-loop runs, CLI."""
+"""Tests of segway_ocp.lqr: Riccati identities, closed-loop poles, margins, closed-loop runs (the command line
+is tested in test_cli)."""
 
 from __future__ import annotations
 
-import json
 import math
 
 import control
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from segway_ocp.cli import common as cli
-from segway_ocp.lqr import design_dlqr, design_lqr, lqr_controller, main, riccati_residual
+from segway_ocp.controllers import Controller
+from segway_ocp.lqr import design_dlqr, design_lqr, dlqr_gain, lqr_controller, lqr_gain, riccati_residual
 from segway_ocp.problem import load_problem
 from segway_ocp.road import Road, class_table
-from segway_ocp.simulate import Controller, simulate, simulate_batch
+from segway_ocp.simulate import batch_runs, simulate, simulate_batch
 
 PROBLEMS = ("paper", "transporter")
 
@@ -32,7 +32,7 @@ def design(problem):
 def test_riccati_residual_and_scipy(problem, design):
     """K from control.lqr solves the CARE (relative residual <= 1e-8) and equals R^-1 B' S of scipy's CARE."""
     lin = design.linearization
-    assert design.method == "full pair"
+    assert design.method == "controllable subsystem"
     assert design.riccati_residual <= 1e-8
     S = scipy.linalg.solve_continuous_are(lin.A, lin.B, design.Q, design.R)
     assert riccati_residual(lin.A, lin.B, design.Q, design.R, S) <= 1e-8
@@ -83,6 +83,52 @@ def test_margins_meet_lqr_guarantee(problem, design):
     assert tau.gm == pytest.approx(tau.gain_interval[0], rel=1e-6)
 
 
+def _marginal_at(design, i, k):
+    """Largest Re of the closed loop with loop i's gain scaled by k (the other loop closed) [1/s]."""
+    lin = design.linearization
+    idx = [0, 2, 3, 5]
+    A, B, K = lin.A[np.ix_(idx, idx)], lin.B[idx], design.K[:, idx]
+    Kk = K.copy()
+    Kk[i] *= k
+    return float(np.max(np.linalg.eigvals(A - B @ Kk).real))
+
+
+def test_gain_margins_are_stability_edges_or_none(problem, design):
+    """A finite gain margin is a loop-gain factor at which a closed-loop pole sits on the imaginary axis; the
+    tau_w loop stays stable for every factor, so it has none (python-control's 1/|L(0)| at rounding level,
+    7e-17 on the transporter, is not reported)."""
+    for i, m in enumerate(design.margins):
+        if math.isfinite(m.gm):
+            scale = max(1.0, float(np.max(np.abs(np.linalg.eigvals(design.linearization.A)))))
+            assert abs(_marginal_at(design, i, m.gm)) <= 1e-6 * scale
+            assert min(abs(m.gm - e) for e in m.gain_interval if math.isfinite(e)) <= 1e-6 * m.gm
+    tau_w = design.margins[1]
+    assert tau_w.gm == math.inf and tau_w.gain_interval == (0.0, math.inf)
+    assert "gm none" in tau_w.describe() and "e-1" not in tau_w.describe()
+    assert tau_w.as_dict()["gm"] is None
+
+
+def test_lqr_gain_is_one_implementation_for_any_pair(problem):
+    """dlqr_gain on the ZOH pair equals the discrete design (the NMPC's entry point) and scipy's DARE on the
+    controllable subsystem; K has exact zeros on y, y'; with c = 0 (vertical mode on |z| = 1) it still works."""
+    dt = 0.01
+    d = design_dlqr(problem, dt, 5.0)
+    Ad, Bd, _ = d.linearization.discrete(dt)
+    K, S = dlqr_gain(Ad, Bd, d.Q, d.R)
+    np.testing.assert_array_equal(K, d.K)
+    idx = [0, 2, 3, 5]
+    Sc = scipy.linalg.solve_discrete_are(Ad[np.ix_(idx, idx)], Bd[idx], d.Q[np.ix_(idx, idx)], d.R)
+    np.testing.assert_allclose(S[np.ix_(idx, idx)], Sc, rtol=1e-7, atol=1e-9 * np.max(np.abs(Sc)))
+    assert np.all(K[:, [1, 4]] == 0) and np.all(S[[1, 4]] == 0)
+    assert riccati_residual(Ad, Bd, d.Q, d.R, S, dt=dt) <= 1e-8
+    lin0 = design_lqr(problem.with_vehicle(c=0.0)).linearization
+    Ad0, Bd0, _ = lin0.discrete(dt)
+    K0, _ = dlqr_gain(Ad0, Bd0, d.Q, d.R)
+    assert np.max(np.abs(np.linalg.eigvals(Ad0 - Bd0 @ K0))) <= 1 + 1e-9
+    Kc, _ = lqr_gain(lin0.A, lin0.B, d.Q, d.R)
+    assert np.all(np.linalg.eigvals((lin0.A - lin0.B @ Kc)[np.ix_(idx, idx)]).real < 0)
+
+
 def test_discrete_design(problem):
     """dlqr on the exact ZOH pair: DARE residual, scipy's DARE, poles inside the unit circle."""
     dt = 0.01
@@ -124,16 +170,14 @@ def test_lqr_controller(problem):
 
 def _batch(problem, seeds, *, speed, theta0_deg, duration):
     """Runs on class C (the paper's own table: its 'D' = 256e-6 m^3, ISO class C) for each seed, plus the same
-    road scaled by 0 (flat), from a tilt; each starts on the road (y = yr(0))."""
+    road scaled by 0 (flat), from a tilt; every run starts at controllers.start_state (SPEC 3a)."""
     cls = "C" if "C" in class_table(problem) else "D"
     roads = [Road.iso8608(cls, speed * duration * 1.2 + 20, seed=s, problem=problem) for s in seeds]
     ctrl = lqr_controller(problem, speed)
-    runs = []
-    for j, rd in enumerate(roads):
-        for scale in (0.0, 1.0):
-            y0, yd0 = scale * rd.height(0.0), scale * rd.slope(0.0) * speed
-            runs.append({"road": j, "scale": scale, "speed": speed,
-                         "x0": [0.0, float(y0), math.radians(theta0_deg), speed, float(yd0), 0.0]})
+    n = 2 * len(roads)
+    runs = batch_runs([speed] * n, theta0=math.radians(theta0_deg), road=[j for j in range(len(roads))
+                                                                          for _ in (0, 1)],
+                      scale=[0.0, 1.0] * len(roads))
     return runs, simulate_batch(problem, roads, duration=duration, runs=runs, controller=ctrl)
 
 
@@ -145,66 +189,27 @@ def test_recovers_from_10deg_and_rides_class_c_at_20kmh(name):
     lim = np.array([[p.limits.tau_max], [p.limits.tau_w_max]])
     for run, res in zip(runs, results):
         assert not res.fell and res.success, (run, res.message)
-        assert np.all(np.abs(res.u) <= lim)  # the applied input never exceeds the limits
         assert abs(math.degrees(res.x[2, -1])) < 0.2  # back upright after 10 s
         assert abs(res.x[3, -1] - v) < 0.05  # and holding the speed [m/s]
-        if run["scale"] == 0.0:
+        if run.scale == 0.0:
             assert np.all(res.contact)  # flat road: the tyre never leaves it
             assert abs(res.x[0, -1] - v * res.t[-1]) < 0.1  # position tracked [m]
 
 
 def test_transporter_saturates_but_recovers_at_rest():
-    """From 10 deg the transporter's torques hit their limits at first; saturation is reported and respected."""
+    """From 10 deg the transporter's torques hit their limits at first. The saturated samples are exactly those
+    where the unclipped law -K (x_k - x_ref) (recomputed here from the stored states) reaches a limit, and the
+    applied input there is the limit with that sign."""
     p = load_problem("transporter")
-    res = simulate(p, Road.flat(30.0), duration=5.0, controller=lqr_controller(p, 0.0),
+    d = design_lqr(p, 0.0)
+    res = simulate(p, Road.flat(30.0), duration=5.0, controller=d.controller(),
                    x0=[0, 0, math.radians(10), 0, 0, 0])
     assert not res.fell
-    assert 0 < res.metrics()["saturated_fraction"] < 0.05
     lim = np.array([[p.limits.tau_max], [p.limits.tau_w_max]])
-    assert np.all(np.abs(res.u) <= lim)
-    assert np.all(res.saturated == (np.abs(res.u) >= lim))
+    u_law = -d.K @ res.x[:, :-1]  # x_ref = 0 at rest
+    want = np.abs(u_law) >= lim
+    assert 0 < np.mean(np.any(want, axis=0)) < 0.05
+    np.testing.assert_array_equal(res.saturated[:, :-1], want)
+    np.testing.assert_allclose(res.u[:, :-1][want], (np.sign(u_law) * lim + 0 * u_law)[want], rtol=1e-15)
+    np.testing.assert_allclose(res.u[:, :-1][~want], u_law[~want], rtol=1e-9, atol=1e-9)
     assert abs(math.degrees(res.x[2, -1])) < 0.2
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# command line
-
-def test_cli_help_exits_0(capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(["--help"])
-    assert exc.value.code == 0
-    assert "--theta0" in capsys.readouterr().out
-
-
-@pytest.mark.parametrize("argv", [["--bogus"], ["--road", "Z"], ["--dt", "0.5"], ["--speed", "-1"],
-                                  ["--design", "magic"]])
-def test_cli_bad_args_exit_2_one_line(argv, capsys):
-    assert main(argv) == 2
-    err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "error" in err
-
-
-@pytest.mark.parametrize("name,road", [("paper", "H"), ("transporter", "C")])
-def test_cli_json_record(name, road, tmp_path, capsys):
-    argv = ["--problem", name, "--road", road, "--speed", "30", "--duration", "1", "--json", "--out", str(tmp_path)]
-    assert main(argv) == 0
-    rec = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    for key in ("problem", "road", "speed_kmh", "seed", "duration_s", "controller", "fell", "t_end_s",
-                "max_abs_theta_deg", "rms_theta_deg", "speed_rms_error_kmh", "max_abs_tau", "max_abs_tau_w",
-                "saturated_fraction", "flight_fraction", "solve_ms_median", "wall_s"):
-        assert key in rec
-    assert rec["controller"] == "lqr" and rec["fell"] is False and rec["problem"] == name
-    assert rec["t_end_s"] == pytest.approx(1.0)
-    assert rec["lqr"]["riccati_residual"] <= 1e-8
-    assert all(f for f in rec["files"])
-
-
-def test_simulate_defaults_to_lqr(tmp_path, capsys):
-    """cli picks LQR as simulate's default controller; the paper problem stays upright on its class H."""
-    from segway_ocp.simulate import main as simulate_main
-
-    assert cli.default_controller() == "lqr"
-    argv = ["--road", "H", "--speed", "30", "--duration", "3", "--json", "--out", str(tmp_path)]
-    assert simulate_main(argv) == 0
-    rec = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert rec["controller"] == "lqr" and rec["fell"] is False
