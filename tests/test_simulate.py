@@ -1,4 +1,7 @@
-"""Simulator identities: RK4 order, RK4 vs CVODES, expm of a linear system, contact events, falls, batches."""
+"""Simulator identities: RK4 order, RK4 vs CVODES, expm of a linear system, contact events, falls, batches,
+and the counts of what the loop clips or replaces (saturation, non-finite controller outputs, event cap)."""
+
+import math
 
 import casadi as ca
 import numpy as np
@@ -6,7 +9,10 @@ import pytest
 import scipy.linalg
 
 from segway_ocp import Road
-from segway_ocp.simulate import linear_feedback, pd_balance, rk4, simulate, simulate_batch
+from segway_ocp import simulate as sim
+from segway_ocp.controllers import Controller, Run, start_state
+from segway_ocp.results import RunStatus
+from segway_ocp.simulate import batch_runs, linear_feedback, pd_balance, rk4, simulate, simulate_batch
 
 from .problems import paper, transporter
 
@@ -40,8 +46,11 @@ def test_rk4_is_fourth_order_on_the_nonlinear_model():
     assert np.all(np.abs(orders - 4.0) < 0.3), orders
 
 
-@pytest.mark.parametrize("name,cls,speed", [("paper", "H", 30.0), ("transporter", "C", 20.0)])
-def test_rk4_and_cvodes_agree(name, cls, speed):
+# y tolerance relative to the largest |y| of the run: without contact events (paper, its tyre never lifts) RK4
+# keeps its order (dt = 0.5 ms: 3e-8 m of 0.017 m measured); with events (transporter, 7 in 2 s) a step that
+# holds one loses it (3e-6 m of 0.025 m measured)
+@pytest.mark.parametrize("name,cls,speed,y_rtol", [("paper", "H", 30.0, 1e-5), ("transporter", "C", 20.0, 1e-3)])
+def test_rk4_and_cvodes_agree(name, cls, speed, y_rtol):
     from segway_ocp import load_problem
 
     p = load_problem(name)
@@ -52,9 +61,8 @@ def test_rk4_and_cvodes_agree(name, cls, speed):
     a = simulate(p, road, integrator="rk4", jit=False, dt=5e-4, **kw)
     b = simulate(p, road, integrator="cvodes", dt=5e-4, **kw)
     assert a.success and b.success
-    # pitch to 1e-5 rad; vertical motion to 1 % of the static deflection (contact events cost RK4 its order)
-    assert np.max(np.abs(a.x[2] - b.x[2])) < 1e-5
-    assert np.max(np.abs(a.x[1] - b.x[1])) < 1e-2 * p.vehicle.static_deflection
+    assert np.max(np.abs(a.x[2] - b.x[2])) < 1e-6  # pitch [rad] (1e-7 measured)
+    assert np.max(np.abs(a.x[1] - b.x[1])) < y_rtol * np.max(np.abs(b.x[1]))
 
 
 def _step_down_road(depth):
@@ -87,8 +95,8 @@ def test_step_down_deeper_than_deflection_gives_flight_with_zero_force(integrato
 def test_open_loop_falls_and_is_reported_without_nan():
     p = paper()
     res = simulate(p, Road.flat(100.0), duration=10.0, x0=[0, 0, 0.05, 0, 0, 0], jit=False)
-    assert res.fell and not res.success
-    assert res.t_end < 10.0 and "fell" in res.message
+    assert res.fell and not res.success and res.status is RunStatus.FELL
+    assert res.t_end < 10.0 and res.message == RunStatus.FELL.describe(res.t_end, p.limits.fall_angle_deg)
     assert np.all(np.isfinite(res.x)) and np.all(np.abs(res.x[2]) <= p.limits.fall_angle)
     assert res.x.shape[1] == res.t.size == res.u.shape[1]
 
@@ -98,20 +106,87 @@ def test_pd_balance_keeps_paper_upright_on_class_H_at_30_kmh():
     v = 30 / 3.6
     road = Road.iso8608("H", 120.0, seed=0, problem=p)
     res = simulate(p, road, duration=10.0, speed=v, controller=pd_balance(p, v), x0=[0, 0, np.radians(5), v, 0, 0])
-    assert res.success and not res.fell
-    assert np.max(np.abs(res.u[0])) <= p.limits.tau_max and np.max(np.abs(res.u[1])) <= p.limits.tau_w_max
+    assert res.success and not res.fell and res.status is RunStatus.COMPLETED
     assert abs(np.degrees(res.x[2, -1])) < 0.1  # the 5 deg tilt is rejected
 
 
-def test_saturation_holds_and_is_reported():
+@pytest.mark.parametrize("integrator", ["rk4", "cvodes"])
+def test_saturation_is_counted_against_a_known_input(integrator):
+    """Open loop with u_ff beyond the limit on exactly 20 samples, at it on 3 and just inside on 5: 23 samples are
+    saturated (at the bound counts), the applied torque there is the signed limit, elsewhere u_ff itself."""
     p = transporter()
-    v = 5.0
-    K = np.zeros((2, 6))
-    K[0, 2] = 1e5  # a huge gain: saturates
-    res = simulate(p, Road.flat(100.0), duration=1.0, speed=v, controller=linear_feedback(K, v),
-                   x0=[0, 0, 0.1, v, 0, 0], jit=False, stop_on_fall=False)
-    assert np.max(np.abs(res.u[0])) <= p.limits.tau_max + 1e-12
-    assert res.metrics()["saturated_fraction"] > 0.0
+    n = 100
+    lim = p.limits.tau_max
+    u_ff = np.zeros((2, n))
+    u_ff[0, 10:30] = 2.5 * lim
+    u_ff[0, 40:43] = -lim
+    u_ff[0, 50:55] = 0.999 * lim
+    res = simulate(p, Road.flat(20.0), duration=n * 1e-3, u_ff=u_ff, integrator=integrator, jit=False,
+                   stop_on_fall=False)
+    assert res.success
+    assert int(np.sum(res.saturated[0, :n])) == 23 and not res.saturated[1].any()
+    np.testing.assert_array_equal(res.u[0, 10:30], lim)
+    np.testing.assert_array_equal(res.u[0, 40:43], -lim)
+    np.testing.assert_array_equal(res.u[0, 50:55], 0.999 * lim)
+    assert res.metrics()["saturated_fraction"] == pytest.approx(23 / (n + 1))
+
+
+def _nan_between(t0, t1):
+    """A compiled controller that outputs NaN torques for t0 <= t < t1 [s] and zero otherwise."""
+    t, x, c = ca.SX.sym("t"), ca.SX.sym("x", 6), ca.SX.sym("c", 0)
+    bad = ca.logic_and(t >= t0, t < t1)
+    u = ca.if_else(bad, ca.DM([np.nan, np.nan]), ca.DM([0.0, 0.0]))
+    return Controller(ca.Function("nan_ctrl", [t, x, c], [u], ["t", "x", "c"], ["u"]), np.zeros(0), "nan")
+
+
+@pytest.mark.parametrize("integrator,kind", [("rk4", "compiled"), ("rk4", "python"), ("cvodes", "compiled"),
+                                             ("cvodes", "python")])
+def test_non_finite_controller_outputs_are_counted(integrator, kind):
+    """NaN torques on samples 20..34 (15 samples, t = k ms): counted in stats, zero torque applied there."""
+    p = transporter()
+    ctrl = _nan_between(0.0195, 0.0345)
+    if kind == "python":
+        ctrl = (lambda c: (lambda t, x: c(t, x)))(ctrl)
+    res = simulate(p, Road.flat(20.0), duration=0.06, controller=ctrl, integrator=integrator, jit=False)
+    assert res.success and np.all(np.isfinite(res.x))
+    assert res.stats["controller_bad_outputs"] == 15
+    np.testing.assert_array_equal(res.u[:, 20:35], 0.0)
+
+
+def test_cvodes_event_cap_is_counted_not_cut(monkeypatch):
+    """With the cap at one event per sample, every sample with an event is counted, the sample still runs its
+    full length (no sample has two events here), so the run equals the uncapped one."""
+    p = transporter()
+    d0 = p.vehicle.static_deflection
+    v = 3.0
+    kw = dict(duration=4.5, speed=v, controller=pd_balance(p, v), integrator="cvodes", x0=[7.0, 0, 0, v, 0, 0])
+    full = simulate(p, _step_down_road(5 * d0), **kw)
+    monkeypatch.setattr(sim, "EVENT_CAP", 1)
+    capped = simulate(p, _step_down_road(5 * d0), **kw)
+    assert full.stats["events"] >= 2 and full.stats["event_cap_hits"] == 0
+    assert capped.stats["event_cap_hits"] == full.stats["events"]
+    assert capped.t_end == full.t_end == pytest.approx(4.5)
+    np.testing.assert_allclose(capped.x, full.x, rtol=1e-9, atol=1e-12)
+
+
+def test_default_start_is_the_one_start_state():
+    p = transporter()
+    res = simulate(p, Road.flat(20.0), duration=0.01, speed=2.0, jit=False)
+    np.testing.assert_array_equal(res.x[:, 0], start_state(2.0))
+
+
+def test_run_length_is_bounded_before_allocating():
+    with pytest.raises(ValueError, match=f"at most {sim.MAX_SAMPLES} samples"):
+        simulate(paper(), Road.flat(10.0), duration=3600.0, dt=1e-5)
+    with pytest.raises(ValueError, match="shorter than one sample"):
+        simulate(paper(), Road.flat(10.0), duration=4e-4, dt=1e-3)
+
+
+def test_sample_function_names_its_outputs():
+    p = transporter()
+    fn = sim._sample_function(p, sim.road_bank([Road.flat(10.0)]), 1e-3, 1, "switching", None, 1.0)
+    assert tuple(fn.name_out()) == sim.SAMPLE_OUTPUTS
+    assert fn.name_in() == ["xa", "t", "u_ff", "c", "p"]
 
 
 def test_python_callable_controller_equals_compiled_gain():
@@ -139,16 +214,21 @@ def test_batch_equals_single_runs():
     p = transporter()
     roads = [Road.iso8608("C", 80.0, seed=s, problem=p) for s in (0, 1)]
     speeds = [3.0, 6.0]
-    runs, singles = [], []
+    singles = []
     for j, road in enumerate(roads):
         for v in speeds:
-            c = pd_balance(p, v)
-            runs.append({"road": j, "scale": 2.0, "speed": v, "x0": [0, 0, 0.1, v, 0, 0], "c": c.c})
             big = Road(s=road.s, heights=2.0 * road.heights, slopes=2.0 * road.slopes)
-            singles.append(simulate(p, big, duration=1.5, speed=v, controller=c, x0=[0, 0, 0.1, v, 0, 0],
-                                    jit=False))
+            singles.append(simulate(p, big, duration=1.5, speed=v, controller=pd_balance(p, v),
+                                    x0=start_state(v, 0.1), jit=False))
+    all_speeds = speeds * len(roads)
+    runs = batch_runs(all_speeds, theta0=0.1, controllers=[pd_balance(p, v) for v in all_speeds],
+                      road=[j for j in range(len(roads)) for _ in speeds], scale=2.0)
+    assert all(isinstance(r, Run) for r in runs) and [r.road for r in runs] == [0, 0, 1, 1]
     batch = simulate_batch(p, roads, duration=1.5, runs=runs, controller=pd_balance(p, 0.0), jit=False, chunk=400)
-    for a, b in zip(batch, singles):
+    old = simulate_batch(p, roads, duration=1.5, controller=pd_balance(p, 0.0), jit=False, chunk=400, runs=[
+        {"road": r.road, "scale": r.scale, "speed": r.speed, "x0": r.x0, "c": r.c} for r in runs])
+    for a, b, c in zip(batch, singles, old):
+        np.testing.assert_array_equal(a.x, c.x)  # the old dict form is the same run
         assert a.x.shape == b.x.shape
         np.testing.assert_allclose(a.x, b.x, rtol=1e-12, atol=1e-12)
         np.testing.assert_array_equal(a.contact, b.contact)
@@ -160,7 +240,15 @@ def test_batch_equals_single_runs():
     (dict(duration=1.0, integrator="euler"), "integrator = 'euler' is not allowed"),
     (dict(duration=1.0, x0=[0, 0, 0]), "x0 = .* is not allowed"),
     (dict(duration=1.0, controller="lqr"), "controller = 'lqr' is not allowed"),
+    (dict(duration=0.002, u_ff=np.full((2, 2), np.nan)), "u_ff has shape"),
 ])
 def test_bad_arguments_are_clear_errors(kw, msg):
     with pytest.raises(ValueError, match=msg):
         simulate(paper(), Road.flat(10.0), **kw)
+
+
+def test_batch_runs_checks_its_lists():
+    with pytest.raises(ValueError, match="theta0 has 1 entries; expected one per speed"):
+        batch_runs([1.0, 2.0], theta0=[0.1])
+    with pytest.raises(ValueError, match="Run.speed = nan is not allowed"):
+        Run(speed=math.nan)
