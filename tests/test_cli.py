@@ -33,7 +33,8 @@ FAST = {
     "lqr": ["--duration", "0.2", "--speed", "10"],
     "nmpc": ["--duration", "0.2", "--speed", "10", "--horizon", "10"],
     "paper": ["--quick"],
-    "stability": ["--controller", "pd", "--classes", "A", "--speeds", "10", "--seeds", "2", "--duration", "0.5"],
+    "stability": ["--controller", "pd", "--classes", "A", "--speeds", "10", "--seeds", "2", "--duration", "1.5",
+                  "--settle", "0.2"],
 }
 
 # which common flags a job has

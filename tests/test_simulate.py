@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from segway_ocp import Road
+from segway_ocp import Road, _cvodes
 from segway_ocp import simulate as sim
 from segway_ocp.controllers import Controller, Run, start_state
 from segway_ocp.results import RunStatus
@@ -161,7 +161,7 @@ def test_cvodes_event_cap_is_counted_not_cut(monkeypatch):
     v = 3.0
     kw = dict(duration=4.5, speed=v, controller=pd_balance(p, v), integrator="cvodes", x0=[7.0, 0, 0, v, 0, 0])
     full = simulate(p, _step_down_road(5 * d0), **kw)
-    monkeypatch.setattr(sim, "EVENT_CAP", 1)
+    monkeypatch.setattr(_cvodes, "EVENT_CAP", 1)
     capped = simulate(p, _step_down_road(5 * d0), **kw)
     assert full.stats["events"] >= 2 and full.stats["event_cap_hits"] == 0
     assert capped.stats["event_cap_hits"] == full.stats["events"]

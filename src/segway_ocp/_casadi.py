@@ -138,6 +138,7 @@ class BoundedCache:
         self._items: collections.OrderedDict = collections.OrderedDict()
 
     def get(self, key: Hashable, build: Callable[[], object]):
+        """The value stored under ``key``, or ``build()`` stored (evicting the least recently used) and returned."""
         if key in self._items:
             self._items.move_to_end(key)
             return self._items[key]
@@ -151,4 +152,5 @@ class BoundedCache:
         return len(self._items)
 
     def clear(self) -> None:
+        """Drop every entry."""
         self._items.clear()

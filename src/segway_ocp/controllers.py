@@ -7,7 +7,8 @@
   road is faded in over its lead-in, so this state is an equilibrium of the road under the wheel at s = 0; no job
   builds its own start.
 - ``Run``: one run of a batch (``simulate.simulate_batch``): speed, tilt, road index and scale, controller
-  parameters; its start is ``start_state(speed, theta0)``. ``simulate.batch_runs`` builds the list.
+  parameters; its start is ``start_state(speed, theta0)``. ``batch_runs`` builds the list (also importable
+  from ``simulate``).
 
 Units: SI (m, rad, s, N m); speeds in m/s.
 """
@@ -24,7 +25,8 @@ import numpy as np
 
 from .problem import Problem
 
-__all__ = ["Controller", "Run", "linear_feedback", "pd_balance", "as_controller", "start_state"]
+__all__ = ["Controller", "Run", "batch_runs", "as_run", "linear_feedback", "pd_balance", "as_controller",
+           "start_state"]
 
 
 def start_state(speed: float = 0.0, theta0: float = 0.0) -> np.ndarray:
@@ -88,6 +90,58 @@ class Run:
         return start_state(self.speed, self.theta0)
 
 
+def batch_runs(speeds, *, theta0=0.0, controllers=None, road=0, scale=1.0, config=None) -> list[Run]:
+    """The run list of ``simulate.simulate_batch``: one ``Run`` per speed, each starting at ``start_state``.
+
+    Every argument but ``speeds`` is either one value for all runs or a sequence with one value per run.
+
+    Parameters
+    ----------
+    speeds : sequence of float
+        Forward speeds [m/s].
+    theta0 : float or sequence
+        Initial pitch [rad].
+    controllers : None or sequence of Controller (or None entries)
+        Per run, the controller whose parameters ``c`` the run uses (None: the batch controller's own).
+    road : int or sequence of int
+        Index into the batch's roads.
+    scale : float or sequence
+        Road height factor (dimensionless).
+    config : dict or sequence of dict
+        Extra result ``config`` entries per run.
+
+    Returns
+    -------
+    list of Run
+    """
+    speeds = [float(v) for v in np.atleast_1d(np.asarray(speeds, dtype=float))]
+    n = len(speeds)
+
+    def per_run(value, name):
+        if isinstance(value, (list, tuple, np.ndarray)):
+            if len(value) != n:
+                raise ValueError(f"{name} has {len(value)} entries; expected one per speed ({n})")
+            return list(value)
+        return [value] * n
+
+    th, ctrls, rd, sc = (per_run(theta0, "theta0"), per_run(controllers, "controllers"), per_run(road, "road"),
+                         per_run(scale, "scale"))
+    cfg = per_run(config if config is not None else {}, "config")
+    return [Run(speed=v, theta0=float(a), road=int(j), scale=float(s), c=None if c is None else np.asarray(c.c),
+                config=dict(g)) for v, a, c, j, s, g in zip(speeds, th, ctrls, rd, sc, cfg)]
+
+
+def as_run(r) -> Run:
+    """A ``Run``; old-style dicts (``road``, ``scale``, ``speed``, ``x0``, ``c``, ``config``) still work."""
+    if isinstance(r, Run):
+        return r
+    if not isinstance(r, dict):
+        raise ValueError(f"run = {r!r} is not allowed; expected a controllers.Run (see simulate.batch_runs)")
+    return Run(speed=float(r.get("speed", 0.0)), theta0=float(r["x0"][2]) if "x0" in r else 0.0,
+               road=int(r.get("road", 0)), scale=float(r.get("scale", 1.0)),
+               c=None if r.get("c") is None else np.asarray(r["c"]), config=dict(r.get("config", {})))
+
+
 @dataclass(frozen=True)
 class Controller:
     """A controller compiled into the simulation loop: ``fn(t, x, c) -> u_raw`` with parameters ``c``.
@@ -135,13 +189,14 @@ def linear_feedback(K, speed: float = 0.0, *, x0: float = 0.0, u_ref=(0.0, 0.0),
 
 def pd_balance(problem: Problem, speed: float = 0.0, *, zeta: float = 1.0, bandwidth: float | None = None,
                speed_gain: float | None = None) -> Controller:
-    """The simple PD balance law (the default controller until an LQR is chosen).
+    """The simple PD balance law about upright at ``speed`` [m/s] (the default until an LQR is chosen).
 
     tau = -(Kp theta + Kd thetadot) balances the body directly: with the pitch inertia J = m L^2 and the
     gravity stiffness m g L it places the pitch poles at -zeta*wb +- ... for Kp = m g L + J wb^2 and
     Kd = 2 zeta J wb (wb = ``bandwidth`` rad/s, default 2.5 x the open-loop pitch pole sqrt(g/L)).
     tau_w = -Kv r (xdot - v) holds the speed (Kv = ``speed_gain``, default (m + mw) / 0.5 s, i.e. a 0.5 s
-    time constant); the reaction -tau_w on the body is rejected by the pitch loop.
+    time constant); the reaction -tau_w on the body is rejected by the pitch loop. ``zeta`` is dimensionless,
+    ``bandwidth`` in [rad/s], ``speed_gain`` in [N s/m].
     """
     v = problem.vehicle
     J = v.m * v.L**2

@@ -172,7 +172,7 @@ class LQRDesign:
         return np.log(self.closed_loop_eigenvalues.astype(complex)) / self.dt
 
     def sampled_spectral_radius(self, dt: float) -> float:
-        """max |eig(Ad - Bd K)| of the plant sampled with zero-order hold every ``dt`` s and this gain.
+        """max |eig(Ad - Bd K)| (dimensionless) of the plant sampled with zero-order hold every ``dt`` [s].
 
         Below 1 the sampled-data loop (the simulation's) is stable; a continuous design with very fast poles
         needs a short enough sample.
@@ -181,7 +181,7 @@ class LQRDesign:
         return float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ self.K))))
 
     def controller(self, *, x0: float = 0.0) -> Controller:
-        """The gain as a compiled ``simulate.Controller``: u = -K (x - x_ref(t))."""
+        """The gain as a compiled ``controllers.Controller``: u = -K (x - x_ref(t)), x_ref(0) at ``x0`` [m]."""
         name = "LQR" if self.dt is None else f"DLQR (dt = {self.dt:g} s)"
         return linear_feedback(self.K, self.speed, x0=x0, name=name)
 
@@ -216,7 +216,7 @@ def _weights(problem: Problem, Q, R) -> tuple[np.ndarray, np.ndarray]:
 
 
 def riccati_residual(A, B, Q, R, S, *, dt: float | None = None) -> float:
-    """Relative residual of the CARE (dt None) or DARE for S, in the Frobenius norm.
+    """Relative residual (dimensionless) of the CARE (``dt`` None) or DARE (``dt`` [s] given) for S, Frobenius norm.
 
     CARE: A'S + SA - S B R^-1 B'S + Q = 0;  DARE: A'SA - S - A'SB (R + B'SB)^-1 B'SA + Q = 0.
     The residual is divided by the sum of the norms of the terms.

@@ -110,7 +110,10 @@ class SimResult:
         return np.degrees(self.x[2])
 
     def metrics(self, speed: float | None = None) -> dict:
-        """Pitch, speed-error, torque, saturation and flight figures of the run (SPEC section 6 keys)."""
+        """Pitch, speed-error, torque, saturation and flight figures of the run (SPEC section 6 keys).
+
+        ``speed`` [m/s] is the reference for the speed error (default the run's ``config["speed_m_s"]``).
+        """
         v = self.config.get("speed_m_s", 0.0) if speed is None else speed
         th = np.degrees(self.x[2])
         ev = self.x[3] - v

@@ -42,10 +42,11 @@ from typing import Callable, Sequence
 import casadi as ca
 import numpy as np
 
-from . import model
 from ._casadi import BoundedCache, compiled_function, dense_call, digest, jit_options, rk4, usable_cores
-from .controllers import Controller, Run, as_controller, linear_feedback, pd_balance, start_state
-from .model import contact_force, ode, ode_force, params
+from ._cvodes import EVENT_CAP, CvodesSampler
+from .controllers import Controller, Run, as_controller, as_run, batch_runs, linear_feedback, pd_balance, \
+    start_state
+from .model import contact_force, ode, params
 from .problem import Problem
 from .results import RunStatus, SimResult
 from .road import Road, road_bank
@@ -57,7 +58,6 @@ __all__ = ["Controller", "Run", "linear_feedback", "pd_balance", "rk4", "simulat
 INTEGRATORS = ("rk4", "cvodes")
 MAX_SAMPLES = 4_000_000  # samples one run may store (3600 s at 1 ms; about 0.5 GB of arrays) [-]
 MAX_STEPS = 40_000_000  # RK4 steps one run may take [-]
-EVENT_CAP = 50  # contact events located per CVODES sample [-]
 SAMPLE_OUTPUTS = ("xa_next", "u", "road", "F_c", "saturated", "status", "bad_u")
 _FINITE_BOUND = 1e8  # a state entry beyond this counts as divergence [SI]
 _STOPPED = -1.0  # status output of a sample after the run has stopped (not a RunStatus)
@@ -383,7 +383,7 @@ def _run_rk4_python(problem, road, n, h, how, pyctrl, u_ff, x0, progress):
 
 
 def run_message(problem: Problem, code: int, t_end: float) -> str:
-    """The result message of a stop code (kept for old callers): ``RunStatus(code).describe``."""
+    """The result message of a stop code after ``t_end`` [s] (kept for old callers): ``RunStatus.describe``."""
     status = RunStatus(code) if code in tuple(RunStatus) else RunStatus.COMPLETED
     return status.describe(t_end, problem.limits.fall_angle_deg)
 
@@ -427,83 +427,6 @@ def _assemble(problem, road, X, Y, h, cfg, stats, contact, smoothing=None):
 # ---------------------------------------------------------------------------------------------------------------
 # CVODES with event location
 
-def _cvodes_pieces(problem: Problem, road: Road, rtol, atol):
-    """Mode-fixed, time-scaled dynamics for CVODES, p = [u (2), mode, h]: dx/dtau = h f(x, u, mode F_lin).
-
-    In contact (mode 1) the force is the model's ``linear`` law F_lin = k delta + c delta_dot, in flight
-    (mode 0) zero; ``guard`` g = min(delta, F_lin) is positive exactly where the switching law is in contact.
-    """
-    x = ca.SX.sym("x", 6)
-    p = ca.SX.sym("p", 4)
-    rd = road.casadi_function()(x[0])
-    delta, F_lin, xdot = _mode_fixed(problem, x, p[:2], rd, p[2])
-    dae = {"x": x, "p": p, "ode": p[3] * xdot}
-    opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 100000}
-    intg = ca.integrator("cvodes_sample", "cvodes", dae, 0.0, 1.0, opts)
-    guard = ca.Function("guard", [x], [ca.fmin(delta, F_lin)])
-    return intg, guard
-
-
-def _mode_fixed(problem, x, u, rd, mode):
-    """(delta, F_lin, xdot with the force mode * F_lin) from the model's Functions."""
-    if hasattr(model, "compression"):
-        delta = model.compression(problem)(x, rd)[0]
-        F_lin = contact_force(problem, "linear")(x, rd)
-        return delta, F_lin, ode_force(problem)(x, u, rd, mode * F_lin)
-    # TRANSITION: until the physics branch (model.compression, contact_force "linear") lands
-    v = problem.vehicle
-    delta = rd[0] - x[1] + v.static_deflection
-    F_lin = v.k * delta + v.c * (rd[1] * x[3] - x[4])
-    return delta, F_lin, ode_force(problem)(x, u, mode * F_lin)
-
-
-class _Cvodes:
-    """One CVODES sample at a time, with contact events located by bisection (module notes)."""
-
-    def __init__(self, problem, road, h, rtol, atol):
-        self.intg, self.guard = _cvodes_pieces(problem, road, rtol, atol)
-        self.h = h
-        self.stats = {"events": 0, "integrator_calls": 0, "event_cap_hits": 0}
-
-    def _integrate(self, x, u, mode, dur):
-        self.stats["integrator_calls"] += 1
-        return self.intg(x0=x, p=np.r_[u, mode, dur])["xf"].full().ravel()
-
-    def _in_mode(self, x, mode) -> bool:
-        return (float(self.guard(x)) > 0) == (mode > 0.5)
-
-    def _event(self, xs, u, mode, left):
-        """Bisect the first mode change within ``left`` [s]; returns (state just after it, time to it)."""
-        lo, hi = 0.0, left
-        while hi - lo > 1e-12 * self.h:
-            mid = 0.5 * (lo + hi)
-            if self._in_mode(self._integrate(xs, u, mode, mid), mode):
-                lo = mid
-            else:
-                hi = mid
-        return self._integrate(xs, u, mode, hi), hi
-
-    def sample(self, x, u) -> tuple[np.ndarray, RunStatus]:
-        """Integrate one held-input sample from ``x``; (state after it, COMPLETED or INTEGRATOR_FAILED)."""
-        xs, left = x.copy(), self.h
-        try:
-            for _ in range(EVENT_CAP):
-                mode = 1.0 if float(self.guard(xs)) > 0 else 0.0
-                xe = self._integrate(xs, u, mode, left)
-                if self._in_mode(xe, mode):
-                    return xe, RunStatus.COMPLETED
-                xs, dur = self._event(xs, u, mode, left)
-                left -= dur
-                self.stats["events"] += 1
-                if left <= 1e-12 * self.h:
-                    return xs, RunStatus.COMPLETED
-            # more events than the cap: finish the sample in its current mode, and count it
-            self.stats["event_cap_hits"] += 1
-            return self._integrate(xs, u, 1.0 if float(self.guard(xs)) > 0 else 0.0, left), RunStatus.COMPLETED
-        except RuntimeError:
-            return xs, RunStatus.INTEGRATOR_FAILED
-
-
 def _cvodes_input(ctrl, pyctrl, t, x, uff):
     """(input before saturation with non-finite entries zeroed [N m], bad: bool)."""
     if pyctrl is not None:
@@ -514,7 +437,7 @@ def _cvodes_input(ctrl, pyctrl, t, x, uff):
 
 
 def _run_cvodes(problem, road, n, h, ctrl, pyctrl, u_ff, x0, fall, rtol, atol, progress):
-    cv = _Cvodes(problem, road, h, rtol, atol)
+    cv = CvodesSampler(problem, road, h, rtol, atol)
     Fc = contact_force(problem, "switching")
     lim = _u_max(problem)
     x = x0.copy()
@@ -544,58 +467,6 @@ def _run_cvodes(problem, road, n, h, ctrl, pyctrl, u_ff, x0, fall, rtol, atol, p
 
 # ---------------------------------------------------------------------------------------------------------------
 # batches
-
-def batch_runs(speeds, *, theta0=0.0, controllers=None, road=0, scale=1.0, config=None) -> list[Run]:
-    """The run list of ``simulate_batch``: one ``Run`` per speed, each starting at ``start_state``.
-
-    Every argument but ``speeds`` is either one value for all runs or a sequence with one value per run.
-
-    Parameters
-    ----------
-    speeds : sequence of float
-        Forward speeds [m/s].
-    theta0 : float or sequence
-        Initial pitch [rad].
-    controllers : None or sequence of Controller (or None entries)
-        Per run, the controller whose parameters ``c`` the run uses (None: the batch controller's own).
-    road : int or sequence of int
-        Index into the batch's roads.
-    scale : float or sequence
-        Road height factor (dimensionless).
-    config : dict or sequence of dict
-        Extra result ``config`` entries per run.
-
-    Returns
-    -------
-    list of Run
-    """
-    speeds = [float(v) for v in np.atleast_1d(np.asarray(speeds, dtype=float))]
-    n = len(speeds)
-
-    def per_run(value, name):
-        if isinstance(value, (list, tuple, np.ndarray)):
-            if len(value) != n:
-                raise ValueError(f"{name} has {len(value)} entries; expected one per speed ({n})")
-            return list(value)
-        return [value] * n
-
-    th, ctrls, rd, sc = (per_run(theta0, "theta0"), per_run(controllers, "controllers"), per_run(road, "road"),
-                         per_run(scale, "scale"))
-    cfg = per_run(config if config is not None else {}, "config")
-    return [Run(speed=v, theta0=float(a), road=int(j), scale=float(s), c=None if c is None else np.asarray(c.c),
-                config=dict(g)) for v, a, c, j, s, g in zip(speeds, th, ctrls, rd, sc, cfg)]
-
-
-def _as_run(r) -> Run:
-    """A ``Run``; old-style dicts (``road``, ``scale``, ``speed``, ``x0``, ``c``, ``config``) still work."""
-    if isinstance(r, Run):
-        return r
-    if not isinstance(r, dict):
-        raise ValueError(f"run = {r!r} is not allowed; expected a controllers.Run (see simulate.batch_runs)")
-    return Run(speed=float(r.get("speed", 0.0)), theta0=float(r["x0"][2]) if "x0" in r else 0.0,
-               road=int(r.get("road", 0)), scale=float(r.get("scale", 1.0)),
-               c=None if r.get("c") is None else np.asarray(r["c"]), config=dict(r.get("config", {})))
-
 
 def _batch_inputs(runs: list[Run], raw: list, controller):
     """Initial augmented states (7, nr), parameters (nc, nr) and road selectors (2, nr) of the runs."""
@@ -644,7 +515,7 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
     raw = list(runs)
     if not raw:
         raise ValueError("runs is empty; expected at least one run")
-    rlist = [_as_run(r) for r in raw]
+    rlist = [as_run(r) for r in raw]
     if max(r.road for r in rlist) >= len(roads):
         raise ValueError(f"a run names road {max(r.road for r in rlist)}; only {len(roads)} roads are given")
     h, nr = dt * n_sub, len(rlist)

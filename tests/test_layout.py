@@ -1,0 +1,239 @@
+"""Meta-tests of the package's layout (STYLE section 1, issue 9), read from the source with ``ast``.
+
+One test per rule and module, so a failure names the module:
+
+- only modules under ``plots/`` import matplotlib, only modules under ``cli/`` import argparse (every import
+  counts, also those inside functions; python-control imports matplotlib itself, so the source is read, not
+  ``sys.modules``);
+- the package's import graph has no cycle (imports inside functions count; a ``if __name__ == "__main__":``
+  block, which only runs the command line, does not);
+- no function over ``MAX_FUNCTION_LINES`` lines, no module over ``MAX_MODULE_LINES``;
+- every public function, class and method has a docstring; a public function that takes physical quantities
+  names their units. The checkable rule: if a parameter is annotated ``float`` (or ``float | None``) or has a
+  name from ``PHYSICAL_NAMES``, the docstring must hold a bracketed unit such as ``[m/s]`` / ``[N m]`` / ``[-]``
+  or the word "dimensionless";
+- no keyword is silently ignored (python-control's ``kwargs_test`` in spirit): every parameter of a public
+  function occurs in its body (``del name`` counts: it is explicit).
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "src" / "segway_ocp"
+MAX_FUNCTION_LINES = 80
+MAX_MODULE_LINES = 600
+PHYSICAL_NAMES = {"speed", "dt", "duration", "theta0", "x0", "u_ff", "length", "height", "sample_time",
+                  "omega", "n0", "n_min", "n_max", "t", "s", "speed_kmh", "duration_s", "dt_s", "fall_angle",
+                  "smoothing", "lead_in", "radius"}
+_UNIT = re.compile(r"\[[^\]\n]{1,30}\]|dimensionless")
+
+
+def _modules() -> dict[str, Path]:
+    """Dotted module name -> file, for every module of the package."""
+    out = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(PACKAGE.parent).with_suffix("")
+        parts = list(rel.parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = path
+    return out
+
+
+MODULES = _modules()
+
+
+def _tree(name: str) -> ast.Module:
+    return ast.parse(MODULES[name].read_text(encoding="utf-8"), filename=str(MODULES[name]))
+
+
+def _is_main_block(node) -> bool:
+    if not isinstance(node, ast.If):
+        return False
+    t = node.test
+    return (isinstance(t, ast.Compare) and isinstance(t.left, ast.Name) and t.left.id == "__name__"
+            and len(t.comparators) == 1 and isinstance(t.comparators[0], ast.Constant)
+            and t.comparators[0].value == "__main__")
+
+
+def _imports(tree: ast.Module, *, skip_main: bool):
+    """Every Import / ImportFrom node, also inside functions; optionally not inside a __main__ block."""
+    stack = list(tree.body)
+    while stack:
+        node = stack.pop()
+        if skip_main and _is_main_block(node):
+            continue
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            yield node
+        stack.extend(ast.iter_child_nodes(node))
+
+
+def _external_roots(name: str) -> set[str]:
+    roots = set()
+    for node in _imports(_tree(name), skip_main=False):
+        if isinstance(node, ast.Import):
+            roots.update(a.name.split(".")[0] for a in node.names)
+        elif node.level == 0 and node.module:
+            roots.add(node.module.split(".")[0])
+    return roots
+
+
+def _resolve(name: str, node: ast.ImportFrom | ast.Import) -> set[str]:
+    """Package modules an import statement of module ``name`` loads (a package's __init__ counts as itself)."""
+    if isinstance(node, ast.Import):
+        return {a.name for a in node.names if a.name in MODULES}
+    is_pkg = MODULES[name].name == "__init__.py"
+    base = name.split(".") if is_pkg else name.split(".")[:-1]
+    if node.level:
+        base = base[:len(base) - (node.level - 1)]
+        target = ".".join(base + ([node.module] if node.module else []))
+    else:
+        target = node.module or ""
+    if not target.startswith("segway_ocp"):
+        return set()
+    out = set()
+    for alias in node.names:
+        sub = f"{target}.{alias.name}"
+        if sub in MODULES:
+            out.add(sub)  # from package import module
+        elif target in MODULES:
+            out.add(target)
+    return out
+
+
+def _graph() -> dict[str, set[str]]:
+    return {name: set().union(*[_resolve(name, n) for n in _imports(_tree(name), skip_main=True)]) - {name}
+            for name in MODULES}
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components with more than one module (Tarjan)."""
+    index, low, on, stack, out = {}, {}, set(), [], []
+    counter = [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return out
+
+
+def _public_functions(tree: ast.Module):
+    """(qualified name, node) of public module-level functions, classes, and public methods of public classes."""
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and not node.name.startswith("_"):
+            yield node.name, node
+        elif isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+            yield node.name, node
+            for item in node.body:
+                if isinstance(item, (ast.FunctionDef, ast.AsyncFunctionDef)) and not item.name.startswith("_"):
+                    yield f"{node.name}.{item.name}", item
+
+
+def _params(fn) -> list[ast.arg]:
+    a = fn.args
+    params = a.posonlyargs + a.args + a.kwonlyargs + ([a.vararg] if a.vararg else []) + (
+        [a.kwarg] if a.kwarg else [])
+    return [p for p in params if p.arg not in ("self", "cls")]
+
+
+def _is_float(annotation) -> bool:
+    return annotation is not None and re.fullmatch(r"float( \| None)?|None \| float|Optional\[float\]",
+                                                   ast.unparse(annotation)) is not None
+
+
+# ----------------------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_matplotlib_only_in_plots_and_argparse_only_in_cli(name):
+    roots = _external_roots(name)
+    if "matplotlib" in roots:
+        assert name.startswith("segway_ocp.plots"), f"{name} imports matplotlib (only plots/ may)"
+    if "argparse" in roots:
+        assert name.startswith("segway_ocp.cli"), f"{name} imports argparse (only cli/ may)"
+
+
+def test_no_import_cycle():
+    cycles = _cycles(_graph())
+    assert not cycles, "import cycles: " + "; ".join(" <-> ".join(c) for c in cycles)
+
+
+def test_the_graph_sees_imports_inside_functions():
+    """The walker must see an import inside a function (the way cycles used to be hidden)."""
+    tree = ast.parse("def f():\n    from .lqr import design_lqr\n")
+    nodes = list(_imports(tree, skip_main=True))
+    assert len(nodes) == 1 and _resolve("segway_ocp.simulate", nodes[0]) == {"segway_ocp.lqr"}
+    assert _cycles({"a": {"b"}, "b": {"a"}, "c": set()}) == [["a", "b"]]
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_short_functions_and_modules(name):
+    text = MODULES[name].read_text(encoding="utf-8")
+    n_lines = text.count("\n")
+    assert n_lines <= MAX_MODULE_LINES, f"{name} has {n_lines} lines (at most {MAX_MODULE_LINES})"
+    long = [f"{node.name} ({node.end_lineno - node.lineno + 1} lines)" for node in ast.walk(_tree(name))
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+            and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES]
+    assert not long, f"{name}: functions over {MAX_FUNCTION_LINES} lines: {', '.join(long)}"
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_public_names_have_docstrings_with_units(name):
+    missing, no_units = [], []
+    for qual, node in _public_functions(_tree(name)):
+        doc = ast.get_docstring(node)
+        if not doc:
+            missing.append(qual)
+            continue
+        if isinstance(node, ast.ClassDef):
+            continue
+        physical = [p.arg for p in _params(node) if p.arg in PHYSICAL_NAMES or _is_float(p.annotation)]
+        if physical and not _UNIT.search(doc):
+            no_units.append(f"{qual} ({', '.join(physical)})")
+    assert not missing, f"{name}: public names without a docstring: {', '.join(missing)}"
+    assert not no_units, f"{name}: docstrings naming no unit for physical parameters: {', '.join(no_units)}"
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_no_keyword_is_silently_ignored(name):
+    ignored = []
+    for qual, node in _public_functions(_tree(name)):
+        if isinstance(node, ast.ClassDef):
+            continue
+        used = {n.id for stmt in node.body for n in ast.walk(stmt) if isinstance(n, ast.Name)}
+        ignored += [f"{qual}({p.arg})" for p in _params(node) if p.arg not in used]
+    assert not ignored, f"{name}: parameters never used in the body: {', '.join(ignored)}"
+
+
+def test_the_unit_rule_is_checkable():
+    assert _UNIT.search("speed : float\n    Forward speed [m/s].")
+    assert _UNIT.search("a gain (dimensionless)")
+    assert not _UNIT.search("speed : float\n    Forward speed.")
+    fn = ast.parse("def f(x, speed: float = 0.0, *, k: float | None = None):\n    return x\n").body[0]
+    assert [p.arg for p in _params(fn) if p.arg in PHYSICAL_NAMES or _is_float(p.annotation)] == ["speed", "k"]
