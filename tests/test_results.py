@@ -1,0 +1,86 @@
+"""results: run statuses with messages, the one atomic writer, strict JSON, save/load round trip."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from segway_ocp import Road
+from segway_ocp.plots import plt, save_figure
+from segway_ocp.results import (RunStatus, json_safe, load_result, save_result, strict_json, write_atomic,
+                                write_json_atomic, write_text_atomic)
+from segway_ocp.simulate import simulate
+
+from .problems import transporter
+
+
+def test_statuses_have_messages():
+    assert RunStatus.COMPLETED.describe(1.0) == "completed" and not RunStatus.COMPLETED.stopped_early
+    assert RunStatus.FELL.describe(1.23456, 60.0) == "fell: |theta| passed 60 deg after t = 1.235 s"
+    assert "diverged" in RunStatus.DIVERGED.describe(0.5) and RunStatus.DIVERGED.stopped_early
+    assert "CVODES" in RunStatus.INTEGRATOR_FAILED.describe(0.5)
+    assert len({int(s) for s in RunStatus}) == len(RunStatus)  # one value per status (they cross CasADi)
+
+
+def test_strict_json_has_no_nan_or_infinity():
+    text = strict_json({"a": math.nan, "b": [np.float64(math.inf), np.int64(3)], "c": RunStatus.FELL,
+                        "d": np.array([1.0, -math.inf]), "e": np.bool_(True)})
+
+    def refuse(const):
+        raise ValueError(const)
+
+    assert json.loads(text, parse_constant=refuse) == {"a": None, "b": [None, 3], "c": "fell", "d": [1.0, None],
+                                                       "e": True}
+    assert json_safe((1, 2.5)) == [1, 2.5]
+
+
+def test_atomic_writer_leaves_nothing_behind_on_failure_or_interrupt(tmp_path):
+    target = tmp_path / "out.txt"
+    for exc in (RuntimeError("disk full"), KeyboardInterrupt()):
+        def write(fh, exc=exc):
+            fh.write(b"partial")
+            raise exc
+
+        with pytest.raises(type(exc)):
+            write_atomic(target, write)
+        assert list(tmp_path.iterdir()) == []
+    write_text_atomic(target, "done\n")
+    assert target.read_text() == "done\n" and [p.name for p in tmp_path.iterdir()] == ["out.txt"]
+
+
+def test_two_writers_into_one_folder_do_not_collide(tmp_path):
+    """Concurrent writers of the same names (text, JSON, figures) all succeed; no temporary file is left."""
+    errors = []
+
+    def job(i):
+        try:
+            for _ in range(5):
+                write_json_atomic(tmp_path / "same.json", {"writer": i})
+                fig, ax = plt.subplots()
+                ax.plot([0, 1], [0, i])
+                save_figure(fig, tmp_path / "same.png")
+        except Exception as exc:  # pragma: no cover - what the test looks for
+            errors.append(exc)
+
+    threads = [threading.Thread(target=job, args=(i,)) for i in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["same.json", "same.png"]
+    assert json.loads((tmp_path / "same.json").read_text())["writer"] in (0, 1, 2)
+
+
+def test_save_and_load_round_trip(tmp_path):
+    p = transporter()
+    res = simulate(p, Road.flat(10.0), duration=0.05, speed=1.0, jit=False, config={"seed": 3})
+    npz, js = save_result(res, tmp_path / "run")
+    back = load_result(tmp_path / "run")
+    np.testing.assert_array_equal(back.x, res.x)
+    np.testing.assert_array_equal(back.saturated, res.saturated)
+    assert back.status is RunStatus.COMPLETED and back.message == res.message and back.config["seed"] == 3
