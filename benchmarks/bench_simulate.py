@@ -21,7 +21,9 @@ import numpy as np
 import scipy.integrate
 
 from segway_ocp import Road, load_problem, ode
-from segway_ocp.simulate import jit_options, pd_balance, simulate, simulate_batch
+from segway_ocp._casadi import jit_options
+from segway_ocp.controllers import pd_balance, start_state
+from segway_ocp.simulate import batch_runs, simulate, simulate_batch
 
 
 def best(fn, repeat):
@@ -47,13 +49,15 @@ def main(argv=None) -> int:
     T = args.duration
     n_steps = int(round(T / dt))
     road = Road.iso8608("H", v * T * 1.2 + 20, seed=0, problem=p)
-    x0 = np.array([0, 0, np.radians(5), v, 0, 0])
+    x0 = start_state(v, np.radians(5))
     ctrl = pd_balance(p, v)
     print(f"scenario: paper problem, class H, 30 km/h, {T:g} s, dt = {dt:g} s ({n_steps} RK4 steps per run), "
           f"JIT {'on (gcc)' if jit_options() else 'unavailable'}")
 
     first = simulate(p, road, duration=T, speed=v, controller=ctrl, x0=x0, dt=dt, chunk=2000)
     compile_s = first.stats.get("build_s", float("nan"))
+    if not first.stats.get("compiled"):
+        print("warning: the JIT build failed; the segway_ocp rows ran on CasADi's virtual machine")
     t_single, res = best(lambda: simulate(p, road, duration=T, speed=v, controller=ctrl, x0=x0, dt=dt,
                                           chunk=2000), args.repeat)
     assert res.success, res.message
@@ -64,8 +68,7 @@ def main(argv=None) -> int:
     vm = n_steps / t_vm
 
     nb = args.batch
-    runs = [{"road": 0, "scale": 1.0, "speed": v, "x0": [0, 0, np.radians(5 * (i + 1) / nb), v, 0, 0],
-             "c": ctrl.c} for i in range(nb)]
+    runs = batch_runs([v] * nb, theta0=[np.radians(5 * (i + 1) / nb) for i in range(nb)])
     tb0 = time.perf_counter()
     simulate_batch(p, [road], duration=min(T, 1.0), runs=runs, controller=ctrl, dt=dt, chunk=1000)
     batch_compile = time.perf_counter() - tb0
@@ -77,7 +80,8 @@ def main(argv=None) -> int:
 
     f = ode(p, "switching")
     K = ctrl.c[:12].reshape(2, 6, order="F")
-    lim = np.array([p.limits.tau_max, p.limits.tau_w_max])
+    lim = np.asarray(p.limits.u_max) if hasattr(p.limits, "u_max") else np.array([p.limits.tau_max,
+                                                                                   p.limits.tau_w_max])
 
     def rhs(t, x):
         xref = np.array([v * t, 0, 0, v, 0, 0])

@@ -17,7 +17,8 @@ import numpy as np
 from segway_ocp import Road, load_problem
 from segway_ocp.lqr import design_lqr
 from segway_ocp.road import class_table
-from segway_ocp.simulate import linear_feedback, simulate_batch
+from segway_ocp.controllers import batch_runs, linear_feedback
+from segway_ocp.simulate import simulate_batch
 
 SPEEDS_KMH = np.arange(10, 201, 10)
 
@@ -40,13 +41,10 @@ def main(argv=None) -> int:
             row = []
             for cls in sorted(table):
                 a = float(np.sqrt(table[cls] / table[ref]))
-                runs = []
-                for v_kmh in SPEEDS_KMH:
-                    v = v_kmh / 3.6
-                    for j, road in enumerate(roads):
-                        x0 = [0.0, a * road.height(0.0), np.radians(th0), v, a * road.slope(0.0) * v, 0.0]
-                        runs.append({"road": j, "scale": a, "speed": v, "x0": x0,
-                                     "c": linear_feedback(K, v).c})
+                # every run starts at controllers.start_state (SPEC 3a)
+                speeds = [v_kmh / 3.6 for v_kmh in SPEEDS_KMH for _ in roads]
+                runs = batch_runs(speeds, theta0=np.radians(th0), road=list(range(len(roads))) * len(SPEEDS_KMH),
+                                  scale=a, controllers=[linear_feedback(K, v) for v in speeds])
                 res = simulate_batch(p, roads, duration=args.duration, runs=runs, controller=ctrl)
                 fell = np.array([r.fell for r in res]).reshape(len(SPEEDS_KMH), args.seeds).any(axis=1)
                 ok = SPEEDS_KMH[~fell]

@@ -217,3 +217,25 @@ def test_problem_name_cannot_leave_out(tmp_path, capsys):
     assert not (tmp_path / "escaped").exists() and not (tmp_path / "deep" / "escaped").exists()
     if rc == 0:
         assert all(p.parent == out for p in out.iterdir())
+
+
+def test_failed_jit_build_is_reported(tmp_path, capsys, monkeypatch):
+    """A JIT build that falls back to CasADi's VM says so: ``compiled`` false in --json, a warning line and
+    "CasADi VM" in the summary."""
+    from segway_ocp import _casadi
+    from segway_ocp import simulate as sim
+
+    def vm_only(name, ins, outs, in_names, out_names, jit=True):
+        return _casadi.compiled_function(name, ins, outs, in_names, out_names, False)[0], False
+
+    monkeypatch.setattr(sim, "compiled_function", vm_only)
+    monkeypatch.setattr(sim, "jit_options", lambda jit=True: {"jit": True})  # as if a compiler were there
+    sim._CHUNKS.clear()
+    argv = FAST["simulate"] + ["--out", str(tmp_path)]
+    assert job_main("simulate")(argv + ["--json"]) == 0
+    assert _last_json(capsys)["compiled"] is False
+    sim._CHUNKS.clear()
+    assert job_main("simulate")(argv) == 0
+    out, err = capsys.readouterr()
+    assert "CasADi VM" in out and "JIT build failed" in err
+    sim._CHUNKS.clear()
