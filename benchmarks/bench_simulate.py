@@ -80,8 +80,7 @@ def main(argv=None) -> int:
 
     f = ode(p, "switching")
     K = ctrl.c[:12].reshape(2, 6, order="F")
-    lim = np.asarray(p.limits.u_max) if hasattr(p.limits, "u_max") else np.array([p.limits.tau_max,
-                                                                                   p.limits.tau_w_max])
+    lim = p.limits.u_max
 
     def rhs(t, x):
         xref = np.array([v * t, 0, 0, v, 0, 0])

@@ -83,13 +83,16 @@ def test_step_down_deeper_than_deflection_gives_flight_with_zero_force(integrato
     assert flight.any() and flight.mean() < 0.5
     assert np.all(res.F_c[flight] == 0.0)
     assert np.all(res.F_c >= 0.0)
-    # in flight the axle falls freely: ydd = -g (the body-wheel coupling vanishes at theta = 0)
+    # in flight only gravity acts vertically: the centre of mass falls freely, its vertical velocity
+    # ydot - m L sin(theta) thetadot / (m + mw) changes by exactly -g dt over every step
+    v = p.vehicle
     k0 = int(np.argmax(flight))
     k1 = k0 + int(np.argmin(flight[k0:]))  # first contact after the first flight
     seg = np.arange(k0, k1 - 1)  # samples whose whole next step is in flight
     assert seg.size > 10
-    ydd = np.diff(res.x[4, seg[0]:seg[-1] + 2]) / np.diff(res.t[seg[0]:seg[-1] + 2])
-    np.testing.assert_allclose(ydd, -p.vehicle.g, rtol=1e-6)
+    x = res.x[:, seg[0]:seg[-1] + 2]
+    v_com = x[4] - v.m * v.L * np.sin(x[2]) * x[5] / (v.m + v.mw)
+    np.testing.assert_allclose(np.diff(v_com) / np.diff(res.t[seg[0]:seg[-1] + 2]), -v.g, rtol=1e-6)
 
 
 def test_open_loop_falls_and_is_reported_without_nan():

@@ -11,8 +11,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from . import model
-from .model import contact_force, ode_force
+from .model import compression, contact_force, ode_force
 from .problem import Problem
 from .results import RunStatus
 from .road import Road
@@ -41,15 +40,9 @@ def _cvodes_pieces(problem: Problem, road: Road, rtol, atol):
 
 def _mode_fixed(problem, x, u, rd, mode):
     """(delta, F_lin, xdot with the force mode * F_lin) from the model's Functions."""
-    if hasattr(model, "compression"):
-        delta = model.compression(problem)(x, rd)[0]
-        F_lin = contact_force(problem, "linear")(x, rd)
-        return delta, F_lin, ode_force(problem)(x, u, rd, mode * F_lin)
-    # TRANSITION: until the physics branch (model.compression, contact_force "linear") lands
-    v = problem.vehicle
-    delta = rd[0] - x[1] + v.static_deflection
-    F_lin = v.k * delta + v.c * (rd[1] * x[3] - x[4])
-    return delta, F_lin, ode_force(problem)(x, u, mode * F_lin)
+    delta = compression(problem)(x, rd)[0]
+    F_lin = contact_force(problem, "linear")(x, rd)
+    return delta, F_lin, ode_force(problem)(x, u, rd, mode * F_lin)
 
 
 class CvodesSampler:

@@ -9,6 +9,8 @@ Upright on a flat road, at rest or moving at a constant speed v: ``x_op = [0, 0,
 ``road_op = [0, 0]``. The forward position x is a moving coordinate: nothing in the model depends on x itself
 (the road enters as an input), so the column of A for x is zero and A, B do not depend on v. Only the road
 matrix E does: the tyre compression rate is ``yr' xdot - ydot``, so the slope column carries ``c v``.
+With ``[contact] road_force = "gradient"`` (SPEC 2a) the slope column also carries the force -k d0 yr' on x
+(and through the mass matrix on theta); the second-order form uses the same law as ``model.ode``.
 At the point the tyre is compressed by d0 > 0 and pushes with k d0 > 0, so the switching contact law is active
 and smooth there; its exact Jacobian is the Kelvin-Voigt branch.
 
@@ -360,7 +362,7 @@ def linearize(problem: Problem, speed: float = 0.0, *, contact: str = "switching
     rd = ca.SX.sym("road", 2)
     f = ode(problem, contact)(x, u, rd)
     psym = ca.SX.sym("p", 8)
-    mech = mechanics(x, u, rd, psym, contact=contact)
+    mech = mechanics(x, u, rd, psym, contact=contact, road_force=problem.contact.road_force)
     q, qd = x[:3], x[3:]
     pv = params(problem)
     outs = [f, ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(f, rd), mech["M"],

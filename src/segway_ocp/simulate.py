@@ -67,10 +67,7 @@ _STOPPED = -1.0  # status output of a sample after the run has stopped (not a Ru
 # building blocks
 
 def _u_max(problem: Problem) -> np.ndarray:
-    lim = problem.limits
-    if hasattr(lim, "u_max"):
-        return np.asarray(lim.u_max, dtype=float)
-    return np.array([lim.tau_max, lim.tau_w_max])  # TRANSITION: until the physics branch (Limits.u_max) lands
+    return np.asarray(problem.limits.u_max, dtype=float)
 
 
 def _plant_rhs(problem: Problem, bank: ca.Function, contact: str, smoothing: float | None = None) -> ca.Function:

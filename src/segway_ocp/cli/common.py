@@ -30,13 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import road as road_mod
 from ..controllers import pd_balance, start_state
 from ..lqr import lqr_controller
 from ..plots import plot_run
 from ..problem import ProblemError, load_problem
 from ..results import closed_loop_record, save_result, strict_json
-from ..road import Road, RoadError, class_table
+from ..road import Road, RoadError, parse_road_spec
 from ..simulate import MAX_SAMPLES, MAX_STEPS, check_run_length as _check_samples
 
 __all__ = ["UsageError", "ArgParser", "add_common", "parse", "fail", "resolve_problem_and_road", "make_road",
@@ -119,18 +118,11 @@ def job_main(prog: str):
 
 def _parse_road(problem, text: str) -> str:
     """The canonical road text: the class letter, or the obstacle spec as given (lower case)."""
-    if hasattr(road_mod, "parse_road_spec"):
-        try:
-            choice = road_mod.parse_road_spec(text, problem)
-        except RoadError as exc:
-            raise UsageError(f"--road: {exc}") from None
-        return choice.road_class if choice.kind == "iso" else str(text).strip().lower()
-    table = class_table(problem)  # TRANSITION: until the physics branch (road.parse_road_spec) lands
-    cls = str(text).upper()
-    if cls not in table:
-        raise UsageError(f"--road {text!r} is not allowed; problem {problem.name!r} has classes "
-                         f"{', '.join(sorted(table))}")
-    return cls
+    try:
+        choice = parse_road_spec(text, problem)
+    except RoadError as exc:
+        raise UsageError(f"--road: {exc}") from None
+    return choice.road_class if choice.kind == "iso" else str(text).strip().lower()
 
 
 def resolve_problem_and_road(args):
@@ -206,9 +198,7 @@ def make_road(problem, cls: str, args) -> Road:
     """The run's road: the distance travelled plus a margin, at most ``MAX_ROAD_LENGTH`` [m] (it repeats)."""
     length = min((args.speed / 3.6) * args.duration * 1.2 + 20.0, MAX_ROAD_LENGTH)
     try:
-        if hasattr(Road, "from_spec"):
-            return Road.from_spec(cls, length, seed=args.seed, problem=problem)
-        return Road.iso8608(cls, length, seed=args.seed, problem=problem)
+        return Road.from_spec(cls, length, seed=args.seed, problem=problem)
     except RoadError as exc:
         raise UsageError(f"--road: {exc}") from None
 
