@@ -239,3 +239,15 @@ def test_failed_jit_build_is_reported(tmp_path, capsys, monkeypatch):
     out, err = capsys.readouterr()
     assert "CasADi VM" in out and "JIT build failed" in err
     sim._CHUNKS.clear()
+
+
+def test_simulate_over_an_obstacle(tmp_path, capsys):
+    """--road takes obstacles (SPEC 3a); the record names the road as given and the file name carries it."""
+    argv = ["--road", "curb:0.02", "--speed", "5", "--duration", "2", "--controller", "pd", "--problem",
+            "transporter", "--json", "--out", str(tmp_path)]
+    assert job_main("simulate")(argv) == 0
+    rec = _last_json(capsys)
+    assert rec["road"] == "curb:0.02" and rec["fell"] is False and "curb-0-02" in rec["files"][0]
+    assert job_main("simulate")(argv[:1] + ["curb:-1"] + argv[2:]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--road" in err
