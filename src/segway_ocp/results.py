@@ -19,7 +19,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Callable
 
+import casadi
+import control
 import numpy as np
+import scipy
+
+from . import __version__
 
 __all__ = ["RunStatus", "SimResult", "closed_loop_record", "save_result", "load_result", "write_atomic",
            "write_json_atomic", "write_text_atomic", "strict_json", "json_safe", "versions"]
@@ -177,20 +182,8 @@ def closed_loop_record(res: SimResult, **overrides) -> dict:
 
 def versions() -> dict:
     """Versions of the libraries a result depends on."""
-    import casadi
-    import scipy
-
-    from . import __version__
-
-    out = {"segway_ocp": __version__, "python": platform.python_version(), "numpy": np.__version__,
-           "scipy": scipy.__version__, "casadi": casadi.__version__}
-    try:
-        import control
-
-        out["control"] = control.__version__
-    except ImportError:  # pragma: no cover - control is a dependency
-        pass
-    return out
+    return {"segway_ocp": __version__, "python": platform.python_version(), "numpy": np.__version__,
+            "scipy": scipy.__version__, "casadi": casadi.__version__, "control": control.__version__}
 
 
 def write_atomic(path, write: Callable[[BinaryIO], None]) -> Path:
