@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import enum
+import importlib.metadata
 import json
 import math
 import os
@@ -19,10 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Callable
 
-import casadi
-import control
 import numpy as np
-import scipy
 
 from . import __version__
 
@@ -182,8 +180,14 @@ def closed_loop_record(res: SimResult, **overrides) -> dict:
 
 def versions() -> dict:
     """Versions of the libraries a result depends on."""
-    return {"segway_ocp": __version__, "python": platform.python_version(), "numpy": np.__version__,
-            "scipy": scipy.__version__, "casadi": casadi.__version__, "control": control.__version__}
+    # read from the installed distributions' metadata: no need to import python-control just to name it
+    out = {"segway_ocp": __version__, "python": platform.python_version()}
+    for dist in ("numpy", "scipy", "casadi", "control"):
+        try:
+            out[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            out[dist] = None
+    return out
 
 
 def write_atomic(path, write: Callable[[BinaryIO], None]) -> Path:
