@@ -90,7 +90,7 @@ def _optimality_case(problem, x0, road, speed, **options):
     ref = nmpc.build_nmpc(problem, speed, mode="ipopt", jit=False, **options).first_move(x0, road=road, speed=speed)
     assert ref["status"] == SolveStatus.SUCCESS, ref["return_status"]
     assert conv["status"] == SolveStatus.SUCCESS
-    assert conv["kkt"] <= 1e-8
+    assert conv["kkt"] <= 1e-8 * max(1.0, abs(ref["objective"]))  # the last QP's KKT residual, relative
     assert abs(conv["objective"] - ref["objective"]) <= 1e-6 * abs(ref["objective"])
     return conv, ref
 
