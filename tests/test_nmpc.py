@@ -246,7 +246,8 @@ def test_command_line_modes(tmp_path, capsys, mode):
     rec = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert rec["controller"] == f"nmpc-{mode}" and rec["compiled"] is False
     assert rec["statuses"]["SUCCESS"] == 5 and rec["solver_failures"] == 0
-    assert (tmp_path / f"transporter_H_10kmh_seed0_N40_dt20ms_{mode}_0p1s.npz").exists()
+    names = [f.name for f in tmp_path.glob("*.npz")]
+    assert names == [f"transporter_H_10kmh_seed0_nmpc-{mode}_0p1s_dt0p02_horizon-40_n-sub-4.npz"]
 
 
 @pytest.mark.slow  # two gcc builds (NMPC and the DLQR's simulation loop), about a minute
@@ -268,7 +269,7 @@ def test_command_line_run_compiles_once_and_compares_with_the_dlqr(tmp_path, cap
         assert "compiling" not in capsys.readouterr().err  # the compiled library comes from the disk cache
     from segway_ocp.results import load_result
 
-    res = load_result(tmp_path / "paper_H_30kmh_seed0_N10_dt20ms_rti_0p4s")
+    res = load_result(tmp_path / "paper_H_30kmh_seed0_nmpc-rti_0p4s_dt0p02_horizon-10_n-sub-4")
     assert res.extra["solve_ms"].size == 20
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 
@@ -15,11 +14,12 @@ from . import common as cli
 
 __all__ = ["main"]
 
+PROG = "python -m segway_ocp.nmpc"
 _PLANT_DT = 1e-3  # plant RK4 step [s]
 
 
 def _parser():
-    parser = cli.ArgParser(prog="python -m segway_ocp.nmpc",
+    parser = cli.ArgParser(prog=PROG,
                            description="NMPC computing tau and tau_w over a previewed ISO 8608 road, closed loop "
                                        "on the switching-contact plant (1 ms RK4), beside the DLQR.")
     cli.add_common(parser, duration=20.0)
@@ -51,17 +51,15 @@ def _options(args, problem) -> NMPCOptions:
                                         jit=not args.no_jit)
     except ValueError as exc:
         raise cli.UsageError(f"--problem {args.problem}: nmpc settings: {exc}") from None
-    if args.duration < opts.dt * (1 - 1e-9):
-        raise cli.UsageError(f"--duration {args.duration:g} is not allowed; expected at least one NMPC sample "
-                             f"({opts.dt:g} s)")
+    cli.check_run_length(args, opts.dt, int(round(opts.dt / _PLANT_DT)))
     return opts
 
 
-def _stem(args, problem, opts):
-    """Output name from what was run (no dots: results append their suffixes; 0.5 s is written 0p5s)."""
-    name = (f"{problem.name}_{args.road}_{args.speed:g}kmh_seed{args.seed}_N{opts.horizon}_dt{1e3 * opts.dt:g}ms_"
-            f"{opts.mode}_{args.duration:g}s")
-    return name.replace(".", "p")
+def _stem(out, args, problem, opts):
+    """Output name from what was run: problem, road, speed, seed, mode, duration, dt, horizon, n_sub."""
+    return cli.output_stem(out, problem=problem.name, road=args.road, speed_kmh=args.speed, seed=args.seed,
+                           controller=f"nmpc-{opts.mode}", duration_s=args.duration, dt_s=opts.dt,
+                           horizon=opts.horizon, n_sub=opts.n_sub)
 
 
 def _compare(problem, road, nm, v, x0, args):
@@ -103,23 +101,9 @@ def _summary(title, rec, lqr):
     print(f"  files: {', '.join(rec['files'])}")
 
 
-def _strict(o):
-    """The record as strict JSON values: numpy scalars as numbers, non-finite numbers (a fell run's cost) null."""
-    if isinstance(o, dict):
-        return {k: _strict(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_strict(v) for v in o]
-    if hasattr(o, "item") and not isinstance(o, (str, bytes)):
-        o = o.item()
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o
-
-
-def _run(args, problem, opts) -> int:
+def _run(args, problem, opts, out) -> int:
     v = args.speed / 3.6
     road = cli.make_road(problem, args.road, args)
-    out = cli.out_dir(args, "nmpc")
     nm = build_nmpc(problem, v, options=opts,
                     on_compile=lambda: print("compiling the NMPC (once) ...", file=sys.stderr, flush=True))
     x0 = start_state(v, math.radians(args.theta0))
@@ -129,7 +113,7 @@ def _run(args, problem, opts) -> int:
                        config={"road": args.road, "seed": args.seed, "speed_kmh": args.speed,
                                "theta0_deg": args.theta0, "tau_max": problem.limits.tau_max,
                                "tau_w_max": problem.limits.tau_w_max})
-    stem = out / _stem(args, problem, opts)
+    stem = _stem(out, args, problem, opts)
     save_result(res, stem)
     pngs = plot_nmpc(res, road, stem, title=f"nmpc ({opts.mode}): {problem.name}, class {args.road}, "
                      f"{args.speed:g} km/h", nmpc=nm)
@@ -139,28 +123,27 @@ def _run(args, problem, opts) -> int:
     rec = closed_loop_record(res, mode=opts.mode, horizon=opts.horizon, nmpc_dt_s=opts.dt,
                              **{k: st[k] for k in keys})
     rec["files"] = [str(stem) + ".npz", str(stem) + ".json"] + [str(p) for p in pngs]
+    rec["status_line"] = cli.status_line(rec)
     rec["lqr"] = None if args.no_compare else _compare(problem, road, nm, v, x0, args)
     if args.json:
-        print(json.dumps(_strict(rec), allow_nan=False))
+        cli.print_json(rec)
     else:
         _summary(f"nmpc ({opts.mode}): {problem.name}, class {args.road}, {args.speed:g} km/h, "
                  f"{args.duration:g} s", rec, rec["lqr"])
     return 0
 
 
+@cli.job_main(PROG)
 def main(argv=None) -> int:
-    """``python -m segway_ocp.nmpc``: the NMPC over an ISO 8608 road (exit 0; 2 bad flags; 130 interrupted)."""
+    """``python -m segway_ocp.nmpc``: the NMPC over a road (exit 0; 2 bad flags; 130 interrupted)."""
     parser = _parser()
     args = cli.parse(parser, argv)
     if args is None:
-        return 2
+        return cli.EXIT_USAGE
     try:
         problem, args.road = cli.resolve_problem_and_road(args)
         opts = _options(args, problem)
+        out = cli.check_out(args, "nmpc")
     except cli.UsageError as exc:
         return cli.fail(parser, exc)
-    try:
-        return _run(args, problem, opts)
-    except KeyboardInterrupt:
-        print(f"{parser.prog}: interrupted", file=sys.stderr)
-        return 130
+    return _run(args, problem, opts, out)
