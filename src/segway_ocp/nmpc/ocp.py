@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.linalg as sla
 
 from .._casadi import rk4
+from ..lqr import dlqr_gain
 from ..model import ode
 from ..problem import Problem
 
@@ -136,8 +136,8 @@ def dlqr(problem: Problem, speed: float = 0.0, *, dt: float | None = None, n_sub
          smoothing: float | None = None) -> dict:
     """DLQR of the shooting map linearised at the moving upright equilibrium (flat road, u = 0).
 
-    The vertical subsystem (y, ydot) is decoupled from the rest at upright and unweighted; the Riccati equation
-    is solved on the coupled subsystem (x, theta, xdot, thetadot) when the decoupling holds.
+    The design is ``lqr.dlqr_gain`` (the project's one DLQR: on the controllable subsystem when the vertical
+    (y, ydot) part is decoupled and unweighted, as at upright) on the pair of the shooting map.
 
     Returns
     -------
@@ -149,15 +149,7 @@ def dlqr(problem: Problem, speed: float = 0.0, *, dt: float | None = None, n_sub
     _, Fj = stage_functions(problem, dt, n_sub, smoothing=smoothing)
     _, A, B = Fj(np.array([0.0, 0.0, 0.0, speed, 0.0, 0.0]), np.zeros(2), np.zeros((2, n_sub)))
     A, B = np.array(A), np.array(B)
-    c, v = [0, 2, 3, 5], [1, 4]
-    decoupled = (np.abs(A[np.ix_(c, v)]).max() < 1e-12 and np.abs(A[np.ix_(v, c)]).max() < 1e-12
-                 and np.abs(B[v]).max() < 1e-12 and np.abs(Q[np.ix_(c, v)]).max() == 0
-                 and np.abs(Q[np.ix_(v, v)]).max() == 0)
-    idx = c if decoupled else list(range(NX))
-    P = np.zeros((NX, NX))
-    P[np.ix_(idx, idx)] = sla.solve_discrete_are(A[np.ix_(idx, idx)], B[idx], Q[np.ix_(idx, idx)], R)
-    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-    K[:, [i for i in range(NX) if i not in idx]] = 0.0
+    K, P = dlqr_gain(A, B, Q, R)
     return {"K": K, "P": 0.5 * (P + P.T), "Ad": A, "Bd": B, "Q": Q, "R": R}
 
 
