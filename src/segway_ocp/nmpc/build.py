@@ -175,7 +175,9 @@ class NMPC:
 
     def first_move(self, x0, *, road: Road | None = None, speed: float = 0.0, u_prev=(0.0, 0.0),
                    converged: bool = True, guess=None) -> dict:
-        """Solve once from x0 at t = 0 (reference position 0); returns the solve's named outputs (numpy).
+        """Solve once from the state x0 (6, SI: m, rad, m/s, rad/s) at t = 0 (reference position 0 m), speed [m/s].
+
+        Returns the solve's named outputs (numpy) plus ``plan``.
 
         ``converged`` uses the first-sample solver (``converged`` for ``rti``); ``guess`` a plan (default
         the DLQR rollout).

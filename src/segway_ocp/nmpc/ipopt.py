@@ -37,7 +37,7 @@ class IpoptSolve:
         npv = preview.numel()
         p = ca.MX.sym("p", NX + 2 + npv + NU)
         ppv = ca.reshape(p[NX + 2:NX + 2 + npv], preview.shape)
-        f, gaps = ocp.objective_and_gaps(p[:NX], p[NX:NX + 2], ppv, w, p[-NU:])
+        f, gaps = ocp.objective_and_gaps(p[NX:NX + 2], ppv, w, p[-NU:])
         opts = dict(_DEFAULTS)
         opts.update(options or {})
         self.solver = ca.nlpsol("nmpc_ipopt", "ipopt", {"x": w, "p": p, "f": f, "g": ca.vec(gaps)}, opts)

@@ -107,6 +107,7 @@ class NMPCOptions:
         return cls(**base)
 
     def replace(self, **changes) -> "NMPCOptions":
+        """A copy with ``changes`` (checked again)."""
         return dataclasses.replace(self, **changes)
 
 
@@ -135,6 +136,9 @@ def stage_functions(problem: Problem, dt: float, n_sub: int = 4, *, smoothing: f
 def dlqr(problem: Problem, speed: float = 0.0, *, dt: float | None = None, n_sub: int = 4, Q=None, R=None,
          smoothing: float | None = None) -> dict:
     """DLQR of the shooting map linearised at the moving upright equilibrium (flat road, u = 0).
+
+    ``speed`` [m/s] of the equilibrium, ``dt`` the interval [s] (default the problem's), ``n_sub`` RK4 steps,
+    ``smoothing`` the predictor's contact smoothing (fraction of the static deflection, dimensionless).
 
     The design is ``lqr.dlqr_gain`` (the project's one DLQR: on the controllable subsystem when the vertical
     (y, ydot) part is decoupled and unweighted, as at upright) on the pair of the shooting map.
@@ -220,11 +224,13 @@ class OCP:
                 ca.MX.sym("plan", NX * (N + 1) + NU * N), ca.MX.sym("u_prev", NU))
 
     def unpack(self, plan):
+        """States (6, N + 1) and inputs (2, N) of a plan vector."""
         N = self.N
         return ca.reshape(plan[:NX * (N + 1)], NX, N + 1), ca.reshape(plan[NX * (N + 1):], NU, N)
 
     @staticmethod
     def pack(X, U):
+        """The plan vector: vec(X) then vec(U)."""
         return ca.vertcat(ca.vec(X), ca.vec(U))
 
     def preview_parts(self, preview):
@@ -238,7 +244,7 @@ class OCP:
         z = ca.DM.zeros(1, N + 1)
         return ca.vertcat(ref[0] + ref[1] * t, z, z, ref[1] * ca.DM.ones(1, N + 1), z, z)
 
-    def objective_and_gaps(self, x0, ref, preview, plan, u_prev):
+    def objective_and_gaps(self, ref, preview, plan, u_prev):
         """NLP objective and shooting gaps (6, N) of a plan (the IPOPT reference's functions)."""
         N = self.N
         X, U = self.unpack(plan)
@@ -250,7 +256,11 @@ class OCP:
         return ca.sum2(ell) + ellN, gaps
 
     def qp_data(self, x0, ref, preview, plan, u_prev):
-        """The Gauss-Newton QP at a plan as ``riccati_qp`` data (dict), with the plan's X, U and objective."""
+        """The Gauss-Newton QP at a plan as ``riccati_qp`` data (dict), with the plan's X, U and objective.
+
+        Symbolic arguments of the solve: the state x0 (6) [m, rad, m/s, rad/s], ref = [s_ref [m], v [m/s]],
+        the preview, the plan and u_prev [N m].
+        """
         N = self.N
         X, U = self.unpack(plan)
         XR = self.refs(ref)

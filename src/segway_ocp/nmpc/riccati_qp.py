@@ -224,7 +224,7 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, name: str 
     max_iter : int
         Interior-point iterations at most; once the KKT residual is below ``tol`` the rest pass through.
     tol : float
-        Tolerance on the stationarity, complementarity and feasibility (absolute, in the QP's units), but not
+        Tolerance on the stationarity, complementarity and feasibility [the QP's own units], but not
         below 1e4 machine epsilons times the largest entry of Q, R, Q_N, q, r, q_N (round-off: a QP with a
         1e5 penalty weight cannot reach 1e-8 absolute).
     name : str

@@ -20,10 +20,12 @@ class SolveStatus(enum.IntEnum):
 
     @property
     def message(self) -> str:
+        """What the status means, one line."""
         return _SOLVE_MESSAGES[self]
 
     @property
     def ok(self) -> bool:
+        """True for SUCCESS."""
         return self is SolveStatus.SUCCESS
 
 
@@ -47,5 +49,6 @@ class Fallback(enum.IntEnum):
 
     @property
     def message(self) -> str:
+        """Where the input came from, one line."""
         return {Fallback.NONE: "the NMPC solve", Fallback.PLAN: "the previous plan, shifted (replayed)",
                 Fallback.LQR: "the DLQR fallback"}[self]
