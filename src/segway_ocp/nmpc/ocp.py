@@ -193,7 +193,7 @@ class OCP:
     # -- stage functions ------------------------------------------------------------------------------------
 
     def _stage_pieces(self):
-        Q, R, Rr, P = self.Q, self.R, self.Rr, self.P
+        Q, R, Rr, P = (ca.sparsify(ca.DM(M)) for M in (self.Q, self.R, self.Rr, self.P))  # structural zeros
         x, up, u = ca.SX.sym("x", NX), ca.SX.sym("up", NU), ca.SX.sym("u", NU)
         rdm, xr = ca.SX.sym("rdm", 2, self.n_sub), ca.SX.sym("xr", NX)
         xn, A, B = self.Fj(x, u, rdm)

@@ -49,11 +49,30 @@ _FLOOR = 1e4 * 2.220446049250313e-16  # tolerance floor relative to the data's l
 
 @dataclass(frozen=True)
 class QPDims:
-    """Dimensions of the stage-wise QP: ``nx`` states, ``nu`` inputs, ``N`` stages."""
+    """Dimensions of the stage-wise QP: ``nx`` states, ``nu`` inputs, ``N`` stages.
+
+    ``patterns`` optionally gives the structural sparsity of the stage blocks ``A`` (nx, nx), ``B`` (nx, nu),
+    ``Q`` (nx, nx), ``S`` (nu, nx), ``R`` (nu, nu) (a ``casadi.Sparsity`` each, the same for every stage):
+    the recursions then skip the structural zeros (the solve's inputs must have that sparsity).
+    """
 
     nx: int
     nu: int
     N: int
+    patterns: tuple = ()
+
+    def pattern(self, key: str) -> ca.Sparsity:
+        """The stage block's sparsity (dense unless given in ``patterns``)."""
+        shape = {"A": (self.nx, self.nx), "B": (self.nx, self.nu), "Q": (self.nx, self.nx),
+                 "S": (self.nu, self.nx), "R": (self.nu, self.nu)}[key]
+        sp = dict(self.patterns).get(key)
+        return ca.Sparsity.dense(*shape) if sp is None else sp
+
+    def symbol(self, key: str) -> ca.MX:
+        """The MX input of the solve for ``key`` (stage blocks side by side, with their pattern)."""
+        if key in ("A", "B", "Q", "S", "R"):
+            return ca.MX.sym(key, ca.horzcat(*([self.pattern(key)] * self.N)))
+        return ca.MX.sym(key, *self.shapes()[key])
 
     def shapes(self) -> dict:
         """Shape of every input of the solve Function: block rows of stage matrices side by side."""
@@ -76,8 +95,8 @@ class _Stages:
         nx, nu = d.nx, d.nu
         x, xn, dx = ca.SX.sym("x", nx), ca.SX.sym("xn", nx), ca.SX.sym("dx", nx)
         u = ca.SX.sym("u", nu)
-        A, B, c = ca.SX.sym("A", nx, nx), ca.SX.sym("B", nx, nu), ca.SX.sym("c", nx)
-        Q, S, R = ca.SX.sym("Q", nx, nx), ca.SX.sym("S", nu, nx), ca.SX.sym("R", nu, nu)
+        A, B, c = ca.SX.sym("A", d.pattern("A")), ca.SX.sym("B", d.pattern("B")), ca.SX.sym("c", nx)
+        Q, S, R = ca.SX.sym("Q", d.pattern("Q")), ca.SX.sym("S", d.pattern("S")), ca.SX.sym("R", d.pattern("R"))
         q, r = ca.SX.sym("q", nx), ca.SX.sym("r", nu)
         # gradients, defect and objective of a stage at the iterate
         gq = Q @ x + S.T @ u + q
@@ -123,7 +142,7 @@ class _IPM:
     def __init__(self, d: QPDims):
         self.d = d
         self.st = _Stages(d)
-        self.data = {k: ca.MX.sym(k, *s) for k, s in d.shapes().items() if k != "u_init"}
+        self.data = {k: d.symbol(k) for k in d.shapes() if k != "u_init"}
 
     def _r(self, M, blk):
         return _rev(M, blk)

@@ -61,7 +61,8 @@ def sqp_function(ocp: OCP, name: str, *, max_iter: int | None, tol: float, qp_it
         linearisation point), ``kkt`` (the last QP's KKT residual), ``sqp_iterations``, ``qp_iterations``
         (of the last QP) and ``step_inf`` (the last step, max |du| / u_max and |dx|).
     """
-    qp = qp_solver(QPDims(NX + NU, NU, ocp.N), max_iter=qp_iter, tol=qp_tol, name="riccati_qp")
+    pats = tuple((k, ocp.lin.sparsity_out(i)) for k, i in (("A", 1), ("B", 2), ("Q", 3), ("S", 4), ("R", 5)))
+    qp = qp_solver(QPDims(NX + NU, NU, ocp.N, pats), max_iter=qp_iter, tol=qp_tol, name="riccati_qp")
     step = _sqp_step(ocp, qp)
     x0, ref, preview, plan, u_prev = syms = ocp.symbols()
     if max_iter is None:
