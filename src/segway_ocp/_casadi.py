@@ -11,13 +11,19 @@ import contextlib
 import hashlib
 import os
 import shutil
+import signal
+import subprocess
 import tempfile
+from pathlib import Path
 from typing import Callable, Hashable
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["jit_options", "compiled_function", "rk4", "usable_cores", "dense_call", "digest", "BoundedCache"]
+__all__ = ["jit_options", "compiled_function", "rk4", "usable_cores", "dense_call", "digest", "BoundedCache",
+           "cache_dir", "compile_library", "LIBRARY_CFLAGS"]
+
+LIBRARY_CFLAGS = ("-O2", "-march=native", "-shared", "-fPIC")
 
 
 def jit_options(jit: bool = True) -> dict:
@@ -154,3 +160,66 @@ class BoundedCache:
     def clear(self) -> None:
         """Drop every entry."""
         self._items.clear()
+
+
+def cache_dir() -> Path:
+    """Folder of the compiled libraries kept between processes: ``$SEGWAY_OCP_CACHE`` or the user cache folder."""
+    env = os.environ.get("SEGWAY_OCP_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "segway_ocp"
+
+
+def compile_library(fns: list, *, jit: bool = True, prefix: str = "lib", on_compile=None,
+                    cflags: tuple = LIBRARY_CFLAGS) -> tuple[list, bool]:
+    """Functions generated into one C library with ``casadi.CodeGenerator``, compiled by gcc, cached on disk.
+
+    The library is named by a digest of the serialised Functions, the CasADi version and the flags, kept under
+    ``cache_dir()`` and loaded with ``casadi.external``: a second process with the same Functions skips gcc.
+
+    Parameters
+    ----------
+    fns : list of casadi.Function
+        Generated into one library (names must differ).
+    jit : bool
+        False (or no gcc) returns ``fns`` themselves for CasADi's virtual machine.
+    prefix : str
+        File name prefix of the library.
+    on_compile : callable, optional
+        Called (no arguments) just before gcc runs (not when the library is on disk already).
+    cflags : tuple of str
+        gcc flags.
+
+    Returns
+    -------
+    (list of casadi.Function, bool)
+        The loaded Functions (same order) and whether they are compiled; a failed gcc gives ``(fns, False)``.
+    """
+    if not jit or shutil.which("gcc") is None:
+        return list(fns), False
+    key = digest(ca.__version__, tuple(cflags), *[f.serialize() for f in fns])[:20]
+    lib = cache_dir() / f"{prefix}_{key}.so"
+    if not lib.exists():
+        if on_compile is not None:
+            on_compile()
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix="segway_ocp_lib_") as tmp:
+            gen = ca.CodeGenerator("segway_lib.c", {"with_header": False})
+            for f in fns:
+                gen.add(f)
+            gen.generate(tmp + os.sep)
+            so = Path(tmp) / "segway_lib.so"
+            try:
+                run = subprocess.run(["gcc", *cflags, "-o", str(so), str(Path(tmp) / "segway_lib.c"), "-lm"],
+                                     capture_output=True)
+            except OSError:
+                return list(fns), False
+            if run.returncode == -signal.SIGINT:  # Ctrl-C reached gcc first: stop, never fall back to the VM
+                raise KeyboardInterrupt
+            if run.returncode != 0:
+                return list(fns), False  # the caller reports compiled = False
+            part = lib.with_name(f".{lib.name}.{os.getpid()}.tmp")
+            shutil.copyfile(so, part)
+            os.replace(part, lib)  # atomic: a concurrent build never sees half a library
+    return [ca.external(f.name(), str(lib)) for f in fns], True

@@ -12,19 +12,13 @@ flags, and loaded with ``casadi.external``; a second run with the same model and
 
 from __future__ import annotations
 
-import os
-import shutil
-import signal
-import subprocess
-import tempfile
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-from .._casadi import BoundedCache, dense_call, digest
+from .._casadi import BoundedCache, cache_dir, compile_library, dense_call, digest
 from ..model import params
 from ..problem import Problem
 from ..road import Road
@@ -35,16 +29,6 @@ from .sqp import SOLVE_OUTPUTS, sqp_function
 __all__ = ["NMPC", "build_nmpc", "cache_dir", "FunctionSolve"]
 
 _BUILT = BoundedCache(8)
-_CFLAGS = ("-O2", "-march=native", "-shared", "-fPIC")
-
-
-def cache_dir() -> Path:
-    """Folder of the compiled NMPC libraries: ``$SEGWAY_OCP_CACHE`` or the user cache folder."""
-    env = os.environ.get("SEGWAY_OCP_CACHE")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "segway_ocp"
 
 
 class FunctionSolve:
@@ -65,34 +49,8 @@ class FunctionSolve:
 
 
 def _compile(fns: list[ca.Function], jit: bool, on_compile=None) -> tuple[list[ca.Function], bool]:
-    """Compile Functions into one shared library (cached on disk), or return them for the VM."""
-    if not jit or shutil.which("gcc") is None:
-        return fns, False
-    key = digest(ca.__version__, _CFLAGS, *[f.serialize() for f in fns])[:20]
-    lib = cache_dir() / f"nmpc_{key}.so"
-    if not lib.exists():
-        if on_compile is not None:
-            on_compile()
-        lib.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(prefix="segway_ocp_nmpc_") as tmp:
-            gen = ca.CodeGenerator("nmpc_lib.c", {"with_header": False})
-            for f in fns:
-                gen.add(f)
-            gen.generate(tmp + os.sep)
-            so = Path(tmp) / "nmpc_lib.so"
-            try:
-                run = subprocess.run(["gcc", *_CFLAGS, "-o", str(so), str(Path(tmp) / "nmpc_lib.c"), "-lm"],
-                                     capture_output=True)
-            except OSError:
-                return fns, False
-            if run.returncode == -signal.SIGINT:  # Ctrl-C reached gcc first: stop, never fall back to the VM
-                raise KeyboardInterrupt
-            if run.returncode != 0:
-                return fns, False  # reported: NMPC.compiled is False
-            part = lib.with_name(f".{lib.name}.{os.getpid()}.tmp")
-            shutil.copyfile(so, part)
-            os.replace(part, lib)  # atomic: a concurrent build never sees half a library
-    return [ca.external(f.name(), str(lib)) for f in fns], True
+    """The NMPC's Functions in one shared library (``_casadi.compile_library``, cached on disk)."""
+    return compile_library(fns, jit=jit, prefix="nmpc", on_compile=on_compile)
 
 
 @dataclass(frozen=True, eq=False)
@@ -236,6 +194,7 @@ def _build(problem, speed, opts: NMPCOptions, ipopt_options, on_compile) -> NMPC
                                    opts.max_iter, tol=opts.tol, **qp))
         if opts.mode == "rti":
             fns.insert(1, sqp_function(ocp, "nmpc_first", max_iter=opts.max_iter, tol=opts.tol, **qp))
+    raw = {f.name(): f for f in fns}  # uncompiled, for the compiled closed loop (nmpc.compiled_loop)
     fns, compiled = _compile(fns, opts.jit, on_compile)
     if opts.mode == "ipopt":
         solve = first = IpoptSolve(ocp, ipopt_options)
@@ -247,4 +206,4 @@ def _build(problem, speed, opts: NMPCOptions, ipopt_options, on_compile) -> NMPC
         shift, initial = fns[-2:]
     return NMPC(problem=problem, options=opts, solve=solve, first=first, shift=shift, initial=initial, K=lq["K"],
                 P=lq["P"], limits=ocp.lim.copy(), compiled=compiled, build_s=time.perf_counter() - t0,
-                design_speed=speed)
+                design_speed=speed, extra={"functions": raw})

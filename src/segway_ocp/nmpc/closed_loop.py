@@ -53,7 +53,7 @@ class _Loop:
     """The controller's memory between samples and the per-sample records."""
 
     def __init__(self, nm: NMPC, n: int):
-        self.nm, self.plan, self.streak = nm, None, 0
+        self.nm, self.plan, self.streak, self.preview = nm, None, 0, True
         self.shift, self.initial = dense_call(nm.shift), dense_call(nm.initial)  # buffered: no DM conversions
         self.u_prev = np.zeros(2)
         self.counts = Counter()
@@ -93,7 +93,7 @@ def _fallback(lp: _Loop, x, ref, guess) -> tuple[np.ndarray, Fallback]:
 def _controller_step(lp: _Loop, k: int, x, ref, road: Road, v: float, deadline, injected: bool) -> np.ndarray:
     """Preview, shift, solve, check: the input of sample k (records into ``lp``)."""
     nm, rec = lp.nm, lp.rec
-    pv = nm.preview(road, x[0], v)
+    pv = nm.preview(road, x[0], v) if lp.preview else np.zeros((2, nm.n_preview))
     guess = np.asarray((lp.initial(x, ref, pv) if lp.plan is None else lp.shift(lp.plan, ref, pv))[0]).ravel()
     out, status, elapsed = _solve(nm.first if k == 0 else nm.solve, x, ref, pv, guess, lp.u_prev, injected)
     overrun = deadline is not None and k > 0 and elapsed > deadline
@@ -116,7 +116,7 @@ def _controller_step(lp: _Loop, k: int, x, ref, road: Road, v: float, deadline, 
 def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.0, x0=None, mode: str = "rti",
              nmpc: NMPC | None = None, deadline: float | None | str = "dt", faults: Sequence[int] = (),
              plant_dt: float = 1e-3, jit: bool | None = None, progress: Callable[[float], None] | None = None,
-             config: dict | None = None, plant=None, **build_options) -> SimResult:
+             config: dict | None = None, plant=None, preview: bool = True, **build_options) -> SimResult:
     """Closed loop: the NMPC at its sample time on the switching-contact plant, input held (zero-order hold).
 
     Parameters
@@ -143,6 +143,8 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
         Compile the plant (and the NMPC, when built here); default the NMPC's ``options.jit``.
     plant : callable, optional
         ``plant(x, u) -> x_next`` over one sample instead of ``simulate.plant_step`` (tests).
+    preview : bool
+        False: the road ahead is assumed flat (the preview is zeros; controller ``nmpc-nopreview``).
 
     Returns
     -------
@@ -164,6 +166,7 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     plant = plant if plant is not None else plant_step(problem, road, plant_dt, n_plant, jit=jit)
     faults = set(int(k) for k in faults)
     lp = _Loop(nm, n)
+    lp.preview = bool(preview)
     X, U = np.zeros((6, n + 1)), np.zeros((2, n))
     X[:, 0] = x
     code, m = 0, 0
@@ -235,7 +238,7 @@ def _assemble(problem, road, nm: NMPC, lp: _Loop, X, U, code, wall, duration, v,
                 f"{stats['fallback_lqr']} DLQR)")
     cfg = {"integrator": "rk4", "dt_s": plant_dt, "sample_s": h, "duration_s": duration, "speed_m_s": v,
            "speed_kmh": 3.6 * v, "contact": "switching", "road_label": road.label, "problem": problem.name,
-           "controller": f"nmpc-{nm.mode}", "mode": nm.mode, "horizon": nm.horizon, "nmpc_dt_s": nm.dt,
+           "controller": f"nmpc-{nm.mode}" + ("" if lp.preview else "-nopreview"), "preview": lp.preview, "mode": nm.mode, "horizon": nm.horizon, "nmpc_dt_s": nm.dt,
            "n_sub": nm.n_sub, "prediction_contact": "smooth", "deadline_s": deadline,
            "qp_iter": nm.options.qp_iter, "max_iter": nm.options.max_iter, "tol": nm.options.tol,
            "design_speed": nm.design_speed, "compiled": nm.compiled}

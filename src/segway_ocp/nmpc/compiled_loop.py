@@ -1,0 +1,598 @@
+"""The closed loop as one compiled CasADi Function for every controller, with the roads as data.
+
+One *sample* Function holds the controller (the NMPC's RTI step with its road preview read from the road
+table, or a ``controllers.Controller`` law such as the LQR or PD) and the plant's RK4 steps (switching contact,
+the road read from the same table). Samples are chained into a *chunk* (calls unrolled in two levels, so the
+road table is passed by pointer, never copied per sample: a ``mapaccum`` would repeat a non-accumulated input
+once per sample), the chunk is generated into one C library with the NMPC's solver (``_casadi.compile_library``,
+cached on disk between processes) and mapped over runs on threads (``Function.map`` with the table shared).
+The Python loop runs over chunks only.
+
+Roads as data: the Hermite coefficients c0..c3 of every road (``Road.coefficients``) stacked into one table of
+a fixed capacity (a power of two, zero padded) plus the grid [n, ds]; a run names its road by index ``j`` and a
+height scale ``a``. One compile serves every road of that capacity (per problem, controller set-up, horizon
+and sample time).
+
+Recorded inside the loop as named per-sample outputs: the run status (``results.RunStatus``; -1 once
+stopped), the solve status (``SolveStatus``; a fault injected by the caller is ``INJECTED``), the fallback
+(``Fallback``: the shifted plan while safe, else the DLQR input) and the solver's objective, KKT residual and
+iteration counts. Overruns cannot be timed inside one compiled call: the time per sample reported is the
+wall time of the batch over its samples (``stats["solve_ms_per_sample"]``); per-step timing and
+``mode="ipopt"`` stay with the Python loop (``run_nmpc``), the reference this loop matches to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .._casadi import BoundedCache, compile_library, dense_call, digest, usable_cores
+from ..controllers import Controller, Run, as_run
+from ..model import contact_force, ode, params
+from ..problem import Problem
+from ..results import RunStatus, SimResult
+from ..road import Road, RoadError
+from .build import NMPC, build_nmpc
+from .ocp import NU, NX, NMPCOptions
+from .status import Fallback, SolveStatus
+
+__all__ = ["RoadTable", "road_table", "CompiledLoop", "LoopBatch", "compiled_loop", "LOOP_CONTROLLERS",
+           "NMPC_OUTPUTS", "LAW_OUTPUTS"]
+
+LOOP_CONTROLLERS = ("nmpc", "nmpc-nopreview")  #: named controllers; any ``Controller`` is accepted too
+NMPC_OUTPUTS = ("x", "u", "run_status", "solve_status", "fallback", "objective", "kkt", "sqp_iterations",
+                "qp_iterations")
+LAW_OUTPUTS = ("x", "u", "run_status", "saturated", "bad_u")
+_FINITE_BOUND = 1e8  # a state entry beyond this counts as divergence [SI] (as in simulate and run_nmpc)
+_STOPPED = -1.0
+_LOOPS = BoundedCache(6)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# roads as data
+
+@dataclass(frozen=True, eq=False)
+class RoadTable:
+    """The Hermite coefficients of roads on one grid, stacked for the compiled loop.
+
+    Attributes
+    ----------
+    table : ndarray (capacity,)
+        c0..c3 of every interval, road after road, then zeros.
+    n : int
+        Intervals per road.
+    ds : float
+        Grid step [m].
+    roads : tuple of Road
+    """
+
+    table: np.ndarray
+    n: int
+    ds: float
+    roads: tuple
+
+    @property
+    def capacity(self) -> int:
+        """Length of ``table`` (a power of two): the compiled loop is built per capacity."""
+        return int(self.table.size)
+
+    @property
+    def grid(self) -> np.ndarray:
+        """[n, ds] as the loop reads it."""
+        return np.array([float(self.n), self.ds])
+
+
+def road_table(roads) -> RoadTable:
+    """Stack roads on a common grid (``Road.grid_key``) into a ``RoadTable``."""
+    roads = tuple(roads)
+    if not roads or not all(isinstance(r, Road) for r in roads):
+        raise RoadError("road_table needs at least one Road")
+    if any(r.grid_key() != roads[0].grid_key() for r in roads):
+        raise RoadError("road_table needs roads on a common grid (same length and ds)")
+    coef = np.concatenate([r.coefficients.ravel() for r in roads] + [np.zeros(4)])
+    cap = 1 << max(10, int(math.ceil(math.log2(coef.size))))
+    table = np.zeros(cap)
+    table[:coef.size] = coef
+    return RoadTable(table=table, n=roads[0].s.size - 1, ds=roads[0].ds, roads=roads)
+
+
+def _locate(s, grid, j):
+    """Table indices (4 per point, point after point) and t of the points s (SX), as ``Road._locate``."""
+    n, ds = grid[0], grid[1]
+    period = n * ds
+    sw = s - period * ca.floor(s / period)
+    u = sw / ds
+    i = ca.fmin(ca.floor(u), n - 1)
+    base = 4 * (j * n + i)
+    idx = ca.vec(ca.repmat(base.T, 4, 1) + ca.repmat(ca.DM([0, 1, 2, 3]), 1, s.numel()))
+    return idx, u - i
+
+
+def _spline(c, t, ds, a):
+    """a [yr, yr'] from the coefficients c (4, m) at t (1, m), as ``Road.height``/``Road.slope``."""
+    yr = c[0, :] + t * (c[1, :] + t * (c[2, :] + t * c[3, :]))
+    sl = (c[1, :] + t * (2 * c[2, :] + 3 * t * c[3, :])) / ds
+    return a * ca.vertcat(yr, sl)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# plant: RK4 steps on the switching contact, the road read from the table
+
+def _plant_sample(problem: Problem, dt: float, n_steps: int, cap: int) -> ca.Function:
+    """``plant(x, u, table, grid, road=[j, a]) -> x_next``: ``n_steps`` RK4 steps of ``dt`` [s] (``_casadi.rk4``)."""
+    f = ode(problem, "switching")
+    grid, rd = ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
+    x0, xs, acc, u = ca.SX.sym("x0", NX), ca.SX.sym("xs", NX), ca.SX.sym("acc", NX), ca.SX.sym("u", NU)
+    c, t = ca.SX.sym("c", 4), ca.SX.sym("t")
+    stages = []
+    for st, (w, h) in enumerate(zip((1, 2, 2, 1), (0.5 * dt, 0.5 * dt, dt, None))):
+        k = f(xs, u, _spline(c, t, grid[1], rd[1]))
+        accn = k if st == 0 else acc + w * k
+        xn = x0 + h * k if h is not None else x0 + (dt / 6.0) * accn
+        idx, tn = _locate(xn[0], grid, rd[0])
+        stages.append(ca.Function(f"rk4_stage{st}", [x0, xs, acc, u, c, t, grid, rd], [xn, accn, idx, tn]))
+    idx0, t0 = _locate(x0[0], grid, rd[0])
+    loc = ca.Function("road_locate", [x0, grid, rd], [idx0, t0])
+    X, U, T = ca.MX.sym("x", NX), ca.MX.sym("u", NU), ca.MX.sym("table", cap)
+    G, R = ca.MX.sym("grid", 2), ca.MX.sym("rd", 2)
+    x = X
+    for _ in range(n_steps):
+        idx, tl = loc(x, G, R)
+        xs, acc = x, ca.MX.zeros(NX)
+        for st in stages:
+            xs, acc, idx, tl = st(x, xs, acc, U, T[idx], tl, G, R)
+        x = xs
+    return ca.Function("plant_sample", [X, U, T, G, R], [x], ["x", "u", "table", "grid", "rd"], ["x_next"])
+
+
+def _guards(x, xn, alive, fall):
+    """(finite, upright, run status of the sample) as in ``simulate``: NaN compares false."""
+    finite = 1
+    for i in range(NX):
+        finite = ca.logic_and(finite, ca.fabs(xn[i]) < _FINITE_BOUND)
+    upright = ca.fabs(xn[2]) <= fall
+    status = ca.if_else(alive < 0.5, _STOPPED,
+                        ca.if_else(finite, ca.if_else(upright, int(RunStatus.COMPLETED), int(RunStatus.FELL)),
+                                   int(RunStatus.DIVERGED)))
+    return finite, upright, status
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# one sample of each controller kind: inputs (z, k, fault, run, c, table, grid)
+
+def _law_sample(problem: Problem, ctrl: Controller, h: float, n_steps: int, cap: int, fall: float):
+    """A ``Controller`` law (``simulate``'s semantics): z = [x, alive]; run = [v, a, j, flag] (v, flag unused)."""
+    plant = _plant_sample(problem, h / n_steps, n_steps, cap)
+    nc = max(1, ctrl.fn.size1_in(2))
+    z, k, fault, run = ca.MX.sym("z", NX + 1), ca.MX.sym("k"), ca.MX.sym("fault"), ca.MX.sym("run", 4)
+    c, T, G = ca.MX.sym("c", nc), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
+    x, alive = z[:NX], z[NX]
+    lim = np.asarray(problem.limits.u_max, float)
+    u_raw = ctrl.fn(k * h, x, c[:ctrl.fn.size1_in(2)])
+    fin = ca.fabs(u_raw) < ca.inf
+    bad = ca.logic_or(ca.logic_not(fin[0]), ca.logic_not(fin[1]))
+    u_raw = ca.if_else(fin, u_raw, 0)
+    u = ca.fmin(ca.fmax(u_raw, -lim), lim)
+    xn = plant(x, u, T, G, ca.vertcat(run[2], run[1]))
+    finite, upright, status = _guards(x, xn, alive, fall)
+    ok = ca.logic_and(ca.logic_and(alive > 0.5, finite), upright)
+    zn = ca.vertcat(ca.if_else(ok, xn, x), ok)
+    return ca.Function("law_sample", [z, k, fault, run, c, T, G], [zn, zn, u, status, ca.fabs(u_raw) >= lim, bad],
+                       ["z", "k", "fault", "run", "c", "table", "grid"], ["z_next", *LAW_OUTPUTS])
+
+
+def _preview(nm: NMPC, cap: int) -> ca.Function:
+    """``preview(x_pos, run, table, grid) -> (2, n_preview)``: ``NMPC.preview`` on the table, zeros if flag = 0."""
+    xp, run, grid = ca.SX.sym("x_pos"), ca.SX.sym("run", 4), ca.SX.sym("grid", 2)
+    s = xp + run[0] * ca.DM(nm.preview_times()).T
+    idx, t = _locate(s, grid, run[2])
+    loc = ca.Function("preview_locate", [xp, run, grid], [idx, t])
+    c, tt = ca.SX.sym("c", 4, nm.n_preview), ca.SX.sym("t", 1, nm.n_preview)
+    pv = ca.if_else(run[3] > 0.5, _spline(c, tt, grid[1], run[1]), ca.SX.zeros(2, nm.n_preview))
+    spl = ca.Function("preview_spline", [c, tt, run, grid], [pv])
+    Xp, R, T, G = ca.MX.sym("x_pos"), ca.MX.sym("run", 4), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
+    idx, t = loc(Xp, R, G)
+    return ca.Function("preview", [Xp, R, T, G], [spl(ca.reshape(T[idx], 4, nm.n_preview), t, R, G)])
+
+
+def _solver_switch(nm: NMPC) -> ca.Function:
+    """``solve(index, x0, ref, preview, plan, u_prev)``: 0 the RTI step, 1 the first (converged), else idle."""
+    fns = nm.extra["functions"]
+    rti = fns.get("nmpc_rti", fns.get("nmpc_converged"))
+    first = fns.get("nmpc_first", rti)
+    syms = [ca.MX.sym(rti.name_in(i), rti.sparsity_in(i)) for i in range(rti.n_in())]
+    idle_outs = [ca.MX.zeros(rti.sparsity_out(i)) for i in range(rti.n_out())]
+    idle_outs[1] = syms[3]
+    idle = ca.Function("nmpc_idle", syms, idle_outs, rti.name_in(), rti.name_out())
+    return ca.Function.conditional("nmpc_solve", [rti, first], idle)
+
+
+def _guess_switch(nm: NMPC) -> ca.Function:
+    """``guess(has_plan, plan, x0, ref, preview)``: the DLQR rollout (0) or the shifted plan (1)."""
+    fns = nm.extra["functions"]
+    plan, x0 = ca.MX.sym("plan", nm.n_plan), ca.MX.sym("x0", NX)
+    ref, pv = ca.MX.sym("ref", 2), ca.MX.sym("preview", 2, nm.n_preview)
+    init = ca.Function("guess_initial", [plan, x0, ref, pv], [fns["initial"](x0, ref, pv)])
+    shift = ca.Function("guess_shift", [plan, x0, ref, pv], [fns["shift"](plan, ref, pv)])
+    return ca.Function.conditional("nmpc_guess", [init], shift)
+
+
+def _nmpc_control(nm: NMPC, z, k, fault, pv, ref):
+    """The controller half of an NMPC sample (``closed_loop._controller_step`` without timing)."""
+    npl = nm.n_plan
+    x, alive, plan = z[:NX], z[NX], z[NX + 1:NX + 1 + npl]
+    has, streak, u_prev = z[NX + 1 + npl], z[NX + 2 + npl], z[NX + 3 + npl:]
+    guess = _guess_switch(nm)(has, plan, x, ref, pv)
+    index = ca.if_else(alive < 0.5, 2, k < 0.5)
+    u0, plan_out, status, obj, kkt, sqp_it, qp_it, _ = _solver_switch(nm)(index, x, ref, pv, guess, u_prev)
+    status = ca.if_else(fault > 0.5, int(SolveStatus.INJECTED), status)
+    finite = ca.logic_and(ca.sum1(ca.fabs(u0)) < ca.inf, ca.sum1(ca.fabs(plan_out)) < ca.inf)
+    status = ca.if_else(ca.logic_and(status == int(SolveStatus.SUCCESS), ca.logic_not(finite)),
+                        int(SolveStatus.NONFINITE), status)
+    ok = status == int(SolveStatus.SUCCESS)
+    lim = ca.DM(nm.limits)
+    x_plan = guess[:NX]
+    close = 1
+    for i, tol in enumerate(nm.options.replay_tol):
+        close = ca.logic_and(close, ca.fabs(x[i] - x_plan[i]) <= tol)
+    replay = ca.logic_and(ca.logic_and(has > 0.5, streak < nm.options.replay_samples), close)
+    xr = ca.vertcat(ref[0], 0, 0, ref[1], 0, 0)
+    u_lqr = ca.fmin(ca.fmax(-ca.mtimes(ca.DM(nm.K), x - xr), -lim), lim)
+    u_plan = guess[NX * (nm.horizon + 1):NX * (nm.horizon + 1) + NU]
+    u = ca.if_else(ok, ca.fmin(ca.fmax(u0, -lim), lim), ca.if_else(replay, u_plan, u_lqr))
+    fb = ca.if_else(ok, int(Fallback.NONE), ca.if_else(replay, int(Fallback.PLAN), int(Fallback.LQR)))
+    new_plan = ca.if_else(ok, plan_out, guess)
+    new_has = ca.logic_or(ok, replay)
+    new_streak = ca.if_else(ok, 0, streak + 1)
+    injected = fault > 0.5
+    rec = [ca.if_else(injected, np.nan, v) for v in (obj, kkt, sqp_it, qp_it)]
+    return u, status, fb, (new_plan, new_has, new_streak), rec
+
+
+def _nmpc_sample(nm: NMPC, plant_dt: float, cap: int) -> ca.Function:
+    """The NMPC closed-loop sample: z = [x, alive, plan, has_plan, streak, u_prev]; run = [v, a, j, flag]."""
+    n_steps = int(round(nm.dt / plant_dt))
+    plant = _plant_sample(nm.problem, plant_dt, n_steps, cap)
+    nz = NX + 3 + nm.n_plan + NU
+    z, k, fault, run = ca.MX.sym("z", nz), ca.MX.sym("k"), ca.MX.sym("fault"), ca.MX.sym("run", 4)
+    c, T, G = ca.MX.sym("c", 1), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
+    x, alive = z[:NX], z[NX]
+    v = run[0]
+    ref = ca.vertcat(v * k * nm.dt, v)
+    pv = _preview(nm, cap)(x[0], run, T, G)
+    u, sstat, fb, (plan, has, streak), rec = _nmpc_control(nm, z, k, fault, pv, ref)
+    xn = plant(x, u, T, G, ca.vertcat(run[2], run[1]))
+    finite, upright, status = _guards(x, xn, alive, nm.problem.limits.fall_angle)
+    live = ca.logic_and(alive > 0.5, finite)
+    x_rec = ca.if_else(live, xn, x)
+    zn = ca.vertcat(x_rec, ca.logic_and(live, upright), ca.if_else(live, plan, z[NX + 1:NX + 1 + nm.n_plan]),
+                    ca.if_else(live, has, z[NX + 1 + nm.n_plan]), ca.if_else(live, streak, z[NX + 2 + nm.n_plan]),
+                    ca.if_else(live, u, z[NX + 3 + nm.n_plan:]))
+    active = alive > 0.5
+    outs = [zn, x_rec, u, status, ca.if_else(active, sstat, -1), ca.if_else(active, fb, -1), *rec]
+    return ca.Function("nmpc_sample", [z, k, fault, run, c, T, G], outs,
+                       ["z", "k", "fault", "run", "c", "table", "grid"], ["z_next", *NMPC_OUTPUTS])
+
+
+def _unroll(fn: ca.Function, m: int, name: str) -> ca.Function:
+    """``fn`` chained ``m`` times: per-sample inputs ``k``, ``fault`` and outputs become rows of m columns."""
+    ins = [ca.MX.sym(fn.name_in(i), fn.size1_in(i), fn.size2_in(i) * (m if i in (1, 2) else 1))
+           for i in range(fn.n_in())]
+    w = fn.size2_in(1)
+    z, rows = ins[0], [[] for _ in range(fn.n_out() - 1)]
+    for j in range(m):
+        out = fn(z, ins[1][:, j * w:(j + 1) * w], ins[2][:, j * w:(j + 1) * w], *ins[3:])
+        z = out[0]
+        for r, o in zip(rows, out[1:]):
+            r.append(o)
+    return ca.Function(name, ins, [z] + [ca.horzcat(*r) for r in rows], fn.name_in(), fn.name_out())
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the compiled loop and its runs
+
+@dataclass(frozen=True, eq=False)
+class LoopBatch:
+    """The raw outputs of one batch of runs (arrays indexed [run, row, sample]).
+
+    Attributes
+    ----------
+    x : ndarray (runs, 6, samples + 1)
+        States after each sample (column 0 the start) [SI]; frozen after a run stopped.
+    u : ndarray (runs, 2, samples)
+        Inputs applied [N m].
+    outputs : dict
+        Every named per-sample output (``NMPC_OUTPUTS`` or ``LAW_OUTPUTS``), (runs, rows, samples).
+    samples : ndarray (runs,)
+        Valid samples per run (up to the first that fell or diverged, that one included).
+    status : list of RunStatus
+        How each run ended.
+    wall_s : float
+        Wall time of the batch (after the build) [s].
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    outputs: dict
+    samples: np.ndarray
+    status: list
+    wall_s: float
+    sample_time: float
+    runs: tuple = ()
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def simulated_s(self) -> float:
+        """Simulated closed-loop time of all runs, up to each run's end [s]."""
+        return float(np.sum(self.samples) * self.sample_time)
+
+    def counts(self, i: int) -> dict:
+        """Run i's counts: fallbacks (plan, DLQR), solver failures, statuses by name (NMPC), bad inputs (laws)."""
+        m = int(self.samples[i])
+        o = {k: v[i, :, :m] for k, v in self.outputs.items()}
+        if "fallback" in o:
+            fb, st = o["fallback"][0], o["solve_status"][0]
+            return {"fallback_plan": int(np.sum(fb == int(Fallback.PLAN))),
+                    "fallback_lqr": int(np.sum(fb == int(Fallback.LQR))),
+                    "fallbacks": int(np.sum(fb > 0)), "solver_failures": int(np.sum(st != int(SolveStatus.SUCCESS))),
+                    "statuses": {s.name: int(np.sum(st == int(s))) for s in SolveStatus}}
+        return {"controller_bad_outputs": int(np.sum(o["bad_u"] > 0.5))}
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledLoop:
+    """A compiled closed loop: one controller set-up on the plant, for any roads of one table capacity.
+
+    Build with ``compiled_loop``; call ``run`` (raw arrays) or ``results`` (``SimResult`` per run).
+    """
+
+    problem: Problem
+    name: str
+    kind: str  # "nmpc" or "law"
+    chunk: ca.Function
+    chunk_samples: int
+    sample_time: float
+    plant_dt: float
+    capacity: int
+    compiled: bool
+    build_s: float
+    nmpc: NMPC | None = None
+    controller: Controller | None = None
+    preview: bool = True
+    _maps: BoundedCache = field(default_factory=lambda: BoundedCache(4))
+
+    def _mapped(self, n_runs: int):
+        if n_runs == 1:
+            return dense_call(self.chunk)
+        return self._maps.get(n_runs, lambda: dense_call(self.chunk.map("runs", "thread", n_runs, [5, 6], [])))
+
+    def _start(self, runs: list[Run], preview: bool):
+        nr = len(runs)
+        nz = self.chunk.size1_in(0)
+        Z, R = np.zeros((nz, nr)), np.zeros((4, nr))
+        C = np.zeros((self.chunk.size1_in(4), nr))
+        for i, r in enumerate(runs):
+            Z[:NX, i], Z[NX, i] = r.x0, 1.0
+            R[:, i] = [r.speed, r.scale, r.road, float(preview)]
+            if self.controller is not None and self.controller.c.size:
+                C[:, i] = self.controller.c if r.c is None else r.c
+        return Z, R, C
+
+    def run(self, roads, runs, *, duration: float, preview: bool | None = None, faults=None,
+            progress=None) -> LoopBatch:
+        """Run a batch: every run on its road (``Run.road`` index into ``roads``, scaled by ``Run.scale``).
+
+        Parameters
+        ----------
+        roads : RoadTable or sequence of Road
+            Roads on one grid (``road_table``); build the table once to reuse it across batches.
+        runs : sequence of Run
+            Speed [m/s] (reference and start), tilt [rad], road index, scale, controller parameters ``c``.
+        duration : float
+            Simulated time of every run [s].
+        preview : bool, optional
+            NMPC only: False assumes the road ahead flat (default: this loop's ``preview``).
+        faults : array (runs, samples) of 0/1, optional
+            NMPC only: samples whose solve is declared failed (``SolveStatus.INJECTED``).
+        progress : callable, optional
+            Called with the simulated time [s] after each chunk.
+
+        Returns
+        -------
+        LoopBatch
+        """
+        tab = roads if isinstance(roads, RoadTable) else road_table(roads)
+        if tab.capacity != self.capacity:
+            raise ValueError(f"the road table has capacity {tab.capacity}; this loop was built for "
+                             f"{self.capacity} (build it with compiled_loop(..., roads=...))")
+        runs = [as_run(r) for r in runs]
+        if not runs:
+            raise ValueError("runs is empty; expected at least one run")
+        if max(r.road for r in runs) >= len(tab.roads):
+            raise ValueError(f"a run names road {max(r.road for r in runs)}; only {len(tab.roads)} roads given")
+        if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+            raise ValueError(f"duration = {duration!r} is not allowed; expected a number > 0 [s]")
+        n = max(1, int(round(duration / self.sample_time)))
+        nr, m = len(runs), self.chunk_samples
+        n_chunks = -(-n // m)
+        F = np.zeros((nr, n_chunks * m))
+        if faults is not None:
+            fa = np.asarray(faults, float)
+            F[:, :min(n, fa.shape[1])] = fa[:, :n]
+        Z, R, C = self._start(runs, self.preview if preview is None else preview)
+        call = self._mapped(nr)
+        X0 = Z[:NX].copy()
+        pieces = []
+        wall0 = time.perf_counter()
+        for q in range(n_chunks):
+            K = np.tile(np.arange(q * m, (q + 1) * m, dtype=float), nr)[None, :]
+            outs = call(Z, K, F[:, q * m:(q + 1) * m].reshape(1, -1), R, C, tab.table, tab.grid)
+            Z = outs[0]
+            pieces.append([o.reshape(o.shape[0], nr, m) for o in outs[1:]])
+            if progress is not None:
+                progress(min(n, (q + 1) * m) * self.sample_time)
+            if np.all(Z[NX] < 0.5):
+                break
+        wall = time.perf_counter() - wall0
+        names = NMPC_OUTPUTS if self.kind == "nmpc" else LAW_OUTPUTS
+        outs = {nm_: np.concatenate([p[j] for p in pieces], axis=2)[:, :, :n].transpose(1, 0, 2)
+                for j, nm_ in enumerate(names)}
+        outs = self._pad(outs, n)
+        return self._batch(outs, X0, n, wall, tuple(runs))
+
+    @staticmethod
+    def _pad(outs: dict, n: int) -> dict:
+        """Samples never computed (every run stopped before) are stopped samples."""
+        for k, a in outs.items():
+            if a.shape[2] < n:
+                fill = _STOPPED if k in ("run_status", "solve_status", "fallback") else 0.0
+                outs[k] = np.concatenate([a, np.full(a.shape[:2] + (n - a.shape[2],), fill)], axis=2)
+        return outs
+
+    def _batch(self, outs: dict, X0, n: int, wall: float, runs: tuple) -> LoopBatch:
+        st = outs["run_status"][:, 0, :]
+        samples, status = np.zeros(len(runs), int), []
+        for i in range(len(runs)):
+            bad = np.flatnonzero(st[i] > 0)
+            status.append(RunStatus(int(st[i, bad[0]])) if bad.size else RunStatus.COMPLETED)
+            # run_nmpc keeps the state that fell (not one that diverged); simulate keeps neither
+            keep = self.kind == "nmpc" and status[-1] is RunStatus.FELL
+            samples[i] = bad[0] + int(keep) if bad.size else n
+        x = np.concatenate([X0.T[:, :, None], outs["x"][:, :NX, :]], axis=2)
+        return LoopBatch(x=x, u=outs["u"], outputs=outs, samples=samples, status=status, wall_s=wall,
+                         sample_time=self.sample_time, runs=runs,
+                         meta={"controller": self.name, "compiled": self.compiled, "build_s": self.build_s})
+
+    def results(self, roads, runs, *, duration: float, **kw) -> list[SimResult]:
+        """``run`` as one ``SimResult`` per run (arrays at the samples, as ``run_nmpc`` and ``simulate`` give)."""
+        tab = roads if isinstance(roads, RoadTable) else road_table(roads)
+        b = self.run(tab, runs, duration=duration, **kw)
+        return [_result(self, tab, b, i, duration) for i in range(len(b.runs))]
+
+
+def _result(loop: CompiledLoop, tab: RoadTable, b: LoopBatch, i: int, duration: float) -> SimResult:
+    """Run i of a batch as a ``SimResult`` (the conventions of ``run_nmpc`` / ``simulate``)."""
+    problem, r, m, h = loop.problem, b.runs[i], int(b.samples[i]), b.sample_time
+    rd0 = tab.roads[r.road]
+    road = Road(s=rd0.s, heights=r.scale * rd0.heights, slopes=r.scale * rd0.slopes, label=rd0.label,
+                meta=rd0.meta)
+    X, U = b.x[i, :, :m + 1], b.u[i, :, :m]
+    t = np.arange(m + 1) * h
+    rd = np.vstack([road.height(X[0]), road.slope(X[0])])
+    Fc = np.asarray(contact_force(problem, "switching").map(m + 1)(X, rd)).ravel()
+    u_full = np.hstack([U, U[:, -1:] if m else np.zeros((2, 1))])
+    lim = np.asarray(problem.limits.u_max, float)
+    status = b.status[i]
+    stats = dict(b.counts(i), compiled=loop.compiled, build_s=loop.build_s, samples=m,
+                 batch_wall_s=b.wall_s, batch_runs=len(b.runs),
+                 solve_ms_per_sample=1e3 * b.wall_s / max(1, int(np.sum(b.samples))),
+                 overruns=None, overruns_note="not timed inside the compiled loop; see run_nmpc")
+    cfg = {"integrator": "rk4", "dt_s": loop.plant_dt, "sample_s": h, "duration_s": duration, "speed_m_s": r.speed,
+           "speed_kmh": 3.6 * r.speed, "contact": "switching", "road_label": road.label, "problem": problem.name,
+           "controller": loop.name, "loop": "compiled", **r.config}
+    if loop.nmpc is not None:
+        cfg.update(horizon=loop.nmpc.horizon, mode=loop.nmpc.mode, preview=bool(b.outputs and loop.preview))
+    fell = status.stopped_early
+    extra = {k: v[i, 0, :m] for k, v in b.outputs.items() if v.shape[1] == 1}
+    return SimResult(t=t, x=X, u=u_full, road=rd, contact=Fc > 0, F_c=Fc,
+                     saturated=np.abs(u_full) >= lim[:, None] * (1 - 1e-9), fell=fell, t_end=float(t[-1]),
+                     success=not fell and m == int(round(duration / h)),
+                     message=status.describe(float(t[-1]), problem.limits.fall_angle_deg), config=cfg,
+                     stats=stats, status=status, extra=extra)
+
+
+def compiled_loop(problem: Problem, controller, *, roads, plant_dt: float = 1e-3, sample_time: float | None = None,
+                  design_speed: float = 0.0, options: NMPCOptions | None = None, stop_on_fall: bool = True,
+                  jit: bool = True, on_compile=None) -> CompiledLoop:
+    """The compiled closed loop of ``controller`` on ``problem``'s plant (built once, cached in memory and on disk).
+
+    Parameters
+    ----------
+    problem : Problem
+    controller : {"nmpc", "nmpc-nopreview"} or Controller
+        The NMPC (RTI; ``nmpc-nopreview`` the same compiled loop with the preview flag off by default) or a
+        compiled law (``controllers.linear_feedback`` for the LQR, ``pd_balance``); runs may carry their own
+        ``Run.c`` for a law.
+    roads : RoadTable, sequence of Road or int
+        The table (or its capacity) the loop is built for: every table of that capacity runs without a compile.
+    plant_dt : float
+        Plant RK4 step [s].
+    sample_time : float, optional
+        A law's sample time [s] (default ``plant_dt``); the NMPC's is its ``options.dt``.
+    design_speed : float
+        Speed [m/s] of the NMPC's DLQR terminal cost and fallback (``build_nmpc``).
+    options : NMPCOptions, optional
+        The NMPC's options (default ``NMPCOptions.from_problem(problem)``); mode must be ``rti`` or
+        ``converged``.
+    stop_on_fall : bool
+        A law's run ends at the fall angle (the NMPC's always does, as ``run_nmpc``).
+    jit : bool
+        Compile with gcc (False: CasADi's virtual machine, slow; for checks).
+    on_compile : callable, optional
+        Called just before gcc runs.
+
+    Returns
+    -------
+    CompiledLoop
+    """
+    cap = roads if isinstance(roads, int) else (roads if isinstance(roads, RoadTable) else road_table(roads)).capacity
+    if isinstance(controller, str):
+        if controller not in LOOP_CONTROLLERS:
+            raise ValueError(f"controller = {controller!r} is not allowed; expected one of "
+                             f"{', '.join(LOOP_CONTROLLERS)} or a controllers.Controller")
+        opts = options if options is not None else NMPCOptions.from_problem(problem)
+        if opts.mode == "ipopt":
+            raise ValueError("mode = 'ipopt' is not allowed in the compiled loop; use nmpc.run_nmpc")
+        n_steps = int(round(opts.dt / plant_dt))
+        if n_steps < 1 or abs(n_steps * plant_dt - opts.dt) > 1e-9 * opts.dt:
+            raise ValueError(f"plant_dt = {plant_dt!r} is not allowed; the sample time {opts.dt:g} s must be a "
+                             "whole number of plant steps")
+        key = digest("nmpc", params(problem), problem.limits, problem.nmpc, opts, float(design_speed), cap,
+                     plant_dt, jit)
+        loop = _LOOPS.get(key, lambda: _build_nmpc_loop(problem, opts, design_speed, plant_dt, cap, jit,
+                                                       on_compile))
+        return _renamed(loop, controller)
+    if not isinstance(controller, Controller):
+        raise ValueError(f"controller = {controller!r} is not allowed; expected one of "
+                         f"{', '.join(LOOP_CONTROLLERS)} or a controllers.Controller")
+    h = plant_dt if sample_time is None else float(sample_time)
+    n_steps = int(round(h / plant_dt))
+    if n_steps < 1 or abs(n_steps * plant_dt - h) > 1e-9 * h:
+        raise ValueError(f"sample_time = {sample_time!r} is not allowed; expected a whole number of plant_dt")
+    fall = problem.limits.fall_angle if stop_on_fall else math.inf
+    key = digest("law", params(problem), problem.limits, controller.fn.serialize(), cap, plant_dt, n_steps,
+                 fall, jit)
+    return _LOOPS.get(key, lambda: _build_law_loop(problem, controller, plant_dt, n_steps, cap, fall, jit,
+                                                  on_compile))
+
+
+def _renamed(loop: CompiledLoop, controller: str) -> CompiledLoop:
+    preview = controller == "nmpc"
+    return CompiledLoop(**{**{f: getattr(loop, f) for f in loop.__dataclass_fields__}, "name": controller,
+                           "preview": preview, "_maps": loop._maps})
+
+
+def _finish(problem, name, kind, sample: ca.Function, m1: int, m2: int, h, plant_dt, cap, jit, on_compile,
+            t0, **kw) -> CompiledLoop:
+    chunk = _unroll(_unroll(sample, m1, f"{kind}_block"), m2, f"{kind}_chunk")
+    (fn,), compiled = compile_library([chunk], jit=jit, prefix=f"loop_{kind}", on_compile=on_compile)
+    return CompiledLoop(problem=problem, name=name, kind=kind, chunk=fn, chunk_samples=m1 * m2, sample_time=h,
+                        plant_dt=plant_dt, capacity=cap, compiled=compiled, build_s=time.perf_counter() - t0, **kw)
+
+
+def _build_nmpc_loop(problem, opts, design_speed, plant_dt, cap, jit, on_compile) -> CompiledLoop:
+    t0 = time.perf_counter()
+    nm = build_nmpc(problem, design_speed, options=opts, on_compile=on_compile)
+    sample = _nmpc_sample(nm, plant_dt, cap)
+    return _finish(problem, "nmpc", "nmpc", sample, 10, 10, nm.dt, plant_dt, cap, jit, on_compile, t0, nmpc=nm)
+
+
+def _build_law_loop(problem, ctrl, plant_dt, n_steps, cap, fall, jit, on_compile) -> CompiledLoop:
+    t0 = time.perf_counter()
+    sample = _law_sample(problem, ctrl, plant_dt * n_steps, n_steps, cap, fall)
+    return _finish(problem, ctrl.name, "law", sample, 25, 40, plant_dt * n_steps, plant_dt, cap, jit, on_compile,
+                   t0, controller=ctrl)
