@@ -107,8 +107,8 @@ def _locate(s, grid, j):
     sw = s - period * ca.floor(s / period)
     u = sw / ds
     i = ca.fmin(ca.floor(u), n - 1)
-    base = 4 * (j * n + i)
-    idx = ca.vec(ca.repmat(base.T, 4, 1) + ca.repmat(ca.DM([0, 1, 2, 3]), 1, s.numel()))
+    base = ca.reshape(4 * (j * n + i), 1, s.numel())
+    idx = ca.vec(ca.repmat(base, 4, 1) + ca.repmat(ca.DM([0, 1, 2, 3]), 1, s.numel()))
     return idx, u - i
 
 
