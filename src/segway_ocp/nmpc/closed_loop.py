@@ -238,7 +238,8 @@ def _assemble(problem, road, nm: NMPC, lp: _Loop, X, U, code, wall, duration, v,
                 f"{stats['fallback_lqr']} DLQR)")
     cfg = {"integrator": "rk4", "dt_s": plant_dt, "sample_s": h, "duration_s": duration, "speed_m_s": v,
            "speed_kmh": 3.6 * v, "contact": "switching", "road_label": road.label, "problem": problem.name,
-           "controller": f"nmpc-{nm.mode}" + ("" if lp.preview else "-nopreview"), "preview": lp.preview, "mode": nm.mode, "horizon": nm.horizon, "nmpc_dt_s": nm.dt,
+           "controller": f"nmpc-{nm.mode}" + ("" if lp.preview else "-nopreview"), "preview": lp.preview,
+           "mode": nm.mode, "horizon": nm.horizon, "nmpc_dt_s": nm.dt,
            "n_sub": nm.n_sub, "prediction_contact": "smooth", "deadline_s": deadline,
            "qp_iter": nm.options.qp_iter, "max_iter": nm.options.max_iter, "tol": nm.options.tol,
            "design_speed": nm.design_speed, "compiled": nm.compiled}

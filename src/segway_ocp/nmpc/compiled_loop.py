@@ -30,12 +30,14 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .._casadi import BoundedCache, compile_library, dense_call, digest, usable_cores
+from .._casadi import BoundedCache, compile_library, dense_call, digest
 from ..controllers import Controller, Run, as_run
-from ..model import contact_force, ode, params
+from ..loop import LAW_OUTPUTS, STOPPED, RoadTable, guards, law_sample, locate, plant_sample, road_table, spline, \
+    unroll
+from ..model import contact_force, params
 from ..problem import Problem
 from ..results import RunStatus, SimResult
-from ..road import Road, RoadError
+from ..road import Road
 from .build import NMPC, build_nmpc
 from .ocp import NU, NX, NMPCOptions
 from .status import Fallback, SolveStatus
@@ -46,153 +48,17 @@ __all__ = ["RoadTable", "road_table", "CompiledLoop", "LoopBatch", "compiled_loo
 LOOP_CONTROLLERS = ("nmpc", "nmpc-nopreview")  #: named controllers; any ``Controller`` is accepted too
 NMPC_OUTPUTS = ("x", "u", "run_status", "solve_status", "fallback", "objective", "kkt", "sqp_iterations",
                 "qp_iterations")
-LAW_OUTPUTS = ("x", "u", "run_status", "saturated", "bad_u")
-_FINITE_BOUND = 1e8  # a state entry beyond this counts as divergence [SI] (as in simulate and run_nmpc)
-_STOPPED = -1.0
 _LOOPS = BoundedCache(6)
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# roads as data
-
-@dataclass(frozen=True, eq=False)
-class RoadTable:
-    """The Hermite coefficients of roads on one grid, stacked for the compiled loop.
-
-    Attributes
-    ----------
-    table : ndarray (capacity,)
-        c0..c3 of every interval, road after road, then zeros.
-    n : int
-        Intervals per road.
-    ds : float
-        Grid step [m].
-    roads : tuple of Road
-    """
-
-    table: np.ndarray
-    n: int
-    ds: float
-    roads: tuple
-
-    @property
-    def capacity(self) -> int:
-        """Length of ``table`` (a power of two): the compiled loop is built per capacity."""
-        return int(self.table.size)
-
-    @property
-    def grid(self) -> np.ndarray:
-        """[n, ds] as the loop reads it."""
-        return np.array([float(self.n), self.ds])
-
-
-def road_table(roads) -> RoadTable:
-    """Stack roads on a common grid (``Road.grid_key``) into a ``RoadTable``."""
-    roads = tuple(roads)
-    if not roads or not all(isinstance(r, Road) for r in roads):
-        raise RoadError("road_table needs at least one Road")
-    if any(r.grid_key() != roads[0].grid_key() for r in roads):
-        raise RoadError("road_table needs roads on a common grid (same length and ds)")
-    coef = np.concatenate([r.coefficients.ravel() for r in roads] + [np.zeros(4)])
-    cap = 1 << max(10, int(math.ceil(math.log2(coef.size))))
-    table = np.zeros(cap)
-    table[:coef.size] = coef
-    return RoadTable(table=table, n=roads[0].s.size - 1, ds=roads[0].ds, roads=roads)
-
-
-def _locate(s, grid, j):
-    """Table indices (4 per point, point after point) and t of the points s (SX), as ``Road._locate``."""
-    n, ds = grid[0], grid[1]
-    period = n * ds
-    sw = s - period * ca.floor(s / period)
-    u = sw / ds
-    i = ca.fmin(ca.floor(u), n - 1)
-    base = ca.reshape(4 * (j * n + i), 1, s.numel())
-    idx = ca.vec(ca.repmat(base, 4, 1) + ca.repmat(ca.DM([0, 1, 2, 3]), 1, s.numel()))
-    return idx, u - i
-
-
-def _spline(c, t, ds, a):
-    """a [yr, yr'] from the coefficients c (4, m) at t (1, m), as ``Road.height``/``Road.slope``."""
-    yr = c[0, :] + t * (c[1, :] + t * (c[2, :] + t * c[3, :]))
-    sl = (c[1, :] + t * (2 * c[2, :] + 3 * t * c[3, :])) / ds
-    return a * ca.vertcat(yr, sl)
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# plant: RK4 steps on the switching contact, the road read from the table
-
-def _plant_sample(problem: Problem, dt: float, n_steps: int, cap: int) -> ca.Function:
-    """``plant(x, u, table, grid, road=[j, a]) -> x_next``: ``n_steps`` RK4 steps of ``dt`` [s] (``_casadi.rk4``)."""
-    f = ode(problem, "switching")
-    grid, rd = ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
-    x0, xs, acc, u = ca.SX.sym("x0", NX), ca.SX.sym("xs", NX), ca.SX.sym("acc", NX), ca.SX.sym("u", NU)
-    c, t = ca.SX.sym("c", 4), ca.SX.sym("t")
-    stages = []
-    for st, (w, h) in enumerate(zip((1, 2, 2, 1), (0.5 * dt, 0.5 * dt, dt, None))):
-        k = f(xs, u, _spline(c, t, grid[1], rd[1]))
-        accn = k if st == 0 else acc + w * k
-        xn = x0 + h * k if h is not None else x0 + (dt / 6.0) * accn
-        idx, tn = _locate(xn[0], grid, rd[0])
-        stages.append(ca.Function(f"rk4_stage{st}", [x0, xs, acc, u, c, t, grid, rd], [xn, accn, idx, tn]))
-    idx0, t0 = _locate(x0[0], grid, rd[0])
-    loc = ca.Function("road_locate", [x0, grid, rd], [idx0, t0])
-    X, U, T = ca.MX.sym("x", NX), ca.MX.sym("u", NU), ca.MX.sym("table", cap)
-    G, R = ca.MX.sym("grid", 2), ca.MX.sym("rd", 2)
-    x = X
-    for _ in range(n_steps):
-        idx, tl = loc(x, G, R)
-        xs, acc = x, ca.MX.zeros(NX)
-        for st in stages:
-            xs, acc, idx, tl = st(x, xs, acc, U, T[idx], tl, G, R)
-        x = xs
-    return ca.Function("plant_sample", [X, U, T, G, R], [x], ["x", "u", "table", "grid", "rd"], ["x_next"])
-
-
-def _guards(x, xn, alive, fall):
-    """(finite, upright, run status of the sample) as in ``simulate``: NaN compares false."""
-    finite = 1
-    for i in range(NX):
-        finite = ca.logic_and(finite, ca.fabs(xn[i]) < _FINITE_BOUND)
-    upright = ca.fabs(xn[2]) <= fall
-    status = ca.if_else(alive < 0.5, _STOPPED,
-                        ca.if_else(finite, ca.if_else(upright, int(RunStatus.COMPLETED), int(RunStatus.FELL)),
-                                   int(RunStatus.DIVERGED)))
-    return finite, upright, status
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# one sample of each controller kind: inputs (z, k, fault, run, c, table, grid)
-
-def _law_sample(problem: Problem, ctrl: Controller, h: float, n_steps: int, cap: int, fall: float):
-    """A ``Controller`` law (``simulate``'s semantics): z = [x, alive]; run = [v, a, j, flag] (v, flag unused)."""
-    plant = _plant_sample(problem, h / n_steps, n_steps, cap)
-    nc = max(1, ctrl.fn.size1_in(2))
-    z, k, fault, run = ca.MX.sym("z", NX + 1), ca.MX.sym("k"), ca.MX.sym("fault"), ca.MX.sym("run", 4)
-    c, T, G = ca.MX.sym("c", nc), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
-    x, alive = z[:NX], z[NX]
-    lim = np.asarray(problem.limits.u_max, float)
-    u_raw = ctrl.fn(k * h, x, c[:ctrl.fn.size1_in(2)])
-    fin = ca.fabs(u_raw) < ca.inf
-    bad = ca.logic_or(ca.logic_not(fin[0]), ca.logic_not(fin[1]))
-    u_raw = ca.if_else(fin, u_raw, 0)
-    u = ca.fmin(ca.fmax(u_raw, -lim), lim)
-    xn = plant(x, u, T, G, ca.vertcat(run[2], run[1]))
-    finite, upright, status = _guards(x, xn, alive, fall)
-    ok = ca.logic_and(ca.logic_and(alive > 0.5, finite), upright)
-    zn = ca.vertcat(ca.if_else(ok, xn, x), ok)
-    return ca.Function("law_sample", [z, k, fault, run, c, T, G], [zn, zn, u, status, ca.fabs(u_raw) >= lim, bad],
-                       ["z", "k", "fault", "run", "c", "table", "grid"], ["z_next", *LAW_OUTPUTS])
 
 
 def _preview(nm: NMPC, cap: int) -> ca.Function:
     """``preview(x_pos, run, table, grid) -> (2, n_preview)``: ``NMPC.preview`` on the table, zeros if flag = 0."""
     xp, run, grid = ca.SX.sym("x_pos"), ca.SX.sym("run", 4), ca.SX.sym("grid", 2)
     s = xp + run[0] * ca.DM(nm.preview_times()).T
-    idx, t = _locate(s, grid, run[2])
+    idx, t = locate(s, grid, run[2])
     loc = ca.Function("preview_locate", [xp, run, grid], [idx, t])
     c, tt = ca.SX.sym("c", 4, nm.n_preview), ca.SX.sym("t", 1, nm.n_preview)
-    pv = ca.if_else(run[3] > 0.5, _spline(c, tt, grid[1], run[1]), ca.SX.zeros(2, nm.n_preview))
+    pv = ca.if_else(run[3] > 0.5, spline(c, tt, grid[1], run[1]), ca.SX.zeros(2, nm.n_preview))
     spl = ca.Function("preview_spline", [c, tt, run, grid], [pv])
     Xp, R, T, G = ca.MX.sym("x_pos"), ca.MX.sym("run", 4), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
     idx, t = loc(Xp, R, G)
@@ -256,7 +122,7 @@ def _nmpc_control(nm: NMPC, z, k, fault, pv, ref):
 def _nmpc_sample(nm: NMPC, plant_dt: float, cap: int) -> ca.Function:
     """The NMPC closed-loop sample: z = [x, alive, plan, has_plan, streak, u_prev]; run = [v, a, j, flag]."""
     n_steps = int(round(nm.dt / plant_dt))
-    plant = _plant_sample(nm.problem, plant_dt, n_steps, cap)
+    plant = plant_sample(nm.problem, plant_dt, n_steps, cap)
     nz = NX + 3 + nm.n_plan + NU
     z, k, fault, run = ca.MX.sym("z", nz), ca.MX.sym("k"), ca.MX.sym("fault"), ca.MX.sym("run", 4)
     c, T, G = ca.MX.sym("c", 1), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
@@ -266,7 +132,7 @@ def _nmpc_sample(nm: NMPC, plant_dt: float, cap: int) -> ca.Function:
     pv = _preview(nm, cap)(x[0], run, T, G)
     u, sstat, fb, (plan, has, streak), rec = _nmpc_control(nm, z, k, fault, pv, ref)
     xn = plant(x, u, T, G, ca.vertcat(run[2], run[1]))
-    finite, upright, status = _guards(x, xn, alive, nm.problem.limits.fall_angle)
+    finite, upright, status = guards(x, xn, alive, nm.problem.limits.fall_angle)
     live = ca.logic_and(alive > 0.5, finite)
     x_rec = ca.if_else(live, xn, x)
     zn = ca.vertcat(x_rec, ca.logic_and(live, upright), ca.if_else(live, plan, z[NX + 1:NX + 1 + nm.n_plan]),
@@ -276,20 +142,6 @@ def _nmpc_sample(nm: NMPC, plant_dt: float, cap: int) -> ca.Function:
     outs = [zn, x_rec, u, status, ca.if_else(active, sstat, -1), ca.if_else(active, fb, -1), *rec]
     return ca.Function("nmpc_sample", [z, k, fault, run, c, T, G], outs,
                        ["z", "k", "fault", "run", "c", "table", "grid"], ["z_next", *NMPC_OUTPUTS])
-
-
-def _unroll(fn: ca.Function, m: int, name: str) -> ca.Function:
-    """``fn`` chained ``m`` times: per-sample inputs ``k``, ``fault`` and outputs become rows of m columns."""
-    ins = [ca.MX.sym(fn.name_in(i), fn.size1_in(i), fn.size2_in(i) * (m if i in (1, 2) else 1))
-           for i in range(fn.n_in())]
-    w = fn.size2_in(1)
-    z, rows = ins[0], [[] for _ in range(fn.n_out() - 1)]
-    for j in range(m):
-        out = fn(z, ins[1][:, j * w:(j + 1) * w], ins[2][:, j * w:(j + 1) * w], *ins[3:])
-        z = out[0]
-        for r, o in zip(rows, out[1:]):
-            r.append(o)
-    return ca.Function(name, ins, [z] + [ca.horzcat(*r) for r in rows], fn.name_in(), fn.name_out())
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -449,7 +301,7 @@ class CompiledLoop:
         """Samples never computed (every run stopped before) are stopped samples."""
         for k, a in outs.items():
             if a.shape[2] < n:
-                fill = _STOPPED if k in ("run_status", "solve_status", "fallback") else 0.0
+                fill = STOPPED if k in ("run_status", "solve_status", "fallback") else 0.0
                 outs[k] = np.concatenate([a, np.full(a.shape[:2] + (n - a.shape[2],), fill)], axis=2)
         return outs
 
@@ -578,7 +430,7 @@ def _renamed(loop: CompiledLoop, controller: str) -> CompiledLoop:
 
 def _finish(problem, name, kind, sample: ca.Function, m1: int, m2: int, h, plant_dt, cap, jit, on_compile,
             t0, **kw) -> CompiledLoop:
-    chunk = _unroll(_unroll(sample, m1, f"{kind}_block"), m2, f"{kind}_chunk")
+    chunk = unroll(unroll(sample, m1, f"{kind}_block"), m2, f"{kind}_chunk")
     (fn,), compiled = compile_library([chunk], jit=jit, prefix=f"loop_{kind}", on_compile=on_compile)
     return CompiledLoop(problem=problem, name=name, kind=kind, chunk=fn, chunk_samples=m1 * m2, sample_time=h,
                         plant_dt=plant_dt, capacity=cap, compiled=compiled, build_s=time.perf_counter() - t0, **kw)
@@ -593,6 +445,6 @@ def _build_nmpc_loop(problem, opts, design_speed, plant_dt, cap, jit, on_compile
 
 def _build_law_loop(problem, ctrl, plant_dt, n_steps, cap, fall, jit, on_compile) -> CompiledLoop:
     t0 = time.perf_counter()
-    sample = _law_sample(problem, ctrl, plant_dt * n_steps, n_steps, cap, fall)
+    sample = law_sample(problem, ctrl, plant_dt * n_steps, n_steps, cap, fall)
     return _finish(problem, ctrl.name, "law", sample, 25, 40, plant_dt * n_steps, plant_dt, cap, jit, on_compile,
                    t0, controller=ctrl)

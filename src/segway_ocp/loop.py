@@ -1,0 +1,184 @@
+"""Roads as data and the compiled closed loop's plant: the pieces every controller's loop is built from.
+
+- ``road_table``: the Hermite coefficients c0..c3 of roads on one grid (``Road.coefficients``) stacked into
+  one vector of a fixed capacity (a power of two, zero padded) plus the grid [n, ds]; a run names its road by
+  index ``j`` and a height scale ``a``. A loop is compiled per capacity, never per road.
+- ``plant_sample``: RK4 steps of the switching-contact ``model.ode`` with the road read from the table by index
+  arithmetic (``Road._locate``'s formula; the generated C reads the table through the input's pointer, no
+  copy), the same arithmetic as ``road.road_bank`` and ``_casadi.rk4``.
+- ``law_sample``: one closed-loop sample of a ``controllers.Controller`` law with ``simulate``'s semantics
+  (non-finite inputs zeroed and flagged, saturation, fall and divergence guards).
+- ``unroll``: a sample chained m times as one Function (what ``mapaccum`` does, but a non-accumulated input
+  such as the road table is passed by pointer instead of being repeated once per sample).
+
+The NMPC's sample and the driver over runs are in ``nmpc.compiled_loop``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .controllers import Controller
+from .model import ode
+from .problem import Problem
+from .results import RunStatus
+from .road import Road, RoadError
+
+__all__ = ["RoadTable", "road_table", "locate", "spline", "plant_sample", "guards", "law_sample", "unroll",
+           "LAW_OUTPUTS", "STOPPED", "NX", "NU"]
+
+NX, NU = 6, 2
+LAW_OUTPUTS = ("x", "u", "run_status", "saturated", "bad_u")
+STOPPED = -1.0  #: run status of a sample after the run has stopped (not a RunStatus)
+_FINITE_BOUND = 1e8  # a state entry beyond this counts as divergence [SI] (as in simulate and run_nmpc)
+
+# ----------------------------------------------------------------------------------------------------------------
+# roads as data
+
+@dataclass(frozen=True, eq=False)
+class RoadTable:
+    """The Hermite coefficients of roads on one grid, stacked for the compiled loop.
+
+    Attributes
+    ----------
+    table : ndarray (capacity,)
+        c0..c3 of every interval, road after road, then zeros.
+    n : int
+        Intervals per road.
+    ds : float
+        Grid step [m].
+    roads : tuple of Road
+    """
+
+    table: np.ndarray
+    n: int
+    ds: float
+    roads: tuple
+
+    @property
+    def capacity(self) -> int:
+        """Length of ``table`` (a power of two): the compiled loop is built per capacity."""
+        return int(self.table.size)
+
+    @property
+    def grid(self) -> np.ndarray:
+        """[n, ds] as the loop reads it."""
+        return np.array([float(self.n), self.ds])
+
+
+def road_table(roads) -> RoadTable:
+    """Stack roads on a common grid (``Road.grid_key``) into a ``RoadTable``."""
+    roads = tuple(roads)
+    if not roads or not all(isinstance(r, Road) for r in roads):
+        raise RoadError("road_table needs at least one Road")
+    if any(r.grid_key() != roads[0].grid_key() for r in roads):
+        raise RoadError("road_table needs roads on a common grid (same length and ds)")
+    coef = np.concatenate([r.coefficients.ravel() for r in roads] + [np.zeros(4)])
+    cap = 1 << max(10, int(math.ceil(math.log2(coef.size))))
+    table = np.zeros(cap)
+    table[:coef.size] = coef
+    return RoadTable(table=table, n=roads[0].s.size - 1, ds=roads[0].ds, roads=roads)
+
+
+def locate(s, grid, j):
+    """Table indices (4 per point, point after point) and t of the points s (SX), as ``Road._locate``."""
+    n, ds = grid[0], grid[1]
+    period = n * ds
+    sw = s - period * ca.floor(s / period)
+    u = sw / ds
+    i = ca.fmin(ca.floor(u), n - 1)
+    base = ca.reshape(4 * (j * n + i), 1, s.numel())
+    idx = ca.vec(ca.repmat(base, 4, 1) + ca.repmat(ca.DM([0, 1, 2, 3]), 1, s.numel()))
+    return idx, u - i
+
+
+def spline(c, t, ds, a):
+    """a [yr, yr'] from the coefficients c (4, m) at t (1, m), as ``Road.height``/``Road.slope``."""
+    yr = c[0, :] + t * (c[1, :] + t * (c[2, :] + t * c[3, :]))
+    sl = (c[1, :] + t * (2 * c[2, :] + 3 * t * c[3, :])) / ds
+    return a * ca.vertcat(yr, sl)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# plant: RK4 steps on the switching contact, the road read from the table
+
+def plant_sample(problem: Problem, dt: float, n_steps: int, cap: int) -> ca.Function:
+    """``plant(x, u, table, grid, road=[j, a]) -> x_next``: ``n_steps`` RK4 steps of ``dt`` [s] (``_casadi.rk4``)."""
+    f = ode(problem, "switching")
+    grid, rd = ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
+    x0, xs, acc, u = ca.SX.sym("x0", NX), ca.SX.sym("xs", NX), ca.SX.sym("acc", NX), ca.SX.sym("u", NU)
+    c, t = ca.SX.sym("c", 4), ca.SX.sym("t")
+    stages = []
+    for st, (w, h) in enumerate(zip((1, 2, 2, 1), (0.5 * dt, 0.5 * dt, dt, None))):
+        k = f(xs, u, spline(c, t, grid[1], rd[1]))
+        accn = k if st == 0 else acc + w * k
+        xn = x0 + h * k if h is not None else x0 + (dt / 6.0) * accn
+        idx, tn = locate(xn[0], grid, rd[0])
+        stages.append(ca.Function(f"rk4_stage{st}", [x0, xs, acc, u, c, t, grid, rd], [xn, accn, idx, tn]))
+    idx0, t0 = locate(x0[0], grid, rd[0])
+    loc = ca.Function("road_locate", [x0, grid, rd], [idx0, t0])
+    X, U, T = ca.MX.sym("x", NX), ca.MX.sym("u", NU), ca.MX.sym("table", cap)
+    G, R = ca.MX.sym("grid", 2), ca.MX.sym("rd", 2)
+    x = X
+    for _ in range(n_steps):
+        idx, tl = loc(x, G, R)
+        xs, acc = x, ca.MX.zeros(NX)
+        for st in stages:
+            xs, acc, idx, tl = st(x, xs, acc, U, T[idx], tl, G, R)
+        x = xs
+    return ca.Function("plant_sample", [X, U, T, G, R], [x], ["x", "u", "table", "grid", "rd"], ["x_next"])
+
+
+def guards(x, xn, alive, fall):
+    """(finite, upright, run status of the sample) as in ``simulate``: NaN compares false."""
+    finite = 1
+    for i in range(NX):
+        finite = ca.logic_and(finite, ca.fabs(xn[i]) < _FINITE_BOUND)
+    upright = ca.fabs(xn[2]) <= fall
+    status = ca.if_else(alive < 0.5, STOPPED,
+                        ca.if_else(finite, ca.if_else(upright, int(RunStatus.COMPLETED), int(RunStatus.FELL)),
+                                   int(RunStatus.DIVERGED)))
+    return finite, upright, status
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# one sample of each controller kind: inputs (z, k, fault, run, c, table, grid)
+
+def law_sample(problem: Problem, ctrl: Controller, h: float, n_steps: int, cap: int, fall: float):
+    """A ``Controller`` law (``simulate``'s semantics): z = [x, alive]; run = [v, a, j, flag] (v, flag unused)."""
+    plant = plant_sample(problem, h / n_steps, n_steps, cap)
+    nc = max(1, ctrl.fn.size1_in(2))
+    z, k, fault, run = ca.MX.sym("z", NX + 1), ca.MX.sym("k"), ca.MX.sym("fault"), ca.MX.sym("run", 4)
+    c, T, G = ca.MX.sym("c", nc), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
+    x, alive = z[:NX], z[NX]
+    lim = np.asarray(problem.limits.u_max, float)
+    u_raw = ctrl.fn(k * h, x, c[:ctrl.fn.size1_in(2)])
+    fin = ca.fabs(u_raw) < ca.inf
+    bad = ca.logic_or(ca.logic_not(fin[0]), ca.logic_not(fin[1]))
+    u_raw = ca.if_else(fin, u_raw, 0)
+    u = ca.fmin(ca.fmax(u_raw, -lim), lim)
+    xn = plant(x, u, T, G, ca.vertcat(run[2], run[1]))
+    finite, upright, status = guards(x, xn, alive, fall)
+    ok = ca.logic_and(ca.logic_and(alive > 0.5, finite), upright)
+    zn = ca.vertcat(ca.if_else(ok, xn, x), ok)
+    return ca.Function("law_sample", [z, k, fault, run, c, T, G], [zn, zn, u, status, ca.fabs(u_raw) >= lim, bad],
+                       ["z", "k", "fault", "run", "c", "table", "grid"], ["z_next", *LAW_OUTPUTS])
+
+
+
+def unroll(fn: ca.Function, m: int, name: str) -> ca.Function:
+    """``fn`` chained ``m`` times: per-sample inputs ``k``, ``fault`` and outputs become rows of m columns."""
+    ins = [ca.MX.sym(fn.name_in(i), fn.size1_in(i), fn.size2_in(i) * (m if i in (1, 2) else 1))
+           for i in range(fn.n_in())]
+    w = fn.size2_in(1)
+    z, rows = ins[0], [[] for _ in range(fn.n_out() - 1)]
+    for j in range(m):
+        out = fn(z, ins[1][:, j * w:(j + 1) * w], ins[2][:, j * w:(j + 1) * w], *ins[3:])
+        z = out[0]
+        for r, o in zip(rows, out[1:]):
+            r.append(o)
+    return ca.Function(name, ins, [z] + [ca.horzcat(*r) for r in rows], fn.name_in(), fn.name_out())
