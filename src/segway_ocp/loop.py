@@ -17,23 +17,27 @@ The NMPC's sample and the driver over runs are in ``nmpc.compiled_loop``.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
+from ._casadi import BoundedCache, compile_library, digest
 from .controllers import Controller
-from .model import ode
+from .model import contact_force, ode, params
 from .problem import Problem
 from .results import RunStatus
 from .road import Road, RoadError
 
 __all__ = ["RoadTable", "road_table", "locate", "spline", "plant_sample", "guards", "law_sample", "unroll",
-           "LAW_OUTPUTS", "STOPPED", "NX", "NU"]
+           "road_at", "law_chunk", "LAW_OUTPUTS", "LAW_BLOCK", "STOPPED", "NX", "NU"]
 
 NX, NU = 6, 2
-LAW_OUTPUTS = ("x", "u", "run_status", "saturated", "bad_u")
+LAW_OUTPUTS = ("x", "u", "road", "F_c", "run_status", "saturated", "bad_u")
 STOPPED = -1.0  #: run status of a sample after the run has stopped (not a RunStatus)
+LAW_BLOCK = (25, 40)  #: a law's chunk: 25 samples unrolled, 40 times (1000 samples per call)
+_CHUNKS = BoundedCache(6)
 _FINITE_BOUND = 1e8  # a state entry beyond this counts as divergence [SI] (as in simulate and run_nmpc)
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -165,8 +169,47 @@ def law_sample(problem: Problem, ctrl: Controller, h: float, n_steps: int, cap: 
     finite, upright, status = guards(x, xn, alive, fall)
     ok = ca.logic_and(ca.logic_and(alive > 0.5, finite), upright)
     zn = ca.vertcat(ca.if_else(ok, xn, x), ok)
-    return ca.Function("law_sample", [z, k, fault, run, c, T, G], [zn, zn, u, status, ca.fabs(u_raw) >= lim, bad],
+    rd = road_at(T, G, ca.vertcat(run[2], run[1]))(x[0])  # the road and tyre force at the sample's start
+    outs = [zn, zn, u, rd, contact_force(problem, "switching")(x, rd), status, ca.fabs(u_raw) >= lim, bad]
+    return ca.Function("law_sample", [z, k, fault, run, c, T, G], outs,
                        ["z", "k", "fault", "run", "c", "table", "grid"], ["z_next", *LAW_OUTPUTS])
+
+
+def road_at(T, G, R):
+    """``road(s) -> a [yr, yr']`` (MX) of road R = [j, a] in the table T on the grid G."""
+    s, grid, rd = ca.SX.sym("s"), ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
+    idx, t = locate(s, grid, rd[0])
+    loc = ca.Function("road_locate_s", [s, grid, rd], [idx, t])
+    c, tt = ca.SX.sym("c", 4), ca.SX.sym("t")
+    spl = ca.Function("road_spline", [c, tt, grid, rd], [spline(c, tt, grid[1], rd[1])])
+
+    def road(sv):
+        i, tv = loc(sv, G, R)
+        return spl(T[i], tv, G, R)
+
+    return road
+
+
+def law_chunk(problem: Problem, ctrl: Controller, dt: float, n_steps: int, cap: int, fall: float, jit: bool,
+              on_compile=None):
+    """The compiled chunk of ``LAW_CHUNK`` samples of a law (cached in memory and on disk).
+
+    Returns
+    -------
+    (casadi.Function, bool, float)
+        The chunk ``(z, k, fault, run, c, table, grid) -> (z_next, *LAW_OUTPUTS)``, whether it is compiled, and
+        its build time [s] (0 when cached in memory).
+    """
+    key = digest("law", params(problem), problem.limits, ctrl.fn.serialize(), cap, dt, n_steps, fall, jit)
+
+    def build():
+        t0 = time.perf_counter()
+        sample = law_sample(problem, ctrl, dt * n_steps, n_steps, cap, fall)
+        chunk = unroll(unroll(sample, LAW_BLOCK[0], "law_block"), LAW_BLOCK[1], "law_chunk")
+        (fn,), compiled = compile_library([chunk], jit=jit, prefix="loop_law", on_compile=on_compile)
+        return fn, compiled, time.perf_counter() - t0
+
+    return _CHUNKS.get(key, build)
 
 
 

@@ -46,6 +46,7 @@ from ._casadi import BoundedCache, compiled_function, dense_call, digest, jit_op
 from ._cvodes import EVENT_CAP, CvodesSampler
 from .controllers import Controller, Run, as_controller, as_run, batch_runs, linear_feedback, pd_balance, \
     start_state
+from .loop import law_chunk, road_table
 from .model import contact_force, ode, params
 from .problem import Problem
 from .results import RunStatus, SimResult
@@ -60,6 +61,7 @@ MAX_SAMPLES = 4_000_000  # samples one run may store (3600 s at 1 ms; about 0.5 
 MAX_STEPS = 40_000_000  # RK4 steps one run may take [-]
 SAMPLE_OUTPUTS = ("xa_next", "u", "road", "F_c", "saturated", "status", "bad_u")
 _FINITE_BOUND = 1e8  # a state entry beyond this counts as divergence [SI]
+NX_ALIVE = 6  # index of the alive flag in the augmented state [x; alive]
 _STOPPED = -1.0  # status output of a sample after the run has stopped (not a RunStatus)
 
 
@@ -304,9 +306,39 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     return _assemble(problem, road, X, Y, h, cfg, stats, contact, smoothing)
 
 
+def _run_table(problem, road, n, h, how, ctrl, x0, progress):
+    """A compiled law on the switching contact: ``loop.law_chunk`` with the road as a table input (no compile
+    per road), the Python loop over chunks of ``loop.LAW_BLOCK`` samples."""
+    dt, n_sub, _, _, fall, jit, _ = how
+    tab = road_table([road])
+    fn, compiled, build_s = law_chunk(problem, ctrl, dt, n_sub, tab.capacity, fall, jit)
+    call = dense_call(fn)
+    m = fn.size2_in(1)
+    z = np.append(x0, 1.0)
+    c = ctrl.c if ctrl.c.size else np.zeros(1)
+    run = np.array([0.0, 1.0, 0.0, 0.0])
+    Xs, Ys, k = [z[:, None]], [], 0
+    while k < n:
+        outs = call(z, np.arange(k, k + m, dtype=float)[None, :], np.zeros((1, m)), run, c, tab.table, tab.grid)
+        take = min(m, n - k)
+        z = outs[0].ravel()
+        Xs.append(outs[1][:, :take])
+        Ys.append([outs[j][:, :take] for j in (2, 3, 4, 6, 5, 7)])  # the order of SAMPLE_OUTPUTS[1:]
+        k += take
+        if progress is not None:
+            progress(k * h)
+        if z[NX_ALIVE] < 0.5:
+            break
+    stats = {"steps": k * n_sub, "compiled": compiled, "jit_requested": bool(jit and jit_options()),
+             "build_s": build_s, "road_as_data": True}
+    return np.hstack(Xs), _stack_outputs(Ys), stats
+
+
 def _run_rk4(problem, road, n, h, how, ctrl, u_ff, x0, progress):
     """Compiled chunks of samples; the Python loop runs over chunks."""
     dt, n_sub, contact, smoothing, fall, jit, chunk = how
+    if ctrl is not None and contact == "switching" and not np.any(u_ff):
+        return _run_table(problem, road, n, h, how, ctrl, x0, progress)
     cvec = np.zeros(1) if ctrl is None or ctrl.c.size == 0 else ctrl.c
     p = np.array([0.0, 1.0])
     xa = np.append(x0, 1.0)

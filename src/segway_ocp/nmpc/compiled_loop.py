@@ -32,8 +32,8 @@ import numpy as np
 
 from .._casadi import BoundedCache, compile_library, dense_call, digest
 from ..controllers import Controller, Run, as_run
-from ..loop import LAW_OUTPUTS, STOPPED, RoadTable, guards, law_sample, locate, plant_sample, road_table, spline, \
-    unroll
+from ..loop import LAW_BLOCK, LAW_OUTPUTS, STOPPED, RoadTable, guards, law_chunk, locate, plant_sample, road_table, \
+    spline, unroll
 from ..model import contact_force, params
 from ..problem import Problem
 from ..results import RunStatus, SimResult
@@ -444,7 +444,8 @@ def _build_nmpc_loop(problem, opts, design_speed, plant_dt, cap, jit, on_compile
 
 
 def _build_law_loop(problem, ctrl, plant_dt, n_steps, cap, fall, jit, on_compile) -> CompiledLoop:
-    t0 = time.perf_counter()
-    sample = law_sample(problem, ctrl, plant_dt * n_steps, n_steps, cap, fall)
-    return _finish(problem, ctrl.name, "law", sample, 25, 40, plant_dt * n_steps, plant_dt, cap, jit, on_compile,
-                   t0, controller=ctrl)
+    fn, compiled, build_s = law_chunk(problem, ctrl, plant_dt, n_steps, cap, fall, jit, on_compile)
+    return CompiledLoop(problem=problem, name=ctrl.name, kind="law", chunk=fn,
+                        chunk_samples=LAW_BLOCK[0] * LAW_BLOCK[1],
+                        sample_time=plant_dt * n_steps, plant_dt=plant_dt, capacity=cap, compiled=compiled,
+                        build_s=build_s, controller=ctrl)
