@@ -1,0 +1,439 @@
+"""Standalone C from CasADi Functions: CasADi's code generation plus a header, a wrapper, a driver, a Makefile.
+
+``export_c`` writes a folder that builds with ``make -C DIR`` (gcc ``-Wall -Werror -O2``, C99, libm only):
+
+- ``segway_codegen.c/.h``: CasADi's code generation of the controller step (and of the closed-loop sample,
+  when given), ``with_header``, no ``main``;
+- ``segway_controller.h``: the sizes of every input and output, the bounds, the sample time and the constants
+  of the design as macros, the work-array sizes of the generated code (``*_work``: sz_arg, sz_res, sz_iw,
+  sz_w), the documentation of every input (the road preview included) and the prototypes;
+- ``segway_controller.c``: ``segway_controller_step(...)`` with named arguments over static work arrays sized
+  by the header: nothing is allocated at run time (the generated code calls no allocator; ``memset`` and libm
+  only);
+- ``driver.c``: ``./driver replay IN OUT N`` evaluates the step on N recorded input records, ``./driver loop
+  Z0 OUT N`` runs N samples of the closed loop (controller and plant in C), ``./driver bench IN N REPS``
+  prints the time per step [ns] on the recorded inputs.
+
+Files exchanged with the driver are raw little-endian float64: a record is the concatenation of the inputs
+(or outputs) in order, each column-major (numpy: ``a.ravel(order="F")``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ..results import write_text_atomic
+
+__all__ = ["ExportMeta", "export_c", "write_records", "read_records", "io_sizes", "HEADER", "CODEGEN", "DRIVER"]
+
+HEADER = "segway_controller.h"  #: the header a vehicle's code includes
+CODEGEN = "segway_codegen"  #: stem of CasADi's generated source and header
+DRIVER = "driver"  #: the driver executable built by the Makefile
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_CFLAGS = "-Wall -Werror -O2 -std=c99"
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExportMeta:
+    """What the header says about an exported controller.
+
+    Attributes
+    ----------
+    dt : float
+        Sample time of the controller [s].
+    u_max : (2,) array
+        Input bounds |tau| <= u_max[0], |tau_w| <= u_max[1] [N m].
+    description : str
+        One paragraph: what the step computes.
+    docs : dict
+        Input or output name -> documentation (units, layout); every name of the Function should have one.
+    constants : dict
+        Name -> number or array: extra macros (``SEGWAY_<NAME>``; arrays as initialiser lists with a
+        ``_LEN``), e.g. the gain or the horizon.
+    loop_doc : str
+        What the closed-loop sample ``(z, k) -> (z_next, y)`` holds in z and y (when one is exported).
+    """
+
+    dt: float
+    u_max: tuple
+    description: str
+    docs: dict = field(default_factory=dict)
+    constants: dict = field(default_factory=dict)
+    loop_doc: str = ""
+
+
+def io_sizes(fn: ca.Function) -> tuple[list[int], list[int]]:
+    """Numbers of entries of every input and output of ``fn`` (dense)."""
+    return [fn.numel_in(i) for i in range(fn.n_in())], [fn.numel_out(j) for j in range(fn.n_out())]
+
+
+def _check_function(fn, what: str) -> None:
+    if not isinstance(fn, ca.Function):
+        raise ValueError(f"{what} = {fn!r} is not allowed; expected a casadi.Function")
+    if not _IDENT.match(fn.name()) or fn.name().startswith("segway_"):
+        raise ValueError(f"{what} name {fn.name()!r} is not allowed; expected a C identifier not starting "
+                         "with 'segway_'")
+    names = fn.name_in() + fn.name_out()
+    for n in names:
+        if not _IDENT.match(n):
+            raise ValueError(f"{what} input/output name {n!r} is not allowed; expected a C identifier")
+    if len(set(names)) != len(names):
+        raise ValueError(f"{what} has repeated input/output names {names}; expected distinct names")
+    for i in range(fn.n_in()):
+        if not fn.sparsity_in(i).is_dense():
+            raise ValueError(f"{what} input {fn.name_in(i)!r} is sparse; expected dense inputs")
+    for j in range(fn.n_out()):
+        if not fn.sparsity_out(j).is_dense():
+            raise ValueError(f"{what} output {fn.name_out(j)!r} is sparse; expected dense outputs")
+
+
+def _check_loop(loop, fn) -> None:
+    _check_function(loop, "loop")
+    if (loop.name_in() != ["z", "k"] or loop.name_out() != ["z_next", "y"] or loop.numel_in(1) != 1
+            or loop.numel_in(0) != loop.numel_out(0)):
+        raise ValueError(f"loop {loop.name()!r} is {loop}; expected (z[nz], k) -> (z_next[nz], y[ny])")
+    if loop.name() == fn.name():
+        raise ValueError(f"loop and step are both named {fn.name()!r}; expected distinct names")
+
+
+def _num(v: float) -> str:
+    v = float(v)
+    if not math.isfinite(v):
+        raise ValueError(f"constant {v!r} is not allowed in a C header; expected a finite number")
+    return repr(v) if "e" in repr(v) or "." in repr(v) else repr(v) + ".0"
+
+
+def _macro(prefix: str, name: str, value) -> list[str]:
+    key = f"{prefix}_{name.upper()}"
+    if not _IDENT.match(key):
+        raise ValueError(f"constant name {name!r} is not allowed; expected a C identifier")
+    a = np.asarray(value)
+    if a.ndim == 0:
+        if np.issubdtype(a.dtype, np.integer):
+            return [f"#define {key} {int(a)}"]
+        return [f"#define {key} {_num(a)}"]
+    flat = a.astype(float).ravel(order="F")
+    lines = [f"#define {key}_LEN {flat.size}"]
+    if a.ndim == 2:
+        lines.append(f"#define {key}_ROWS {a.shape[0]}  /* column-major */")
+    lines.append(f"#define {key} {{" + ", ".join(_num(v) for v in flat) + "}")
+    return lines
+
+
+def _comment(text: str, indent: str = " * ") -> list[str]:
+    return [(indent + ln).rstrip() for ln in text.strip().splitlines()] if text.strip() else []
+
+
+def _work_sizes(cg_header: str, name: str) -> dict:
+    """Work-array sizes of the generated code, as the generated header states them."""
+    out = {}
+    for key in ("SZ_ARG", "SZ_RES", "SZ_IW", "SZ_W"):
+        m = re.search(rf"#define {re.escape(name)}_{key} (\d+)", cg_header)
+        if m is None:  # pragma: no cover - depends on the CasADi version
+            raise RuntimeError(f"CasADi's header does not state {name}_{key}; cannot size the work arrays")
+        out[key] = max(1, int(m.group(1)))  # never a zero-length array
+    return out
+
+
+def _io_macros(tag: str, fn: ca.Function) -> list[str]:
+    lines = []
+    for kind, n, name, size in (("IN", fn.n_in(), fn.name_in, fn.size_in), ("OUT", fn.n_out(), fn.name_out,
+                                                                             fn.size_out)):
+        total = 0
+        for i in range(n):
+            r, c = size(i)
+            key = f"SEGWAY_{tag}_{kind}_{name(i).upper()}"
+            lines.append(f"#define {key}_ROWS {r}")
+            lines.append(f"#define {key}_COLS {c}")
+            lines.append(f"#define {key}_LEN {r * c}")
+            total += r * c
+        lines.append(f"#define SEGWAY_{tag}_{kind}_LEN {total}  /* one record: all {kind.lower()}puts in order */")
+    return lines
+
+
+def _work_macros(tag: str, work: dict) -> list[str]:
+    return [f"#define SEGWAY_{tag}_{k} {v}" for k, v in work.items()]
+
+
+def _docs(fn: ca.Function, docs: dict) -> list[str]:
+    lines = []
+    for kind, n, name, size in (("input", fn.n_in(), fn.name_in, fn.size_in),
+                                ("output", fn.n_out(), fn.name_out, fn.size_out)):
+        for i in range(n):
+            r, c = size(i)
+            lines.append(f" * {kind} {name(i)} [{r} x {c}]:")
+            lines += _comment(docs.get(name(i), "(undocumented)"), " *     ")
+    return lines
+
+
+def _prototype(fname: str, fn: ca.Function) -> str:
+    args = [f"const double *{n}" for n in fn.name_in()] + [f"double *{n}" for n in fn.name_out()]
+    return f"int {fname}(" + ", ".join(args) + ")"
+
+
+def _header(fn, loop, meta: ExportMeta, work: dict) -> str:
+    lines = ["/* segway_controller.h: the exported controller step of segway_ocp (generated; do not edit).",
+             " *"]
+    lines += _comment(meta.description)
+    lines += [" *", f" * Step function {fn.name()} (CasADi code generation in {CODEGEN}.c):"]
+    lines += _docs(fn, meta.docs)
+    lines += [" *", " * Arrays are column-major (CasADi's layout). Work arrays are static, sized by the",
+              " * SEGWAY_*_SZ_* macros below (from the generated *_work()); nothing is allocated at run time.",
+              " * segway_controller_check_work() returns 1 if the generated code needs no more than that.",
+              " * Return value of the step functions: 0 on success (CasADi's convention).", " */",
+              "#ifndef SEGWAY_CONTROLLER_H", "#define SEGWAY_CONTROLLER_H", "",
+              f"#define SEGWAY_DT {_num(meta.dt)}  /* sample time [s] */",
+              f"#define SEGWAY_TAU_MAX {_num(meta.u_max[0])}  /* |tau| bound [N m] */",
+              f"#define SEGWAY_TAU_W_MAX {_num(meta.u_max[1])}  /* |tau_w| bound [N m] */"]
+    for name, value in meta.constants.items():
+        lines += _macro("SEGWAY", name, value)
+    lines += [""] + _io_macros("STEP", fn) + _work_macros("STEP", work[fn.name()])
+    if loop is not None:
+        lines += ["", "/* closed-loop sample (z, k) -> (z_next, y): controller and plant in C, for the driver."]
+        lines += _comment(meta.loop_doc) + [" */"]
+        lines += _io_macros("LOOP", loop) + _work_macros("LOOP", work[loop.name()])
+    lines += ["", _prototype("segway_controller_step", fn) + ";"]
+    if loop is not None:
+        lines.append(_prototype("segway_loop_step", loop) + ";")
+    lines += ["int segway_controller_check_work(void);", "", "#endif /* SEGWAY_CONTROLLER_H */", ""]
+    return "\n".join(lines)
+
+
+def _wrapper_body(tag: str, fname: str, fn: ca.Function) -> list[str]:
+    t = tag.lower()
+    lines = [f"static const casadi_real *{t}_arg[SEGWAY_{tag}_SZ_ARG];",
+             f"static casadi_real *{t}_res[SEGWAY_{tag}_SZ_RES];",
+             f"static casadi_int {t}_iw[SEGWAY_{tag}_SZ_IW];",
+             f"static casadi_real {t}_w[SEGWAY_{tag}_SZ_W];", "",
+             _prototype(fname, fn) + " {"]
+    lines += [f"    {t}_arg[{i}] = {n};" for i, n in enumerate(fn.name_in())]
+    lines += [f"    {t}_res[{j}] = {n};" for j, n in enumerate(fn.name_out())]
+    lines += [f"    return {fn.name()}({t}_arg, {t}_res, {t}_iw, {t}_w, 0);", "}", ""]
+    return lines
+
+
+def _work_check(tag: str, fn: ca.Function) -> str:
+    return (f"    if ({fn.name()}_work(&a, &r, &i, &w) != 0 || a > SEGWAY_{tag}_SZ_ARG || r > SEGWAY_{tag}_SZ_RES"
+            f" || i > SEGWAY_{tag}_SZ_IW || w > SEGWAY_{tag}_SZ_W) return 0;")
+
+
+def _wrapper(fn, loop) -> str:
+    lines = ["/* segway_controller.c: the step over static work arrays (generated; do not edit). */",
+             f'#include "{HEADER}"', f'#include "{CODEGEN}.h"', "",
+             "/* the header's double is CasADi's casadi_real */",
+             "typedef char segway_real_is_double[sizeof(casadi_real) == sizeof(double) ? 1 : -1];", ""]
+    lines += _wrapper_body("STEP", "segway_controller_step", fn)
+    if loop is not None:
+        lines += _wrapper_body("LOOP", "segway_loop_step", loop)
+    lines += ["int segway_controller_check_work(void) {", "    casadi_int a, r, i, w;", _work_check("STEP", fn)]
+    if loop is not None:
+        lines.append(_work_check("LOOP", loop))
+    lines += ["    return 1;", "}", ""]
+    return "\n".join(lines)
+
+
+def _call(fname: str, fn: ca.Function, ins: str, outs: str) -> str:
+    args, off = [], 0
+    for i in range(fn.n_in()):
+        args.append(f"{ins} + {off}")
+        off += fn.numel_in(i)
+    off = 0
+    for j in range(fn.n_out()):
+        args.append(f"{outs} + {off}")
+        off += fn.numel_out(j)
+    return f"{fname}(" + ", ".join(args) + ")"
+
+
+_DRIVER_HEAD = r"""/* driver.c: run the exported controller on recorded inputs or in closed loop (generated; do not edit).
+ *
+ *   ./driver replay IN OUT N     N records of the step's inputs (SEGWAY_STEP_IN_LEN doubles each) -> outputs
+ *   ./driver loop Z0 OUT N       N closed-loop samples from z0 (SEGWAY_LOOP_IN_Z_LEN doubles) -> y per sample
+ *   ./driver bench IN N REPS     time per step [ns] over N recorded records, each evaluated REPS times
+ *
+ * Files are raw float64 in the machine's byte order. Only static buffers: no allocation.
+ */
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include "segway_controller.h"
+
+static double in_buf[SEGWAY_STEP_IN_LEN];
+static double out_buf[SEGWAY_STEP_OUT_LEN];
+
+static int fail(const char *what) {
+    fprintf(stderr, "driver: %s\n", what);
+    return 1;
+}
+
+static long count(const char *text) {
+    char *end;
+    long n = strtol(text, &end, 10);
+    return (*end != '\0' || n < 0) ? -1 : n;
+}
+
+static double now_ns(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return 1e9 * (double)ts.tv_sec + (double)ts.tv_nsec;
+}
+"""
+
+
+def _driver(fn, loop) -> str:
+    step = _call("segway_controller_step", fn, "in_buf", "out_buf")
+    lines = [_DRIVER_HEAD,
+             "static int replay(FILE *in, FILE *out, long n) {",
+             "    long k;",
+             "    for (k = 0; k < n; ++k) {",
+             "        if (fread(in_buf, sizeof(double), SEGWAY_STEP_IN_LEN, in) != SEGWAY_STEP_IN_LEN)"
+             " return fail(\"short input file\");",
+             f"        if ({step} != 0) return fail(\"step returned an error\");",
+             "        if (fwrite(out_buf, sizeof(double), SEGWAY_STEP_OUT_LEN, out) != SEGWAY_STEP_OUT_LEN)"
+             " return fail(\"write failed\");",
+             "    }", "    return 0;", "}", "",
+             "static int bench(FILE *in, long n, long reps) {",
+             "    long k, j;", "    double total = 0.0, t0;",
+             "    for (k = 0; k < n; ++k) {",
+             "        if (fread(in_buf, sizeof(double), SEGWAY_STEP_IN_LEN, in) != SEGWAY_STEP_IN_LEN)"
+             " return fail(\"short input file\");",
+             "        t0 = now_ns();",
+             f"        for (j = 0; j < reps; ++j) if ({step} != 0) return fail(\"step returned an error\");",
+             "        total += now_ns() - t0;", "    }",
+             "    printf(\"ns_per_step %.1f\\n\", total / (double)(n * reps));", "    return 0;", "}", ""]
+    if loop is not None:
+        lstep = _call("segway_loop_step", loop, "lin", "lout")
+        lines += ["static double lin[SEGWAY_LOOP_IN_LEN];", "static double lout[SEGWAY_LOOP_OUT_LEN];", "",
+                  "static int run_loop(FILE *in, FILE *out, long n) {", "    long k;",
+                  "    if (fread(lin, sizeof(double), SEGWAY_LOOP_IN_Z_LEN, in) != SEGWAY_LOOP_IN_Z_LEN)"
+                  " return fail(\"short z0 file\");",
+                  "    for (k = 0; k < n; ++k) {",
+                  "        lin[SEGWAY_LOOP_IN_Z_LEN] = (double)k;",
+                  f"        if ({lstep} != 0) return fail(\"loop step returned an error\");",
+                  "        memcpy(lin, lout, sizeof(double) * SEGWAY_LOOP_IN_Z_LEN);",
+                  "        if (fwrite(lout + SEGWAY_LOOP_OUT_Z_NEXT_LEN, sizeof(double), SEGWAY_LOOP_OUT_Y_LEN, out)"
+                  " != SEGWAY_LOOP_OUT_Y_LEN) return fail(\"write failed\");",
+                  "    }", "    return 0;", "}", ""]
+    lines += _driver_main(loop is not None)
+    return "\n".join(lines)
+
+
+def _driver_main(has_loop: bool) -> list[str]:
+    loop_branch = ["    } else if (strcmp(argv[1], \"loop\") == 0 && argc == 5) {",
+                   "        rc = run_loop(in, out, n);"] if has_loop else []
+    return ["int main(int argc, char **argv) {",
+            "    FILE *in, *out = NULL;", "    long n;", "    int rc;",
+            "    if (!segway_controller_check_work()) return fail(\"work arrays too small for the generated code\");",
+            "    if (argc < 5) return fail(\"usage: driver replay IN OUT N | loop Z0 OUT N | bench IN N REPS\");",
+            "    in = fopen(argv[2], \"rb\");", "    if (in == NULL) return fail(\"cannot open the input file\");",
+            "    if (strcmp(argv[1], \"bench\") == 0) {",
+            "        n = count(argv[3]);",
+            "        rc = (n < 1 || count(argv[4]) < 1) ? fail(\"N and REPS must be integers >= 1\") :"
+            " bench(in, n, count(argv[4]));",
+            "        fclose(in);", "        return rc;", "    }",
+            "    n = count(argv[4]);", "    if (n < 0) return fail(\"N must be an integer >= 0\");",
+            "    out = fopen(argv[3], \"wb\");", "    if (out == NULL) return fail(\"cannot open the output file\");",
+            "    if (strcmp(argv[1], \"replay\") == 0) {", "        rc = replay(in, out, n);",
+            *loop_branch,
+            "    } else {", "        rc = fail(\"unknown mode (replay, loop, bench)\");", "    }",
+            "    fclose(in);", "    if (fclose(out) != 0) rc = fail(\"write failed\");", "    return rc;", "}", ""]
+
+
+def _makefile() -> str:
+    return "\n".join([
+        "# Build the exported controller and its driver (generated; do not edit).",
+        "CC = gcc",
+        f"CFLAGS ?= {_CFLAGS}",
+        f"SRC = {DRIVER}.c segway_controller.c {CODEGEN}.c",
+        "",
+        f"{DRIVER}: $(SRC) {HEADER} {CODEGEN}.h",
+        "\t$(CC) $(CFLAGS) -o $@ $(SRC) -lm",
+        "",
+        f"segway_controller.o: segway_controller.c {HEADER} {CODEGEN}.h",
+        "\t$(CC) $(CFLAGS) -c -o $@ segway_controller.c",
+        "",
+        "clean:",
+        f"\trm -f {DRIVER} *.o",
+        "",
+        ".PHONY: clean",
+        ""])
+
+
+def _generate(functions) -> tuple[str, str]:
+    """CasADi's code generation of ``functions`` into one source and header: (source, header) text."""
+    with tempfile.TemporaryDirectory(prefix="segway_ocp_export_") as tmp:
+        cg = ca.CodeGenerator(CODEGEN, {"with_header": True, "main": False, "casadi_real": "double"})
+        for f in functions:
+            cg.add(f)
+        cg.generate(str(Path(tmp)) + "/")
+        return (Path(tmp, f"{CODEGEN}.c").read_text(encoding="utf-8"),
+                Path(tmp, f"{CODEGEN}.h").read_text(encoding="utf-8"))
+
+
+def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | None = None) -> Path:
+    """Write ``fn`` (and optionally a closed-loop sample) as standalone C into ``out_dir``.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        The controller step, dense inputs and outputs with C-identifier names (e.g. ``(t, x) -> u`` or
+        ``(x0, ref, preview, plan, u_prev) -> (u0, plan_out, status, ...)``).
+    out_dir : path
+        Folder to write (created; files in it are replaced one by one, atomically).
+    meta : ExportMeta
+        Sample time, bounds, documentation and constants for the header.
+    loop : casadi.Function, optional
+        ``loop(z[nz], k) -> (z_next[nz], y[ny])``: one closed-loop sample (controller and plant), for
+        ``./driver loop``. It should call ``fn`` so that the loop runs the exported step's code.
+
+    Returns
+    -------
+    Path
+        ``out_dir``; ``make -C out_dir`` builds ``out_dir/driver`` (module notes).
+    """
+    _check_function(fn, "fn")
+    if loop is not None:
+        _check_loop(loop, fn)
+    if not (math.isfinite(meta.dt) and meta.dt > 0):
+        raise ValueError(f"meta.dt = {meta.dt!r} is not allowed; expected a sample time > 0 [s]")
+    if len(meta.u_max) != 2:
+        raise ValueError(f"meta.u_max = {meta.u_max!r} is not allowed; expected 2 bounds [N m]")
+    funcs = [fn] if loop is None else [fn, loop]
+    src, hdr = _generate(funcs)
+    work = {f.name(): _work_sizes(hdr, f.name()) for f in funcs}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {f"{CODEGEN}.c": src, f"{CODEGEN}.h": hdr, HEADER: _header(fn, loop, meta, work),
+             "segway_controller.c": _wrapper(fn, loop), f"{DRIVER}.c": _driver(fn, loop), "Makefile": _makefile()}
+    for name, text in files.items():
+        write_text_atomic(out / name, text)
+    return out
+
+
+def write_records(path, records) -> Path:
+    """Write driver input records (a sequence of tuples of arrays, one tuple per record) as raw float64."""
+    flat = [np.concatenate([np.asarray(a, dtype=float).ravel(order="F") for a in rec]) for rec in records]
+    data = np.concatenate(flat) if flat else np.zeros(0)
+    path = Path(path)
+    data.astype("<f8" if np.little_endian else ">f8").tofile(path)
+    return path
+
+
+def read_records(path, fn: ca.Function, *, outputs: bool = True) -> list[np.ndarray]:
+    """Read a driver output (or input) file of ``fn``'s records: one (n_records, numel) array per output."""
+    sizes = io_sizes(fn)[1 if outputs else 0]
+    data = np.fromfile(Path(path), dtype=float)
+    width = sum(sizes)
+    if width == 0 or data.size % width:
+        raise ValueError(f"{path}: {data.size} numbers is not a whole number of records of {width}")
+    data = data.reshape(-1, width)
+    cols = np.cumsum([0] + sizes)
+    return [data[:, cols[i]:cols[i + 1]] for i in range(len(sizes))]
