@@ -1,0 +1,160 @@
+"""C export: the generated code builds with gcc -Wall -Werror -O2 and reproduces the Python Functions.
+
+Identities: the C step returns the CasADi Function's outputs on recorded inputs to 1e-12 (relative to the
+signal's scale); the LQR step equals clip(-K (x - x_ref(t))) computed here with numpy; the driver's closed loop
+(controller and plant in C) follows the simulator's run; the header's macros hold the design's numbers exactly;
+the compiled step needs no allocator.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from segway_ocp._casadi import rk4
+from segway_ocp.controllers import start_state
+from segway_ocp.export import ExportMeta, export_c, export_lqr, lqr_step_function, read_records, write_records
+from segway_ocp.lqr import design_lqr
+from segway_ocp.model import ode
+from segway_ocp.road import Road
+from segway_ocp.simulate import simulate
+from tests.problems import random_states, transporter
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
+                                reason="gcc and make are needed to build the exported C")
+
+SPEED = 5.0  # [m/s]
+DT = 1e-3  # controller sample [s]
+
+
+def _make(out):
+    run = subprocess.run(["make", "-C", str(out)], capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "-Wall -Werror -O2" in run.stdout
+    return out / "driver"
+
+
+def _driver(*args):
+    run = subprocess.run([str(a) for a in args], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    return run.stdout
+
+
+def _close(a, b, tol=1e-12):
+    scale = max(1.0, float(np.max(np.abs(b))))
+    np.testing.assert_allclose(a, b, rtol=0, atol=tol * scale)
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return transporter()
+
+
+@pytest.fixture(scope="module")
+def road():
+    return Road.iso8608("C", 60.0, seed=3)
+
+
+@pytest.fixture(scope="module")
+def lqr_export(problem, road, tmp_path_factory):
+    out = export_lqr(problem, SPEED, tmp_path_factory.mktemp("lqr"), DT, road=road)
+    return out, _make(out)
+
+
+def test_rk4_plant_step_matches_casadi(problem, tmp_path):
+    """A Function with a loop (5 RK4 steps of the model) returns CasADi's numbers in C."""
+    fn = rk4(ode(problem), 2e-3, 5, name="plant_rk4")
+    out = export_c(fn, tmp_path, meta=ExportMeta(dt=1e-2, u_max=(1.0, 1.0), description="RK4 plant step",
+                                                 docs={"x0": "state", "u": "inputs", "p": "road [yr, yr']"}))
+    driver = _make(out)
+    rng = np.random.default_rng(0)
+    X = random_states(rng, 50, problem)
+    U = rng.uniform(-20, 20, (2, 50))
+    R = np.vstack([rng.uniform(-0.02, 0.02, 50), rng.uniform(-0.1, 0.1, 50)])
+    write_records(tmp_path / "in.bin", [(X[:, i], U[:, i], R[:, i]) for i in range(50)])
+    _driver(driver, "replay", tmp_path / "in.bin", tmp_path / "out.bin", 50)
+    (xf,) = read_records(tmp_path / "out.bin", fn)
+    ref = np.column_stack([np.asarray(fn(X[:, i], U[:, i], R[:, i])).ravel() for i in range(50)])
+    _close(xf.T, ref)
+
+
+def test_lqr_step_is_the_gain(problem, road, lqr_export):
+    """C step on recorded states = clip(-K (x - x_ref(t))), x_ref = [v t, 0, 0, v, 0, 0] (numpy here)."""
+    out, driver = lqr_export
+    K = design_lqr(problem, SPEED).K
+    lim = np.array([problem.limits.tau_max, problem.limits.tau_w_max])
+    rng = np.random.default_rng(1)
+    X = random_states(rng, 200, problem)
+    t = rng.uniform(0, 5, 200)
+    write_records(out / "in.bin", [(t[i], X[:, i]) for i in range(200)])
+    _driver(driver, "replay", out / "in.bin", out / "out.bin", 200)
+    (u,) = read_records(out / "out.bin", lqr_step_function(problem, design_lqr(problem, SPEED)))
+    xref = np.vstack([SPEED * t, 0 * t, 0 * t, SPEED + 0 * t, 0 * t, 0 * t])
+    expect = np.clip(-K @ (X - xref), -lim[:, None], lim[:, None])
+    assert np.any(np.abs(expect) >= lim[:, None])  # some samples saturate: the clip is exercised
+    _close(u.T, expect)
+
+
+def test_lqr_closed_loop_matches_simulate(problem, road, lqr_export):
+    """The driver's loop (controller + RK4 plant on the road, in C) follows simulate() to 1e-12."""
+    out, driver = lqr_export
+    n = 3000
+    x0 = start_state(SPEED, 0.05)
+    write_records(out / "z0.bin", [(x0,)])
+    _driver(driver, "loop", out / "z0.bin", out / "y.bin", n)
+    y = np.fromfile(out / "y.bin").reshape(n, 8).T
+    res = simulate(problem, road, duration=n * DT, speed=SPEED, dt=DT,
+                   controller=design_lqr(problem, SPEED).controller(), x0=x0)
+    assert res.success and np.ptp(res.road[0]) > 1e-3  # a real road, a completed run
+    _close(y[:6], res.x[:, :n])
+    _close(y[6:], res.u[:, :n])
+
+
+def test_header_holds_the_design(problem, lqr_export):
+    out, _ = lqr_export
+    text = (out / "segway_controller.h").read_text()
+    K = np.array([float(v) for v in re.search(r"#define SEGWAY_K \{(.*)\}", text).group(1).split(",")])
+    np.testing.assert_array_equal(K.reshape(2, 6, order="F"), design_lqr(problem, SPEED).K)
+    assert float(re.search(r"#define SEGWAY_DT (\S+)", text).group(1)) == DT
+    assert float(re.search(r"#define SEGWAY_TAU_MAX (\S+)", text).group(1)) == problem.limits.tau_max
+    for key in ("SZ_ARG", "SZ_RES", "SZ_IW", "SZ_W"):
+        assert re.search(rf"#define SEGWAY_STEP_{key} \d+", text)
+
+
+@pytest.mark.skipif(shutil.which("nm") is None, reason="nm is needed to list the objects' symbols")
+def test_step_needs_no_allocator(lqr_export, tmp_path):
+    out, _ = lqr_export
+    objs = []
+    for src in ("segway_codegen.c", "segway_controller.c"):
+        obj = tmp_path / src.replace(".c", ".o")
+        subprocess.run(["gcc", "-Wall", "-Werror", "-O2", "-std=c99", "-c", str(out / src), "-o", str(obj)],
+                       check=True)
+        objs.append(str(obj))
+    symbols = subprocess.run(["nm", "-u", *objs], capture_output=True, text=True, check=True).stdout
+    used = set(re.findall(r"\bU (\w+)", symbols))
+    assert used and not used & {"malloc", "calloc", "realloc", "free", "aligned_alloc", "posix_memalign"}
+
+
+def test_bench_prints_a_time(lqr_export):
+    out, driver = lqr_export
+    write_records(out / "in.bin", [(0.0, start_state(SPEED, 0.1))])
+    ns = float(_driver(driver, "bench", out / "in.bin", 1, 100).split()[1])
+    assert ns > 0
+
+
+def test_bad_functions_are_refused(problem, tmp_path):
+    import casadi as ca
+
+    x = ca.SX.sym("x", 2)
+    meta = ExportMeta(dt=0.01, u_max=(1.0, 1.0), description="")
+    with pytest.raises(ValueError, match="sparse"):
+        export_c(ca.Function("f", [x], [ca.SX(ca.Sparsity.diag(2))], ["x"], ["y"]), tmp_path, meta=meta)
+    with pytest.raises(ValueError, match="C identifier"):
+        export_c(ca.Function("f", [x], [2 * x], ["x y"], ["y"]), tmp_path, meta=meta)
+    with pytest.raises(ValueError, match="meta.dt"):
+        export_c(ca.Function("f", [x], [2 * x], ["x"], ["y"]), tmp_path,
+                 meta=ExportMeta(dt=0.0, u_max=(1.0, 1.0), description=""))
