@@ -158,3 +158,62 @@ def test_bad_functions_are_refused(problem, tmp_path):
     with pytest.raises(ValueError, match="meta.dt"):
         export_c(ca.Function("f", [x], [2 * x], ["x"], ["y"]), tmp_path,
                  meta=ExportMeta(dt=0.0, u_max=(1.0, 1.0), description=""))
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the NMPC's RTI step (one gcc -O2 build of the solver: ~40 s on 2 cores)
+
+NMPC_SPEED = 10 / 3.6  # [m/s]
+NMPC_N = 10  # a short horizon keeps the Python reference run quick
+NMPC_DURATION = 1.0  # [s]
+
+
+@pytest.fixture(scope="module")
+def nmpc_export(problem, road, tmp_path_factory):
+    from segway_ocp.export.nmpc_c import export_nmpc
+    from segway_ocp.nmpc import build_nmpc
+
+    nm = build_nmpc(problem, NMPC_SPEED, jit=False, horizon=NMPC_N)
+    x0 = start_state(NMPC_SPEED, 0.05)
+    out = export_nmpc(nm, tmp_path_factory.mktemp("nmpc"), road=road, speed=NMPC_SPEED, x0=x0,
+                      duration=NMPC_DURATION)
+    return nm, x0, out, _make(out)
+
+
+@pytest.mark.slow
+def test_nmpc_closed_loop_matches_python(problem, road, nmpc_export):
+    """``make run`` (NMPC step + plant in C) gives the Python closed loop's inputs and states to 1e-12."""
+    from segway_ocp.nmpc import run_nmpc
+
+    nm, x0, out, _ = nmpc_export
+    run = subprocess.run(["make", "-s", "-C", str(out), "run"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    n = int(round(NMPC_DURATION / nm.dt))
+    y = np.fromfile(out / "y.bin").reshape(n, -1).T
+    res = run_nmpc(problem, road, duration=NMPC_DURATION, speed=NMPC_SPEED, x0=x0, nmpc=nm, deadline=None)
+    assert res.success and np.all(res.extra["fallback"] == 0) and np.all(y[8] == 0)
+    assert np.max(np.abs(res.u)) > 1.0  # the controller works, the comparison is not of zeros
+    _close(y[6:8], res.u[:, :n])
+    _close(y[:6], res.x[:, :n])
+
+
+@pytest.mark.slow
+def test_nmpc_step_replays_recorded_inputs(problem, road, nmpc_export):
+    """On recorded (x, ref, preview, plan, u_prev) the C step returns the CasADi solve's outputs to 1e-12."""
+    nm, x0, out, driver = nmpc_export
+    rng = np.random.default_rng(4)
+    recs, ref_out = [], []
+    for k in range(8):
+        x = x0 + rng.normal(0, [0.01, 0.002, 0.02, 0.1, 0.01, 0.1])
+        ref = np.array([NMPC_SPEED * k * nm.dt, NMPC_SPEED])
+        pv = nm.preview(road, x[0], NMPC_SPEED)
+        guess = np.asarray(nm.initial(x, ref, pv)).ravel()
+        u_prev = rng.normal(0, 5, 2)
+        recs.append((x, ref, pv, guess, u_prev))
+        ref_out.append(np.concatenate([np.asarray(o).ravel(order="F") for o in nm.solve(x, ref, pv, guess, u_prev)]))
+    write_records(out / "in.bin", recs)
+    _driver(driver, "replay", out / "in.bin", out / "out.bin", len(recs))
+    got = np.fromfile(out / "out.bin").reshape(len(recs), -1)
+    u0 = read_records(out / "out.bin", nm.solve)[0]
+    _close(u0, np.array(ref_out)[:, :2])
+    _close(got, np.array(ref_out), tol=1e-10)  # whole plan, status and info (objective ~1e3)

@@ -178,12 +178,29 @@ def _prototype(fname: str, fn: ca.Function) -> str:
     return f"int {fname}(" + ", ".join(args) + ")"
 
 
-def _header(fn, loop, meta: ExportMeta, work: dict) -> str:
+def _entries(fn, loop, extra) -> list[tuple[str, str, ca.Function]]:
+    """(macro tag, C name of the wrapper, Function) of every exported Function."""
+    out = [("STEP", "segway_controller_step", fn)]
+    out += [(f.name().upper(), f"segway_{f.name()}", f) for f in extra]
+    if loop is not None:
+        out.append(("LOOP", "segway_loop_step", loop))
+    tags = [e[0] for e in out]
+    if len(set(tags)) != len(tags):
+        raise ValueError(f"exported Functions {[e[2].name() for e in out]} clash; expected distinct names, none "
+                         "called 'step' or 'loop'")
+    return out
+
+
+def _header(entries, meta: ExportMeta, work: dict) -> str:
+    fn = entries[0][2]
     lines = ["/* segway_controller.h: the exported controller step of segway_ocp (generated; do not edit).",
              " *"]
     lines += _comment(meta.description)
-    lines += [" *", f" * Step function {fn.name()} (CasADi code generation in {CODEGEN}.c):"]
-    lines += _docs(fn, meta.docs)
+    for tag, cname, f in entries:
+        if tag == "LOOP":
+            continue
+        lines += [" *", f" * {cname}: CasADi's {f.name()} (code generation in {CODEGEN}.c)"]
+        lines += _docs(f, meta.docs)
     lines += [" *", " * Arrays are column-major (CasADi's layout). Work arrays are static, sized by the",
               " * SEGWAY_*_SZ_* macros below (from the generated *_work()); nothing is allocated at run time.",
               " * segway_controller_check_work() returns 1 if the generated code needs no more than that.",
@@ -194,14 +211,14 @@ def _header(fn, loop, meta: ExportMeta, work: dict) -> str:
               f"#define SEGWAY_TAU_W_MAX {_num(meta.u_max[1])}  /* |tau_w| bound [N m] */"]
     for name, value in meta.constants.items():
         lines += _macro("SEGWAY", name, value)
-    lines += [""] + _io_macros("STEP", fn) + _work_macros("STEP", work[fn.name()])
-    if loop is not None:
-        lines += ["", "/* closed-loop sample (z, k) -> (z_next, y): controller and plant in C, for the driver."]
-        lines += _comment(meta.loop_doc) + [" */"]
-        lines += _io_macros("LOOP", loop) + _work_macros("LOOP", work[loop.name()])
-    lines += ["", _prototype("segway_controller_step", fn) + ";"]
-    if loop is not None:
-        lines.append(_prototype("segway_loop_step", loop) + ";")
+    for tag, cname, f in entries:
+        lines.append("")
+        if tag == "LOOP":
+            lines += ["/* closed-loop sample (z, k) -> (z_next, y): controller and plant in C, for the driver."]
+            lines += _comment(meta.loop_doc) + _docs(f, meta.docs) + [" */"]
+        lines += _io_macros(tag, f) + _work_macros(tag, work[f.name()])
+    lines.append("")
+    lines += [_prototype(cname, f) + ";" for _, cname, f in entries]
     lines += ["int segway_controller_check_work(void);", "", "#endif /* SEGWAY_CONTROLLER_H */", ""]
     return "\n".join(lines)
 
@@ -224,17 +241,15 @@ def _work_check(tag: str, fn: ca.Function) -> str:
             f" || i > SEGWAY_{tag}_SZ_IW || w > SEGWAY_{tag}_SZ_W) return 0;")
 
 
-def _wrapper(fn, loop) -> str:
+def _wrapper(entries) -> str:
     lines = ["/* segway_controller.c: the step over static work arrays (generated; do not edit). */",
              f'#include "{HEADER}"', f'#include "{CODEGEN}.h"', "",
              "/* the header's double is CasADi's casadi_real */",
              "typedef char segway_real_is_double[sizeof(casadi_real) == sizeof(double) ? 1 : -1];", ""]
-    lines += _wrapper_body("STEP", "segway_controller_step", fn)
-    if loop is not None:
-        lines += _wrapper_body("LOOP", "segway_loop_step", loop)
-    lines += ["int segway_controller_check_work(void) {", "    casadi_int a, r, i, w;", _work_check("STEP", fn)]
-    if loop is not None:
-        lines.append(_work_check("LOOP", loop))
+    for tag, cname, f in entries:
+        lines += _wrapper_body(tag, cname, f)
+    lines += ["int segway_controller_check_work(void) {", "    casadi_int a, r, i, w;"]
+    lines += [_work_check(tag, f) for tag, _, f in entries]
     lines += ["    return 1;", "}", ""]
     return "\n".join(lines)
 
@@ -347,7 +362,9 @@ def _driver_main(has_loop: bool) -> list[str]:
             "    fclose(in);", "    if (fclose(out) != 0) rc = fail(\"write failed\");", "    return rc;", "}", ""]
 
 
-def _makefile() -> str:
+def _makefile(samples: int | None) -> str:
+    run = [] if samples is None else [
+        f"N = {samples}", "", f"run: {DRIVER}", f"\t./{DRIVER} loop z0.bin y.bin $(N)", ""]
     return "\n".join([
         "# Build the exported controller and its driver (generated; do not edit).",
         "CC = gcc",
@@ -360,10 +377,11 @@ def _makefile() -> str:
         f"segway_controller.o: segway_controller.c {HEADER} {CODEGEN}.h",
         "\t$(CC) $(CFLAGS) -c -o $@ segway_controller.c",
         "",
+        *run,
         "clean:",
-        f"\trm -f {DRIVER} *.o",
+        f"\trm -f {DRIVER} *.o y.bin",
         "",
-        ".PHONY: clean",
+        ".PHONY: clean run",
         ""])
 
 
@@ -378,14 +396,16 @@ def _generate(functions) -> tuple[str, str]:
                 Path(tmp, f"{CODEGEN}.h").read_text(encoding="utf-8"))
 
 
-def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | None = None) -> Path:
-    """Write ``fn`` (and optionally a closed-loop sample) as standalone C into ``out_dir``.
+def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | None = None,
+             extra=(), z0=None, samples: int | None = None) -> Path:
+    """Write ``fn`` (and optionally helpers and a closed-loop sample) as standalone C into ``out_dir``.
 
     Parameters
     ----------
     fn : casadi.Function
         The controller step, dense inputs and outputs with C-identifier names (e.g. ``(t, x) -> u`` or
-        ``(x0, ref, preview, plan, u_prev) -> (u0, plan_out, status, ...)``).
+        ``(x0, ref, preview, plan, u_prev) -> (u0, plan_out, status, ...)``); wrapped as
+        ``segway_controller_step``.
     out_dir : path
         Folder to write (created; files in it are replaced one by one, atomically).
     meta : ExportMeta
@@ -393,6 +413,12 @@ def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | 
     loop : casadi.Function, optional
         ``loop(z[nz], k) -> (z_next[nz], y[ny])``: one closed-loop sample (controller and plant), for
         ``./driver loop``. It should call ``fn`` so that the loop runs the exported step's code.
+    extra : sequence of casadi.Function
+        Helpers the controller needs beside the step (e.g. the plan shift), wrapped as ``segway_<name>``.
+    z0 : (nz,) array, optional
+        Start of the closed loop, written to ``z0.bin``; with ``samples``, ``make -C out_dir run`` runs it.
+    samples : int, optional
+        Samples of ``make run`` (written to ``y.bin``).
 
     Returns
     -------
@@ -400,21 +426,28 @@ def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | 
         ``out_dir``; ``make -C out_dir`` builds ``out_dir/driver`` (module notes).
     """
     _check_function(fn, "fn")
+    for f in extra:
+        _check_function(f, "extra")
     if loop is not None:
         _check_loop(loop, fn)
     if not (math.isfinite(meta.dt) and meta.dt > 0):
         raise ValueError(f"meta.dt = {meta.dt!r} is not allowed; expected a sample time > 0 [s]")
     if len(meta.u_max) != 2:
         raise ValueError(f"meta.u_max = {meta.u_max!r} is not allowed; expected 2 bounds [N m]")
-    funcs = [fn] if loop is None else [fn, loop]
-    src, hdr = _generate(funcs)
-    work = {f.name(): _work_sizes(hdr, f.name()) for f in funcs}
+    if z0 is not None and (loop is None or np.size(z0) != loop.numel_in(0)):
+        raise ValueError(f"z0 has {np.size(z0)} entries; expected a loop and as many entries as its state z")
+    entries = _entries(fn, loop, extra)
+    src, hdr = _generate([e[2] for e in entries])
+    work = {f.name(): _work_sizes(hdr, f.name()) for _, _, f in entries}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    files = {f"{CODEGEN}.c": src, f"{CODEGEN}.h": hdr, HEADER: _header(fn, loop, meta, work),
-             "segway_controller.c": _wrapper(fn, loop), f"{DRIVER}.c": _driver(fn, loop), "Makefile": _makefile()}
+    files = {f"{CODEGEN}.c": src, f"{CODEGEN}.h": hdr, HEADER: _header(entries, meta, work),
+             "segway_controller.c": _wrapper(entries), f"{DRIVER}.c": _driver(fn, loop),
+             "Makefile": _makefile(samples if (loop is not None and z0 is not None) else None)}
     for name, text in files.items():
         write_text_atomic(out / name, text)
+    if z0 is not None:
+        write_records(out / "z0.bin", [(np.asarray(z0, dtype=float),)])
     return out
 
 
@@ -423,7 +456,9 @@ def write_records(path, records) -> Path:
     flat = [np.concatenate([np.asarray(a, dtype=float).ravel(order="F") for a in rec]) for rec in records]
     data = np.concatenate(flat) if flat else np.zeros(0)
     path = Path(path)
-    data.astype("<f8" if np.little_endian else ">f8").tofile(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    data.astype(float).tofile(tmp)  # the machine's byte order, as the driver reads it
+    tmp.replace(path)
     return path
 
 

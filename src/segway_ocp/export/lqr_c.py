@@ -51,7 +51,8 @@ def lqr_loop_function(step: ca.Function, plant: ca.Function, dt: float) -> ca.Fu
 
 
 def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road | None = None, n_sub: int = 1,
-               discrete: bool = False, contact: str = "switching", design: LQRDesign | None = None) -> Path:
+               discrete: bool = False, contact: str = "switching", design: LQRDesign | None = None,
+               theta0: float = 0.0, duration: float = 10.0) -> Path:
     """Export the LQR at ``speed`` [m/s] as C, with a closed loop over ``road`` sampled every ``dt`` [s].
 
     Parameters
@@ -70,12 +71,15 @@ def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road
         Use the discrete design at ``dt`` (``design_dlqr``) instead of the continuous one.
     design : LQRDesign, optional
         A design to export as is (``speed`` and ``discrete`` are then ignored for the gain).
+    theta0, duration : float
+        Start tilt [rad] of the loop's ``z0.bin`` (``start_state(speed, theta0)``) and the simulated time [s]
+        of ``make run``.
 
     Returns
     -------
     Path
-        ``out_dir``; its ``driver loop`` starts from ``z0 = start_state(speed)`` written by the caller and
-        returns ``y = [x_k; u_k]`` per sample (the simulator's ``res.x[:, k]``, ``res.u[:, k]``).
+        ``out_dir``; ``make -C out_dir run`` runs the loop from ``z0.bin`` and writes ``y = [x_k; u_k]`` per
+        sample to ``y.bin`` (the simulator's ``res.x[:, k]``, ``res.u[:, k]``).
     """
     if design is None:
         design = design_dlqr(problem, dt, speed) if discrete else design_lqr(problem, speed)
@@ -99,4 +103,5 @@ def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road
                    "N_SUB": int(n_sub)},
         loop_doc=f"z = x (6); the plant integrates {n_sub} RK4 step(s) of {dt / n_sub:g} s per sample on road "
                  f"{road.label!r}; start from the state [0, 0, theta0, v, 0, 0] = start_state(v, theta0).")
-    return export_c(step, out_dir, meta=meta, loop=loop)
+    return export_c(step, out_dir, meta=meta, loop=loop, z0=start_state(speed, theta0),
+                    samples=int(round(duration / dt)))
