@@ -5,8 +5,8 @@
 For each controller: the exported C step (``driver bench``: the step evaluated REPS times on each of the
 recorded inputs, static work arrays) and the same CasADi Function called from Python on the same inputs,
 through ``Function.__call__`` (DM conversions) and through ``_casadi.dense_call`` (buffers). The ratio is
-Python / C: the cost of the call from Python. ``--nmpc`` adds the NMPC RTI step when the nmpc package exports
-one (``segway_ocp.export.nmpc_c``).
+Python / C: the cost of the call from Python. ``--nmpc`` adds the NMPC RTI step (JIT-compiled in Python with -O3
+-march=native, the C with the Makefile's -O2; several minutes of gcc).
 """
 
 from __future__ import annotations
@@ -50,6 +50,25 @@ def _row(name, fn, out, records, reps_c, reps_py):
     print(f"{name:<28} {c / 1e3:10.3f} {py / 1e3:12.3f} {buf / 1e3:14.3f} {py / c:10.1f} {buf / c:10.1f}")
 
 
+def _nmpc_row(problem, tmp: Path) -> None:
+    """The RTI step (N from the problem) in C beside the JIT-compiled Function the Python loop calls."""
+    from segway_ocp.export import export_nmpc
+    from segway_ocp.nmpc import build_nmpc
+    from segway_ocp.road import Road
+
+    v = 10 / 3.6
+    nm = build_nmpc(problem, v, jit=True)
+    road = Road.iso8608("C", 100.0, seed=1)
+    out = export_nmpc(nm, tmp / "nmpc", road=road, speed=v)
+    recs = []
+    for k, th in enumerate(np.linspace(-0.1, 0.1, 5)):
+        x = start_state(v, th)
+        ref = np.array([0.0, v])
+        pv = nm.preview(road, x[0], v)
+        recs.append((x, ref, pv, np.asarray(nm.initial(x, ref, pv)).ravel(), np.zeros(2)))
+    _row(f"NMPC RTI step (N = {nm.horizon})", nm.solve, out, recs, 200, 50)
+
+
 def main() -> int:
     problem = load_problem("transporter")
     rng = np.random.default_rng(0)
@@ -66,11 +85,7 @@ def main() -> int:
         recs = [(x, np.array([1.0, -2.0]), np.array([0.0, 0.0])) for x in states]
         _row("RK4 plant, 20 steps", plant, out, recs, 2000, 200)
         if "--nmpc" in sys.argv[1:]:
-            from segway_ocp.export.nmpc_c import bench_records, export_nmpc_step
-
-            fn, out, recs = export_nmpc_step(problem, tmp / "nmpc"), tmp / "nmpc", None
-            recs = bench_records(problem, fn)
-            _row("NMPC RTI step", fn, out, recs, 50, 20)
+            _nmpc_row(problem, tmp)
     return 0
 
 

@@ -98,3 +98,20 @@ def test_bad_inputs(problem, run, tmp_path):
         animate_run(run, tmp_path / "run.gif", problem=problem, preview=np.zeros((3, 2, 4)))
     with pytest.raises(ValueError, match="fps"):
         frame_indices(run.t, 0.0, 5.0)
+
+
+def test_cli_animate_flag(problem, run, tmp_path):
+    """``--animate`` parses to a path next to the results, and a bad suffix is a one-line usage error."""
+    from segway_ocp.cli.common import ArgParser, UsageError
+    from segway_ocp.cli.export import add_animate, animation_path, write_animation
+
+    parser = ArgParser()
+    add_animate(parser)
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(["--animate", "--json"])
+    assert animation_path(args, tmp_path / "run_stem") == tmp_path / "run_stem.gif"
+    path = write_animation(run, args, tmp_path / "run_stem", problem=problem)
+    with Image.open(path) as im:
+        assert im.n_frames == frame_indices(run.t, 20, 8).size
+    with pytest.raises(UsageError, match="--animate"):
+        animation_path(parser.parse_args(["--animate", "x.png"]), tmp_path / "s")
