@@ -59,12 +59,18 @@ def write_animation(res, args, stem: Path, *, problem, road=None, preview=None, 
 
 
 def export_lqr_from_args(args, problem, road, design, x0=None) -> Path:
-    """``--export-c DIR`` of the lqr job: ``design``'s gain and its closed loop over ``road``, sampled at --dt."""
+    """``--export-c DIR`` of the lqr job: ``design``'s gain and its closed loop over ``road``, sampled at --dt.
+
+    ``x0`` is the start state of the loop [SI: m, m, rad, m/s, m/s, rad/s]; only its tilt is used.
+    """
     theta0 = 0.0 if x0 is None else float(x0[2])
     return export_lqr(problem, design.speed, args.export_c, args.dt, road=road, design=design, theta0=theta0,
                       duration=args.duration)
 
 
 def export_nmpc_from_args(args, nm, road, speed: float, x0=None) -> Path:
-    """``--export-c DIR`` of the nmpc job: the RTI step, its helpers and its closed loop."""
+    """``--export-c DIR`` of the nmpc job: the RTI step, its helpers and its closed loop.
+
+    ``speed`` is the reference speed [m/s], ``x0`` the start state of the loop [SI] (default upright).
+    """
     return export_nmpc(nm, args.export_c, road=road, speed=speed, x0=x0, duration=args.duration)

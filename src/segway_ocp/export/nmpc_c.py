@@ -52,7 +52,10 @@ def _preview_function(nm, road: Road) -> ca.Function:
 
 
 def nmpc_loop_function(nm, road: Road, speed: float, *, plant_dt: float = 1e-3) -> ca.Function:
-    """``nmpc_loop(z, k) -> (z_next, y)``: one closed-loop sample (module notes) on ``road`` at ``speed`` m/s."""
+    """``nmpc_loop(z, k) -> (z_next, y)``: one closed-loop sample (module notes) on ``road``.
+
+    ``speed`` is the reference speed [m/s], ``plant_dt`` the plant's RK4 step [s].
+    """
     n_plant = int(round(nm.dt / plant_dt))
     if n_plant < 1 or abs(n_plant * plant_dt - nm.dt) > 1e-9 * nm.dt:
         raise ValueError(f"plant_dt = {plant_dt!r} is not allowed; the sample time {nm.dt:g} s must be a whole "
