@@ -38,3 +38,10 @@ def test_simulate_road(tmp_path):
     assert res.success and out["png"].is_file() and out["gif"].is_file()
     back = load_result(tmp_path / "simulate_D")
     np.testing.assert_array_equal(back.x, res.x)
+
+
+def test_run_nmpc(tmp_path):
+    out = _main("run_nmpc.py")(tmp_path, quick=True)
+    res = out["result"]
+    assert res.success and res.stats["fallbacks"] == 0 and out["gif"].is_file()
+    assert "SEGWAY_N_PREVIEW" in (out["c_dir"] / "segway_controller.h").read_text()
