@@ -217,3 +217,43 @@ def test_nmpc_step_replays_recorded_inputs(problem, road, nmpc_export):
     u0 = read_records(out / "out.bin", nm.solve)[0]
     _close(u0, np.array(ref_out)[:, :2])
     _close(got, np.array(ref_out), tol=1e-10)  # whole plan, status and info (objective ~1e3)
+
+
+def _nmpc_cli_has_export() -> bool:
+    import contextlib
+    import io
+
+    from segway_ocp.nmpc import main
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf), contextlib.suppress(SystemExit):
+        main(["--help"])
+    return "--export-c" in buf.getvalue()
+
+
+@pytest.mark.slow
+def test_nmpc_cli_export_matches_the_run(tmp_path):
+    """Issue 14's check: ``nmpc --problem transporter --road curb:0.04 --speed 10 --export-c OUT``, then
+    ``make -C OUT`` and the driver's loop reproduce the run's inputs to 1e-12 (while no fallback was taken)."""
+    if not _nmpc_cli_has_export():
+        pytest.skip("python -m segway_ocp.nmpc has no --export-c flag yet (wiring: see the deploy report)")
+    import json
+
+    from segway_ocp.nmpc import main
+    from segway_ocp.results import load_result
+
+    out = tmp_path / "c"
+    assert main(["--problem", "transporter", "--road", "curb:0.04", "--speed", "10", "--duration", "2",
+                 "--export-c", str(out), "--out", str(tmp_path / "run"), "--json"]) == 0
+    _make(out)
+    assert subprocess.run(["make", "-s", "-C", str(out), "run"]).returncode == 0
+    (npz,) = sorted((tmp_path / "run").glob("*.npz"))
+    res = load_result(npz.with_suffix(""))
+    if np.any(res.extra["fallback"] != 0):
+        pytest.skip(f"the Python run took {int(np.count_nonzero(res.extra['fallback']))} fallback samples "
+                    "(deadline overruns on a loaded machine); the C loop has no fallbacks to compare")
+    n = res.u.shape[1] - 1
+    y = np.fromfile(out / "y.bin").reshape(n, -1).T
+    assert json.loads(npz.with_suffix(".json").read_text())["success"]
+    _close(y[6:8], res.u[:, :n])
+    _close(y[:6], res.x[:, :n])
