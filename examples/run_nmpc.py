@@ -1,4 +1,4 @@
-"""Run the NMPC (real-time iteration) on the transporter over a rough road, animate it, export it as C.
+"""Run the NMPC (real-time iteration) on the transporter over a 4 cm curb, animate it, export it as C.
 
     python examples/run_nmpc.py [OUT_DIR]
 
@@ -24,9 +24,9 @@ from segway_ocp.plots.animation import animate_run
 def main(out_dir="results/examples", quick: bool = False, export: bool = True) -> dict:
     problem = load_problem("transporter")
     speed = 10 / 3.6  # [m/s]
-    duration = 0.6 if quick else 6.0  # [s]
+    duration = 0.6 if quick else 6.0  # [s]; the curb is 10 m ahead (3.6 s at 10 km/h): quick runs stop before
     horizon = 10 if quick else None  # shooting intervals (None: the problem's)
-    road = Road.iso8608("D", length=speed * duration + 30, seed=4, problem=problem)
+    road = Road.obstacle("curb:0.04", problem=problem, length=speed * duration + 30)
     nm = build_nmpc(problem, speed, horizon=horizon, jit=not quick)
     x0 = start_state(speed, theta0=0.05)
     res = run_nmpc(problem, road, duration=duration, speed=speed, x0=x0, nmpc=nm)
@@ -39,7 +39,7 @@ def main(out_dir="results/examples", quick: bool = False, export: bool = True) -
                                    nm.preview(road, res.x[0, i], speed)[0]]) for i in range(n)])
     out = Path(out_dir)
     gif = animate_run(res, out / "nmpc.gif", problem=problem, road=road, preview=preview,
-                      title="transporter, class D, 10 km/h, NMPC (RTI)", max_seconds=1.0 if quick else 8.0,
+                      title="transporter, curb 4 cm, 10 km/h, NMPC (RTI)", max_seconds=1.0 if quick else 8.0,
                       fps=10 if quick else 20)
     c_dir = export_nmpc(nm, out / "nmpc_c", road=road, speed=speed, x0=x0, duration=duration) if export else None
     print(f"wrote {gif}" + (f", C in {c_dir}" if c_dir else ""))

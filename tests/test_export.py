@@ -86,7 +86,7 @@ def test_lqr_step_is_the_gain(problem, road, lqr_export):
     """C step on recorded states = clip(-K (x - x_ref(t))), x_ref = [v t, 0, 0, v, 0, 0] (numpy here)."""
     out, driver = lqr_export
     K = design_lqr(problem, SPEED).K
-    lim = np.array([problem.limits.tau_max, problem.limits.tau_w_max])
+    lim = np.asarray(problem.limits.u_max, dtype=float)
     rng = np.random.default_rng(1)
     X = random_states(rng, 200, problem)
     t = rng.uniform(0, 5, 200)

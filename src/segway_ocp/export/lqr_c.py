@@ -25,11 +25,8 @@ STATE_DOC = "state [x, y, theta, xdot, ydot, thetadot] (m, m, rad, m/s, m/s, rad
 
 
 def u_max(problem: Problem) -> np.ndarray:
-    """Input bounds [tau_max, tau_w_max] [N m] (``problem.limits.u_max`` where the problem has it)."""
-    lim = problem.limits
-    if hasattr(lim, "u_max"):
-        return np.asarray(lim.u_max, dtype=float)
-    return np.array([lim.tau_max, lim.tau_w_max], dtype=float)
+    """Input bounds [tau_max, tau_w_max] [N m] (``problem.limits.u_max``)."""
+    return np.asarray(problem.limits.u_max, dtype=float)
 
 
 def lqr_step_function(problem: Problem, design: LQRDesign) -> ca.Function:
