@@ -200,7 +200,10 @@ def test_nmpc_closed_loop_matches_python(problem, road, nmpc_export):
 @pytest.mark.slow
 def test_nmpc_step_replays_recorded_inputs(problem, road, nmpc_export):
     """On recorded (x, ref, preview, plan, u_prev) the C step returns the CasADi solve's outputs to 1e-12."""
+    from segway_ocp.export.nmpc_c import source_functions
+
     nm, x0, out, driver = nmpc_export
+    solve = source_functions(nm)["solve"]
     rng = np.random.default_rng(4)
     recs, ref_out = [], []
     for k in range(8):
@@ -210,11 +213,12 @@ def test_nmpc_step_replays_recorded_inputs(problem, road, nmpc_export):
         guess = np.asarray(nm.initial(x, ref, pv)).ravel()
         u_prev = rng.normal(0, 5, 2)
         recs.append((x, ref, pv, guess, u_prev))
-        ref_out.append(np.concatenate([np.asarray(o).ravel(order="F") for o in nm.solve(x, ref, pv, guess, u_prev)]))
+        outs = solve(x, ref, pv, guess, u_prev)
+        ref_out.append(np.concatenate([np.asarray(o).ravel(order="F") for o in outs]))
     write_records(out / "in.bin", recs)
     _driver(driver, "replay", out / "in.bin", out / "out.bin", len(recs))
     got = np.fromfile(out / "out.bin").reshape(len(recs), -1)
-    u0 = read_records(out / "out.bin", nm.solve)[0]
+    u0 = read_records(out / "out.bin", solve)[0]
     _close(u0, np.array(ref_out)[:, :2])
     _close(got, np.array(ref_out), tol=1e-10)  # whole plan, status and info (objective ~1e3)
 

@@ -11,7 +11,7 @@ when every solve succeeds:
     (u0, plan, status, info) = (first if k == 0 else solve)(x, ref, preview, guess, u_prev)
     u = clip(u0, -u_max, u_max);  x <- plant(x, u) (RK4 on the switching contact at plant_dt)
 
-with ``z = [x (6), plan (n_plan), u_prev (2)]`` and ``y = [x (6), u (2), status, info (4)]``. The Python
+with ``z = [x (6), plan (n_plan), u_prev (2)]`` and ``y = [x (6), u (2), status, the solve's other outputs]``. The Python
 loop's fallbacks (shifted plan, DLQR) after a failed solve and its deadline are not in the C loop: ``status``
 is logged per sample so a caller sees a failed solve; the comparison with the Python run holds while no
 fallback was taken (``res.extra["fallback"] == 0``).
@@ -33,7 +33,7 @@ from ..road import Road
 from ..simulate import plant_step
 from .codegen import ExportMeta, export_c
 
-__all__ = ["export_nmpc", "nmpc_loop_function", "nmpc_z0", "PREVIEW_DOC"]
+__all__ = ["export_nmpc", "nmpc_loop_function", "nmpc_z0", "source_functions", "PREVIEW_DOC"]
 
 PREVIEW_DOC = (
     "road preview [2 x M]: row 0 the road height yr [m], row 1 its slope yr' = d yr / ds [-], sampled along the "
@@ -51,6 +51,40 @@ def _preview_function(nm, road: Road) -> ca.Function:
     return ca.Function("road_preview", [s0, v], [lookup(s0 + v * times[None, :])], ["s0", "v"], ["preview"])
 
 
+def _function(obj) -> ca.Function:
+    """The CasADi Function behind a solve callable (``FunctionSolve.fn``) or the Function itself."""
+    fn = getattr(obj, "fn", obj)
+    if not isinstance(fn, ca.Function):
+        raise ValueError(f"{obj!r} is not a CasADi Function (an IPOPT solve cannot be exported; use mode 'rti')")
+    return fn
+
+
+def source_functions(nm) -> dict:
+    """``solve``, ``first``, ``shift``, ``initial`` as symbolic CasADi Functions (code generation needs them).
+
+    A compiled NMPC holds Functions loaded from a shared library (``casadi.external``), which cannot be
+    generated again; it is rebuilt on CasADi's virtual machine (``jit=False``), the same expressions.
+    """
+    fns = {k: _function(getattr(nm, k)) for k in ("solve", "first", "shift", "initial")}
+    if any("External" in f.class_name() for f in fns.values()):
+        from ..nmpc import build_nmpc
+
+        vm = build_nmpc(nm.problem, nm.design_speed, options=nm.options.replace(jit=False))
+        fns = {k: _function(getattr(vm, k)) for k in fns}
+    return fns
+
+
+def _outputs(fn: ca.Function, outs) -> tuple:
+    """(u0, plan_out, status, the other outputs stacked) of a solve's outputs, by name."""
+    names = fn.name_out()
+    for need in ("u0", "plan_out", "status"):
+        if need not in names:
+            raise ValueError(f"solve Function {fn.name()!r} has outputs {names}; expected u0, plan_out, status")
+    rest = [ca.vec(o) for n, o in zip(names, outs) if n not in ("u0", "plan_out", "status")]
+    return (outs[names.index("u0")], outs[names.index("plan_out")], outs[names.index("status")],
+            ca.vertcat(*rest) if rest else ca.MX(0, 1))
+
+
 def nmpc_loop_function(nm, road: Road, speed: float, *, plant_dt: float = 1e-3) -> ca.Function:
     """``nmpc_loop(z, k) -> (z_next, y)``: one closed-loop sample (module notes) on ``road``.
 
@@ -62,7 +96,8 @@ def nmpc_loop_function(nm, road: Road, speed: float, *, plant_dt: float = 1e-3) 
                          "number of plant steps")
     plant = plant_step(nm.problem, road, plant_dt, n_plant, jit=False)
     preview = _preview_function(nm, road)
-    solve = ca.Function.conditional("nmpc_select", [nm.solve], nm.first if nm.first is not None else nm.solve)
+    fns = source_functions(nm)
+    solve = ca.Function.conditional("nmpc_select", [fns["solve"]], fns["first"])
     nw = int(nm.n_plan)
     z = ca.MX.sym("z", 6 + nw + 2)
     k = ca.MX.sym("k")
@@ -70,8 +105,8 @@ def nmpc_loop_function(nm, road: Road, speed: float, *, plant_dt: float = 1e-3) 
     v = float(speed)
     ref = ca.vertcat(v * nm.dt * k, v)
     pv = preview(x[0], v)
-    guess = ca.if_else(k == 0, nm.initial(x, ref, pv), nm.shift(plan, ref, pv))
-    u0, plan_new, status, info = solve(k == 0, x, ref, pv, guess, u_prev)
+    guess = ca.if_else(k == 0, fns["initial"](x, ref, pv), fns["shift"](plan, ref, pv))
+    u0, plan_new, status, info = _outputs(fns["solve"], solve(k == 0, x, ref, pv, guess, u_prev))
     lim = np.asarray(nm.limits, dtype=float)
     u = ca.fmin(ca.fmax(u0, -lim), lim)
     xn = plant(x, u)
@@ -99,9 +134,14 @@ def _docs(nm) -> dict:
             "status": "0 solved, 1 not converged within the iteration cap, 2 garbage (non-finite or outside "
                       "the bounds): apply a fallback (e.g. u = clip(-K (x - x_ref)) with SEGWAY_K)",
             "info": "[objective, max |QP step u| / limit, projected-gradient norm, SQP iterations]",
+            "objective": "objective at the linearisation point [-]",
+            "kkt": "KKT residual of the last QP [-]",
+            "sqp_iterations": "SQP iterations taken [-]", "qp_iterations": "QP iterations taken [-]",
+            "step_inf": "max |step| of the last SQP iteration [SI]",
             "z": f"[x (6), plan ({nw}), u_prev (2)]", "k": "sample index; t = k SEGWAY_DT",
             "z_next": "z one sample later",
-            "y": "[x_k (6), u_k (2), status, info (4)]: the state at the sample, the input applied, the solve"}
+            "y": "[x_k (6), u_k (2), status, the solve's other outputs in order]: the state at the sample, the "
+                 "input applied, how the solve went"}
 
 
 def export_nmpc(nm, out_dir, *, road: Road, speed: float, x0=None, duration: float = 5.0,
@@ -134,14 +174,15 @@ def export_nmpc(nm, out_dir, *, road: Road, speed: float, x0=None, duration: flo
         raise ValueError("mode = 'ipopt' cannot be exported: IPOPT is not code-generated; use 'rti'")
     x0 = start_state(speed) if x0 is None else np.asarray(x0, dtype=float)
     loop = nmpc_loop_function(nm, road, speed, plant_dt=plant_dt)
-    extra = [f for f in (nm.shift, nm.initial, nm.first) if f is not None]
+    fns = source_functions(nm)
+    extra = [fns[k] for k in ("shift", "initial", "first") if fns[k].name() != fns["solve"].name()]
     meta = ExportMeta(
         dt=nm.dt, u_max=tuple(np.asarray(nm.limits, dtype=float)),
         description=(f"NMPC of problem {nm.problem.name!r} ({getattr(nm, 'mode', 'rti')}): one real-time "
                      f"iteration per sample, N = {nm.horizon} intervals of {nm.dt:g} s, {nm.n_sub} RK4 steps "
                      "each. Per sample: plan = segway_shift(plan_out, ref, preview) (segway_initial at the "
-                     "first), then segway_controller_step(x0, ref, preview, plan, u_prev, u0, plan_out, "
-                     "status, info) and apply clip(u0) when status == 0."),
+                     "first), then segway_controller_step(x0, ref, preview, plan, u_prev, <outputs>) and apply "
+                     "clip(u0) when status == 0."),
         docs=_docs(nm),
         constants={"N": int(nm.horizon), "N_SUB": int(nm.n_sub), "N_PLAN": int(nm.n_plan),
                    "N_PREVIEW": int(len(nm.preview_times())),
@@ -149,5 +190,5 @@ def export_nmpc(nm, out_dir, *, road: Road, speed: float, x0=None, duration: flo
                    "SPEED": float(speed), "PLANT_DT": float(plant_dt)},
         loop_doc=(f"One NMPC sample on road {road.label!r} at {speed:g} m/s, the plant RK4 at {plant_dt:g} s "
                   "(no fallbacks: status is logged)."))
-    return export_c(nm.solve, out_dir, meta=meta, loop=loop, extra=extra, z0=nmpc_z0(nm, x0),
+    return export_c(fns["solve"], out_dir, meta=meta, loop=loop, extra=extra, z0=nmpc_z0(nm, x0),
                     samples=int(round(duration / nm.dt)))
