@@ -115,3 +115,22 @@ def test_cli_animate_flag(problem, run, tmp_path):
         assert im.n_frames == frame_indices(run.t, 20, 8).size
     with pytest.raises(UsageError, match="--animate"):
         animation_path(parser.parse_args(["--animate", "x.png"]), tmp_path / "s")
+
+
+def test_nmpc_overlays(problem, run):
+    """Preview rows: positions x_k + v t_i and the road's heights there; plans unpacked state by state."""
+    from dataclasses import replace
+
+    from segway_ocp.cli.export import nmpc_overlays
+    from segway_ocp.nmpc import build_nmpc
+
+    nm = build_nmpc(problem, 4.0, jit=False, horizon=4)
+    road = Road.iso8608("D", 60.0, seed=2)
+    preview, predicted = nmpc_overlays(run, nm, road, 4.0)
+    assert predicted is None and preview.shape == (run.t.size, 2, nm.preview_times().size)
+    np.testing.assert_allclose(preview[7, 0], run.x[0, 7] + 4.0 * nm.preview_times(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(preview[7, 1], road.height(preview[7, 0]), rtol=0, atol=1e-12)
+    plans = np.random.default_rng(0).normal(size=(run.t.size - 1, nm.n_plan))
+    _, predicted = nmpc_overlays(replace(run, extra={"plan": plans}), nm, road, 4.0)
+    assert predicted.shape == (run.t.size, 6, nm.horizon + 1)
+    np.testing.assert_array_equal(predicted[3][:, 2], plans[3][12:18])

@@ -223,12 +223,19 @@ def test_nmpc_step_replays_recorded_inputs(problem, road, nmpc_export):
     _close(got, np.array(ref_out), tol=1e-10)  # whole plan, status and info (objective ~1e3)
 
 
+def _nmpc_main():
+    try:
+        from segway_ocp.cli.nmpc import main
+    except ImportError:  # before the nmpc package: the job module holds main
+        from segway_ocp.nmpc import main
+    return main
+
+
 def _nmpc_cli_has_export() -> bool:
     import contextlib
     import io
 
-    from segway_ocp.nmpc import main
-
+    main = _nmpc_main()
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf), contextlib.suppress(SystemExit):
         main(["--help"])
@@ -243,9 +250,9 @@ def test_nmpc_cli_export_matches_the_run(tmp_path):
         pytest.skip("python -m segway_ocp.nmpc has no --export-c flag yet (wiring: see the deploy report)")
     import json
 
-    from segway_ocp.nmpc import main
     from segway_ocp.results import load_result
 
+    main = _nmpc_main()
     out = tmp_path / "c"
     assert main(["--problem", "transporter", "--road", "curb:0.04", "--speed", "10", "--duration", "2",
                  "--export-c", str(out), "--out", str(tmp_path / "run"), "--json"]) == 0
