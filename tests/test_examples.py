@@ -45,3 +45,16 @@ def test_run_nmpc(tmp_path):
     res = out["result"]
     assert res.success and res.stats["fallbacks"] == 0 and out["gif"].is_file()
     assert "SEGWAY_N_PREVIEW" in (out["c_dir"] / "segway_controller.h").read_text()
+
+
+def test_stability_map(tmp_path):
+    pytest.importorskip("segway_ocp.analysis.stability", reason="the stability library (analysis.stability) is "
+                        "not on this branch yet")
+    import xarray as xr
+
+    out = _main("stability_map.py")(tmp_path, quick=True)
+    ds = out["dataset"]
+    with xr.open_dataset(out["netcdf"]) as back:
+        np.testing.assert_array_equal(back["p_fall"].values, ds["p_fall"].values)
+        np.testing.assert_array_equal(back["n_fell"].values, ds["fell"].values.sum(axis=2))
+    assert out["png"].is_file()
