@@ -192,7 +192,6 @@ def _entries(fn, loop, extra) -> list[tuple[str, str, ca.Function]]:
 
 
 def _header(entries, meta: ExportMeta, work: dict) -> str:
-    fn = entries[0][2]
     lines = ["/* segway_controller.h: the exported controller step of segway_ocp (generated; do not edit).",
              " *"]
     lines += _comment(meta.description)
@@ -266,7 +265,7 @@ def _call(fname: str, fn: ca.Function, ins: str, outs: str) -> str:
     return f"{fname}(" + ", ".join(args) + ")"
 
 
-_DRIVER_HEAD = r"""/* driver.c: run the exported controller on recorded inputs or in closed loop (generated; do not edit).
+_DRIVER_HEAD = r"""/* driver.c: the exported controller on recorded inputs or in closed loop (generated; do not edit).
  *
  *   ./driver replay IN OUT N     N records of the step's inputs (SEGWAY_STEP_IN_LEN doubles each) -> outputs
  *   ./driver loop Z0 OUT N       N closed-loop samples from z0 (SEGWAY_LOOP_IN_Z_LEN doubles) -> y per sample

@@ -11,10 +11,10 @@ when every solve succeeds:
     (u0, plan, status, info) = (first if k == 0 else solve)(x, ref, preview, guess, u_prev)
     u = clip(u0, -u_max, u_max);  x <- plant(x, u) (RK4 on the switching contact at plant_dt)
 
-with ``z = [x (6), plan (n_plan), u_prev (2)]`` and ``y = [x (6), u (2), status, the solve's other outputs]``. The Python
-loop's fallbacks (shifted plan, DLQR) after a failed solve and its deadline are not in the C loop: ``status``
-is logged per sample so a caller sees a failed solve; the comparison with the Python run holds while no
-fallback was taken (``res.extra["fallback"] == 0``).
+with ``z = [x (6), plan (n_plan), u_prev (2)]`` and ``y = [x (6), u (2), status, the solve's other
+outputs]``. The Python loop's fallbacks (shifted plan, DLQR) after a failed solve and its deadline are not in
+the C loop: ``status`` is logged per sample so a caller sees a failed solve; the comparison with the Python run
+holds while no fallback was taken (``res.extra["fallback"] == 0``).
 
 The controller object is read through a narrow protocol: ``solve``, ``shift``, ``initial``, ``first``
 (Functions), ``dt``, ``horizon``, ``n_sub``, ``n_plan``, ``limits``, ``K``, ``preview_times()`` and
