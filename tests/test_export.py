@@ -268,3 +268,38 @@ def test_nmpc_cli_export_matches_the_run(tmp_path):
     assert json.loads(npz.with_suffix(".json").read_text())["success"]
     _close(y[6:8], res.u[:, :n])
     _close(y[:6], res.x[:, :n])
+
+
+def _lqr_main():
+    try:
+        from segway_ocp.cli.lqr import main
+    except ImportError:  # before the cli package split: the job module holds main
+        from segway_ocp.lqr import main
+    return main
+
+
+def test_lqr_cli_export_matches_the_run(tmp_path):
+    """``lqr --export-c OUT`` then ``make -C OUT run`` reproduces the CLI run's states and inputs to 1e-12."""
+    import contextlib
+    import io
+
+    from segway_ocp.results import load_result
+
+    main = _lqr_main()
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf), contextlib.suppress(SystemExit):
+        main(["--help"])
+    if "--export-c" not in buf.getvalue():
+        pytest.skip("python -m segway_ocp.lqr has no --export-c flag yet (wiring: see the deploy report)")
+    out = tmp_path / "c"
+    assert main(["--problem", "transporter", "--road", "D", "--speed", "15", "--duration", "2",
+                 "--export-c", str(out), "--out", str(tmp_path / "run"), "--json"]) == 0
+    _make(out)
+    assert subprocess.run(["make", "-s", "-C", str(out), "run"]).returncode == 0
+    (npz,) = sorted((tmp_path / "run").glob("*.npz"))
+    res = load_result(npz.with_suffix(""))
+    y = np.fromfile(out / "y.bin").reshape(-1, 8).T
+    n = y.shape[1]
+    assert n == res.t.size - 1 and res.success
+    _close(y[6:], res.u[:, :n])
+    _close(y[:6], res.x[:, :n])
