@@ -66,7 +66,8 @@ def _nmpc_row(problem, tmp: Path) -> None:
         ref = np.array([0.0, v])
         pv = nm.preview(road, x[0], v)
         recs.append((x, ref, pv, np.asarray(nm.initial(x, ref, pv)).ravel(), np.zeros(2)))
-    _row(f"NMPC RTI step (N = {nm.horizon})", nm.solve, out, recs, 200, 50)
+    solve = getattr(nm.solve, "fn", nm.solve)  # the compiled Function behind a solve callable
+    _row(f"NMPC RTI step (N = {nm.horizon})", solve, out, recs, 200, 50)
 
 
 def main() -> int:
