@@ -198,6 +198,17 @@ def test_nmpc_closed_loop_matches_python(problem, road, nmpc_export):
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(shutil.which("nm") is None, reason="nm is needed to list the driver's symbols")
+def test_nmpc_driver_links_no_allocator(nmpc_export):
+    """The driver (NMPC step, loop, plant, file I/O) imports no allocator: nothing is allocated at run time."""
+    *_, driver = nmpc_export
+    symbols = subprocess.run(["nm", "-u", str(driver)], capture_output=True, text=True, check=True).stdout
+    used = {s.split("@")[0] for s in re.findall(r"\bU (\S+)", symbols)}
+    assert "fread" in used and not used & {"malloc", "calloc", "realloc", "free", "aligned_alloc",
+                                           "posix_memalign"}
+
+
+@pytest.mark.slow
 def test_nmpc_step_replays_recorded_inputs(problem, road, nmpc_export):
     """On recorded (x, ref, preview, plan, u_prev) the C step returns the CasADi solve's outputs to 1e-12."""
     from segway_ocp.export.nmpc_c import source_functions
