@@ -314,3 +314,22 @@ def test_lqr_cli_export_matches_the_run(tmp_path):
     assert n == res.t.size - 1 and res.success
     _close(y[6:], res.u[:, :n])
     _close(y[:6], res.x[:, :n])
+
+
+def test_discrete_lqr_loop_matches_simulate(problem, road, tmp_path):
+    """The discrete design at a 10 ms sample (10 plant steps of 1 ms per sample) in C follows simulate()."""
+    from segway_ocp.lqr import design_dlqr
+
+    h, n_sub, n = 0.01, 10, 200
+    out = export_lqr(problem, SPEED, tmp_path, h, road=road, n_sub=n_sub, discrete=True, theta0=0.05,
+                     duration=n * h)
+    _make(out)
+    assert subprocess.run(["make", "-s", "-C", str(out), "run"]).returncode == 0
+    y = np.fromfile(out / "y.bin").reshape(n, 8).T
+    d = design_dlqr(problem, h, SPEED)
+    assert "discrete, dt = 0.01 s" in (out / "segway_controller.h").read_text()
+    res = simulate(problem, road, duration=n * h, speed=SPEED, dt=h / n_sub, n_sub=n_sub, controller=d.controller(),
+                   x0=start_state(SPEED, 0.05))
+    assert res.success and res.t.size == n + 1
+    _close(y[6:], res.u[:, :n])
+    _close(y[:6], res.x[:, :n])
