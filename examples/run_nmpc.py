@@ -18,7 +18,7 @@ from segway_ocp import Road, load_problem
 from segway_ocp.controllers import start_state
 from segway_ocp.export import export_nmpc
 from segway_ocp.nmpc import build_nmpc, run_nmpc
-from segway_ocp.plots.animation import animate_run
+from segway_ocp.plots.animation import animate_run, nmpc_overlays
 
 
 def main(out_dir="results/examples", quick: bool = False, export: bool = True) -> dict:
@@ -33,12 +33,10 @@ def main(out_dir="results/examples", quick: bool = False, export: bool = True) -
     print(res.message)
     print(f"  max |theta| = {np.degrees(np.max(np.abs(res.x[2]))):.2f} deg, median solve "
           f"{res.stats['solve_ms_median']:.3f} ms, fallbacks {res.stats['fallbacks']}")
-    # the preview and the plan of every sample, for the animation (the plan: the controller's own predictor)
-    n = res.t.size
-    preview = np.stack([np.vstack([res.x[0, i] + speed * nm.preview_times(),
-                                   nm.preview(road, res.x[0, i], speed)[0]]) for i in range(n)])
+    # the previewed road of every sample (and the predicted states, when the run recorded its plans)
+    preview, predicted = nmpc_overlays(res, nm, road, speed)
     out = Path(out_dir)
-    gif = animate_run(res, out / "nmpc.gif", problem=problem, road=road, preview=preview,
+    gif = animate_run(res, out / "nmpc.gif", problem=problem, road=road, preview=preview, predicted=predicted,
                       title="transporter, curb 4 cm, 10 km/h, NMPC (RTI)", max_seconds=1.0 if quick else 8.0,
                       fps=10 if quick else 20)
     c_dir = export_nmpc(nm, out / "nmpc_c", road=road, speed=speed, x0=x0, duration=duration) if export else None

@@ -121,7 +121,7 @@ def test_nmpc_overlays(problem, run):
     """Preview rows: positions x_k + v t_i and the road's heights there; plans unpacked state by state."""
     from dataclasses import replace
 
-    from segway_ocp.cli.export import nmpc_overlays
+    from segway_ocp.plots.animation import nmpc_overlays
     from segway_ocp.nmpc import build_nmpc
 
     nm = build_nmpc(problem, 4.0, jit=False, horizon=4)

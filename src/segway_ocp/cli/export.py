@@ -11,9 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from ..export import export_lqr, export_nmpc
+from ..plots.animation import nmpc_overlays
 from .common import UsageError
 
 __all__ = ["add_animate", "add_export_c", "animation_path", "write_animation", "nmpc_overlays",
@@ -77,27 +76,3 @@ def export_nmpc_from_args(args, nm, road, speed: float, x0=None) -> Path:
     """
     return export_nmpc(nm, args.export_c, road=road, speed=speed, x0=x0, duration=args.duration)
 
-
-def nmpc_overlays(res, nm, road, speed: float):
-    """The NMPC's previewed road and predicted states per sample, for ``write_animation``.
-
-    ``speed`` is the reference speed [m/s]. The preview is recomputed from the recorded states (it depends
-    on x[0] only); the predicted states come from ``res.extra["plan"]`` (n, n_plan) when the run recorded its
-    plans, else None.
-
-    Returns
-    -------
-    (preview (n, 2, M), predicted (n, 6, N + 1) or None)
-    """
-    times = nm.preview_times()
-    n = res.t.size
-    preview = np.empty((n, 2, times.size))
-    for i in range(n):
-        preview[i, 0] = res.x[0, i] + speed * times
-        preview[i, 1] = nm.preview(road, res.x[0, i], speed)[0]
-    plans = res.extra.get("plan")
-    predicted = None
-    if plans is not None and np.ndim(plans) == 2 and len(plans) >= n - 1:
-        rows = [nm.states(plans[min(i, len(plans) - 1)]) for i in range(n)]
-        predicted = np.stack(rows)
-    return preview, predicted

@@ -26,7 +26,7 @@ from ..problem import Problem
 from ..results import SimResult
 from .common import STYLE, plt
 
-__all__ = ["animate_run", "frame_indices", "vehicle_geometry", "camera_window", "FRAME_PX"]
+__all__ = ["animate_run", "frame_indices", "vehicle_geometry", "camera_window", "nmpc_overlays", "FRAME_PX"]
 
 FRAME_PX = (640, 360)  #: frame size [px] (width, height)
 _DPI = 100
@@ -228,3 +228,28 @@ def animate_run(res: SimResult, path, *, problem: Problem, fps: float = 20.0, ma
             if tmp.exists():
                 tmp.unlink()
     return path
+
+
+def nmpc_overlays(res, nm, road, speed: float):
+    """The NMPC's previewed road and predicted states per sample, for ``animate_run``.
+
+    ``speed`` is the reference speed [m/s]. The preview is recomputed from the recorded states (it depends
+    on x[0] only); the predicted states come from ``res.extra["plan"]`` (n, n_plan) when the run recorded its
+    plans, else None.
+
+    Returns
+    -------
+    (preview (n, 2, M), predicted (n, 6, N + 1) or None)
+    """
+    times = nm.preview_times()
+    n = res.t.size
+    preview = np.empty((n, 2, times.size))
+    for i in range(n):
+        preview[i, 0] = res.x[0, i] + speed * times
+        preview[i, 1] = nm.preview(road, res.x[0, i], speed)[0]
+    plans = res.extra.get("plan")
+    predicted = None
+    if plans is not None and np.ndim(plans) == 2 and len(plans) >= n - 1:
+        rows = [nm.states(plans[min(i, len(plans) - 1)]) for i in range(n)]
+        predicted = np.stack(rows)
+    return preview, predicted
