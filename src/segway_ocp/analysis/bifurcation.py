@@ -17,6 +17,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..model import STATE_NAMES
+from ..simulate import simulate_batch
+from .closed_loop import speed_controllers, speed_runs
 from .lorenz84 import _check_positive, check_vector_field, rk4_step
 
 __all__ = ["BifurcationPeaks", "bifurcation_peaks", "local_maxima", "distinct_values", "SpeedSweepPeaks",
@@ -160,6 +163,41 @@ def bifurcation_peaks(f: ca.Function, x0, param_values, *, param_index: int, bas
     interpolation (:func:`local_maxima`). A period-k limit cycle gives k distinct peak values
     (:func:`distinct_values`), a chaotic attractor a continuum.
     """
+    n, dt, values, base, X0 = _check_sweep_args(f, x0, param_values, param_index, base_params, dt, t_transient,
+                                                t_total, output, parallelization)
+    k = values.size
+    t_transient, t_total = float(t_transient), float(t_total)
+    n_transient = int(round(t_transient / dt))
+    n_keep = int(round(t_total / dt)) - n_transient
+    if n_keep < 3:
+        raise ValueError(f"t_total - t_transient = {t_total - t_transient} must cover at least 3 steps of dt = {dt}")
+
+    step = rk4_step(f, dt)
+    xs = ca.MX.sym("x0", n)
+    ps = ca.MX.sym("p", f.sparsity_in(1))
+    x_start = step.fold(n_transient)(xs, ps) if n_transient > 0 else xs
+    traj = step.mapaccum("record", n_keep)(x_start, ps)
+    one = ca.Function("peaks_trajectory", [xs, ps], [traj[output, :]], ["x0", "p"], ["y"])
+    batch = one.map(k, parallelization) if parallelization != "serial" else one.map(k)
+
+    P = np.repeat(base[:, None], k, axis=1)
+    P[param_index] = values
+    y = np.asarray(batch(X0, P)).reshape(k, n_keep)
+
+    diverged = ~np.all(np.isfinite(y), axis=1)
+    peaks = local_maxima(np.where(diverged[:, None], 0.0, y))
+    peaks = tuple(np.empty(0) if diverged[i] else peaks[i] for i in range(k))
+    counts = np.array([p.size for p in peaks])
+    return BifurcationPeaks(param_values=values, param=np.repeat(values, counts),
+                            peak=np.concatenate(peaks) if counts.sum() else np.empty(0), peaks=peaks,
+                            diverged=diverged, param_index=int(param_index), output=int(output), dt=dt,
+                            t_transient=n_transient * dt, t_total=(n_transient + n_keep) * dt,
+                            final=np.where(diverged, np.nan, y[:, -1]))
+
+
+def _check_sweep_args(f, x0, param_values, param_index, base_params, dt, t_transient, t_total, output,
+                      parallelization):
+    """Validated (n, dt, values, base, X0) of :func:`bifurcation_peaks`; raises ValueError naming the argument."""
     n = check_vector_field(f, n_in=(2,))
     n_p = f.numel_in(1)
     dt = _check_positive("dt", dt)
@@ -188,33 +226,7 @@ def bifurcation_peaks(f: ca.Function, x0, param_values, *, param_index: int, bas
         X0 = np.repeat(X0[:, None], k, axis=1)
     if X0.shape != (n, k):
         raise ValueError(f"x0 must have shape ({n},) or ({n}, {k}), got {np.shape(x0)}")
-
-    n_transient = int(round(t_transient / dt))
-    n_keep = int(round(t_total / dt)) - n_transient
-    if n_keep < 3:
-        raise ValueError(f"t_total - t_transient = {t_total - t_transient} must cover at least 3 steps of dt = {dt}")
-
-    step = rk4_step(f, dt)
-    xs = ca.MX.sym("x0", n)
-    ps = ca.MX.sym("p", f.sparsity_in(1))
-    x_start = step.fold(n_transient)(xs, ps) if n_transient > 0 else xs
-    traj = step.mapaccum("record", n_keep)(x_start, ps)
-    one = ca.Function("peaks_trajectory", [xs, ps], [traj[output, :]], ["x0", "p"], ["y"])
-    batch = one.map(k, parallelization) if parallelization != "serial" else one.map(k)
-
-    P = np.repeat(base[:, None], k, axis=1)
-    P[param_index] = values
-    y = np.asarray(batch(X0, P)).reshape(k, n_keep)
-
-    diverged = ~np.all(np.isfinite(y), axis=1)
-    peaks = local_maxima(np.where(diverged[:, None], 0.0, y))
-    peaks = tuple(np.empty(0) if diverged[i] else peaks[i] for i in range(k))
-    counts = np.array([p.size for p in peaks])
-    return BifurcationPeaks(param_values=values, param=np.repeat(values, counts),
-                            peak=np.concatenate(peaks) if counts.sum() else np.empty(0), peaks=peaks,
-                            diverged=diverged, param_index=int(param_index), output=int(output), dt=dt,
-                            t_transient=n_transient * dt, t_total=(n_transient + n_keep) * dt,
-                            final=np.where(diverged, np.nan, y[:, -1]))
+    return n, dt, values, base, X0
 
 
 @dataclass(frozen=True)
@@ -274,10 +286,10 @@ def speed_sweep_peaks(problem, road, speeds, *, outputs=("y", "theta"), controll
         State names to take peaks of (default y and theta).
     controller : callable, optional
         ``controller(problem, speed) -> simulate.Controller``; default the LQR
-        (``stability_indicator.default_controller_factory``).
+        (``closed_loop.default_controller_factory``).
     theta0_deg : float, optional
-        Initial pitch [deg] (default 5; at theta = 0 the road cannot excite pitch). Runs start on the road with
-        the tyre at its static compression (``stability_indicator.start_state``).
+        Initial pitch [deg] (default 5; at theta = 0 the road cannot excite pitch). Runs start at SPEC section 3a's
+        start state (``controllers.start_state``).
     duration, t_transient : float, optional
         Run length and discarded transient [s] (defaults 60 and 30).
     dt : float, optional
@@ -296,10 +308,6 @@ def speed_sweep_peaks(problem, road, speeds, *, outputs=("y", "theta"), controll
     (the ``paper`` problem's vertical mode decays with a time constant 2 (m + mw) / c = 280 s) also spreads
     the peaks: compare ``t_transient`` with the slowest closed-loop time constant before reading a band as chaos.
     """
-    from ..model import STATE_NAMES
-    from ..simulate import simulate_batch
-    from .stability_indicator import _controllers, start_state
-
     speeds = np.asarray(speeds, dtype=float).reshape(-1)
     if speeds.size == 0 or not np.all(np.isfinite(speeds)):
         raise ValueError(f"speeds must be a non-empty array of finite numbers [m/s], got {speeds}")
@@ -310,15 +318,9 @@ def speed_sweep_peaks(problem, road, speeds, *, outputs=("y", "theta"), controll
     if not (math.isfinite(duration) and 0.0 <= t_transient < duration):
         raise ValueError(f"need 0 <= t_transient < duration, got t_transient = {t_transient!r}, "
                          f"duration = {duration!r}")
-    base, ctrls = _controllers(problem, speeds, controller)
-    runs = []
-    for v, c in zip(speeds, ctrls):
-        run = {"road": 0, "speed": float(v), "x0": start_state(road, float(v), math.radians(theta0_deg))}
-        if c is not None:
-            run["c"] = c.c
-        runs.append(run)
-    results = simulate_batch(problem, [road], duration=duration, runs=runs, dt=dt, controller=base,
-                             progress=progress)
+    base, ctrls = speed_controllers(problem, speeds, controller)
+    results = simulate_batch(problem, [road], duration=duration, runs=speed_runs(speeds, ctrls,
+                             math.radians(theta0_deg)), dt=dt, controller=base, progress=progress)
     peaks, max_abs = {}, {}
     for name in outputs:
         i = STATE_NAMES.index(name)

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .._casadi import rk4 as _rk4
+
 __all__ = [
     "LORENZ84_CLASSICAL",
     "LORENZ63_CLASSICAL",
@@ -180,7 +182,7 @@ def _symbolic(f: ca.Function):
 
 
 def rk4_step(f: ca.Function, dt: float, *, n_sub: int = 1) -> ca.Function:
-    """One classical RK4 step of an autonomous vector field, as a CasADi Function.
+    """One classical RK4 step of an autonomous vector field, as a CasADi Function (``_casadi.rk4``).
 
     Parameters
     ----------
@@ -201,22 +203,17 @@ def rk4_step(f: ca.Function, dt: float, *, n_sub: int = 1) -> ca.Function:
     dt = _check_positive("dt", dt)
     n_sub = _check_count("n_sub", n_sub)
     g, Sym = _symbolic(f)
+    # the project's one RK4 steps fields f(x, u, p); an autonomous field has no input u
+    x = Sym.sym("x", n)
+    u = Sym.sym("u", 0, 1)
+    p = Sym.sym("p", f.sparsity_in(1) if f.n_in() == 2 else ca.Sparsity.dense(0, 1))
+    field = ca.Function("field", [x, u, p], [g(x, p) if f.n_in() == 2 else g(x)])
+    step = _rk4(field, dt / n_sub, n_sub, name="rk4_xup")
     x0 = Sym.sym("x0", n)
     extra = [Sym.sym(f.name_in(i), f.sparsity_in(i)) for i in range(1, f.n_in())]
-    h = dt / n_sub
-
-    def rhs(x):
-        return g(x, *extra)
-
-    x = x0
-    for _ in range(n_sub):
-        k1 = rhs(x)
-        k2 = rhs(x + h / 2 * k1)
-        k3 = rhs(x + h / 2 * k2)
-        k4 = rhs(x + h * k3)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xf = step(x0, Sym(0, 1), extra[0] if extra else Sym(0, 1))
     names = ["x0"] + [f.name_in(i) for i in range(1, f.n_in())]
-    return ca.Function("rk4", [x0, *extra], [x], names, ["xf"])
+    return ca.Function("rk4", [x0, *extra], [xf], names, ["xf"])
 
 
 def simulate_autonomous(f: ca.Function, x0, dt: float, n_steps: int, *, p=None) -> np.ndarray:
@@ -311,32 +308,22 @@ def table1_parameters(m: float, mw: float, Iw: float, r: float, L: float, c: flo
 
     Parameters
     ----------
-    m : float
-        Body mass [kg].
-    mw : float
-        Wheel mass [kg] (the seed gives 0.2 kg "each wheel"; its numbers in SPEC section 7 use 0.2 in total).
+    m, mw : float
+        Body mass and wheel mass [kg] (the seed gives 0.2 kg "each wheel"; SPEC section 7 uses 0.2 in total).
     Iw : float
         Wheel inertia about the axle [kg m^2].
-    r : float
-        Wheel radius [m].
-    L : float
-        Axle to body centre of mass [m].
-    c : float
-        Tyre damping [N s/m].
+    r, L : float
+        Wheel radius and axle to body centre of mass [m].
+    c, k : float
+        Tyre damping [N s/m] and stiffness [N/m].
     g : float
         Gravitational acceleration [m/s^2].
-    tau_w : float
-        Wheel motor torque [N m].
-    tau : float
-        Body torque [N m].
+    tau_w, tau : float
+        Wheel motor torque and body torque [N m].
     Fy : float
         Vertical wheel-ground force [N].
-    yr : float
-        Road height [m].
-    ydot_r : float
-        Road height rate seen by the wheel [m/s].
-    k : float
-        Tyre stiffness [N/m].
+    yr, ydot_r : float
+        Road height [m] and its rate seen by the wheel [m/s].
     reading : {"dimensionless", "literal"}, optional
         Which reading of the garbled formulas to use (see Notes).
 
@@ -347,52 +334,18 @@ def table1_parameters(m: float, mw: float, Iw: float, r: float, L: float, c: flo
 
     Notes
     -----
-    The extracted text of Table 1 lost fraction bars, square roots and minus signs:
-
-    - "a = m + m w + I w r 2 2 c g L"
-    - "b = m 2 c g L m + m w m + m w + I w r 2"
-    - "F = τ w τ m g L"
-    - "G = 1 c g L F y + c y ˙ r + k y r m g"
-
-    Both readings below keep the order of the symbols; they differ in whether √(g/L) multiplies
-    (``"dimensionless"``) or divides (``"literal"``, numerator over all that follows):
-
-    ``"dimensionless"`` (default; every quantity dimensionless):
-
-    .. math::
-
-        a = \\frac{m + m_w + I_w/r^2}{2c}\\sqrt{g/L},\\quad
-        b = \\frac{m}{2c}\\sqrt{g/L}\\,\\frac{m + m_w}{m + m_w + I_w/r^2},\\quad
-        F = \\frac{\\tau_w - \\tau}{m g L},\\quad
-        G = \\frac{F_y + c\\dot y_r + k y_r - m g}{c\\sqrt{g L}}
-
-    ``"literal"``:
-
-    .. math::
-
-        a = \\frac{m + m_w + I_w/r^2}{2c\\sqrt{g/L}},\\quad
-        b = \\frac{m}{2c\\sqrt{g/L}}\\,\\frac{m + m_w}{m + m_w + I_w/r^2},\\quad
-        G = \\frac{F_y + c\\dot y_r + k y_r}{m g\\, c\\sqrt{g/L}}
-
-    With the seed's parameters (m = 1.2, mw = 0.2, Iw = 0.02e-3, r = 0.032, L = 1, c = 0.01, g = 9.81,
-    k = 0.29): dimensionless a = 222.3, b = 185.3; literal a = 22.66, b = 18.89 (SPEC section 7). With
-    Fy = yr = ydot_r = 0 the dimensionless G is -m g/(c √(gL)) = -375.8 and the literal G is 0; with the static
-    tyre force Fy = (m + mw) g they are 62.6 and 37.2. Every one of these lies far outside the seed's Fig. 10
-    ranges (a 8-40, b 0.5-3, F 1-1.5, G -2.8-2.8), so Fig. 10 cannot be a sweep of Table 1 around the seed's
-    vehicle. F is read as the seed writes the θ torque (τw − τ); segway_ocp's own sign is τ − τw (SPEC §2).
+    The extracted text of Table 1 lost fraction bars, square roots and minus signs ("a = m + m w + I w r 2 2 c g
+    L", "b = m 2 c g L m + m w m + m w + I w r 2", "F = τ w τ m g L", "G = 1 c g L F y + c y ˙ r + k y r m g").
+    Both readings keep the order of the symbols; they differ in whether √(g/L) multiplies (``"dimensionless"``,
+    every quantity dimensionless) or divides (``"literal"``, numerator over all that follows); the formulas are
+    in ``Table1Parameters.text``. With the seed's parameters: dimensionless a = 222.3, b = 185.3; literal
+    a = 22.66, b = 18.89 (SPEC section 7). With Fy = yr = ydot_r = 0 the dimensionless G is -m g/(c √(gL)) =
+    -375.8 and the literal G is 0. All lie far outside the seed's Fig. 10 ranges (a 8-40, b 0.5-3, F 1-1.5,
+    G -2.8-2.8), so Fig. 10 cannot be a sweep of Table 1 around the seed's vehicle. F is read as the seed writes
+    the θ torque (τw − τ); segway_ocp's own sign is τ − τw (SPEC §2).
     """
-    values = dict(m=m, mw=mw, Iw=Iw, r=r, L=L, c=c, g=g, k=k)
-    for name in ("m", "r", "L", "c", "g"):
-        _check_positive(name, values[name])
-    for name in ("mw", "Iw", "k"):
-        v = float(values[name])
-        if not math.isfinite(v) or v < 0.0:
-            raise ValueError(f"{name} must be a finite number >= 0, got {values[name]!r}")
-    for name, v in (("tau_w", tau_w), ("tau", tau), ("Fy", Fy), ("yr", yr), ("ydot_r", ydot_r)):
-        if not math.isfinite(float(v)):
-            raise ValueError(f"{name} must be finite, got {v!r}")
-    if reading not in _TABLE1_TEXT:
-        raise ValueError(f"reading must be one of {sorted(_TABLE1_TEXT)}, got {reading!r}")
+    _check_table1_inputs(dict(m=m, mw=mw, Iw=Iw, r=r, L=L, c=c, g=g, k=k),
+                         dict(tau_w=tau_w, tau=tau, Fy=Fy, yr=yr, ydot_r=ydot_r), reading)
     M = m + mw + Iw / r**2          # total translational inertia [kg]
     w = math.sqrt(g / L)            # pendulum frequency scale [1/s]
     F = (tau_w - tau) / (m * g * L)
@@ -406,3 +359,17 @@ def table1_parameters(m: float, mw: float, Iw: float, r: float, L: float, c: flo
         b = m / (2 * c * w) * (m + mw) / M
         G = excitation / (m * g) / (c * w)
     return Table1Parameters(a=a, b=b, F=F, G=G, reading=reading, text=_TABLE1_TEXT[reading])
+
+
+def _check_table1_inputs(physical: dict, forcing: dict, reading: str) -> None:
+    for name in ("m", "r", "L", "c", "g"):
+        _check_positive(name, physical[name])
+    for name in ("mw", "Iw", "k"):
+        v = float(physical[name])
+        if not math.isfinite(v) or v < 0.0:
+            raise ValueError(f"{name} must be a finite number >= 0, got {physical[name]!r}")
+    for name, v in forcing.items():
+        if not math.isfinite(float(v)):
+            raise ValueError(f"{name} must be finite, got {v!r}")
+    if reading not in _TABLE1_TEXT:
+        raise ValueError(f"reading must be one of {sorted(_TABLE1_TEXT)}, got {reading!r}")

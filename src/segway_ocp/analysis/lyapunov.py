@@ -1,11 +1,12 @@
 """Lyapunov exponents of autonomous vector fields (Benettin's tangent-space method).
 
-The state and an orthonormal frame of tangent vectors are integrated together with RK4; the frame is
+The state and an orthonormal frame of tangent vectors are integrated together with the project's one RK4
+(``_casadi.rk4``, applied to the tangent system [f(x); J(x) Q]); the frame is
 re-orthonormalised by Gram-Schmidt (a QR decomposition) every few steps and the logarithms of the diagonal of R
 are accumulated. The Jacobian is exact (``casadi.jacobian``) and the whole step (RK4 of state and frame,
 Gram-Schmidt, log accumulation) is one CasADi Function iterated with ``fold``; Python only loops over the few
 hundred chunks at which the running estimates are recorded. With ``jit=True`` the RK4 step of state and frame
-is compiled with gcc (``-O1``: about half a second to build, several times faster to run than CasADi's virtual
+is compiled with gcc (``_casadi.compiled_function``; several times faster to run than CasADi's virtual
 machine), which pays off for fields with many operations per step such as a closed-loop vehicle model.
 
 Exponents are in 1/(time unit of the vector field): 1/s for a physical model.
@@ -18,6 +19,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .._casadi import BoundedCache, compiled_function
+from .._casadi import rk4 as _rk4
 from .lorenz84 import _check_count, _check_positive, _symbolic, check_vector_field, rk4_step
 
 __all__ = ["LyapunovSpectrum", "lyapunov_exponents"]
@@ -95,51 +98,37 @@ def _gram_schmidt(Q, n: int):
     return ca.horzcat(*cols), ca.vertcat(*logs)
 
 
-def _jit(fn: ca.Function) -> ca.Function:
-    """``fn`` JIT-compiled (``simulate.compiled_function``), or ``fn`` itself when compilation is unavailable."""
-    from ..simulate import compiled_function
-
-    ins = fn.sx_in() if fn.is_a("SXFunction") else fn.mx_in()
-    out, compiled = compiled_function(fn.name() + "_jit", ins, fn.call(ins), fn.name_in(), fn.name_out())
-    return out if compiled else fn
-
-
 def _tangent_step(f: ca.Function, n: int, dt: float, jit: bool) -> ca.Function:
-    """One RK4 step of state and frame: (w = [x; vec(Q)], p) -> w, with ``p`` f's parameters (or empty)."""
+    """One RK4 step of state and frame: (w = [x; vec(Q)], p) -> w, with ``p`` f's parameters (or empty).
+
+    The tangent system w' = [f(x); J(x) Q] is one field stepped by the project's one RK4 (``_casadi.rk4``).
+    Compiled (``jit``), the interval is an MX fold of the one step (unrolling would make gcc's job large).
+    """
     g, Sym = _symbolic(f)
-    x = Sym.sym("x", n)
-    Q = Sym.sym("Q", n, n)
+    w = Sym.sym("w", n + n * n)
+    u = Sym.sym("u", 0, 1)
     p = Sym.sym("p", f.sparsity_in(1) if f.n_in() == 2 else ca.Sparsity.dense(0, 1))
+    x, Q = w[:n], ca.reshape(w[n:], n, n)
     xdot = g(x, p) if f.n_in() == 2 else g(x)
-    J = ca.jacobian(xdot, x)
-    tangent = ca.Function("tangent", [x, Q, p], [xdot, J @ Q])
-
-    def rk4(xk, Qk):
-        k1x, k1Q = tangent(xk, Qk, p)
-        k2x, k2Q = tangent(xk + dt / 2 * k1x, Qk + dt / 2 * k1Q, p)
-        k3x, k3Q = tangent(xk + dt / 2 * k2x, Qk + dt / 2 * k2Q, p)
-        k4x, k4Q = tangent(xk + dt * k3x, Qk + dt * k3Q, p)
-        return (xk + dt / 6 * (k1x + 2 * k2x + 2 * k3x + k4x),
-                Qk + dt / 6 * (k1Q + 2 * k2Q + 2 * k3Q + k4Q))
-
-    xe, Qe = rk4(x, Q)
-    step = ca.Function("tangent_rk4", [ca.vertcat(x, ca.vec(Q)), p], [ca.vertcat(xe, ca.vec(Qe))])
-    # compiled, the interval is an MX fold of the one step (unrolling would make gcc's job large)
-    return _jit(step) if jit else step
+    tangent = ca.Function("tangent", [w, u, p], [ca.vertcat(xdot, ca.vec(ca.jacobian(xdot, x) @ Q))])
+    rk4 = _rk4(tangent, dt, 1, name="tangent_rk4_xup")
+    ws = Sym.sym("w", n + n * n)
+    ps = Sym.sym("p", p.sparsity())
+    ins, outs = [ws, ps], [rk4(ws, Sym(0, 1), ps)]
+    if jit:
+        fn, compiled = compiled_function("tangent_rk4_jit", ins, outs, ["w", "p"], ["wf"])
+        if compiled:
+            return fn
+    return ca.Function("tangent_rk4", ins, outs, ["w", "p"], ["wf"])
 
 
-_STEPS: dict = {}
-_STEP_CACHE_SIZE = 8
+#: compiled tangent steps, reused for the same field and step (a compiled step costs a gcc run)
+_STEPS = BoundedCache(8)
 
 
 def _cached_step(f: ca.Function, n: int, dt: float, jit: bool) -> ca.Function:
-    """:func:`_tangent_step`, reused for the same field and step (a compiled step costs a gcc run)."""
-    key = (f.serialize(), float(dt), bool(jit))
-    if key not in _STEPS:
-        while len(_STEPS) >= _STEP_CACHE_SIZE:
-            _STEPS.pop(next(iter(_STEPS)))
-        _STEPS[key] = _tangent_step(f, n, dt, jit)
-    return _STEPS[key]
+    """:func:`_tangent_step`, from the bounded cache."""
+    return _STEPS.get((f.serialize(), float(dt), bool(jit)), lambda: _tangent_step(f, n, dt, jit))
 
 
 def _stage(step: ca.Function, n: int, renorm_every: int, basis: np.ndarray | None,
@@ -181,9 +170,8 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
     Parameters
     ----------
     f : casadi.Function
-        Autonomous vector field with one input (the state ``x``, a dense column of size n), or two (``x`` and
-        constant parameters ``p``), and one output (``xdot``, size n). It must be differentiable: the tangent
-        dynamics use ``casadi.jacobian``.
+        Autonomous, differentiable vector field ``f(x[, p]) -> xdot`` (x a dense column of size n; p constant
+        parameters); the tangent dynamics use ``casadi.jacobian``.
     x0 : array_like, shape (n,)
         Initial state.
     dt : float
@@ -200,15 +188,14 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
     n_history : int, optional
         Number of running estimates recorded (default 200, at most one per renormalisation).
     t_align : float, optional
-        Frame-alignment time [time unit], >= 0 (default 0): after the transient the state and the frame are
-        integrated and re-orthonormalised for ``t_align`` with the logarithms discarded, so that the frame
-        starts the average aligned with the Lyapunov (Schur) directions. This removes the bias
-        ``O(log cond / t)`` of an arbitrary initial frame, which is large for stiff or strongly non-normal
-        fields (a closed loop with poles spread over decades) and decays only like 1/t.
+        Frame-alignment time [time unit], >= 0 (default 0): after the transient, state and frame are integrated
+        and re-orthonormalised for ``t_align`` with the logarithms discarded, so the average starts with a frame
+        aligned with the Lyapunov (Schur) directions. This removes the O(log cond / t) bias of an arbitrary
+        initial frame, large for stiff or strongly non-normal fields.
     jit : bool, optional
-        Compile the RK4 step of state and frame with gcc (default False; falls back to CasADi's virtual machine
-        without a compiler). The results agree with the uncompiled ones to rounding. Compiled steps are kept
-        for reuse by later calls with the same field and step (e.g. a sweep over ``p``).
+        Compile the RK4 step of state and frame with gcc (default False; CasADi's virtual machine without a
+        compiler); agrees with the uncompiled step to rounding. Compiled steps are cached for later calls with
+        the same field and step (e.g. a sweep over ``p``).
     p : array_like, optional
         Values of ``f``'s parameter input (required when ``f`` has one, not allowed otherwise).
     basis : array_like, shape (n, n), optional
@@ -220,8 +207,7 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
     Returns
     -------
     LyapunovSpectrum
-        ``exponents`` (descending), the convergence history ``t_history``/``history``, the final state and
-        the settings.
+        ``exponents`` (descending), the history ``t_history``/``history``, the final state and the settings.
 
     Notes
     -----
@@ -233,16 +219,77 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
     any field their sum is the time average of :math:`\\operatorname{tr} J`.
     """
     n = check_vector_field(f, n_in=(1, 2))
+    p = _check_params(f, p)
+    dt, t_transient, t_align, t_total = _check_times(dt, t_transient, t_align, t_total)
+    renorm_every = _check_count("renorm_every", renorm_every)
+    n_history = _check_count("n_history", n_history)
+    x0 = np.asarray(x0, dtype=float).reshape(-1)
+    if x0.size != n:
+        raise ValueError(f"x0 must have {n} elements (the state size of f), got {x0.size}")
+    basis = _check_basis(basis, n)
+    n_transient, n_align, n_renorm = _step_counts(dt, t_transient, t_align, t_total, renorm_every)
+    x = x0
+    if n_transient > 0:
+        args = (x, p) if f.n_in() == 2 else (x,)
+        x = np.asarray(rk4_step(f, dt).fold(n_transient)(*args)).reshape(-1)
+    stage = _stage(_cached_step(f, n, dt, jit), n, renorm_every, basis, compiled=jit)
+    frame = np.eye(n) if basis is None else basis
+    z = np.concatenate([x, frame.reshape(-1, order="F"), np.zeros(n)])
+    if n_align > 0:
+        z = np.asarray(stage.fold(n_align)(z, p)).reshape(-1)
+        z[n + n * n:] = 0.0                     # keep the aligned frame, forget its logarithms
+    z, t_hist, hist = _average(stage, z, p, n, n_renorm, min(n_history, n_renorm), renorm_every * dt)
+    return LyapunovSpectrum(exponents=hist[-1].copy(), t_history=t_hist, history=hist, x_final=z[:n].copy(),
+                            dt=dt, t_transient=n_transient * dt, t_average=float(t_hist[-1]),
+                            renorm_every=renorm_every, t_align=n_align * renorm_every * dt)
+
+
+def _average(stage: ca.Function, z: np.ndarray, p: np.ndarray, n: int, n_renorm: int, n_chunks: int,
+             interval: float):
+    """Run ``n_renorm`` stages in ``n_chunks`` folds, recording the running estimates after each."""
+    base, extra = divmod(n_renorm, n_chunks)
+    # The first `extra` chunks are one renormalisation longer, so the chunks cover n_renorm exactly.
+    folds = {size: stage.fold(size) for size in {base, base + 1} if size > 0}
+    t_hist = np.empty(n_chunks)
+    hist = np.empty((n_chunks, n))
+    done = 0
+    for i in range(n_chunks):
+        size = base + 1 if i < extra else base
+        z = np.asarray(folds[size](z, p)).reshape(-1)
+        done += size
+        t_hist[i] = done * interval
+        hist[i] = np.sort(z[n + n * n:] / t_hist[i])[::-1]
+    if not np.all(np.isfinite(z)):
+        raise FloatingPointError("the trajectory or its tangent frame became non-finite; reduce dt or check f "
+                                 "(the state may diverge from x0)")
+    return z, t_hist, hist
+
+
+def _step_counts(dt, t_transient, t_align, t_total, renorm_every) -> tuple[int, int, int]:
+    """RK4 steps of the transient, renormalisations of the alignment and of the average."""
+    n_transient = int(round(t_transient / dt))
+    n_align = int(round(t_align / (dt * renorm_every)))
+    n_renorm = int(round((t_total - t_transient) / dt)) // renorm_every - n_align
+    if n_renorm < 1:
+        raise ValueError(f"t_total - t_transient - t_align = {t_total - t_transient - t_align} is shorter than one "
+                         f"renormalisation interval renorm_every * dt = {renorm_every * dt}")
+    return n_transient, n_align, n_renorm
+
+
+def _check_params(f: ca.Function, p) -> np.ndarray:
     if f.n_in() == 2:
         if p is None:
             raise ValueError(f"f has a parameter input {f.name_in(1)!r}: pass its values as p")
         p = np.asarray(p, dtype=float).reshape(-1)
         if p.size != f.numel_in(1):
             raise ValueError(f"p must have {f.numel_in(1)} elements, got {p.size}")
-    elif p is not None:
+        return p
+    if p is not None:
         raise ValueError("p was given but f has no parameter input")
-    else:
-        p = np.zeros(0)
+    return np.zeros(0)
+
+
+def _check_times(dt, t_transient, t_align, t_total) -> tuple[float, float, float, float]:
     dt = _check_positive("dt", dt)
     t_transient = float(t_transient)
     if not math.isfinite(t_transient) or t_transient < 0.0:
@@ -254,51 +301,13 @@ def lyapunov_exponents(f: ca.Function, x0, *, dt: float, t_transient: float, t_t
     if not math.isfinite(t_total) or t_total <= t_transient + t_align:
         raise ValueError(f"t_total must be finite and > t_transient + t_align = {t_transient + t_align}, "
                          f"got {t_total!r}")
-    renorm_every = _check_count("renorm_every", renorm_every)
-    n_history = _check_count("n_history", n_history)
-    x0 = np.asarray(x0, dtype=float).reshape(-1)
-    if x0.size != n:
-        raise ValueError(f"x0 must have {n} elements (the state size of f), got {x0.size}")
+    return dt, t_transient, t_align, t_total
 
-    n_transient = int(round(t_transient / dt))
-    n_align = int(round(t_align / (dt * renorm_every)))
-    n_renorm = int(round((t_total - t_transient) / dt)) // renorm_every - n_align
-    if n_renorm < 1:
-        raise ValueError(f"t_total - t_transient - t_align = {t_total - t_transient - t_align} is shorter than one "
-                         f"renormalisation interval renorm_every * dt = {renorm_every * dt}")
 
-    x = x0
-    if n_transient > 0:
-        args = (x, p) if f.n_in() == 2 else (x,)
-        x = np.asarray(rk4_step(f, dt).fold(n_transient)(*args)).reshape(-1)
-
-    if basis is not None:
-        basis = np.asarray(basis, dtype=float)
-        if basis.shape != (n, n) or not np.all(np.isfinite(basis)) or np.linalg.cond(basis) > 1e12:
-            raise ValueError(f"basis must be a finite, invertible {n} x {n} matrix, got shape {basis.shape}")
-    stage = _stage(_cached_step(f, n, dt, jit), n, renorm_every, basis, compiled=jit)
-    n_chunks = min(n_history, n_renorm)
-    base, extra = divmod(n_renorm, n_chunks)
-    # The first `extra` chunks are one renormalisation longer, so the chunks cover n_renorm exactly.
-    folds = {size: stage.fold(size) for size in {base, base + 1} if size > 0}
-
-    frame = np.eye(n) if basis is None else basis
-    z = np.concatenate([x, frame.reshape(-1, order="F"), np.zeros(n)])
-    if n_align > 0:
-        z = np.asarray(stage.fold(n_align)(z, p)).reshape(-1)
-        z[n + n * n:] = 0.0                     # keep the aligned frame, forget its logarithms
-    t_hist = np.empty(n_chunks)
-    hist = np.empty((n_chunks, n))
-    done = 0
-    for i in range(n_chunks):
-        size = base + 1 if i < extra else base
-        z = np.asarray(folds[size](z, p)).reshape(-1)
-        done += size
-        t_hist[i] = done * renorm_every * dt
-        hist[i] = np.sort(z[n + n * n:] / t_hist[i])[::-1]
-    if not np.all(np.isfinite(z)):
-        raise FloatingPointError("the trajectory or its tangent frame became non-finite; reduce dt or check f "
-                                 "(the state may diverge from x0)")
-    return LyapunovSpectrum(exponents=hist[-1].copy(), t_history=t_hist, history=hist, x_final=z[:n].copy(),
-                            dt=dt, t_transient=n_transient * dt, t_average=float(t_hist[-1]),
-                            renorm_every=renorm_every, t_align=n_align * renorm_every * dt)
+def _check_basis(basis, n: int) -> np.ndarray | None:
+    if basis is None:
+        return None
+    basis = np.asarray(basis, dtype=float)
+    if basis.shape != (n, n) or not np.all(np.isfinite(basis)) or np.linalg.cond(basis) > 1e12:
+        raise ValueError(f"basis must be a finite, invertible {n} x {n} matrix, got shape {basis.shape}")
+    return basis
