@@ -1,0 +1,195 @@
+"""``python -m segway_ocp.paper``: the seed paper's Figs. 3-10 recomputed from the model, and REPORT.md.
+
+Runs the stages of ``paper.compute`` on the chosen problem (``--problem``, default ``paper``; every constant comes
+from it, including its tyre-force law ``[contact] road_force``), draws each stage's figures
+(``plots.paper``), judges the seed's claims (``paper.claims``) and writes into ``--out`` (default results/paper):
+``fig03_roads.png`` ... ``fig10b_segway_speed.png``, ``REPORT.md`` and ``paper.json`` (every number, the claims
+with their verdicts and the facts behind them, settings and run times). All writes are atomic.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+from types import SimpleNamespace
+
+from ..analysis.closed_loop import default_controller_factory
+from ..paper import claims, compute, report
+from ..plots import paper as figures
+from ..problem import Problem, ProblemError, load_problem
+from ..results import write_json_atomic, write_text_atomic
+from . import common as cli
+
+__all__ = ["build_parser", "run", "main"]
+
+STAGES = ("roads", "responses", "indicator", "lyapunov", "lorenz", "speed sweep", "cross-check", "report")
+
+
+class _Stages:
+    """Wall time per stage, and a tqdm bar over the stages on a terminal."""
+
+    def __init__(self, enabled: bool):
+        self.bar = None
+        self.wall: dict[str, float] = {}
+        self._name, self._t = None, 0.0
+        if enabled and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=len(STAGES), desc="paper", unit="stage", leave=False)
+
+    def start(self, name: str) -> None:
+        self._close_stage()
+        self._name, self._t = name, time.perf_counter()
+        if self.bar is not None:
+            self.bar.set_postfix_str(name)
+
+    def _close_stage(self) -> None:
+        if self._name is not None:
+            self.wall[self._name] = time.perf_counter() - self._t
+            if self.bar is not None:
+                self.bar.update(1)
+        self._name = None
+
+    def close(self) -> None:
+        self._close_stage()
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _cross_check_road(problem: Problem, seed: int):
+    """The road ``python -m segway_ocp.lqr`` builds for the cross-check case (its own ``make_road``)."""
+    c = compute.CROSS_CHECK
+    args = SimpleNamespace(speed=c["speed_kmh"], duration=c["duration_s"], seed=seed, road=c["road"])
+    return cli.make_road(problem, c["road"], args)
+
+
+def _stages(problem: Problem, settings, seed: int, factory, out: Path, st: _Stages) -> tuple[dict, list]:
+    """Every stage with its figures; returns the report's numbers and the figure paths."""
+    st.start("roads")
+    roads = compute.road_numbers(problem, settings, seed)
+    lin = compute.linear_numbers(problem)
+    files = [figures.fig3(roads, out)]
+    st.start("responses")
+    road_h = compute.class_h_road(problem, settings, seed)
+    runs = compute.main_runs(problem, settings, road_h, factory)
+    resp = compute.response_numbers(runs, settings)
+    files += [figures.fig4(runs, out), figures.fig5(runs, resp, out), figures.fig6(runs, resp, out),
+              figures.fig7(runs, resp, out, settings)]
+    st.start("indicator")
+    si = compute.indicator(problem, settings, road_h, factory)
+    st.start("lyapunov")
+    lyap = compute.lyapunov_rows(problem, settings, factory)
+    files.append(figures.fig8(si, lyap, runs, problem, out))
+    st.start("lorenz")
+    lor = compute.lorenz(settings)
+    files += figures.fig9(lor, out) + [figures.fig10(lor, out)]
+    st.start("speed sweep")
+    sweep = compute.speed_sweep(problem, settings, factory)
+    files.append(figures.fig10b(sweep, out))
+    st.start("cross-check")
+    check = compute.cross_check(problem, _cross_check_road(problem, seed), seed)
+    nums = compute.collect_numbers(problem, roads=roads, lin=lin, resp=resp, controller=runs["controller"], si=si,
+                                   lyap=lyap, lor=lor, sweep=sweep, check=check)
+    return nums, files
+
+
+def run(problem: Problem, out, *, settings: compute.Settings = compute.FULL, seed: int = 0, progress: bool = True,
+        controller=None) -> dict:
+    """Compute everything, write the figures, REPORT.md and paper.json into ``out``; return the summary.
+
+    Parameters
+    ----------
+    problem : Problem
+    out : path-like
+        Output folder (created).
+    settings : compute.Settings
+        ``compute.FULL`` or ``compute.QUICK``.
+    seed : int
+        Road realisation seed.
+    progress : bool
+        Show a progress bar on a terminal.
+    controller : callable, optional
+        ``(problem, speed [m/s]) -> Controller``; default the LQR (``closed_loop.default_controller_factory``).
+
+    Returns
+    -------
+    dict
+        ``problem``, ``settings``, ``seed``, ``counts``, ``claims`` (rows with verdicts and facts), ``files``,
+        ``timings_s`` [s] and ``numbers``.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    factory = default_controller_factory() if controller is None else controller
+    st = _Stages(progress)
+    try:
+        nums, files = _stages(problem, settings, seed, factory, out, st)
+        st.start("report")
+        rows = claims.evaluate(nums)
+        names = [Path(f).name for f in files]
+        timings = dict(st.wall)
+        timings["report"] = 0.0
+        write_text_atomic(out / "REPORT.md", report.markdown(nums, settings, rows, timings, names))
+        st.close()
+        summary = {"problem": problem.name, "settings": asdict(settings), "seed": seed, "counts": report.counts(rows),
+                   "claims": rows, "files": names + ["REPORT.md", "paper.json"], "timings_s": dict(st.wall),
+                   "numbers": nums}
+        write_json_atomic(out / "paper.json", report.clean(summary))
+    finally:
+        st.close()
+    return summary
+
+
+def build_parser() -> cli.ArgParser:
+    """The job's flags: --problem, --out, --quick, --seed, --json."""
+    parser = cli.ArgParser(prog="python -m segway_ocp.paper",
+                           description="Regenerate the seed paper's Figs. 3-10 from segway_ocp's model and write "
+                                       "REPORT.md, a table of the seed's claims with verdicts.")
+    parser.add_argument("--problem", default="paper", help="problem name under problems/ or a TOML path "
+                        "(default paper: the seed's vehicle and road table; its [contact] road_force is used)")
+    parser.add_argument("--out", default=None, help="output folder (default results/paper)")
+    parser.add_argument("--quick", action="store_true", help="short runs and coarse sweeps (about 15 s)")
+    parser.add_argument("--seed", type=int, default=0, help="road realisation seed, an integer >= 0 (default 0)")
+    parser.add_argument("--json", action="store_true",
+                        help="print one JSON summary on the last line of standard output (no progress bar)")
+    return parser
+
+
+def main(argv=None) -> int:
+    """``python -m segway_ocp.paper [--problem paper] [--out results/paper] [--quick] [--seed 0] [--json]``."""
+    parser = build_parser()
+    args = cli.parse(parser, argv)
+    if args is None:
+        return 2
+    try:
+        try:
+            problem = load_problem(args.problem)
+        except ProblemError as exc:
+            raise cli.UsageError(f"--problem: {exc}") from None
+        if args.seed < 0:
+            raise cli.UsageError(f"--seed {args.seed} is not allowed; expected an integer >= 0")
+    except cli.UsageError as exc:
+        return cli.fail(parser, exc)
+    out = cli.out_dir(args, "paper")
+    t0 = time.perf_counter()
+    summary = run(problem, out, settings=compute.QUICK if args.quick else compute.FULL, seed=args.seed,
+                  progress=not args.json)
+    wall = time.perf_counter() - t0
+    x = summary["numbers"]["cross_check"]
+    rec = {"problem": problem.name, "quick": bool(args.quick), "seed": args.seed, "counts": summary["counts"],
+           "road_force": summary["numbers"]["problem"]["road_force"], "cross_check_y_rms_m": x["y_rms_m"],
+           "files": [str(out / f) for f in summary["files"]], "wall_s": wall}
+    if args.json:
+        print(json.dumps(report.clean(rec)))
+    else:
+        cli.print_table([("claims reproduced", summary["counts"]["reproduced"]),
+                         ("claims that differ", summary["counts"]["differs"]),
+                         ("road force", rec["road_force"]),
+                         (f"y RMS, lqr case (class {x['road']}, {x['speed_kmh']:g} km/h, {x['duration_s']:g} s) [m]",
+                          f"{x['y_rms_m']:.6g}"),
+                         ("report", str(out / "REPORT.md")), ("wall [s]", wall)],
+                        title=f"paper: {problem.name} ({'quick' if args.quick else 'full'})")
+    return 0
