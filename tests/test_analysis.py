@@ -12,11 +12,14 @@ from segway_ocp.analysis.lorenz84 import (LORENZ84_CLASSICAL, lorenz63, lorenz84
                                           table1_parameters)
 from segway_ocp.analysis.lyapunov import lyapunov_exponents
 from segway_ocp.analysis.spectra import amplitude_spectrum, road_temporal_frequency
-from segway_ocp.analysis.stability_indicator import (closed_loop_field, closed_loop_jacobian, closed_loop_lyapunov,
-                                                     energy_rate_function, growth_rate, perturbation_energy,
+from segway_ocp.analysis import lyapunov
+from segway_ocp.analysis.closed_loop import (closed_loop_field, closed_loop_jacobian, closed_loop_lyapunov,
+                                             default_controller_factory, speed_runs)
+from segway_ocp.analysis.stability_indicator import (energy_rate_function, growth_rate, perturbation_energy,
                                                      sign_changes, stability_indicator, upright_mass_matrix)
+from segway_ocp.controllers import linear_feedback, pd_balance, start_state
+from segway_ocp.lqr import design_lqr
 from segway_ocp.model import contact_force
-from segway_ocp.simulate import linear_feedback, pd_balance
 
 from .problems import paper, random_states, spec_accelerations, transporter
 
@@ -207,6 +210,14 @@ def test_simulate_autonomous_matches_expm_with_fourth_order_error():
     assert np.log2(errors[0] / errors[1]) == pytest.approx(4.0, abs=0.2)
     step = rk4_step(linear_field(A), 0.1)
     assert step.name_in() == ["x0"] and step.name_out() == ["xf"]
+    # n_sub sub-steps of dt / n_sub are n_sub steps of the project's one RK4 (_casadi.rk4) of length dt / n_sub
+    two = np.asarray(rk4_step(linear_field(A), 0.1, n_sub=2)(x0)).ravel()
+    half = rk4_step(linear_field(A), 0.05)
+    assert np.allclose(two, np.asarray(half(half(x0))).ravel(), rtol=0, atol=1e-15)
+    # one RK4 step of a linear field is the degree-4 Taylor polynomial of expm(A dt)
+    Z = 0.1 * A
+    taylor = (np.eye(2) + Z + Z @ Z / 2 + Z @ Z @ Z / 6 + Z @ Z @ Z @ Z / 24) @ x0
+    assert np.allclose(np.asarray(step(x0)).ravel(), taylor, rtol=0, atol=1e-14)
 
 
 def test_table1_readings_reproduce_spec_numbers():
@@ -437,3 +448,41 @@ def test_speed_sweep_finds_no_sustained_pitch():
     assert sx.shape == sy.shape and sx.size == sum(q.size for q in r.peaks["y"])
     with pytest.raises(ValueError, match="outputs must be state names"):
         speed_sweep_peaks(p, Road.flat(10.0), [1.0], outputs=("z",))
+
+
+def test_tangent_steps_are_kept_in_one_bounded_cache():
+    # compiled tangent steps cost a gcc run each: reused for the same field and step, at most 8 kept
+    lyapunov._STEPS.clear()
+    kw = dict(t_transient=0.0, t_total=0.2, renorm_every=5)
+    for dt in (0.01, 0.01, 0.02):
+        lyapunov_exponents(lorenz63(), [1.0, 1.0, 1.0], dt=dt, **kw)
+    assert len(lyapunov._STEPS) == 2
+    for i in range(10):
+        lyapunov_exponents(lorenz63(), [1.0, 1.0, 1.0], dt=0.001 * (i + 1), **kw)
+    assert len(lyapunov._STEPS) == 8
+
+
+def test_default_controller_is_the_lqr_of_each_speed():
+    # no silent fallback: the sweeps' default controller is the LQR design's gain, moving at each speed
+    p = paper()
+    for v in (0.0, 5.0):
+        c = default_controller_factory()(p, v)
+        expected = design_lqr(p, v).controller()
+        assert c.name == "LQR"
+        x = np.array([0.3, 0.01, 0.05, v + 0.2, 0.0, -0.1])
+        assert np.allclose(c(1.5, x), expected(1.5, x), rtol=1e-12, atol=1e-12)
+
+
+def test_sweep_runs_start_at_the_flat_road_equilibrium_plus_the_tilt():
+    # SPEC section 3a: x0 = [0, 0, theta0, v, 0, 0]; on a flat road from upright the closed loop stays there
+    p = paper()
+    runs = speed_runs([0.0, 4.0], [None, None], 0.1, scale=0.5)
+    assert [r["x0"].tolist() for r in runs] == [[0, 0, 0.1, 0.0, 0, 0], [0, 0, 0.1, 4.0, 0, 0]]
+    assert all(r["scale"] == 0.5 and "c" not in r for r in runs)
+    assert np.allclose(start_state(4.0, 0.1), runs[1]["x0"])
+    si = stability_indicator(p, Road.flat(100.0), [0.0, 4.0], deltas=[1.0], theta0_deg=0.0, dtheta_deg=2.0,
+                             duration=2.0, keep_results=True)
+    for ref in si.results["reference"]:
+        v = ref.config["speed_m_s"]
+        assert np.max(np.abs(ref.x[[1, 2, 4, 5]])) < 1e-12                    # equilibrium: nothing moves
+        assert np.allclose(ref.x[3], v, rtol=0, atol=1e-12)
