@@ -16,6 +16,8 @@ from dataclasses import asdict
 from pathlib import Path
 from types import SimpleNamespace
 
+from tqdm import tqdm
+
 from ..analysis.closed_loop import default_controller_factory
 from ..paper import claims, compute, report
 from ..plots import paper as figures
@@ -36,8 +38,6 @@ class _Stages:
         self.wall: dict[str, float] = {}
         self._name, self._t = None, 0.0
         if enabled and sys.stderr.isatty():
-            from tqdm import tqdm
-
             self.bar = tqdm(total=len(STAGES), desc="paper", unit="stage", leave=False)
 
     def start(self, name: str) -> None:

@@ -395,7 +395,7 @@ _add("Fig. 8b", "critical velocity 19.165 m/s", "19.165 m/s", _critical_facts,
      lambda f: f["critical"] is not None,
      lambda f: f"sign changes of sigma in {fmt(f['speed_range'][0])}-{fmt(f['speed_range'][1])} m/s: "
                + ("none" if not f["crossings"] else _list(f["crossings"]) + " m/s")
-               + f"; largest closed-loop Lyapunov exponent {fmt(f['largest'])} 1/s at most (at 19.165 m/s: "
+               + f"; largest closed-loop Lyapunov exponent {fmt(f['largest'])} 1/s at most (at {_CRITICAL:g} m/s: "
                f"{fmt(f['at_critical'])} +- {fmt(f['spread_at_critical'])}); sqrt(k/Iw)/(2 pi) = "
                f"{fmt(f['sqrt_k_Iw_2pi_hz'], 5)} Hz; Eq. 24 gives {fmt(f['v_cri_y_m_s'])} m/s (y mode) and "
                f"{fmt(f['v_cri_theta_m_s'])} m/s (pitch)",

@@ -68,7 +68,9 @@ def _definitions(nums: dict, settings: Settings) -> list[str]:
             "- **Stability indicator** (`analysis.stability_indicator`): " + si["definition"],
             f"  Runs: {si['duration_s']:g} s, fitted window from {si['t_start_s']:g} s, road: {si['road']}.",
             "- **Lyapunov function**: V = T + U + tyre spring energy (`model.energy`), dV/dt by automatic "
-            "differentiation along the run; in contact dV/dt = P_in - c delta_dot^2 + F_c yr' xdot.",
+            "differentiation along the run; in contact dV/dt = P_in - c delta_dot^2"
+            + (" + F_c yr' xdot (with the vertical law the road does work on the tyre)."
+               if nums["problem"]["road_force"] == "vertical" else " (with the gradient law the road does no work)."),
             "- **Lyapunov exponents**: Benettin's method (`analysis.lyapunov`) on the continuous closed loop with the "
             "clock as a state (`analysis.closed_loop.closed_loop_field`), road "
             f"{nums['lyapunov']['road']}; the clock's exact 0 is removed. The tangent frame is orthonormalised in "
