@@ -1,5 +1,7 @@
 """Identities for segway_ocp.analysis: spectra, KDE, Lyapunov exponents, Lorenz models, bifurcation peaks, and the
 vehicle's Lyapunov function, stability indicator, closed-loop exponents and speed sweep."""
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -349,9 +351,16 @@ def test_settled_sweeps_plot_their_fixed_point():
 
 # ---------------------------------------------------------------- the vehicle: V = T + U, indicator, exponents
 
-@pytest.mark.parametrize("problem", [paper(), transporter()], ids=lambda p: p.name)
-def test_energy_rate_obeys_the_power_balance(problem):
-    # dV/dt (automatic differentiation along f) = P_in - c delta_dot^2 + F_c yr' xdot in contact
+def _with_road_force(problem, law):
+    return dataclasses.replace(problem, contact=dataclasses.replace(problem.contact, road_force=law))
+
+
+@pytest.mark.parametrize("law", ["vertical", "gradient"])
+@pytest.mark.parametrize("base", [paper(), transporter()], ids=lambda p: p.name)
+def test_energy_rate_obeys_the_power_balance(base, law):
+    # dV/dt (automatic differentiation along f) = P_in - c delta_dot^2 + F_c yr' xdot in contact with the vertical
+    # law (the road does work through delta_dot); with the gradient law the road term is gone (SPEC section 2a)
+    problem = _with_road_force(base, law)
     rng = np.random.default_rng(5)
     fn = energy_rate_function(problem)
     Fc = contact_force(problem)
@@ -366,7 +375,7 @@ def test_energy_rate_obeys_the_power_balance(problem):
             continue
         V, Vdot, P_in = (float(o) for o in fn(x, u, road))
         assert P_in == pytest.approx(u[1] * x[3] / v.r + (u[0] - u[1]) * x[5], rel=1e-12, abs=1e-12)
-        expected = P_in - v.c * delta_dot**2 + F * road[1] * x[3]
+        expected = P_in - v.c * delta_dot**2 + (F * road[1] * x[3] if law == "vertical" else 0.0)
         assert Vdot == pytest.approx(expected, rel=1e-9, abs=1e-9 * max(1.0, abs(P_in)))
 
 

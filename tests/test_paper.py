@@ -10,11 +10,13 @@
 
 import json
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from segway_ocp import load_problem
+from segway_ocp.problem import problem_dir
 from segway_ocp.cli import paper as job
 from segway_ocp.paper import CHECKS, DOI, SEED
 
@@ -203,7 +205,7 @@ def _check_outputs(out, summary):
     assert set(summary["files"]) >= set(FIGURES) | {"REPORT.md", "paper.json"}
     report = (out / "REPORT.md").read_text(encoding="utf-8")
     assert f"https://doi.org/{DOI}" in report and "shared/seed" not in report
-    assert 'road_force = "vertical"' in report
+    assert f'road_force = "{summary["numbers"]["problem"]["road_force"]}"' in report
     assert summary["counts"]["reproduced"] + summary["counts"]["differs"] == len(CHECKS)
 
 
@@ -213,8 +215,6 @@ def test_quick_run_writes_every_figure_and_the_report(quick_run, capsys):
     _check_outputs(out, summary)
 
 
-@pytest.mark.xfail(reason="until cli.common.initial_state is controllers.start_state (the core engineer's change); "
-                          "with it the two agree to the last bit", strict=False)
 def test_report_and_the_lqr_job_give_the_same_y_rms(quick_run, tmp_path):
     # issue 9: the same case (paper problem, class H, 30 km/h, seed 0, LQR, 20 s) in both must be one experiment
     from segway_ocp import lqr
@@ -228,6 +228,40 @@ def test_report_and_the_lqr_job_give_the_same_y_rms(quick_run, tmp_path):
     assert len(stems) == 1
     res = load_result(stems[0].with_suffix(""))
     assert float(np.sqrt(np.mean(res.x[1] ** 2))) == pytest.approx(x["y_rms_m"], rel=1e-9)
+
+
+def _gradient_problem_file(tmp_path):
+    text = (problem_dir() / "paper.toml").read_text(encoding="utf-8")
+    assert 'road_force = "vertical"' in text
+    path = tmp_path / "paper_gradient.toml"
+    path.write_text(text.replace('road_force = "vertical"', 'road_force = "gradient"'), encoding="utf-8")
+    return path
+
+
+def test_either_road_force_law_runs_and_is_named(tmp_path):
+    # an edited problem file switches the law; the report's numbers name it, and the cross-check case changes
+    # (with "gradient" the tyre force also pushes the wheel back by -F_c yr', SPEC section 2a)
+    from segway_ocp.cli.common import make_road
+    from segway_ocp.paper import compute
+
+    grad = load_problem(_gradient_problem_file(tmp_path))
+    vert = load_problem("paper")
+    assert compute.problem_numbers(grad)["road_force"] == "gradient"
+    assert compute.problem_numbers(vert)["road_force"] == "vertical"
+    c = compute.CROSS_CHECK
+    args = SimpleNamespace(speed=c["speed_kmh"], duration=c["duration_s"], seed=0)
+    a, b = (compute.cross_check(p, make_road(p, "H", args), 0) for p in (vert, grad))
+    assert not a["fell"] and not b["fell"]
+    assert abs(a["y_rms_m"] - b["y_rms_m"]) > 1e-6 * a["y_rms_m"]
+
+
+@pytest.mark.slow
+def test_quick_run_with_the_gradient_law(tmp_path):
+    out = tmp_path / "out"
+    assert job.main(["--quick", "--problem", str(_gradient_problem_file(tmp_path)), "--out", str(out), "--json"]) == 0
+    summary = json.loads((out / "paper.json").read_text(encoding="utf-8"))
+    assert summary["numbers"]["problem"]["road_force"] == "gradient"
+    assert 'road_force = "gradient"' in (out / "REPORT.md").read_text(encoding="utf-8")
 
 
 @pytest.mark.slow

@@ -139,7 +139,7 @@ def closed_loop_field(problem: Problem, road: Road, controller=None, *, contact:
     else:
         u = controller.fn(t, x, c)
     if saturate:
-        lim = np.array([problem.limits.tau_max, problem.limits.tau_w_max])
+        lim = problem.limits.u_max
         u = ca.fmin(ca.fmax(u, -lim), lim)
     rd = road.casadi_function()(x[0])
     xdot = ca.vertcat(ode(problem, contact)(x, u, rd), 1)

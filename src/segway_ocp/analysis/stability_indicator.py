@@ -14,7 +14,9 @@ Definitions
 
 because the road height under the wheel changes at yr'(x) xdot. In contact (k delta + c delta_dot > 0) it obeys
 the power balance dV/dt = P_in - c delta_dot^2 + F_c yr' xdot: input power (tau_w xdot / r + (tau - tau_w)
-thetadot) minus the damper's loss plus the power of the road pushing the tyre.
+thetadot) minus the damper's loss plus the power of the road pushing the tyre. That last term is the seed's
+``road_force = "vertical"`` law; with ``"gradient"`` the tyre force also acts on x (-F_c yr') and cancels it, so
+the road does no work (SPEC section 2a). The dynamics f follow ``problem.contact.road_force``.
 
 V is *not* a Lyapunov function of the upright: U = m g (y + L cos theta) + ... has its maximum at theta = 0, so V
 has a saddle there, and a stabilising controller must put energy in (dV/dt > 0) to lift a tilted body. The seed's

@@ -99,8 +99,7 @@ QUICK = Settings(name="quick", duration=20.0, kde_window=4.0, kde_step=2.0,
 
 def road_force(problem: Problem) -> str:
     """The tyre-force law the problem uses (``problem.contact.road_force``, SPEC section 2a)."""
-    contact = getattr(problem, "contact", None)  # TEMP until the physics branch lands
-    return "vertical" if contact is None else contact.road_force
+    return problem.contact.road_force
 
 
 def spearman(x, y) -> float:
