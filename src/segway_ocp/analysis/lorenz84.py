@@ -54,6 +54,20 @@ def _check_count(name: str, value, minimum: int = 1) -> int:
     return int(value)
 
 
+def _check_params(f: ca.Function, p) -> np.ndarray:
+    """The values of ``f``'s parameter input ``p`` (required if and only if f has one) as a flat array."""
+    if f.n_in() == 2:
+        if p is None:
+            raise ValueError(f"f has a parameter input {f.name_in(1)!r}: pass its values as p")
+        p = np.asarray(p, dtype=float).reshape(-1)
+        if p.size != f.numel_in(1):
+            raise ValueError(f"p must have {f.numel_in(1)} elements, got {p.size}")
+        return p
+    if p is not None:
+        raise ValueError("p was given but f has no parameter input")
+    return np.zeros(0)
+
+
 def _vector_field(name: str, names: tuple[str, ...], values, parametric: bool, rhs) -> ca.Function:
     """Build an SX Function ``name`` from ``rhs(x, p)`` with either fixed or symbolic parameters."""
     x = ca.SX.sym("x", 3)
@@ -242,16 +256,8 @@ def simulate_autonomous(f: ca.Function, x0, dt: float, n_steps: int, *, p=None) 
     x0 = np.asarray(x0, dtype=float).reshape(-1)
     if x0.size != n:
         raise ValueError(f"x0 must have {n} elements (the state size of f), got {x0.size}")
-    args = [x0]
-    if f.n_in() == 2:
-        if p is None:
-            raise ValueError(f"p is required: f has a parameter input {f.name_in(1)!r} of size {f.numel_in(1)}")
-        p = np.asarray(p, dtype=float).reshape(-1)
-        if p.size != f.numel_in(1):
-            raise ValueError(f"p must have {f.numel_in(1)} elements, got {p.size}")
-        args.append(p)
-    elif p is not None:
-        raise ValueError("p was given but f has no parameter input")
+    p = _check_params(f, p)
+    args = [x0, p] if f.n_in() == 2 else [x0]
     step = rk4_step(f, dt)
     traj = np.asarray(step.mapaccum("simulate", n_steps)(*args))
     return np.hstack([x0[:, None], traj.reshape(n, n_steps)])

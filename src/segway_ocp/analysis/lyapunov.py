@@ -21,7 +21,7 @@ import numpy as np
 
 from .._casadi import BoundedCache, compiled_function
 from .._casadi import rk4 as _rk4
-from .lorenz84 import _check_count, _check_positive, _symbolic, check_vector_field, rk4_step
+from .lorenz84 import _check_count, _check_params, _check_positive, _symbolic, check_vector_field, rk4_step
 
 __all__ = ["LyapunovSpectrum", "lyapunov_exponents"]
 
@@ -274,19 +274,6 @@ def _step_counts(dt, t_transient, t_align, t_total, renorm_every) -> tuple[int, 
         raise ValueError(f"t_total - t_transient - t_align = {t_total - t_transient - t_align} is shorter than one "
                          f"renormalisation interval renorm_every * dt = {renorm_every * dt}")
     return n_transient, n_align, n_renorm
-
-
-def _check_params(f: ca.Function, p) -> np.ndarray:
-    if f.n_in() == 2:
-        if p is None:
-            raise ValueError(f"f has a parameter input {f.name_in(1)!r}: pass its values as p")
-        p = np.asarray(p, dtype=float).reshape(-1)
-        if p.size != f.numel_in(1):
-            raise ValueError(f"p must have {f.numel_in(1)} elements, got {p.size}")
-        return p
-    if p is not None:
-        raise ValueError("p was given but f has no parameter input")
-    return np.zeros(0)
 
 
 def _check_times(dt, t_transient, t_align, t_total) -> tuple[float, float, float, float]:
