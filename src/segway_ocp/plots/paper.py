@@ -33,6 +33,16 @@ def _log_envelope(f, A, n: int = 1500):
     return f[idx], A[idx]
 
 
+def _finish(fig, axes, xlabel: str, title: str, path):
+    """Label every panel's x axis, add legends and the title, save."""
+    for a in axes:
+        a.set_xlabel(xlabel)
+        a.legend(loc="upper right")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
 def fig3(roads, out):
     """Fig. 3: the seed classes' road profiles, elevation [mm] against distance [m] (``compute.road_numbers``)."""
     with plt.rc_context(STYLE):
@@ -70,13 +80,8 @@ def fig4(runs, out):
         ax[1, 0].set_ylabel("theta [deg]")
         ax[1, 1].set_title("(b') pitch, first 3 s")
         ax[1, 1].set_ylabel("theta [deg]")
-        for a in ax.ravel():
-            a.set_xlabel("time t [s]")
-            a.legend(loc="upper right")
-        fig.suptitle(f"Fig. 4: closed-loop response ({runs['controller']}), "
-                     f"problem {runs['tilt'][0].config['problem']}")
-        fig.tight_layout()
-        return save_figure(fig, out / "fig04_time_response.png")
+        return _finish(fig, ax.ravel(), "time t [s]", f"Fig. 4: closed-loop response ({runs['controller']}), "
+                       f"problem {runs['tilt'][0].config['problem']}", out / "fig04_time_response.png")
 
 
 def fig5(runs, nums, out):
@@ -254,10 +259,5 @@ def fig10b(sweep, out):
                        label=f"max |theta| after {sweep.t_transient:g} s")
         ax[1].set_ylabel("max |theta| [rad]")
         ax[1].set_ylim(1e-16, 1.0)
-        for a in ax:
-            a.set_xlabel("speed v [m/s]")
-            a.legend(loc="upper right")
-        fig.suptitle(f"Fig. 10b: the vehicle's own bifurcation diagram against speed ({sweep.controller}, "
-                     f"{sweep.road})")
-        fig.tight_layout()
-        return save_figure(fig, out / "fig10b_segway_speed.png")
+        return _finish(fig, ax, "speed v [m/s]", f"Fig. 10b: the vehicle's own bifurcation diagram against speed "
+                       f"({sweep.controller}, {sweep.road})", out / "fig10b_segway_speed.png")
