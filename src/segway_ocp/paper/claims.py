@@ -205,11 +205,15 @@ _add("Fig. 4", "the pitch transient decays in about a second", "about 1 s",
                f"({f['controller']})",
      lambda f: "set by the controller's pitch poles (the seed names no controller).")
 _add("Fig. 4b", "higher speeds sustain larger angular amplitudes", "sustained, growing with speed",
-     lambda n: {"theta_max_steady_rad": _series(n, "theta_max_abs_steady_rad")},
-     lambda f: max(f["theta_max_steady_rad"]) > 1e-3,
-     lambda f: f"max |theta| after 10 s: {_list(f['theta_max_steady_rad'])} rad",
+     lambda n: {"theta_max_steady_rad": _series(n, "theta_max_abs_steady_rad"), "speeds_kmh": _kmh(n),
+                "road_force": n["problem"]["road_force"]},
+     lambda f: max(f["theta_max_steady_rad"]) > 1e-3 and spearman(f["speeds_kmh"], f["theta_max_steady_rad"]) > 0.5,
+     lambda f: f"max |theta| after 10 s: {_list(f['theta_max_steady_rad'])} rad (Spearman with speed "
+               f"{fmt(spearman(f['speeds_kmh'], f['theta_max_steady_rad']))})",
      lambda f: "at theta = 0 the y-theta coupling -m L sin(theta) vanishes, so the road cannot excite pitch; the tilt "
-               "decays and nothing sustains a pitch oscillation at any speed.")
+               "decays and nothing sustains a pitch oscillation at any speed." if f["road_force"] == "vertical" else
+               "with the gradient law the tyre force pushes the wheel back (-F_c yr'), which keeps a small forced "
+               "pitch response; it is what the verdict compares.")
 
 # ----------------------------------------------------------------------------------------------------------------
 # Fig. 5: spectra
@@ -521,7 +525,8 @@ _add("Abstract / Conclusions", "critical velocities and parameter regions of tra
      lambda f: f"speed sweep {fmt(f['speeds'][0])}-{fmt(f['speeds'][1])} m/s on the sine road: max |theta| after "
                f"{f['t_transient_s']:g} s at most {fmt(f['theta_max_rad'])} rad, largest Lyapunov exponent "
                f"{fmt(f['largest'])} 1/s",
-     lambda f: "no exponent is positive and pitch decays at every speed swept: the closed loop is asymptotically "
-               "stable; y is the road-forced response of the tyre mode (a spread of peaks in Fig. 10b that has not "
-               "died out is its slow transient, not chaos)." if f["largest"] < 0 and f["theta_max_rad"] < 1e-3 else
+     lambda f: "no exponent is positive and pitch stays below 1e-3 rad at every speed swept: the closed loop is "
+               "asymptotically stable; y is the road-forced response of the tyre mode (a spread of peaks in Fig. 10b "
+               "that has not died out is its slow transient, not chaos)."
+               if f["largest"] < 0 and f["theta_max_rad"] < 1e-3 else
                "some speeds show a positive exponent or sustained pitch: see Figs. 8d and 10b.")

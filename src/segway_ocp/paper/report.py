@@ -46,8 +46,9 @@ def _header(nums: dict, settings: Settings, rows) -> list[str]:
             f"**Verdicts: {c['reproduced']} reproduced, {c['differs']} differ** (of {len(rows)} claims).", "",
             f"Closed loop: {nums['controller']}. Tyre force: `road_force = \"{p['road_force']}\"` (SPEC section 2a). "
             f"Every run starts at x0 = [0, 0, theta0, v, 0, 0] (`controllers.start_state`, SPEC section 3a) with "
-            f"theta0 = {nums['theta0_deg']:g} deg where a tilt is stated (at theta = 0 the road cannot excite pitch "
-            "in this model).", "",
+            f"theta0 = {nums['theta0_deg']:g} deg where a tilt is stated ("
+            + ("at theta = 0 the road cannot excite pitch with this law)." if p["road_force"] == "vertical" else
+               "with this law the road also reaches pitch through the wheel's horizontal force)."), "",
             f"Cross-check with `python -m segway_ocp.lqr --problem {p['name']} --seed {x['seed']}` (class "
             f"{x['road']}, {x['speed_kmh']:g} km/h, {x['duration_s']:g} s, {x['controller']}, theta0 = "
             f"{x['theta0_deg']:g} deg, dt = {x['dt_s']:g} s): **y RMS {x['y_rms_m']:.6g} m**, max |theta| "
