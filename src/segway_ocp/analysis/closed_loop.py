@@ -23,6 +23,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from .._casadi import BoundedCache, digest
 from ..controllers import Controller, linear_feedback, start_state
 from ..linear import linearize
 from ..lqr import design_lqr
@@ -42,14 +43,12 @@ def default_controller_factory() -> Callable:
     the speed (only the road matrix E depends on it), so one ``design_lqr`` serves a whole sweep, and each speed
     gets ``linear_feedback(K, speed)``, the controller ``lqr.lqr_controller(problem, speed)`` returns.
     """
-    gains: dict = {}
+    gains = BoundedCache(16)
 
     def lqr(problem: Problem, speed: float):
         lin = linearize(problem, speed)
-        key = (lin.A.tobytes(), lin.B.tobytes(), repr(problem.lqr))
-        if key not in gains:
-            gains[key] = design_lqr(problem, speed).K
-        return linear_feedback(gains[key], speed, name="LQR")
+        key = digest(lin.A, lin.B, repr(problem.lqr))
+        return linear_feedback(gains.get(key, lambda: design_lqr(problem, speed).K), speed, name="LQR")
 
     return lqr
 
