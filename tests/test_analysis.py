@@ -16,10 +16,10 @@ from segway_ocp.analysis.lyapunov import lyapunov_exponents
 from segway_ocp.analysis.spectra import amplitude_spectrum, road_temporal_frequency
 from segway_ocp.analysis import lyapunov
 from segway_ocp.analysis.closed_loop import (closed_loop_field, closed_loop_jacobian, closed_loop_lyapunov,
-                                             default_controller_factory, speed_runs)
+                                             default_controller_factory)
 from segway_ocp.analysis.stability_indicator import (energy_rate_function, growth_rate, perturbation_energy,
                                                      sign_changes, stability_indicator, upright_mass_matrix)
-from segway_ocp.controllers import linear_feedback, pd_balance, start_state
+from segway_ocp.controllers import linear_feedback, pd_balance
 from segway_ocp.lqr import design_lqr
 from segway_ocp.model import contact_force
 
@@ -482,16 +482,13 @@ def test_default_controller_is_the_lqr_of_each_speed():
         assert np.allclose(c(1.5, x), expected(1.5, x), rtol=1e-12, atol=1e-12)
 
 
-def test_sweep_runs_start_at_the_flat_road_equilibrium_plus_the_tilt():
+def test_indicator_references_start_at_the_flat_road_equilibrium():
     # SPEC section 3a: x0 = [0, 0, theta0, v, 0, 0]; on a flat road from upright the closed loop stays there
     p = paper()
-    runs = speed_runs([0.0, 4.0], [None, None], 0.1, scale=0.5)
-    assert [r["x0"].tolist() for r in runs] == [[0, 0, 0.1, 0.0, 0, 0], [0, 0, 0.1, 4.0, 0, 0]]
-    assert all(r["scale"] == 0.5 and "c" not in r for r in runs)
-    assert np.allclose(start_state(4.0, 0.1), runs[1]["x0"])
     si = stability_indicator(p, Road.flat(100.0), [0.0, 4.0], deltas=[1.0], theta0_deg=0.0, dtheta_deg=2.0,
                              duration=2.0, keep_results=True)
     for ref in si.results["reference"]:
         v = ref.config["speed_m_s"]
         assert np.max(np.abs(ref.x[[1, 2, 4, 5]])) < 1e-12                    # equilibrium: nothing moves
         assert np.allclose(ref.x[3], v, rtol=0, atol=1e-12)
+        assert np.allclose(ref.x[:, 0], [0.0, 0.0, 0.0, v, 0.0, 0.0], rtol=0, atol=0)

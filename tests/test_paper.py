@@ -217,7 +217,7 @@ def test_quick_run_writes_every_figure_and_the_report(quick_run, capsys):
 
 def test_report_and_the_lqr_job_give_the_same_y_rms(quick_run, tmp_path):
     # issue 9: the same case (paper problem, class H, 30 km/h, seed 0, LQR, 20 s) in both must be one experiment
-    from segway_ocp import lqr
+    from segway_ocp.cli import lqr
     from segway_ocp.results import load_result
 
     _, out, summary = quick_run

@@ -19,7 +19,8 @@ import numpy as np
 
 from ..model import STATE_NAMES
 from ..simulate import simulate_batch
-from .closed_loop import speed_controllers, speed_runs
+from ..controllers import batch_runs
+from .closed_loop import speed_controllers
 from .lorenz84 import _check_positive, check_vector_field, rk4_step
 
 __all__ = ["BifurcationPeaks", "bifurcation_peaks", "local_maxima", "distinct_values", "SpeedSweepPeaks",
@@ -109,7 +110,7 @@ def distinct_values(values, *, tol: float) -> np.ndarray:
     values : array_like, shape (n,)
         For instance the peaks of one parameter value: a period-k orbit gives k distinct values.
     tol : float
-        Largest gap between sorted values that still joins them into one cluster, > 0.
+        Largest gap between sorted values that still joins them into one cluster, > 0 [unit of the values].
 
     Returns
     -------
@@ -319,8 +320,8 @@ def speed_sweep_peaks(problem, road, speeds, *, outputs=("y", "theta"), controll
         raise ValueError(f"need 0 <= t_transient < duration, got t_transient = {t_transient!r}, "
                          f"duration = {duration!r}")
     base, ctrls = speed_controllers(problem, speeds, controller)
-    results = simulate_batch(problem, [road], duration=duration, runs=speed_runs(speeds, ctrls,
-                             math.radians(theta0_deg)), dt=dt, controller=base, progress=progress)
+    results = simulate_batch(problem, [road], duration=duration, dt=dt, controller=base, progress=progress,
+                             runs=batch_runs(speeds, theta0=math.radians(theta0_deg), controllers=ctrls))
     peaks, max_abs = {}, {}
     for name in outputs:
         i = STATE_NAMES.index(name)

@@ -32,7 +32,7 @@ from ..problem import Problem
 from ..road import Road
 from .lyapunov import LyapunovSpectrum, lyapunov_exponents
 
-__all__ = ["default_controller_factory", "speed_controllers", "speed_runs", "closed_loop_field", "closed_loop_jacobian",
+__all__ = ["default_controller_factory", "speed_controllers", "closed_loop_field", "closed_loop_jacobian",
            "ClosedLoopLyapunov", "closed_loop_lyapunov"]
 
 
@@ -71,34 +71,6 @@ def speed_controllers(problem: Problem, speeds, controller) -> tuple[Controller 
         raise ValueError("the controllers for different speeds must share one structure (Controller.fn); "
                          "only their parameters c may differ")
     return base, ctrls
-
-
-def speed_runs(speeds, controllers, theta0: float, *, road: int = 0, scale: float = 1.0,
-               config: dict | None = None) -> list[dict]:
-    """``simulate.simulate_batch`` runs, one per speed, each from SPEC section 3a's start state.
-
-    Parameters
-    ----------
-    speeds : sequence of float
-        Forward speeds [m/s].
-    controllers : sequence of Controller or None
-        Per speed (from :func:`speed_controllers`); their parameters ``c`` go into the runs.
-    theta0 : float
-        Initial pitch [rad] of every run (``controllers.start_state``).
-    road, scale : int, float
-        Index into the batch's roads and the height factor of every run.
-    config : dict, optional
-        Recorded in each result's ``config``.
-    """
-    runs = []
-    for v, c in zip(speeds, controllers):
-        run = {"road": road, "speed": float(v), "scale": float(scale), "x0": start_state(float(v), theta0)}
-        if c is not None:
-            run["c"] = c.c
-        if config:
-            run["config"] = dict(config)
-        runs.append(run)
-    return runs
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -62,8 +62,9 @@ from ..problem import Problem
 from ..results import SimResult
 from ..road import Road
 from ..simulate import simulate_batch
+from ..controllers import batch_runs
 from .closed_loop import (ClosedLoopLyapunov, closed_loop_field, closed_loop_jacobian, closed_loop_lyapunov,
-                          default_controller_factory, speed_controllers, speed_runs)
+                          default_controller_factory, speed_controllers)
 
 __all__ = ["energy_rate_function", "LyapunovTrace", "lyapunov_function", "upright_mass_matrix",
            "perturbation_energy", "growth_rate", "sign_changes", "default_controller_factory",
@@ -379,8 +380,8 @@ def stability_indicator(problem: Problem, road: Road, speeds: Sequence[float], *
     base, ctrls = speed_controllers(problem, speeds, controller)
 
     def batch(theta0):
-        return simulate_batch(problem, [road], duration=duration, runs=speed_runs(speeds, ctrls, theta0), dt=dt,
-                              controller=base, progress=progress)
+        return simulate_batch(problem, [road], duration=duration, dt=dt, controller=base, progress=progress,
+                              runs=batch_runs(speeds, theta0=theta0, controllers=ctrls))
 
     M0 = upright_mass_matrix(problem)
     reference = batch(0.0)

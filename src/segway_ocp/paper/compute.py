@@ -28,13 +28,13 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from ..analysis.bifurcation import bifurcation_peaks, distinct_values, speed_sweep_peaks
-from ..analysis.closed_loop import closed_loop_lyapunov, speed_controllers, speed_runs
+from ..analysis.closed_loop import closed_loop_lyapunov, speed_controllers
 from ..analysis.kde import kde, kde_waterfall
 from ..analysis.lorenz84 import LORENZ84_CLASSICAL, lorenz63, lorenz84, simulate_autonomous, table1_parameters
 from ..analysis.lyapunov import lyapunov_exponents
 from ..analysis.spectra import amplitude_spectrum
 from ..analysis.stability_indicator import StabilityIndicator, stability_indicator
-from ..controllers import start_state
+from ..controllers import batch_runs, start_state
 from ..linear import critical_speed, linearize
 from ..lqr import lqr_controller
 from ..problem import Problem
@@ -127,7 +127,10 @@ def _iso_class(gd0: float) -> str:
 
 
 def seed_road(problem: Problem, label: str, length: float, seed: int) -> Road:
-    """The seed's road ``label`` with the problem's spectrum settings (its own table when it has the value)."""
+    """The seed's road ``label``, ``length`` [m] long, with the problem's spectrum settings.
+
+    The problem's own class table is used when it holds the seed's value (the ``paper`` problem does).
+    """
     gd0 = SEED["road_gd0_m3"][label]
     if class_table(problem).get(label) == gd0:
         return Road.iso8608(label, length, seed=seed, problem=problem)
@@ -205,11 +208,11 @@ def main_runs(problem: Problem, settings: Settings, road: Road, controller_facto
     th0 = math.radians(THETA0_DEG)
     gd0 = SEED["road_gd0_m3"]
     i30 = SEED["speeds_kmh"].index(30.0)
-    runs = speed_runs(speeds, ctrls, th0, config={"tag": "tilt"}) \
-        + speed_runs(speeds, ctrls, 0.0, config={"tag": "upright"})
+    runs = batch_runs(speeds, theta0=th0, controllers=ctrls, config={"tag": "tilt"}) \
+        + batch_runs(speeds, theta0=0.0, controllers=ctrls, config={"tag": "upright"})
     for label in ("A", "D"):
-        runs += speed_runs(speeds[i30:i30 + 1], ctrls[i30:i30 + 1], th0, scale=math.sqrt(gd0[label] / gd0["H"]),
-                           config={"tag": f"class {label}"})
+        runs += batch_runs(speeds[i30:i30 + 1], theta0=th0, controllers=ctrls[i30:i30 + 1],
+                           scale=math.sqrt(gd0[label] / gd0["H"]), config={"tag": f"class {label}"})
     res = simulate_batch(problem, [road], duration=settings.duration, runs=runs, dt=1e-3, controller=base)
     n = len(speeds)
     return {"speeds": speeds, "road": road, "tilt": res[:n], "upright": res[n:2 * n],
