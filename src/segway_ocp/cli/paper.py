@@ -9,7 +9,6 @@ with their verdicts and the facts behind them, settings and run times). All writ
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import asdict
@@ -22,11 +21,12 @@ from ..analysis.closed_loop import default_controller_factory
 from ..paper import claims, compute, report
 from ..plots import paper as figures
 from ..problem import Problem, ProblemError, load_problem
-from ..results import write_json_atomic, write_text_atomic
+from ..results import json_safe, write_json_atomic, write_text_atomic
 from . import common as cli
 
 __all__ = ["build_parser", "run", "main"]
 
+PROG = "python -m segway_ocp.paper"
 STAGES = ("roads", "responses", "indicator", "lyapunov", "lorenz", "speed sweep", "cross-check", "report")
 
 
@@ -137,7 +137,7 @@ def run(problem: Problem, out, *, settings: compute.Settings = compute.FULL, see
         summary = {"problem": problem.name, "settings": asdict(settings), "seed": seed, "counts": report.counts(rows),
                    "claims": rows, "files": names + ["REPORT.md", "paper.json"], "timings_s": dict(st.wall),
                    "numbers": nums}
-        write_json_atomic(out / "paper.json", report.clean(summary))
+        write_json_atomic(out / "paper.json", json_safe(summary))
     finally:
         st.close()
     return summary
@@ -145,7 +145,7 @@ def run(problem: Problem, out, *, settings: compute.Settings = compute.FULL, see
 
 def build_parser() -> cli.ArgParser:
     """The job's flags: --problem, --out, --quick, --seed, --json."""
-    parser = cli.ArgParser(prog="python -m segway_ocp.paper",
+    parser = cli.ArgParser(prog=PROG,
                            description="Regenerate the seed paper's Figs. 3-10 from segway_ocp's model and write "
                                        "REPORT.md, a table of the seed's claims with verdicts.")
     parser.add_argument("--problem", default="paper", help="problem name under problems/ or a TOML path "
@@ -158,6 +158,7 @@ def build_parser() -> cli.ArgParser:
     return parser
 
 
+@cli.job_main(PROG)
 def main(argv=None) -> int:
     """``python -m segway_ocp.paper [--problem paper] [--out results/paper] [--quick] [--seed 0] [--json]``."""
     parser = build_parser()
@@ -171,9 +172,9 @@ def main(argv=None) -> int:
             raise cli.UsageError(f"--problem: {exc}") from None
         if args.seed < 0:
             raise cli.UsageError(f"--seed {args.seed} is not allowed; expected an integer >= 0")
+        out = cli.check_out(args, "paper")
     except cli.UsageError as exc:
         return cli.fail(parser, exc)
-    out = cli.out_dir(args, "paper")
     t0 = time.perf_counter()
     summary = run(problem, out, settings=compute.QUICK if args.quick else compute.FULL, seed=args.seed,
                   progress=not args.json)
@@ -183,7 +184,7 @@ def main(argv=None) -> int:
            "road_force": summary["numbers"]["problem"]["road_force"], "cross_check_y_rms_m": x["y_rms_m"],
            "files": [str(out / f) for f in summary["files"]], "wall_s": wall}
     if args.json:
-        print(json.dumps(report.clean(rec)))
+        cli.print_json(rec)
     else:
         cli.print_table([("claims reproduced", summary["counts"]["reproduced"]),
                          ("claims that differ", summary["counts"]["differs"]),

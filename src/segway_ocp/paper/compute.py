@@ -425,7 +425,7 @@ def _range(a) -> list:
 
 
 def collect_numbers(problem: Problem, *, roads, lin, resp, controller, si, lyap, lor, sweep, check) -> dict:
-    """Every number of the report in one dict (arrays as numpy; ``report.clean`` makes it strict JSON).
+    """Every number of the report in one dict (arrays as numpy; ``results.json_safe`` makes it strict JSON).
 
     The arguments are the stage results: :func:`road_numbers`, :func:`linear_numbers`, :func:`response_numbers`,
     the controller's name, :func:`indicator`, :func:`lyapunov_rows`, :func:`lorenz`, :func:`speed_sweep` and

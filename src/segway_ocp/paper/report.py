@@ -2,32 +2,11 @@
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
-
 from .claims import fmt
 from .compute import Settings
 from .seed import CITATION, DOI
 
-__all__ = ["clean", "counts", "markdown"]
-
-
-def clean(obj):
-    """JSON-ready: arrays to lists, numpy scalars to Python, non-finite floats to None (strict JSON)."""
-    if isinstance(obj, dict):
-        return {str(k): clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return clean(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer, int)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
+__all__ = ["counts", "markdown"]
 
 
 def counts(rows) -> dict:
