@@ -1,4 +1,4 @@
-"""Identities of the ISO 2631-1 weightings and comfort measures (segway_ocp.comfort).
+"""Identities of the ISO 2631-1 weightings and comfort measures (segway_ocp.analysis.comfort).
 
 Tabulated values: ISO 8041-1:2017 Annex B (design-goal weighting factor and phase per one-third-octave band,
 band n at 10^(n/10) Hz, 4 significant figures; Table B.3 Wd, Table B.8 Wk) and Table 1 (Wd at 100 rad/s), as
@@ -17,7 +17,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy import signal
 
-from segway_ocp import comfort
+from segway_ocp.analysis import comfort
 
 FS = 1000.0  # sampling rate of the time-domain tests [Hz]
 SETTLE_S = 5.0  # start-up transient left out [s]: slowest filter mode decays as exp(-t / 0.56 s)

@@ -43,7 +43,6 @@ Integrals are sums over samples times 1 / fs (rectangle rule).
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -51,8 +50,11 @@ from types import MappingProxyType
 import numpy as np
 from scipy import signal
 
-__all__ = ["WEIGHTINGS", "FILTER_METHODS", "COMFORT_LABELS", "weighting_response", "weighting_filter",
-           "weighted_signal", "weighted_rms", "vdv", "mtvv", "crest_factor", "weighted_measures", "comfort_band"]
+from .._casadi import BoundedCache
+
+__all__ = ["WEIGHTINGS", "FILTER_METHODS", "COMFORT_LABELS", "COMFORT_LIMITS", "weighting_response",
+           "weighting_filter", "weighted_signal", "weighted_rms", "vdv", "mtvv", "crest_factor", "weighted_measures",
+           "comfort_band"]
 
 _Q_BUTTERWORTH = 1.0 / math.sqrt(2.0)  # quality factor of the 2nd-order Butterworth band limits [-]
 
@@ -93,6 +95,8 @@ _ANNEX_C = (
 )
 #: the Annex C labels from the least to the most severe
 COMFORT_LABELS = tuple(label for label, _, _ in _ANNEX_C)
+#: the band edges ``comfort_band`` uses [m/s^2]: each band's printed lower limit (0.315, 0.5, 0.8, 1.25, 2)
+COMFORT_LIMITS = tuple(low for _, low, _ in _ANNEX_C[1:])
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -313,14 +317,19 @@ def weighting_filter(fs: float, weighting: str, *, method: str = "matched") -> n
     return _designed_filter(fs, weighting, method).copy()
 
 
-@functools.lru_cache(maxsize=32)
+_FILTERS = BoundedCache(32)  # designed sections per (fs, weighting, method)
+
+
 def _designed_filter(fs: float, weighting: str, method: str) -> np.ndarray:
     """The designed sections, computed once per (fs, weighting, method); shared, so never modified (the public
     ``weighting_filter`` hands out copies)."""
-    p = _PARAMETERS[weighting]
-    design = _matched_section if method == "matched" else _bilinear_section
-    sos = np.array([design(b, a, f_pole, fs) for b, a, f_pole in _analogue_sections(p)])
-    return sos
+
+    def design():
+        p = _PARAMETERS[weighting]
+        section = _matched_section if method == "matched" else _bilinear_section
+        return np.array([section(b, a, f_pole, fs) for b, a, f_pole in _analogue_sections(p)])
+
+    return _FILTERS.get((fs, weighting, method), design)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -557,8 +566,7 @@ def comfort_band(a_w):
     if not np.all(np.isfinite(x)) or np.any(x < 0.0):
         bad = x[~(np.isfinite(x) & (x >= 0.0))] if x.ndim else x
         raise ValueError(f"a_w must be finite and >= 0; got {np.ravel(bad)[0]!r}")
-    lower_limits = np.array([low for _, low, _ in _ANNEX_C[1:]])
-    index = np.searchsorted(lower_limits, x, side="right")
+    index = np.searchsorted(np.array(COMFORT_LIMITS), x, side="right")
     if index.ndim == 0:
         return COMFORT_LABELS[int(index)]
     return np.array(COMFORT_LABELS, dtype=object)[index]

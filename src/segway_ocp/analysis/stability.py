@@ -1,0 +1,574 @@
+"""Stability maps: Monte Carlo over road class x speed x road seed, with rider comfort and lift-off, local or on Dask.
+
+For one problem and one controller, every run starts at the one start state of SPEC section 3a,
+``controllers.start_state(v, theta0) = [0, 0, theta0, v, 0, 0]`` (the model's road cannot excite pitch at
+theta = 0), and rides an ISO 8608 road at a constant reference speed for ``duration`` seconds. Each run gives a
+record; the records fill an ``xarray.Dataset`` with dims ``class`` x ``speed`` [km/h] x ``seed``, summarised per
+cell (class, speed) and per class (``analysis.stability_stats``).
+
+Conventions
+-----------
+- Speeds are km/h in the Dataset, the CSV and on the command line (m/s inside the simulator, SPEC section 1).
+- Roads: one profile per seed, ``Road.iso8608(ref, length, seed)`` at the problem's smoothest class ``ref``,
+  ``length = v_max duration + 10 m`` for the fastest speed of the sweep (the profile is periodic beyond it).
+  Class c is the same profile times sqrt(Gd_c / Gd_ref) (``road.road_bank`` scale), so every class sees the
+  same realisation per seed, and the whole sweep embeds one bank.
+
+Per-run record (``RUN_VARIABLES``)
+----------------------------------
+fell and when, pitch max/RMS, speed error, torque RMS and peaks, saturated fraction, flight fraction and
+lift-offs (``SimResult.metrics``), the dynamic load coefficient DLC = std(F_c) / F_static over the run (F_static
+the tyre force of ``model.contact_force`` at the flat-road equilibrium), and ISO 2631-1 comfort at the body mass:
+its acceleration (``body_acceleration``) weighted with Wk (vertical) and Wd (fore-aft), evaluated after
+``settle_s`` (the initial tilt recovery and the filters' start-up): a_w, VDV, MTVV, crest factor per axis, the
+vibration total value a_v = (a_wx^2 + a_wz^2)^(1/2) (ISO 2631-1 8.2.3, comfort: k = 1 on every axis; the model
+is planar, a_wy = 0) and its Annex C band. ``comfort_status`` (``ComfortStatus``) says whether comfort was
+computed, and if not why; its measures are NaN then. The plant step ``dt`` is at most 5 ms, so every comfort
+record is sampled at 200 Hz or more, as the weightings (to 80-100 Hz) need.
+
+Tasks and scale
+---------------
+A task is pure: ``run_task(spec, task) -> records``. For the fixed-gain controllers (``lqr``, ``pd``,
+``open``) a task is one cell: all seeds of one (class, speed) in one ``simulate.simulate_batch`` call (one
+compiled CasADi map over the runs, on threads). A cell is the unit of checkpointing
+(``analysis.checkpoints``), so an interrupted sweep loses at most the cells in flight. NMPC runs are one task
+per run (``nmpc.run_nmpc``, real-time iteration, no solve deadline so that the records do not depend on the
+load). The NMPC's record holds its samples (50 Hz), too slow for the comfort weightings: comfort and DLC come
+from the plant's own trajectory at ``dt``, replayed from the NMPC's held inputs by ``simulate.simulate``
+(CasADi's virtual machine: no compile per road) and checked against the NMPC's record at every sample.
+
+Execution: in-process (tasks in order, each batch's map on threads), or on Dask: a ``distributed.Client``
+(``local_client``: a LocalCluster with one single-threaded worker process per core, or an existing cluster by
+address, ``connect``); a lost worker's tasks are rerun (``retries``), results are placed by (class, speed,
+seed), so the Dataset equals the in-process one exactly (same code, same compiler).
+
+Notes
+-----
+In this model (``road_force = "vertical"``) the road acts only vertically and enters the pitch equation only
+through -m L sin(theta) ydd: once the controller has removed the initial tilt the road can destabilise the
+pitch only parametrically, so falls come from the first seconds' recovery on rough roads, from that parametric
+excitation, and from saturated inputs.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .. import nmpc as _nmpc
+from .._casadi import BoundedCache, digest, usable_cores
+from ..controllers import linear_feedback, pd_balance, start_state
+from ..lqr import design_lqr
+from ..model import ode
+from ..problem import Problem
+from ..road import Road, class_table
+from ..simulate import simulate_batch
+from . import checkpoints, comfort
+from .run_records import (RUN_VARIABLES, ComfortStatus, body_acceleration, dtype_of, plant_trajectory, run_record,
+                          static_load, undefined_comfort)
+from .stability_stats import CELL_VARIABLES, critical_speeds, summarize, summary_csv, wilson_interval
+
+__all__ = ["CONTROLLERS", "RUN_VARIABLES", "CELL_VARIABLES", "ComfortStatus", "SweepSpec", "Task", "SweepResult",
+           "plan_tasks", "run_task", "run_sweep", "body_acceleration", "plant_trajectory", "run_record",
+           "static_load", "summarize", "summary_csv", "wilson_interval", "critical_speeds", "connect",
+           "local_client", "WORKER_ENVIRON"]
+
+#: controller names: fixed-gain feedback through the batched simulator, NMPC as independent runs
+CONTROLLERS = ("lqr", "pd", "nmpc", "open")
+_BATCHED = ("lqr", "pd", "open")
+
+# ----------------------------------------------------------------------------------------------------------------
+# the sweep's definition
+
+
+def _fmt(x) -> str:
+    return f"{x:g}" if isinstance(x, (int, float)) and not isinstance(x, bool) else repr(x)
+
+
+def _check_grid(spec) -> tuple:
+    """Validated (classes, speeds, seeds) of a spec; raises ValueError naming the field."""
+    table = class_table(spec.problem)
+    if spec.controller not in CONTROLLERS:
+        raise ValueError(f"controller = {spec.controller!r} is not allowed; expected one of {', '.join(CONTROLLERS)}")
+    classes = tuple(spec.classes)
+    if not classes or any(c not in table for c in classes) or len(set(classes)) != len(classes):
+        raise ValueError(f"classes = {classes!r} is not allowed; expected distinct classes of problem "
+                         f"{spec.problem.name!r}: {', '.join(sorted(table))}")
+    speeds = tuple(float(v) for v in spec.speeds_kmh)
+    if not speeds or not all(math.isfinite(v) and 0 <= v <= 200 for v in speeds) or any(
+            b <= a for a, b in zip(speeds, speeds[1:])):
+        raise ValueError(f"speeds_kmh = {speeds!r} is not allowed; expected increasing speeds in [0, 200]")
+    seeds = tuple(int(s) for s in spec.seeds)
+    if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds = {spec.seeds!r} is not allowed; expected distinct integers >= 0")
+    return classes, speeds, seeds
+
+
+def _check_times(spec) -> None:
+    """Validate duration, dt, theta0, settle and threshold; raises ValueError naming the field."""
+    if not (math.isfinite(spec.duration) and 0 < spec.duration <= 3600):
+        raise ValueError(f"duration = {_fmt(spec.duration)} is not allowed; expected a time in (0, 3600] s")
+    if not (math.isfinite(spec.dt) and 0 < spec.dt <= 5e-3):
+        raise ValueError(f"dt = {_fmt(spec.dt)} is not allowed; expected a step in (0, 0.005] s (comfort needs "
+                         "a sampling rate of 200 Hz or more)")
+    if spec.controller == "nmpc":
+        h = spec.problem.nmpc.dt
+        n = round(h / spec.dt)
+        if n < 1 or abs(n * spec.dt - h) > 1e-9 * h:
+            largest = h / math.ceil(h / 5e-3)
+            raise ValueError(f"dt = {_fmt(spec.dt)} is not allowed with controller 'nmpc': the NMPC sample time "
+                             f"{h:g} s must be a whole number of plant steps, e.g. dt = {largest:g}")
+    fall = spec.problem.limits.fall_angle_deg
+    if not (math.isfinite(spec.theta0_deg) and abs(spec.theta0_deg) < fall):
+        raise ValueError(f"theta0_deg = {_fmt(spec.theta0_deg)} is not allowed; expected |theta0| below the fall "
+                         f"angle {fall:g} deg")
+    if not (math.isfinite(spec.settle_s) and 0 <= spec.settle_s <= spec.duration - 1.0):
+        raise ValueError(f"settle_s = {_fmt(spec.settle_s)} is not allowed; expected a time in [0, duration - 1 "
+                         f"s] = [0, {spec.duration - 1.0:g}] s (comfort needs 1 s after it)")
+    if not (math.isfinite(spec.threshold) and 0 <= spec.threshold < 1):
+        raise ValueError(f"threshold = {_fmt(spec.threshold)} is not allowed; expected a probability in [0, 1)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SweepSpec:
+    """What a sweep computes (everything a record depends on).
+
+    Attributes
+    ----------
+    problem : Problem
+    controller : {"lqr", "pd", "nmpc", "open"}
+        ``lqr``: ``lqr.design_lqr(problem, v).K`` per speed; ``pd``: ``controllers.pd_balance``; ``open``: no
+        input; ``nmpc``: ``nmpc.build_nmpc(problem, v, mode="rti")`` per speed.
+    classes : tuple of str
+        Road classes of the problem's table.
+    speeds_kmh : tuple of float
+        Reference speeds [km/h], increasing, in [0, 200].
+    seeds : tuple of int
+        Road seeds (one profile each, shared by all classes and speeds).
+    duration : float
+        Simulated time per run [s].
+    dt : float
+        RK4 step of the plant [s], at most 5 ms; the comfort records are sampled at 1 / dt. With ``nmpc`` the
+        NMPC's sample time must be a whole number of steps.
+    theta0_deg : float
+        Initial pitch [deg].
+    settle_s : float
+        Start of every record left out of the comfort measures [s] (at least 1 s must remain).
+    threshold : float
+        P(fall) above which a speed is critical [-].
+    jit : bool
+        JIT-compile the simulation loops and the NMPC (False: CasADi's virtual machine, for quick tests).
+    """
+
+    problem: Problem
+    controller: str
+    classes: tuple
+    speeds_kmh: tuple
+    seeds: tuple
+    duration: float = 20.0
+    dt: float = 1e-3
+    theta0_deg: float = 5.0
+    settle_s: float = 3.0
+    threshold: float = 0.05
+    jit: bool = True
+
+    def __post_init__(self):
+        classes, speeds, seeds = _check_grid(self)
+        _check_times(self)
+        object.__setattr__(self, "classes", classes)
+        object.__setattr__(self, "speeds_kmh", speeds)
+        object.__setattr__(self, "seeds", seeds)
+
+    @property
+    def ref_class(self) -> str:
+        """The problem's smoothest class: the road bank is built at it and scaled to the others."""
+        table = class_table(self.problem)
+        return min(table, key=lambda c: (table[c], c))
+
+    def scale(self, road_class: str) -> float:
+        """Height factor sqrt(Gd_class / Gd_ref) of a class [-]."""
+        table = class_table(self.problem)
+        return math.sqrt(table[road_class] / table[self.ref_class])
+
+    @property
+    def road_length(self) -> float:
+        """Length of the road bank's profiles [m]: the fastest run's distance plus 10 m."""
+        return max(self.speeds_kmh) / 3.6 * self.duration + 10.0
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.classes) * len(self.speeds_kmh) * len(self.seeds)
+
+    @functools.cached_property
+    def _key(self) -> str:
+        from .. import __version__
+
+        parts = (checkpoints.FORMAT, __version__, checkpoints.code_digest(self.controller),
+                 digest(ode(self.problem, "switching").serialize()), _controller_setup(self), repr(self.problem),
+                 self.controller, float(self.duration), float(self.dt), float(self.theta0_deg),
+                 float(self.settle_s), round(self.road_length, 9), self.seeds, self.ref_class, bool(self.jit))
+        return digest(*parts)[:16]
+
+    def key(self) -> str:
+        """Digest of everything a cell's records depend on, the code and its version included (not the class
+        and speed lists themselves, nor the threshold)."""
+        return self._key
+
+    def describe(self) -> dict:
+        """The spec as JSON-able metadata."""
+        return {"problem": self.problem.name, "controller": self.controller, "classes": list(self.classes),
+                "speeds_kmh": list(self.speeds_kmh), "seeds": list(self.seeds), "duration_s": self.duration,
+                "dt_s": self.dt, "theta0_deg": self.theta0_deg, "settle_s": self.settle_s,
+                "threshold": self.threshold, "ref_class": self.ref_class, "road_length_m": self.road_length,
+                "key": self.key()}
+
+
+@dataclass(frozen=True)
+class Task:
+    """One unit of work: the runs of ``seeds`` at (``road_class``, ``speed_kmh``)."""
+
+    road_class: str
+    speed_kmh: float
+    seeds: tuple
+
+
+@dataclass(frozen=True, eq=False)
+class SweepResult:
+    """A finished sweep.
+
+    Attributes
+    ----------
+    dataset : xarray.Dataset
+        Run variables (class, speed, seed), cell variables (class, speed), ``critical_speed_kmh`` (class).
+    computed, resumed : tuple of (class, speed_kmh)
+        Cells computed by this call, and cells loaded from checkpoints.
+    messages : tuple of str
+        One line per checkpoint that could not be used or written, and per stale temporary file removed.
+    wall_s : float
+        Wall time of the call [s].
+    """
+
+    dataset: object
+    computed: tuple
+    resumed: tuple
+    messages: tuple
+    wall_s: float
+
+
+def plan_tasks(spec: SweepSpec) -> list[Task]:
+    """The sweep's tasks: one per cell for the batched controllers, one per run for NMPC."""
+    tasks = []
+    for c in spec.classes:
+        for v in spec.speeds_kmh:
+            if spec.controller in _BATCHED:
+                tasks.append(Task(c, v, spec.seeds))
+            else:
+                tasks.extend(Task(c, v, (s,)) for s in spec.seeds)
+    return tasks
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# controllers, roads
+
+_GAINS = BoundedCache(64)  # LQR gains per (problem, speed)
+_NMPCS = BoundedCache(1)  # one built NMPC at a time: each holds compiled code
+_ROADS = BoundedCache(1)  # one sweep's road bank at a time
+
+
+def _controller_setup(spec: SweepSpec) -> str:
+    """Digest of the controller's structure (the compiled law; its gains follow from the problem and code)."""
+    if spec.controller in _BATCHED:
+        return digest(spec.controller, linear_feedback(np.zeros((2, 6)), 0.0).fn.serialize())
+    return digest(spec.controller, "rti", "deadline None")
+
+
+def _feedback(spec: SweepSpec, speed: float):
+    """The batched controllers' Controller at ``speed`` [m/s] (one compiled structure, gains in ``c``)."""
+    if spec.controller == "open":
+        # zero gains: u = 0 exactly, through the same compiled loop as the other fixed-gain laws
+        return linear_feedback(np.zeros((2, 6)), speed, name="open loop")
+    if spec.controller == "pd":
+        return pd_balance(spec.problem, speed)
+    K = _GAINS.get(digest(repr(spec.problem), float(speed)),
+                   lambda: np.array(design_lqr(spec.problem, speed).K, dtype=float))
+    return linear_feedback(K, speed, name="LQR")
+
+
+def sweep_roads(spec: SweepSpec) -> list[Road]:
+    """The sweep's road bank: one profile per seed at the reference class, ``spec.road_length`` long."""
+    key = digest(repr(spec.problem.road), spec.ref_class, round(spec.road_length, 9), spec.seeds)
+    return _ROADS.get(key, lambda: [Road.iso8608(spec.ref_class, spec.road_length, seed=s, problem=spec.problem)
+                                    for s in spec.seeds])
+
+
+def _scaled(road: Road, scale: float) -> Road:
+    return Road(s=road.s, heights=scale * road.heights, slopes=scale * road.slopes, label=road.label,
+                meta=road.meta)
+
+
+def _batch_runs(spec: SweepSpec, task: Task, ctrl) -> list[dict]:
+    """The run list of one cell for ``simulate_batch``: every seed from the one start state."""
+    v = task.speed_kmh / 3.6
+    x0 = start_state(v, math.radians(spec.theta0_deg))
+    index = {s: j for j, s in enumerate(spec.seeds)}
+    cfg = {"road": task.road_class, "problem": spec.problem.name, "controller": spec.controller}
+    return [{"road": index[s], "scale": spec.scale(task.road_class), "speed": v, "x0": x0, "c": ctrl.c,
+             "config": dict(cfg, seed=s)} for s in task.seeds]
+
+
+def _batch_records(spec: SweepSpec, task: Task, progress) -> list[dict]:
+    ctrl = _feedback(spec, task.speed_kmh / 3.6)
+    results = simulate_batch(spec.problem, sweep_roads(spec), duration=spec.duration,
+                             runs=_batch_runs(spec, task, ctrl), dt=spec.dt, controller=ctrl, jit=spec.jit,
+                             progress=progress)
+    return [run_record(spec, r) for r in results]
+
+
+def _nmpc_record(spec: SweepSpec, task: Task, seed: int) -> dict:
+    """One NMPC run (real-time iteration, plant at ``spec.dt``, no solve deadline) and its record."""
+    v = task.speed_kmh / 3.6
+    nm = _NMPCS.get(digest(repr(spec.problem), float(v), spec.jit),
+                    lambda: _nmpc.build_nmpc(spec.problem, v, mode="rti", jit=spec.jit))
+    road = _scaled(sweep_roads(spec)[spec.seeds.index(seed)], spec.scale(task.road_class))
+    cfg = {"road": task.road_class, "problem": spec.problem.name, "controller": spec.controller, "seed": seed}
+    res = _nmpc.run_nmpc(spec.problem, road, duration=spec.duration, speed=v,
+                         x0=start_state(v, math.radians(spec.theta0_deg)), nmpc=nm, deadline=None,
+                         plant_dt=spec.dt, jit=spec.jit, config=cfg)
+    if res.fell:
+        return run_record(spec, res)
+    plant = plant_trajectory(spec, road, res)
+    if plant is None:
+        return {**run_record(spec, res), **undefined_comfort(ComfortStatus.REPLAY_MISMATCH)}
+    return run_record(spec, res, plant)
+
+
+def run_task(spec: SweepSpec, task: Task, progress: Callable[[float], None] | None = None) -> dict:
+    """Run one task; pure (same arguments, same records, in any process).
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    task : Task
+    progress : callable, optional
+        Called with the simulated time reached by the task's batch [s].
+
+    Returns
+    -------
+    dict
+        ``RUN_VARIABLES`` name -> ndarray (len(task.seeds),), in the order of ``task.seeds``.
+    """
+    if spec.controller in _BATCHED:
+        recs = _batch_records(spec, task, progress)
+    else:
+        recs = [_nmpc_record(spec, task, s) for s in task.seeds]
+    return {k: np.array([r[k] for r in recs], dtype=dtype_of(k)) for k in RUN_VARIABLES}
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the sweep
+
+
+def _empty_dataset(spec: SweepSpec):
+    import xarray as xr
+
+    shape = (len(spec.classes), len(spec.speeds_kmh), len(spec.seeds))
+    data = {}
+    for name, (unit, desc) in RUN_VARIABLES.items():
+        dt = dtype_of(name)
+        fill = False if dt is bool else (-1 if np.issubdtype(dt, np.integer) else np.nan)
+        data[name] = (("class", "speed", "seed"), np.full(shape, fill, dtype=dt), {"units": unit,
+                                                                                     "long_name": desc})
+    coords = {"class": ("class", np.array(spec.classes, dtype=object)),
+              "speed": ("speed", np.array(spec.speeds_kmh, dtype=float), {"units": "km/h"}),
+              "seed": ("seed", np.array(spec.seeds, dtype=np.int64))}
+    ds = xr.Dataset(data, coords=coords)
+    ds.attrs.update({"title": f"stability map: {spec.problem.name}, controller {spec.controller}",
+                     "spec": json.dumps(spec.describe()),
+                     "comfort_labels": json.dumps(list(comfort.COMFORT_LABELS))})
+    return ds
+
+
+class _Collector:
+    """Places finished tasks into the Dataset, checkpoints finished cells, reports progress and messages."""
+
+    def __init__(self, spec, ds, folder, tasks, progress, on_cell, on_message):
+        self.spec, self.ds, self.folder = spec, ds, folder
+        self.progress, self.on_cell, self.on_message = progress, on_cell, on_message
+        self.remaining = {}
+        for t in tasks:
+            cell = (t.road_class, t.speed_kmh)
+            self.remaining[cell] = self.remaining.get(cell, 0) + 1
+        self.computed, self.resumed, self.messages = [], [], []
+        self.done_s = 0.0
+
+    def message(self, text: str) -> None:
+        self.messages.append(text)
+        if self.on_message is not None:
+            self.on_message(text)
+
+    def place(self, task: Task, records: dict) -> None:
+        i = self.spec.classes.index(task.road_class)
+        j = self.spec.speeds_kmh.index(task.speed_kmh)
+        ks = [self.spec.seeds.index(s) for s in task.seeds]
+        for name, values in records.items():
+            self.ds[name].values[i, j, ks] = values
+
+    def tick(self, n_runs: int) -> None:
+        self.done_s += n_runs * self.spec.duration
+        if self.progress is not None:
+            self.progress(self.done_s)
+
+    def resume(self, cell) -> bool:
+        """Load a checkpointed cell; True if it was valid and placed."""
+        rec, msg = checkpoints.load_cell(self.folder, key=self.spec.key(), seeds=self.spec.seeds,
+                                         road_class=cell[0], speed_kmh=cell[1],
+                                         dtypes={k: dtype_of(k) for k in RUN_VARIABLES})
+        if msg:
+            self.message(msg)
+        if rec is None:
+            return False
+        self.place(Task(cell[0], cell[1], self.spec.seeds), rec)
+        self.resumed.append(cell)
+        del self.remaining[cell]
+        self.tick(len(self.spec.seeds))
+        return True
+
+    def finish(self, task: Task, records: dict) -> None:
+        self.place(task, records)
+        self.tick(len(task.seeds))
+        cell = (task.road_class, task.speed_kmh)
+        self.remaining[cell] -= 1
+        if self.remaining[cell]:
+            return
+        if self.folder is not None:
+            i, j = self.spec.classes.index(cell[0]), self.spec.speeds_kmh.index(cell[1])
+            msg = checkpoints.save_cell(self.folder, key=self.spec.key(), seeds=self.spec.seeds,
+                                        road_class=cell[0], speed_kmh=cell[1],
+                                        records={k: self.ds[k].values[i, j] for k in RUN_VARIABLES})
+            if msg:
+                self.message(msg)
+        self.computed.append(cell)
+        if self.on_cell is not None:
+            self.on_cell(*cell)
+
+
+def _run_in_process(spec, todo, col: _Collector) -> None:
+    for task in todo:
+        base = col.done_s
+        cb = None if col.progress is None else (lambda t, b=base, n=len(task.seeds): col.progress(b + n * t))
+        col.finish(task, run_task(spec, task, cb))
+
+
+def _run_on_dask(spec, todo, col: _Collector, client, retries: int) -> None:
+    from distributed import as_completed
+
+    futures = {}
+    call = uuid.uuid4().hex[:8]  # new keys per call: never a stale result of an earlier sweep's task
+    for k, task in enumerate(todo):
+        fut = client.submit(run_task, spec, task, key=f"stability-{spec.key()}-{call}-{k}-{task.road_class}-"
+                            f"{task.speed_kmh!r}-{task.seeds[0]}", retries=retries, pure=False)
+        futures[fut] = task
+    try:
+        for fut in as_completed(list(futures)):
+            col.finish(futures[fut], fut.result())
+    except BaseException:  # KeyboardInterrupt included: stop the cluster's work before leaving
+        client.cancel(list(futures))
+        raise
+
+
+def run_sweep(spec: SweepSpec, *, client=None, checkpoint: str | Path | None = None, resume: bool = True,
+              retries: int = 3, progress: Callable[[float], None] | None = None,
+              on_cell: Callable[[str, float], None] | None = None,
+              on_message: Callable[[str], None] | None = None) -> SweepResult:
+    """Run (or resume) a sweep.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    client : distributed.Client, optional
+        Run the tasks on this Dask cluster; None runs them in this process, in order.
+    checkpoint : path, optional
+        Folder for the cell checkpoints (a subfolder named ``spec.key()`` is used). None: no checkpoints.
+    resume : bool
+        Load the valid checkpoints found there instead of recomputing their cells (False: compute every cell;
+        the checkpoints are then overwritten cell by cell as the new ones finish, none is deleted up front).
+    retries : int
+        Dask retries of a task whose worker failed or that raised.
+    progress : callable, optional
+        Called with the simulated seconds done so far (all runs; resumed cells count as done).
+    on_cell : callable, optional
+        Called with (class, speed_kmh) after each finished cell is stored (and checkpointed).
+    on_message : callable, optional
+        Called with each one-line message as it arises (also collected in ``SweepResult.messages``).
+
+    Returns
+    -------
+    SweepResult
+    """
+    t0 = time.perf_counter()
+    folder = Path(checkpoint) / spec.key() if checkpoint is not None else None
+    tasks = plan_tasks(spec)
+    col = _Collector(spec, _empty_dataset(spec), folder, tasks, progress, on_cell, on_message)
+    if folder is not None:
+        for f in checkpoints.clean_stale_temporaries(folder):
+            col.message(f"removed {f}, a temporary file left by an interrupted checkpoint write")
+        if resume:
+            for cell in list(col.remaining):
+                col.resume(cell)
+    todo = [t for t in tasks if (t.road_class, t.speed_kmh) in col.remaining]
+    if col.progress is not None:
+        col.progress(col.done_s)
+    if client is None:
+        _run_in_process(spec, todo, col)
+    else:
+        _run_on_dask(spec, todo, col, client, retries)
+    summarize(col.ds, spec.threshold)
+    return SweepResult(dataset=col.ds, computed=tuple(col.computed), resumed=tuple(col.resumed),
+                       messages=tuple(col.messages), wall_s=time.perf_counter() - t0)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Dask
+
+#: environment of the worker processes: Dask's defaults less MALLOC_TRIM_THRESHOLD_. Setting that variable (Dask
+#: sets 65536) turns off glibc's dynamic mmap threshold, so every large temporary array is mapped and unmapped
+#: anew: measured here, a batch task runs 35 % slower with it.
+WORKER_ENVIRON = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}
+
+
+def local_client(n_workers: int | None = None):
+    """A LocalCluster of worker processes (one thread each, default one per core) on this machine, and its Client.
+
+    The workers start with ``WORKER_ENVIRON``. A batch task also runs its CasADi map on threads of its own; on this
+    2-core machine the map's threads gave no measurable speed-up while worker processes did (see the benchmark),
+    hence one process per core.
+    """
+    import logging
+
+    import dask
+    from distributed import Client, LocalCluster
+
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": dict(WORKER_ENVIRON)}):
+        cluster = LocalCluster(n_workers=n_workers or usable_cores(), threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR)
+    return Client(cluster)
+
+
+def connect(address: str, timeout: float = 5.0):
+    """A Client of the Dask scheduler at ``address``; raises ConnectionError within about ``timeout`` s."""
+    from distributed import Client
+
+    try:
+        return Client(address, timeout=timeout)
+    except (OSError, TimeoutError, ValueError) as exc:
+        msg = " ".join(str(exc).split()) or type(exc).__name__
+        raise ConnectionError(f"cannot connect to the Dask scheduler at {address!r} within {timeout:g} s "
+                              f"({msg[:160]})") from None

@@ -1,0 +1,310 @@
+"""``python -m segway_ocp.stability``: stability maps over road class x speed x road seed, in-process or on Dask.
+
+Outputs (in ``--out``, default results/stability/) are named by what was run: problem, controller, classes,
+speed range, seeds, duration and a digest of every setting (``output_stem``), so sweeps of different classes
+or speeds into one folder never overwrite each other. Finished cells are checkpointed under
+``<out>/checkpoints/<key>/`` (``analysis.checkpoints``); rerunning the same command resumes. Ctrl-C stops: one
+line, exit status 130, finished cells kept, temporary files removed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+
+import numpy as np
+
+from .._casadi import digest, usable_cores
+from ..analysis import checkpoints
+from ..analysis.stability import CONTROLLERS, SweepSpec, connect, local_client, run_sweep
+from ..analysis.stability_stats import exact_number, summary_csv
+from ..problem import Problem, ProblemError, load_problem
+from ..results import write_json_atomic, write_text_atomic
+from ..road import class_table
+from . import common as cli
+
+__all__ = ["parse_speeds", "parse_classes", "output_stem", "main", "MAX_SEEDS", "MAX_RUN_SECONDS_PER_CELL"]
+
+PROG = "python -m segway_ocp.stability"
+MAX_SEEDS = 200  # road seeds per cell (all are compiled into one road bank)
+MAX_RUN_SECONDS_PER_CELL = 4000.0  # seeds x duration [s]: a cell's trajectories are held in memory at once
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
+
+
+def parse_speeds(text: str) -> tuple:
+    """``start:stop:step`` (stop included), ``a,b,c`` or one value, in km/h, each in [0, 200], increasing."""
+    allowed = "expected START:STOP:STEP (stop included) or a comma list, in km/h within [0, 200], increasing"
+    try:
+        if ":" in text:
+            parts = [float(x) for x in text.split(":")]
+            if len(parts) != 3:
+                raise ValueError
+            a, b, st = parts
+            if not (all(math.isfinite(x) for x in parts) and st > 0 and b >= a):
+                raise ValueError
+            n = int(math.floor((b - a) / st + 1e-9)) + 1
+            if n > 1000:
+                raise ValueError
+            values = tuple(round(a + k * st, 9) for k in range(n))
+        else:
+            values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise cli.UsageError(f"--speeds {text!r} is not allowed; {allowed}") from None
+    if not values or not all(math.isfinite(v) and 0 <= v <= 200 for v in values) or any(
+            b <= a for a, b in zip(values, values[1:])):
+        raise cli.UsageError(f"--speeds {text!r} is not allowed; {allowed}")
+    return values
+
+
+def parse_classes(text: str | None, problem: Problem) -> tuple:
+    """``A-H`` (the problem's classes in that range), ``A,C,H`` or a mix; None: all of the problem's classes."""
+    table = class_table(problem)
+    allowed = sorted(table)
+    if text is None:
+        return tuple(allowed)
+    chosen = []
+    for item in str(text).upper().replace(" ", "").split(","):
+        if len(item) == 3 and item[1] == "-" and item[0] in "ABCDEFGH" and item[2] in "ABCDEFGH" \
+                and item[0] <= item[2]:
+            picked = [c for c in allowed if item[0] <= c <= item[2]]
+            if not picked:
+                raise cli.UsageError(f"--classes {text!r}: problem {problem.name!r} has no class in {item}; it "
+                                     f"has {', '.join(allowed)}")
+        elif item in table:
+            picked = [item]
+        else:
+            raise cli.UsageError(f"--classes {text!r} is not allowed; expected classes of problem "
+                                 f"{problem.name!r} ({', '.join(allowed)}) as a range like A-H or a list like A,C,H")
+        chosen.extend(c for c in picked if c not in chosen)
+    return tuple(sorted(chosen))
+
+
+def output_stem(spec: SweepSpec) -> str:
+    """The outputs' file stem: what was run, and a digest of every setting (two sweeps, two names).
+
+    ``<problem>_<controller>_<classes>_<speeds>kmh_<seeds>_<duration>s_<digest>``, e.g.
+    ``transporter_lqr_A-H_5-40kmh_seeds0-19_20s_1a2b3c4d``.
+    """
+    table = sorted(class_table(spec.problem))
+    idx = [table.index(c) for c in spec.classes]
+    contiguous = len(idx) > 1 and idx == list(range(idx[0], idx[0] + len(idx)))
+    classes = f"{spec.classes[0]}-{spec.classes[-1]}" if contiguous else "".join(spec.classes)
+    v = spec.speeds_kmh
+    speeds = exact_number(v[0]) if len(v) == 1 else f"{exact_number(v[0])}-{exact_number(v[-1])}"
+    s = spec.seeds
+    seeds = f"seeds{s[0]}-{s[-1]}" if s == tuple(range(s[0], s[-1] + 1)) else f"{len(s)}seeds"
+    what = {k: val for k, val in spec.describe().items() if k != "key"}
+    return (f"{spec.problem.name}_{spec.controller}_{classes}_{speeds}kmh_{seeds}_{exact_number(spec.duration)}s_"
+            f"{digest(json.dumps(what, sort_keys=True))[:8]}")
+
+
+def _parser():
+    parser = cli.ArgParser(prog=PROG, description="Stability maps over road class x speed x road seed (P(fall), "
+                                                  "critical speeds, ISO 2631-1 comfort, lift-off), in-process or "
+                                                  "on Dask.")
+    parser.add_argument("--problem", default="transporter",
+                        help="problem name under problems/ or a TOML path (default transporter)")
+    parser.add_argument("--controller", default="lqr", choices=CONTROLLERS, help="feedback law (default lqr)")
+    parser.add_argument("--classes", default=None,
+                        help="road classes, a range like A-H or a list like A,C,H (default: all of the problem's)")
+    parser.add_argument("--speeds", default="5:40:5",
+                        help="speeds [km/h]: START:STOP:STEP with STOP included, or a list (default 5:40:5)")
+    parser.add_argument("--seeds", type=int, default=20,
+                        help="road seeds per cell, 1-200, seeds x duration <= 4000 s (default 20)")
+    parser.add_argument("--first-seed", type=int, default=0, help="first road seed, >= 0 (default 0)")
+    parser.add_argument("--duration", type=float, default=20.0, help="simulated time per run [s] (default 20)")
+    parser.add_argument("--dt", type=float, default=1e-3,
+                        help="plant RK4 step [s], at most 0.005; with nmpc it must divide the NMPC sample time "
+                             "(default 0.001)")
+    parser.add_argument("--theta0", type=float, default=5.0,
+                        help="initial pitch [deg] (default 5; upright runs stay upright on any road)")
+    parser.add_argument("--settle", type=float, default=3.0,
+                        help="start of each run left out of the comfort measures [s] (default 3)")
+    parser.add_argument("--threshold", type=float, default=0.05,
+                        help="P(fall) above which a speed is critical (default 0.05)")
+    parser.add_argument("--scheduler", default=None,
+                        help="'local' for a LocalCluster on this machine, or a Dask scheduler ADDRESS "
+                             "(tcp://host:port); default: in-process")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="worker processes of --scheduler local, one thread each (default: one per core)")
+    parser.add_argument("--timeout", type=float, default=5.0,
+                        help="seconds to wait for --scheduler ADDRESS (default 5)")
+    parser.add_argument("--out", default=None, help="output folder (default results/stability/)")
+    parser.add_argument("--fresh", action="store_true",
+                        help="compute every cell anew, not reading the checkpoints of earlier runs (nothing is "
+                             "deleted: they are overwritten cell by cell as the new ones finish)")
+    parser.add_argument("--json", action="store_true",
+                        help="print one JSON record on the last line of standard output (no progress bar)")
+    return parser
+
+
+_SPEC_FLAGS = {"duration": "--duration", "dt": "--dt", "theta0_deg": "--theta0", "settle_s": "--settle",
+               "threshold": "--threshold"}
+
+
+def _check_counts(args) -> None:
+    # a cell is one batch holding every seed's road and trajectory in memory: bound it (about 0.5 GB)
+    if not 1 <= args.seeds <= MAX_SEEDS:
+        raise cli.UsageError(f"--seeds {args.seeds} is not allowed; expected an integer in [1, {MAX_SEEDS}]")
+    if math.isfinite(args.duration) and args.seeds * args.duration > MAX_RUN_SECONDS_PER_CELL:
+        raise cli.UsageError(f"--seeds {args.seeds} with --duration {args.duration:g} is not allowed; expected "
+                             f"seeds x duration <= {MAX_RUN_SECONDS_PER_CELL:g} s per cell")
+    if args.first_seed < 0:
+        raise cli.UsageError(f"--first-seed {args.first_seed} is not allowed; expected an integer >= 0")
+    if args.workers is not None and args.workers < 1:
+        raise cli.UsageError(f"--workers {args.workers} is not allowed; expected an integer >= 1")
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise cli.UsageError(f"--timeout {args.timeout:g} is not allowed; expected seconds > 0")
+
+
+def _spec_from_args(args) -> SweepSpec:
+    try:
+        problem = load_problem(args.problem)
+    except ProblemError as exc:
+        raise cli.UsageError(f"--problem: {exc}") from None
+    classes = parse_classes(args.classes, problem)
+    speeds = parse_speeds(args.speeds)
+    _check_counts(args)
+    try:
+        return SweepSpec(problem=problem, controller=args.controller, classes=classes, speeds_kmh=speeds,
+                         seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
+                         duration=args.duration, dt=args.dt, theta0_deg=args.theta0, settle_s=args.settle,
+                         threshold=args.threshold)
+    except ValueError as exc:
+        msg = str(exc)
+        for field, flag in _SPEC_FLAGS.items():
+            if msg.startswith(field + " ="):
+                msg = flag + msg[len(field) + 2:]
+        raise cli.UsageError(msg.replace("controller 'nmpc'", "--controller nmpc")) from None
+
+
+def _out_folder(args):
+    """``--out`` (default results/stability/), created and checked writable before any work."""
+    try:
+        out = cli.out_dir(args, "stability")
+    except OSError as exc:
+        raise cli.UsageError(f"--out {args.out!r} is not allowed: {exc.strerror or exc}; expected a folder "
+                             "that can be created or written") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise cli.UsageError(f"--out {str(out)!r} is not allowed: it is not writable; expected a writable folder")
+    return out
+
+
+def _client(args):
+    """The Dask client of ``--scheduler`` (None: in-process); raises UsageError if it cannot connect."""
+    if args.scheduler is None:
+        return None
+    if args.scheduler == "local":
+        return local_client(args.workers or usable_cores())
+    try:
+        return connect(args.scheduler, args.timeout)
+    except ConnectionError as exc:
+        raise cli.UsageError(f"--scheduler: {exc}") from None
+
+
+def _close(client, args) -> None:
+    if client is None:
+        return
+    cluster = getattr(client, "cluster", None)
+    client.close()
+    if cluster is not None and args.scheduler == "local":
+        cluster.close()
+
+
+def _print_tables(ds, spec: SweepSpec, file=None) -> None:
+    file = file or sys.stdout
+    speeds = ds["speed"].values
+    head = "class " + "".join(f"{exact_number(v):>9}" for v in speeds)
+    print(f"P(fall) [%], {len(spec.seeds)} seeds per cell, speed [km/h]:", file=file)
+    print("  " + head, file=file)
+    for i, c in enumerate(ds["class"].values):
+        print(f"  {c:<5} " + "".join(f"{100 * p:9.0f}" for p in ds["p_fall"].values[i]), file=file)
+    print("mean a_v (ISO 2631-1 total value, upright runs) [m/s^2]:", file=file)
+    print("  " + head, file=file)
+    for i, c in enumerate(ds["class"].values):
+        row = "".join(f"{a:9.3g}" if math.isfinite(a) else f"{'no value':>9}" for a in ds["a_v_mean"].values[i])
+        print(f"  {c:<5} " + row, file=file)
+    print(f"critical speed (lowest with P(fall) > {spec.threshold:g}) [km/h]:", file=file)
+    for c, v in zip(ds["class"].values, ds["critical_speed_kmh"].values):
+        print(f"  {c:<5} " + (f"{v:g}" if math.isfinite(v) else f"none up to {speeds[-1]:g}"), file=file)
+
+
+def _nested(a) -> list:
+    return [[(float(x) if math.isfinite(x) else None) for x in row] for row in np.asarray(a, dtype=float)]
+
+
+def _write_outputs(res, spec: SweepSpec, out, scheduler: str | None) -> dict:
+    """The map's NetCDF, CSV, PNG and JSON, each written atomically; returns the JSON record."""
+    from ..plots.stability import plot_map
+
+    ds = res.dataset
+    stem = output_stem(spec)  # may hold a dot (1.5s): never Path.with_suffix
+    nc, csv, png, js = (out / f"{stem}{end}" for end in (".nc", "_summary.csv", ".png", ".json"))
+    checkpoints.write_netcdf_atomic(ds, nc)
+    write_text_atomic(csv, summary_csv(ds))
+    plot_map(ds, png, title=_title(spec))
+    crit = {str(c): (float(v) if math.isfinite(v) else None)
+            for c, v in zip(ds["class"].values, ds["critical_speed_kmh"].values)}
+    rec = {**spec.describe(), "runs": spec.n_runs, "cells_computed": len(res.computed),
+           "cells_resumed": len(res.resumed), "scheduler": scheduler or "in-process",
+           "critical_speed_kmh": crit, "p_fall": _nested(ds["p_fall"].values),
+           "a_v_mean": _nested(ds["a_v_mean"].values), "aw_z_mean": _nested(ds["aw_z_mean"].values),
+           "aw_x_mean": _nested(ds["aw_x_mean"].values), "messages": list(res.messages), "wall_s": res.wall_s,
+           "files": [str(nc), str(csv), str(png)]}
+    write_json_atomic(js, rec)
+    return rec
+
+
+def _title(spec: SweepSpec) -> str:
+    return (f"stability map: {spec.problem.name}, {spec.controller}, {len(spec.seeds)} seeds x "
+            f"{spec.duration:g} s, theta0 {spec.theta0_deg:g} deg")
+
+
+def _run(spec: SweepSpec, args, out, cells: list):
+    """Run the sweep and write its outputs; returns (SweepResult, JSON record)."""
+    client = _client(args)
+    try:
+        with cli.Progress(spec.n_runs * spec.duration, enabled=not args.json) as bar:
+            res = run_sweep(spec, client=client, checkpoint=out / "checkpoints", resume=not args.fresh,
+                            progress=bar.update, on_cell=lambda *cell: cells.append(cell),
+                            on_message=lambda msg: print(f"{PROG}: {msg}", file=sys.stderr))
+    finally:
+        _close(client, args)
+    return res, _write_outputs(res, spec, out, args.scheduler)
+
+
+def main(argv=None) -> int:
+    """``python -m segway_ocp.stability``: a stability map (see the module notes and ``--help``).
+
+    Returns
+    -------
+    int
+        0 done, 2 bad arguments (one line on stderr), 130 interrupted (Ctrl-C; finished cells checkpointed).
+    """
+    parser = _parser()
+    args = cli.parse(parser, argv)
+    if args is None:
+        return 2
+    cells: list = []
+    where = None
+    try:
+        spec = _spec_from_args(args)
+        out = _out_folder(args)
+        where = out / "checkpoints" / spec.key()
+        res, rec = _run(spec, args, out, cells)
+    except cli.UsageError as exc:
+        return cli.fail(parser, exc)
+    except KeyboardInterrupt:
+        kept = f"; finished cells are checkpointed in {where} (run the same command to resume)" if where else ""
+        print(f"{PROG}: interrupted after {len(cells)} cells of this run{kept}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if args.json:
+        print(json.dumps(rec))
+    else:
+        print(_title(spec))
+        _print_tables(res.dataset, spec)
+        print(f"cells computed {rec['cells_computed']}, resumed {rec['cells_resumed']}; wall {rec['wall_s']:.1f} s")
+        print("files: " + ", ".join(rec["files"]))
+    return 0
