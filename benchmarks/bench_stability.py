@@ -3,7 +3,7 @@
     python benchmarks/bench_stability.py            # about 2-4 minutes on 2 cores
     python benchmarks/bench_stability.py --full     # also the default LQR map (8 x 8 x 20 x 20 s) in-process
 
-Figures (closed-loop simulated seconds per wall second, transporter, LQR when available else PD, class D road,
+Figures (closed-loop simulated seconds per wall second, transporter, LQR, class D road,
 20 km/h, 5 deg initial tilt, RK4 at 1 ms, switching contact):
 
 1. batched: ``simulate.simulate_batch``, all seeds of a cell in one compiled CasADi map (compile reported apart);
@@ -40,14 +40,10 @@ def _load() -> str:
 
 
 def _controller(problem, speed):
-    from segway_ocp import simulate as sim
-    from segway_ocp import stability as st
+    from segway_ocp.controllers import linear_feedback
+    from segway_ocp.lqr import design_lqr
 
-    if st.default_controller() == "lqr":
-        from segway_ocp.lqr import design_lqr
-
-        return sim.linear_feedback(design_lqr(problem, speed).K, speed, name="LQR"), "lqr"
-    return sim.pd_balance(problem, speed), "pd"
+    return linear_feedback(design_lqr(problem, speed).K, speed, name="LQR"), "lqr"
 
 
 def bench_paths(n_runs: int, duration: float, n_loop: int, ivp_duration: float) -> dict:
@@ -55,7 +51,8 @@ def bench_paths(n_runs: int, duration: float, n_loop: int, ivp_duration: float) 
 
     from segway_ocp import load_problem, ode
     from segway_ocp import simulate as sim
-    from segway_ocp import stability as st
+    from segway_ocp.analysis import stability as st
+    from segway_ocp.controllers import start_state
     from segway_ocp.road import Road
 
     p = load_problem("transporter")
@@ -63,11 +60,10 @@ def bench_paths(n_runs: int, duration: float, n_loop: int, ivp_duration: float) 
     ctrl, name = _controller(p, v)
     spec = st.SweepSpec(problem=p, controller=name, classes=("D",), speeds_kmh=(20.0,),
                         seeds=tuple(range(n_runs)), duration=duration, settle_s=min(3.0, duration - 1.0))
-    roads = st._roads(spec)
+    roads = st.sweep_roads(spec)
     a = spec.scale("D")
-    th0 = math.radians(spec.theta0_deg)
-    runs = [{"road": j, "scale": a, "speed": v, "x0": st._initial_state(roads[j], a, v, th0), "c": ctrl.c}
-            for j in range(n_runs)]
+    x0 = start_state(v, math.radians(spec.theta0_deg))
+    runs = [{"road": j, "scale": a, "speed": v, "x0": x0, "c": ctrl.c} for j in range(n_runs)]
     out = {"controller": name, "runs": n_runs, "duration_s": duration}
 
     # 1. batched (first call compiles; the second is timed)
@@ -133,16 +129,16 @@ def bench_dask(n_seeds: int, duration: float) -> dict:
     """
     from segway_ocp import load_problem
     from segway_ocp import simulate as sim
-    from segway_ocp import stability as st
+    from segway_ocp.analysis import stability as st
 
     p = load_problem("transporter")
-    name = st.default_controller()
+    name = "lqr"
     spec = st.SweepSpec(problem=p, controller=name, classes=("A", "D", "G", "H"),
                         speeds_kmh=(10.0, 20.0, 30.0, 40.0), seeds=tuple(range(n_seeds)), duration=duration,
                         settle_s=min(3.0, duration - 1.0))
     out = {"cells": len(spec.classes) * len(spec.speeds_kmh), "seeds": n_seeds, "duration_s": duration}
     sim._CHUNKS.clear()  # cold: this process compiles the batch loop again, as a worker must
-    st._ROADS.clear()
+    st._ROADS.clear()  # and builds the road bank again
     for kind in ("cold", "warm"):
         c0, t0 = _cpu(), time.perf_counter()
         ref = st.run_sweep(spec)
@@ -172,13 +168,13 @@ def bench_dask(n_seeds: int, duration: float) -> dict:
 
 def bench_full() -> dict:
     """The default map through the CLI path (in-process), timed end to end (checkpoints in a temp folder)."""
-    from segway_ocp import stability as st
+    from segway_ocp.cli.stability import main as stability_main
 
     folder = tempfile.mkdtemp(prefix="bench_stability_")
     try:
         t0 = time.perf_counter()
         with contextlib.redirect_stdout(io.StringIO()):
-            code = st.main(["--out", folder, "--json"])
+            code = stability_main(["--out", folder, "--json"])
         wall = time.perf_counter() - t0
     finally:
         shutil.rmtree(folder, ignore_errors=True)

@@ -221,7 +221,8 @@ def _mismatch(ds, *, key, seeds, road_class, speed_kmh, dtypes) -> str | None:
     """Why ``ds`` is not the cell asked for (None if it is)."""
     a = ds.attrs
     held, speed = a.get("class"), a.get("speed_kmh")
-    if held != road_class or speed is None or float(speed) != float(speed_kmh):
+    speed = None if speed is None else float(speed)
+    if held != road_class or speed != float(speed_kmh):
         return (f"holds class {held} at {speed!r} km/h, not class {road_class} at {float(speed_kmh)!r} km/h "
                 "(renamed or swapped?)")
     if a.get("format") != FORMAT or a.get("key") != key:

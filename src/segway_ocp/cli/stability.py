@@ -298,7 +298,8 @@ def main(argv=None) -> int:
         return cli.fail(parser, exc)
     except KeyboardInterrupt:
         kept = f"; finished cells are checkpointed in {where} (run the same command to resume)" if where else ""
-        print(f"{PROG}: interrupted after {len(cells)} cells of this run{kept}", file=sys.stderr)
+        n = len(cells)
+        print(f"{PROG}: interrupted after {n} cell{'' if n == 1 else 's'} of this run{kept}", file=sys.stderr)
         return EXIT_INTERRUPTED
     if args.json:
         print(json.dumps(rec))
