@@ -60,8 +60,7 @@ def bench_paths(n_runs: int, duration: float, n_loop: int, ivp_duration: float) 
     ctrl, name = _controller(p, v)
     spec = st.SweepSpec(problem=p, controller=name, classes=("D",), speeds_kmh=(20.0,),
                         seeds=tuple(range(n_runs)), duration=duration, settle_s=min(3.0, duration - 1.0))
-    roads = st.sweep_roads(spec)
-    a = spec.scale("D")
+    roads, a = st.sweep_roads(spec, "D")
     x0 = start_state(v, math.radians(spec.theta0_deg))
     runs = [{"road": j, "scale": a, "speed": v, "x0": x0, "c": ctrl.c} for j in range(n_runs)]
     out = {"controller": name, "runs": n_runs, "duration_s": duration}
@@ -98,7 +97,7 @@ def bench_paths(n_runs: int, duration: float, n_loop: int, ivp_duration: float) 
 
     # 3. scipy solve_ivp on the same model
     f = ode(p)
-    lim = np.array([p.limits.tau_max, p.limits.tau_w_max])
+    lim = p.limits.u_max
     K = np.reshape(ctrl.c[:12], (2, 6), order="F")
     rd = Road(s=roads[0].s, heights=a * roads[0].heights, slopes=a * roads[0].slopes)
 

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from segway_ocp import Road
+from segway_ocp.road import class_table
 from segway_ocp import simulate as sim
 from segway_ocp.analysis import checkpoints as ck
 from segway_ocp.analysis import comfort
@@ -129,12 +130,21 @@ def test_run_record_fields_match_their_definitions():
     assert rec["comfort_status"] == st.ComfortStatus.COMPUTED
 
 
-def test_roads_of_one_seed_differ_between_classes_by_the_scale_factor():
-    spec = small_spec()
-    ref = st.sweep_roads(spec)[2]
-    direct = scaled_road(spec, "H", 2)
-    np.testing.assert_allclose(spec.scale("H") * ref.heights, direct.heights, rtol=1e-12, atol=1e-15)
-    assert spec.scale("H") == pytest.approx(math.sqrt(4.0**7))
+@pytest.mark.parametrize("problem", [paper, transporter], ids=["vertical", "gradient"])
+def test_the_batch_sees_each_class_as_its_own_iso_road(problem):
+    """Scaled or not, the road a batch embeds for (class, seed) is that class's ISO 8608 road."""
+    spec = small_spec(problem=problem(), classes=("A", "H"))
+    for road_class in spec.classes:
+        roads, scale = st.sweep_roads(spec, road_class)
+        direct = scaled_road(spec, road_class, 2)
+        np.testing.assert_allclose(scale * roads[2].heights, direct.heights, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(scale * roads[2].slopes, direct.slopes, rtol=1e-12, atol=1e-15)
+    enveloped = "envelope_radius_m" in scaled_road(spec, "H", 2).meta
+    assert enveloped == (spec.problem.contact.road_force == "gradient")
+    # a linear road: one bank for every class, scaled by sqrt(Gd_H / Gd_A) = 2^(index difference)
+    table = class_table(spec.problem)
+    want = 1.0 if enveloped else math.sqrt(table["H"] / table["A"])
+    assert st.sweep_roads(spec, "H")[1] == pytest.approx(want, rel=1e-12)
 
 
 @pytest.mark.parametrize("controller", ["lqr", "pd"])
@@ -377,8 +387,10 @@ def test_remote_scheduler_by_address_gives_the_in_process_map(capsys, tmp_path):
 
     assert cli_st.main(_cli_argv(tmp_path / "local")) == 0
     local = _last_json(capsys)
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=logging.ERROR) as cluster:
+    # a scheduler on TCP with one worker thread in this process (it reuses this process's compiled code)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://",
+                      dashboard_address=None, silence_logs=logging.ERROR) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://")
         assert cli_st.main(_cli_argv(tmp_path / "remote", "--scheduler", cluster.scheduler_address)) == 0
     remote = _last_json(capsys)
     assert remote["scheduler"] == cluster.scheduler_address and remote["cells_computed"] == 4
@@ -524,7 +536,7 @@ def test_an_interrupted_write_leaves_no_temporary_file(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("scheduler", [[], ["--scheduler", "local", "--workers", "2"]], ids=["in-process", "local"])
+@pytest.mark.parametrize("scheduler", [[], ["--scheduler", "local", "--workers", "1"]], ids=["in-process", "local"])
 def test_ctrl_c_exits_130_in_one_line_and_keeps_the_checkpoints(tmp_path, scheduler):
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "segway_ocp.stability", "--controller", "pd", "--classes", "A-H", "--speeds",
@@ -597,6 +609,15 @@ def test_sweep_specific_bad_arguments(capsys, tmp_path, argv, needle):
     assert cli_st.main(argv + ["--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and needle in err
+
+
+def test_out_that_is_a_file_exits_2_before_any_work(capsys, tmp_path):
+    target = tmp_path / "taken"
+    target.write_text("a file")
+    assert cli_st.main(_cli_argv(target)) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--out '{target}' is not allowed" in err
+    assert target.read_text() == "a file"
 
 
 def test_unreachable_scheduler_exits_2_quickly(capsys, tmp_path):

@@ -16,7 +16,8 @@ import numpy as np
 
 from .._casadi import BoundedCache, compiled_function, dense_call, digest
 from ..controllers import start_state
-from ..model import contact_force, ode
+from ..model import body_acceleration as model_body_acceleration
+from ..model import contact_force
 from ..problem import Problem
 from ..results import SimResult
 from ..road import Road
@@ -69,6 +70,7 @@ class ComfortStatus(enum.IntEnum):
 
     @property
     def message(self) -> str:
+        """What the status means, in words."""
         return {0: "computed", 1: "undefined: the run fell",
                 2: "undefined: the body acceleration is not finite",
                 3: "undefined: the plant replayed at dt differs from the NMPC's record"}[int(self)]
@@ -83,24 +85,15 @@ _ACC_BLOCK = 4096  # samples per evaluation of the compiled, mapped acceleration
 
 
 def _acceleration_function(problem: Problem, contact: str) -> ca.Function:
-    """``body_acceleration(x, u, road) -> a[2]`` mapped over ``_ACC_BLOCK`` samples, JIT-compiled if possible."""
+    """``model.body_acceleration`` mapped over ``_ACC_BLOCK`` samples, JIT-compiled when possible."""
 
     def build():
-        f = ode(problem, contact)
-        x = ca.SX.sym("x", 6)
-        u = ca.SX.sym("u", 2)
-        rd = ca.SX.sym("road", 2)
-        xdot = f(x, u, rd)
-        L = problem.vehicle.L
-        th, thd = x[2], x[5]
-        xdd, ydd, thdd = xdot[3], xdot[4], xdot[5]
-        ax = xdd + L * (thdd * ca.cos(th) - thd**2 * ca.sin(th))
-        az = ydd - L * (thdd * ca.sin(th) + thd**2 * ca.cos(th))
-        fn, _ = compiled_function("body_acceleration", [x, u, rd], [ca.vertcat(ax, az)], ["x", "u", "road"],
-                                  ["a"])
+        f = model_body_acceleration(problem, contact)
+        x, u, rd = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("road", 2)
+        fn, _ = compiled_function("body_acceleration", [x, u, rd], [f(x, u, rd)], ["x", "u", "road"], ["a_body"])
         return fn.map(_ACC_BLOCK)
 
-    return _ACCELERATION.get(digest(repr(problem.vehicle), contact), build)
+    return _ACCELERATION.get(digest(repr(problem), contact), build)
 
 
 def body_acceleration(problem: Problem, res: SimResult, *, contact: str = "switching") -> np.ndarray:
@@ -121,9 +114,9 @@ def body_acceleration(problem: Problem, res: SimResult, *, contact: str = "switc
 
     Notes
     -----
-    The second derivatives of the body position with (xdd, ydd, thdd) from ``model.ode(x_k, u_k, road_k)``:
-    the right-hand limits at t_k (the input is held over [t_k, t_k+1)). One compiled per-sample Function mapped
-    over blocks of samples (CasADi ``map``).
+    ``model.body_acceleration`` (the body position differentiated twice along ``model.ode``, the problem's road
+    force law) at ``(x_k, u_k, road_k)``: the right-hand limits at t_k (the input is held over [t_k, t_k+1)).
+    One compiled per-sample Function mapped over blocks of samples (CasADi ``map``).
     """
     call = dense_call(_acceleration_function(problem, contact))
     n = res.x.shape[1]

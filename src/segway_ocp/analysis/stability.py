@@ -9,10 +9,12 @@ cell (class, speed) and per class (``analysis.stability_stats``).
 Conventions
 -----------
 - Speeds are km/h in the Dataset, the CSV and on the command line (m/s inside the simulator, SPEC section 1).
-- Roads: one profile per seed, ``Road.iso8608(ref, length, seed)`` at the problem's smoothest class ``ref``,
-  ``length = v_max duration + 10 m`` for the fastest speed of the sweep (the profile is periodic beyond it).
-  Class c is the same profile times sqrt(Gd_c / Gd_ref) (``road.road_bank`` scale), so every class sees the
-  same realisation per seed, and the whole sweep embeds one bank.
+- Roads: one profile per (class, seed), ``Road.iso8608(class, length, seed)``, faded in over the road's lead-in
+  (SPEC section 3a), ``length = v_max duration + 10 m`` for the fastest speed of the sweep (the profile is
+  periodic beyond it); every class sees the same realisation per seed. Where the roads are linear in their
+  height (no wheel envelope) one bank of the smoothest class's roads, scaled by sqrt(Gd_c / Gd_ref) inside the
+  batch, serves every class (one compile per sweep); enveloped roads (``gradient`` problems) are embedded per
+  class (``sweep_roads``).
 
 Per-run record (``RUN_VARIABLES``)
 ----------------------------------
@@ -44,10 +46,10 @@ seed), so the Dataset equals the in-process one exactly (same code, same compile
 
 Notes
 -----
-In this model (``road_force = "vertical"``) the road acts only vertically and enters the pitch equation only
-through -m L sin(theta) ydd: once the controller has removed the initial tilt the road can destabilise the
-pitch only parametrically, so falls come from the first seconds' recovery on rough roads, from that parametric
-excitation, and from saturated inputs.
+With ``road_force = "vertical"`` (the seed's law, the ``paper`` problem) the road acts only vertically and
+enters the pitch equation only through -m L sin(theta) ydd: once the controller has removed the initial tilt the
+road can destabilise the pitch only parametrically. With ``"gradient"`` (the ``transporter``) the tyre force also
+pushes the wheel back on every slope (SPEC section 2a), which reaches the pitch directly.
 """
 
 from __future__ import annotations
@@ -77,8 +79,8 @@ from .run_records import (RUN_VARIABLES, ComfortStatus, body_acceleration, dtype
 from .stability_stats import CELL_VARIABLES, critical_speeds, summarize, summary_csv, wilson_interval
 
 __all__ = ["CONTROLLERS", "RUN_VARIABLES", "CELL_VARIABLES", "ComfortStatus", "SweepSpec", "Task", "SweepResult",
-           "plan_tasks", "run_task", "run_sweep", "body_acceleration", "plant_trajectory", "run_record",
-           "static_load", "summarize", "summary_csv", "wilson_interval", "critical_speeds", "connect",
+           "plan_tasks", "sweep_roads", "run_task", "run_sweep", "body_acceleration", "plant_trajectory",
+           "run_record", "static_load", "summarize", "summary_csv", "wilson_interval", "critical_speeds", "connect",
            "local_client", "WORKER_ENVIRON"]
 
 #: controller names: fixed-gain feedback through the batched simulator, NMPC as independent runs
@@ -205,6 +207,7 @@ class SweepSpec:
 
     @property
     def n_runs(self) -> int:
+        """Runs in the sweep: classes x speeds x seeds."""
         return len(self.classes) * len(self.speeds_kmh) * len(self.seeds)
 
     @functools.cached_property
@@ -280,7 +283,7 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
 
 _GAINS = BoundedCache(64)  # LQR gains per (problem, speed)
 _NMPCS = BoundedCache(1)  # one built NMPC at a time: each holds compiled code
-_ROADS = BoundedCache(1)  # one sweep's road bank at a time
+_ROADS = BoundedCache(2)  # the sweep's reference roads and one class's (enveloped) roads
 
 
 def _controller_setup(spec: SweepSpec) -> str:
@@ -302,11 +305,28 @@ def _feedback(spec: SweepSpec, speed: float):
     return linear_feedback(K, speed, name="LQR")
 
 
-def sweep_roads(spec: SweepSpec) -> list[Road]:
-    """The sweep's road bank: one profile per seed at the reference class, ``spec.road_length`` long."""
-    key = digest(repr(spec.problem.road), spec.ref_class, round(spec.road_length, 9), spec.seeds)
-    return _ROADS.get(key, lambda: [Road.iso8608(spec.ref_class, spec.road_length, seed=s, problem=spec.problem)
+def _bank(spec: SweepSpec, road_class: str) -> list[Road]:
+    key = digest(repr(spec.problem), road_class, round(spec.road_length, 9), spec.seeds)
+    return _ROADS.get(key, lambda: [Road.iso8608(road_class, spec.road_length, seed=s, problem=spec.problem)
                                     for s in spec.seeds])
+
+
+def sweep_roads(spec: SweepSpec, road_class: str) -> tuple[list[Road], float]:
+    """The roads of ``road_class`` for every seed of the sweep, as a batch embeds them, and their height factor.
+
+    Returns
+    -------
+    (roads, scale)
+        ISO 8608 roads (``Road.iso8608``, ``spec.road_length`` long, one per seed) and the factor [-] the batch
+        multiplies their heights with. Where the problem's roads are linear in their height (faded, not
+        enveloped) the reference class's roads serve every class: ``scale = spec.scale(road_class)``, and one
+        bank (one compile) serves the whole sweep. A wheel envelope (``gradient`` problems, SPEC section 3a) is
+        not linear in the height: each class then has its own enveloped roads and ``scale = 1``.
+    """
+    ref = _bank(spec, spec.ref_class)
+    if "envelope_radius_m" not in ref[0].meta:
+        return ref, spec.scale(road_class)
+    return _bank(spec, road_class), 1.0
 
 
 def _scaled(road: Road, scale: float) -> Road:
@@ -319,14 +339,15 @@ def _batch_runs(spec: SweepSpec, task: Task, ctrl) -> list[dict]:
     v = task.speed_kmh / 3.6
     x0 = start_state(v, math.radians(spec.theta0_deg))
     index = {s: j for j, s in enumerate(spec.seeds)}
+    scale = sweep_roads(spec, task.road_class)[1]
     cfg = {"road": task.road_class, "problem": spec.problem.name, "controller": spec.controller}
-    return [{"road": index[s], "scale": spec.scale(task.road_class), "speed": v, "x0": x0, "c": ctrl.c,
-             "config": dict(cfg, seed=s)} for s in task.seeds]
+    return [{"road": index[s], "scale": scale, "speed": v, "x0": x0, "c": ctrl.c, "config": dict(cfg, seed=s)}
+            for s in task.seeds]
 
 
 def _batch_records(spec: SweepSpec, task: Task, progress) -> list[dict]:
     ctrl = _feedback(spec, task.speed_kmh / 3.6)
-    results = simulate_batch(spec.problem, sweep_roads(spec), duration=spec.duration,
+    results = simulate_batch(spec.problem, sweep_roads(spec, task.road_class)[0], duration=spec.duration,
                              runs=_batch_runs(spec, task, ctrl), dt=spec.dt, controller=ctrl, jit=spec.jit,
                              progress=progress)
     return [run_record(spec, r) for r in results]
@@ -337,7 +358,8 @@ def _nmpc_record(spec: SweepSpec, task: Task, seed: int) -> dict:
     v = task.speed_kmh / 3.6
     nm = _NMPCS.get(digest(repr(spec.problem), float(v), spec.jit),
                     lambda: _nmpc.build_nmpc(spec.problem, v, mode="rti", jit=spec.jit))
-    road = _scaled(sweep_roads(spec)[spec.seeds.index(seed)], spec.scale(task.road_class))
+    roads, scale = sweep_roads(spec, task.road_class)
+    road = _scaled(roads[spec.seeds.index(seed)], scale)
     cfg = {"road": task.road_class, "problem": spec.problem.name, "controller": spec.controller, "seed": seed}
     res = _nmpc.run_nmpc(spec.problem, road, duration=spec.duration, speed=v,
                          x0=start_state(v, math.radians(spec.theta0_deg)), nmpc=nm, deadline=None,
