@@ -48,7 +48,7 @@ STALE_AFTER_S = 3600.0
 
 #: modules whose source a record depends on (the NMPC's only for NMPC sweeps)
 _RECORD_MODULES = ("problem", "model", "road", "_casadi", "controllers", "simulate", "results", "linear", "lqr",
-                   "analysis.comfort", "analysis.stability", "analysis.checkpoints")
+                   "analysis.comfort", "analysis.run_records", "analysis.stability", "analysis.checkpoints")
 
 
 def _source_bytes(module: str) -> bytes:
