@@ -216,6 +216,24 @@ def test_nmpc_cell_has_comfort_from_the_plant_at_its_own_step():
     assert got["aw_z"][0] == pytest.approx(want, rel=1e-6)
 
 
+def test_the_plant_between_samples_of_a_long_sampled_run_matches_its_record():
+    """A 10 s run at 50 Hz samples (PD, 20 plant steps per sample, as the NMPC's): ``plant_trajectory`` gives
+    the 1 ms trajectory through every recorded sample, although the open-loop pendulum amplifies any rounding
+    difference by exp(sqrt(g / L) t) ~ 1e15 over such a run; comfort from it, none from the 50 Hz record."""
+    spec = tiny_spec(classes=("C",), speeds_kmh=(20.0,), seeds=(0,), duration=10.0, settle_s=3.0)
+    v = 20.0 / 3.6
+    road = scaled_road(spec, "C", 0)
+    res = sim.simulate(spec.problem, road, duration=spec.duration, speed=v, dt=spec.dt, n_sub=20,
+                       controller=pd_balance(spec.problem, v), x0=rest_start(v, 5.0))
+    assert not res.fell and res.t[1] - res.t[0] == pytest.approx(0.02)
+    fine = st.plant_trajectory(spec, road, res)
+    assert fine is not None and fine.x.shape == (6, 10001) and fine.t[1] == pytest.approx(1e-3)
+    np.testing.assert_allclose(fine.x[:, ::20], res.x, rtol=0, atol=1e-9 * (1 + np.abs(res.x).max()))
+    assert st.run_record(spec, res)["comfort_status"] == st.ComfortStatus.LOW_RATE
+    rec = st.run_record(spec, res, fine)
+    assert rec["comfort_status"] == st.ComfortStatus.COMPUTED and rec["aw_z"] > 0
+
+
 @pytest.mark.slow
 def test_nmpc_sweep_at_the_default_horizon_has_comfort():
     spec = tiny_spec(controller="nmpc", classes=("A",), speeds_kmh=(20.0,), seeds=(0, 1), duration=2.0)

@@ -21,7 +21,7 @@ from ..model import contact_force
 from ..problem import Problem
 from ..results import SimResult
 from ..road import Road
-from ..simulate import simulate
+from ..simulate import plant_step
 from . import comfort
 
 __all__ = ["RUN_VARIABLES", "ComfortStatus", "body_acceleration", "static_load", "run_record",
@@ -53,10 +53,13 @@ RUN_VARIABLES = {
     "crest_z": ("-", "crest factor, vertical (Wk)"),
     "crest_x": ("-", "crest factor, fore-aft (Wd)"),
     "comfort_band": ("-", "index into COMFORT_LABELS of a_v (ISO 2631-1 Annex C); -1 undefined"),
-    "comfort_status": ("-", "ComfortStatus: 0 computed, 1 fell, 2 non-finite acceleration, 3 replay mismatch"),
+    "comfort_status": ("-", "ComfortStatus: 0 computed, 1 fell, 2 non-finite acceleration, 3 replay mismatch, "
+                            "4 sampled below 200 Hz"),
 }
 _INT_VARIABLES = {"lift_offs": np.int32, "comfort_band": np.int8, "comfort_status": np.int8}
 _COMFORT_KEYS = ("aw_z", "aw_x", "a_v", "vdv_z", "vdv_x", "mtvv_z", "mtvv_x", "crest_z", "crest_x")
+#: lowest sampling rate of a comfort record [Hz] (the weightings reach 80-100 Hz)
+MIN_COMFORT_FS = 199.0
 _REPLAY_RTOL = 1e-6  # replayed plant against the NMPC's record at its samples, relative to 1 + max |x| [-]
 
 
@@ -67,13 +70,15 @@ class ComfortStatus(enum.IntEnum):
     FELL = 1
     NON_FINITE = 2
     REPLAY_MISMATCH = 3
+    LOW_RATE = 4
 
     @property
     def message(self) -> str:
         """What the status means, in words."""
         return {0: "computed", 1: "undefined: the run fell",
                 2: "undefined: the body acceleration is not finite",
-                3: "undefined: the plant replayed at dt differs from the NMPC's record"}[int(self)]
+                3: "undefined: the plant replayed at dt differs from the NMPC's record",
+                4: f"undefined: the record is sampled below {MIN_COMFORT_FS:g} Hz"}[int(self)]
 
 
 
@@ -141,11 +146,13 @@ def _num(value) -> float:
 
 def _comfort(spec, plant: SimResult) -> dict:
     """The comfort entries of a record from the plant's trajectory at its own step."""
+    fs = 1.0 / (plant.t[1] - plant.t[0])
+    if fs < MIN_COMFORT_FS:
+        return undefined_comfort(ComfortStatus.LOW_RATE)
     acc = body_acceleration(spec.problem, plant)
     if not np.all(np.isfinite(acc)):
         return undefined_comfort(ComfortStatus.NON_FINITE)
     rec = {}
-    fs = 1.0 / (plant.t[1] - plant.t[0])
     z = comfort.weighted_measures(acc[1], fs, "Wk", discard_s=spec.settle_s)
     x = comfort.weighted_measures(acc[0], fs, "Wd", discard_s=spec.settle_s)
     rec.update(aw_z=z["a_w"], aw_x=x["a_w"], vdv_z=z["vdv"], vdv_x=x["vdv"], mtvv_z=z["mtvv"], mtvv_x=x["mtvv"],
@@ -194,26 +201,39 @@ def undefined_comfort(status: "ComfortStatus") -> dict:
 
 
 def plant_trajectory(spec, road: Road, res: SimResult) -> SimResult | None:
-    """The plant of an NMPC run at its own step ``spec.dt``, replayed from the NMPC's held inputs.
+    """The plant of an NMPC run at its own step ``spec.dt``, between the NMPC's samples.
 
-    ``simulate.simulate`` with the applied inputs as an open-loop sequence, each held for the NMPC's
-    ``sample_s / dt`` plant steps, from the run's first state: the same RK4 steps as ``nmpc.run_nmpc``'s plant.
-    Returns None if the replay differs from the NMPC's record at any sample by more than ``_REPLAY_RTOL``
-    (1 + max |x|), i.e. if it is not the run's trajectory.
+    Every sample k is integrated again from the NMPC's recorded state x_k with its held input u_k by the
+    plant's RK4 (``simulate.plant_step``: the steps ``nmpc.run_nmpc``'s plant takes, evaluated here by CasADi's
+    virtual machine, no compile per road). Each sample starts from the record, so the open-loop instability of
+    the pendulum cannot amplify the rounding difference between the two evaluations.
+
+    Returns
+    -------
+    SimResult or None
+        The trajectory at ``spec.dt`` (states, inputs, road, tyre force; ``saturated`` held per sample), or
+        None if its state at the end of some sample differs from the NMPC's record by more than
+        ``_REPLAY_RTOL`` (1 + max |x|) per state, i.e. if it is not the run's trajectory.
     """
     n_plant = round(res.config["sample_s"] / spec.dt)
     m = res.x.shape[1] - 1  # samples applied
     if m < 1:
         return None
-    u_ff = np.repeat(res.u[:, :m], n_plant, axis=1)
-    fine = simulate(spec.problem, road, duration=m * n_plant * spec.dt, speed=res.config["speed_m_s"],
-                    dt=spec.dt, controller=None, u_ff=u_ff, x0=res.x[:, 0], jit=False, stop_on_fall=False)
-    coarse = fine.x[:, ::n_plant]
-    if coarse.shape != res.x.shape:
-        return None
+    step = plant_step(spec.problem, road, spec.dt, 1, jit=False)
+    samples = step.mapaccum("sample", n_plant).map(m)  # (x_k (6, m), u (2, m n_plant)) -> states after each step
+    U = np.repeat(res.u[:, :m], n_plant, axis=1)
+    X = np.hstack([res.x[:, :1], np.asarray(samples(res.x[:, :m], U))])
     tol = _REPLAY_RTOL * (1.0 + np.max(np.abs(res.x), axis=1, keepdims=True))
-    return fine if np.all(np.abs(coarse - res.x) <= tol) else None
-
+    if not (np.all(np.isfinite(X)) and np.all(np.abs(X[:, ::n_plant] - res.x) <= tol)):
+        return None
+    rd = np.vstack([road.height(X[0]), road.slope(X[0])])
+    F_c = np.asarray(contact_force(spec.problem, "switching").map(X.shape[1])(X, rd)).ravel()
+    u = np.hstack([U, U[:, -1:]])
+    sat = np.hstack([np.repeat(res.saturated[:, :m], n_plant, axis=1), res.saturated[:, m - 1:m]])
+    return SimResult(t=np.arange(X.shape[1]) * spec.dt, x=X, u=u, road=rd, contact=F_c > 0, F_c=F_c,
+                     saturated=sat, fell=False, t_end=float(m * n_plant * spec.dt), success=True,
+                     message="the plant between the NMPC's samples", config=dict(res.config, sample_s=spec.dt),
+                     stats={})
 
 
 def dtype_of(name: str):
