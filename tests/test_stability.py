@@ -539,6 +539,13 @@ def test_stale_temporaries_of_killed_writers_are_removed(tmp_path):
     res = st.run_sweep(spec, checkpoint=tmp_path)
     assert not stale.exists() and live.exists()
     assert res.messages == (f"removed {stale}, a temporary file left by an interrupted checkpoint write",)
+    # the command line also cleans the output folder of its own killed map writes
+    out = tmp_path / "cli"
+    out.mkdir()
+    old_map = out / f".transporter_pd.nc.{host}.{dead.pid}.q1w2.tmp"
+    old_map.write_bytes(b"partial")
+    assert cli_st.main(_cli_argv(out, "--classes", "A", "--speeds", "10", "--seeds", "1")) == 0
+    assert not old_map.exists()
 
 
 def test_an_interrupted_write_leaves_no_temporary_file(tmp_path, monkeypatch):

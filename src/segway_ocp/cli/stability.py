@@ -264,6 +264,8 @@ def _title(spec: SweepSpec) -> str:
 
 def _run(spec: SweepSpec, args, out, cells: list):
     """Run the sweep and write its outputs; returns (SweepResult, JSON record)."""
+    for f in checkpoints.clean_stale_temporaries(out):  # a map write killed in an earlier run
+        print(f"{PROG}: removed {f}, a temporary file left by an interrupted write", file=sys.stderr)
     client = _client(args)
     try:
         with cli.Progress(spec.n_runs * spec.duration, enabled=not args.json) as bar:
