@@ -686,7 +686,7 @@ def test_sweeps_of_other_classes_into_one_folder_keep_their_own_outputs(capsys, 
     assert cli_st.main(argv + ["--classes", "G-H"]) == 0
     second = _last_json(capsys)
     assert not set(first["files"]) & set(second["files"])
-    assert "_A-B_" in first["files"][0] and "_G-H_" in second["files"][0]
+    assert "_classes-A-B_" in first["files"][0] and "_classes-G-H_" in second["files"][0]
     assert list(ck.load_map(first["files"][0])["class"].values) == ["A", "B"]
     assert list(ck.load_map(second["files"][0])["class"].values) == ["G", "H"]
 

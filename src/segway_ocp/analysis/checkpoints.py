@@ -153,9 +153,25 @@ def _data_digest(records: dict, names) -> str:
 
 
 def save_cell(folder, *, key: str, seeds, road_class: str, speed_kmh: float, records: dict) -> str | None:
-    """Checkpoint one cell's records (name -> array over ``seeds``); returns None, or a one-line message if the
-    file could not be written (the records are still in the caller's hands: a failed checkpoint loses nothing
-    but the resume)."""
+    """Checkpoint one cell's records.
+
+    Parameters
+    ----------
+    folder : path
+        The sweep's checkpoint folder.
+    key, seeds, road_class
+        The sweep key, the seeds (in order), the class.
+    speed_kmh : float
+        The cell's speed [km/h], recorded exactly.
+    records : dict
+        Variable name -> array over ``seeds``.
+
+    Returns
+    -------
+    str or None
+        None, or a one-line message if the file could not be written (the records are still in the caller's
+        hands: a failed checkpoint loses nothing but the resume).
+    """
     import xarray as xr
 
     names = sorted(records)

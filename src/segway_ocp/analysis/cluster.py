@@ -39,7 +39,15 @@ def local_client(n_workers: int | None = None):
 
 
 def connect(address: str, timeout: float = 5.0):
-    """A Client of the Dask scheduler at ``address``; raises ConnectionError within about ``timeout`` s."""
+    """A Client of the Dask scheduler at ``address`` (``tcp://host:port``).
+
+    Parameters
+    ----------
+    address : str
+        The scheduler's address.
+    timeout : float
+        Seconds to wait [s]; ConnectionError (one line) after about that long.
+    """
     from distributed import Client
 
     try:

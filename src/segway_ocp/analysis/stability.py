@@ -67,7 +67,7 @@ import numpy as np
 
 from .. import nmpc as _nmpc
 from .._casadi import BoundedCache, digest
-from ..controllers import linear_feedback, pd_balance, start_state
+from ..controllers import batch_runs, linear_feedback, pd_balance, start_state
 from ..lqr import design_lqr
 from ..model import ode
 from ..problem import Problem
@@ -117,8 +117,9 @@ def _check_grid(spec) -> tuple:
 
 def _check_times(spec) -> None:
     """Validate duration, dt, theta0, settle and threshold; raises ValueError naming the field."""
-    if not (math.isfinite(spec.duration) and 0 < spec.duration <= 3600):
-        raise ValueError(f"duration = {_fmt(spec.duration)} is not allowed; expected a time in (0, 3600] s")
+    if not (math.isfinite(spec.duration) and 1 <= spec.duration <= 3600):
+        raise ValueError(f"duration = {_fmt(spec.duration)} is not allowed; expected a time in [1, 3600] s (comfort "
+                         "needs a record of 1 s)")
     if not (math.isfinite(spec.dt) and 0 < spec.dt <= 5e-3):
         raise ValueError(f"dt = {_fmt(spec.dt)} is not allowed; expected a step in (0, 0.005] s (comfort needs "
                          "a sampling rate of 200 Hz or more)")
@@ -335,15 +336,13 @@ def _scaled(road: Road, scale: float) -> Road:
                 meta=road.meta)
 
 
-def _batch_runs(spec: SweepSpec, task: Task, ctrl) -> list[dict]:
-    """The run list of one cell for ``simulate_batch``: every seed from the one start state."""
-    v = task.speed_kmh / 3.6
-    x0 = start_state(v, math.radians(spec.theta0_deg))
+def _batch_runs(spec: SweepSpec, task: Task, ctrl) -> list:
+    """The run list of one cell for ``simulate_batch`` (``controllers.batch_runs``: the one start state)."""
     index = {s: j for j, s in enumerate(spec.seeds)}
-    scale = sweep_roads(spec, task.road_class)[1]
     cfg = {"road": task.road_class, "problem": spec.problem.name, "controller": spec.controller}
-    return [{"road": index[s], "scale": scale, "speed": v, "x0": x0, "c": ctrl.c, "config": dict(cfg, seed=s)}
-            for s in task.seeds]
+    return batch_runs([task.speed_kmh / 3.6] * len(task.seeds), theta0=math.radians(spec.theta0_deg),
+                      controllers=[ctrl] * len(task.seeds), road=[index[s] for s in task.seeds],
+                      scale=sweep_roads(spec, task.road_class)[1], config=[dict(cfg, seed=s) for s in task.seeds])
 
 
 def _batch_records(spec: SweepSpec, task: Task, progress) -> list[dict]:

@@ -162,7 +162,8 @@ def summary_csv(ds) -> str:
 
 
 def exact_number(x: float) -> str:
-    """``x`` as short text that reads back as the same float: ``%g`` when that is exact, else ``repr``."""
+    """``x`` (any unit, e.g. a speed [km/h]) as short text that reads back as the same float: ``%g`` when that
+    is exact, else ``repr``."""
     x = float(x)
     short = f"{x:g}"
     return short if float(short) == x else repr(x)

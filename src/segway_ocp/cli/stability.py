@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import sys
 
 import numpy as np
@@ -30,7 +29,6 @@ __all__ = ["parse_speeds", "parse_classes", "output_stem", "main", "MAX_SEEDS", 
 PROG = "python -m segway_ocp.stability"
 MAX_SEEDS = 200  # road seeds per cell (all are compiled into one road bank)
 MAX_RUN_SECONDS_PER_CELL = 4000.0  # seeds x duration [s]: a cell's trajectories are held in memory at once
-EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell's convention
 
 
 def parse_speeds(text: str) -> tuple:
@@ -81,11 +79,12 @@ def parse_classes(text: str | None, problem: Problem) -> tuple:
     return tuple(sorted(chosen))
 
 
-def output_stem(spec: SweepSpec) -> str:
-    """The outputs' file stem: what was run, and a digest of every setting (two sweeps, two names).
+def output_stem(out, spec: SweepSpec):
+    """The outputs' path stem in ``out``: what was run, and a digest of every setting (two sweeps, two names).
 
-    ``<problem>_<controller>_<classes>_<speeds>kmh_<seeds>_<duration>s_<digest>``, e.g.
-    ``transporter_lqr_A-H_5-40kmh_seeds0-19_20s_1a2b3c4d``.
+    ``cli.common.output_stem`` with the classes (a range like ``A-H`` when contiguous), the speed range, the
+    seeds and an 8-digit digest of ``spec.describe()`` (exact speeds, seeds, theta0, settle, threshold), e.g.
+    ``transporter_lqr_20s_dt0p001_classes-A-H_speeds-5-40kmh_seeds-0-19_id-1a2b3c4d``.
     """
     table = sorted(class_table(spec.problem))
     idx = [table.index(c) for c in spec.classes]
@@ -94,10 +93,11 @@ def output_stem(spec: SweepSpec) -> str:
     v = spec.speeds_kmh
     speeds = exact_number(v[0]) if len(v) == 1 else f"{exact_number(v[0])}-{exact_number(v[-1])}"
     s = spec.seeds
-    seeds = f"seeds{s[0]}-{s[-1]}" if s == tuple(range(s[0], s[-1] + 1)) else f"{len(s)}seeds"
+    seeds = f"{s[0]}-{s[-1]}" if s == tuple(range(s[0], s[-1] + 1)) else f"{len(s)}of{s[0]}-{s[-1]}"
     what = {k: val for k, val in spec.describe().items() if k != "key"}
-    return (f"{spec.problem.name}_{spec.controller}_{classes}_{speeds}kmh_{seeds}_{exact_number(spec.duration)}s_"
-            f"{digest(json.dumps(what, sort_keys=True))[:8]}")
+    return cli.output_stem(out, problem=spec.problem.name, controller=spec.controller, duration_s=spec.duration,
+                           dt_s=spec.dt, classes=classes, speeds=speeds.replace(".", "p") + "kmh", seeds=seeds,
+                           id=digest(json.dumps(what, sort_keys=True))[:8])
 
 
 def _parser():
@@ -180,18 +180,6 @@ def _spec_from_args(args) -> SweepSpec:
         raise cli.UsageError(msg.replace("controller 'nmpc'", "--controller nmpc")) from None
 
 
-def _out_folder(args):
-    """``--out`` (default results/stability/), created and checked writable before any work."""
-    try:
-        out = cli.out_dir(args, "stability")
-    except OSError as exc:
-        raise cli.UsageError(f"--out {args.out!r} is not allowed: {exc.strerror or exc}; expected a folder "
-                             "that can be created or written") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise cli.UsageError(f"--out {str(out)!r} is not allowed: it is not writable; expected a writable folder")
-    return out
-
-
 def _client(args):
     """The Dask client of ``--scheduler`` (None: in-process); raises UsageError if it cannot connect."""
     if args.scheduler is None:
@@ -240,8 +228,8 @@ def _write_outputs(res, spec: SweepSpec, out, scheduler: str | None) -> dict:
     from ..plots.stability import plot_map
 
     ds = res.dataset
-    stem = output_stem(spec)  # may hold a dot (1.5s): never Path.with_suffix
-    nc, csv, png, js = (out / f"{stem}{end}" for end in (".nc", "_summary.csv", ".png", ".json"))
+    stem = output_stem(out, spec)
+    nc, csv, png, js = (stem.parent / f"{stem.name}{end}" for end in (".nc", "_summary.csv", ".png", ".json"))
     checkpoints.write_netcdf_atomic(ds, nc)
     write_text_atomic(csv, summary_csv(ds))
     plot_map(ds, png, title=_title(spec))
@@ -293,7 +281,7 @@ def main(argv=None) -> int:
     where = None
     try:
         spec = _spec_from_args(args)
-        out = _out_folder(args)
+        out = cli.check_out(args, "stability")
         where = out / "checkpoints" / spec.key()
         res, rec = _run(spec, args, out, cells)
     except cli.UsageError as exc:
@@ -302,9 +290,9 @@ def main(argv=None) -> int:
         kept = f"; finished cells are checkpointed in {where} (run the same command to resume)" if where else ""
         n = len(cells)
         print(f"{PROG}: interrupted after {n} cell{'' if n == 1 else 's'} of this run{kept}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return cli.EXIT_INTERRUPTED
     if args.json:
-        print(json.dumps(rec))
+        cli.print_json(rec)
     else:
         print(_title(spec))
         _print_tables(res.dataset, spec)
