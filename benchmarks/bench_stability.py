@@ -52,7 +52,7 @@ def bench_paths(n_runs: int, duration: float, n_loop: int, ivp_duration: float) 
     from segway_ocp import load_problem, ode
     from segway_ocp import simulate as sim
     from segway_ocp.analysis import stability as st
-    from segway_ocp.controllers import start_state
+    from segway_ocp.controllers import batch_runs
     from segway_ocp.road import Road
 
     p = load_problem("transporter")
@@ -61,8 +61,8 @@ def bench_paths(n_runs: int, duration: float, n_loop: int, ivp_duration: float) 
     spec = st.SweepSpec(problem=p, controller=name, classes=("D",), speeds_kmh=(20.0,),
                         seeds=tuple(range(n_runs)), duration=duration, settle_s=min(3.0, duration - 1.0))
     roads, a = st.sweep_roads(spec, "D")
-    x0 = start_state(v, math.radians(spec.theta0_deg))
-    runs = [{"road": j, "scale": a, "speed": v, "x0": x0, "c": ctrl.c} for j in range(n_runs)]
+    runs = batch_runs([v] * n_runs, theta0=math.radians(spec.theta0_deg), controllers=[ctrl] * n_runs,
+                      road=list(range(n_runs)), scale=a)
     out = {"controller": name, "runs": n_runs, "duration_s": duration}
 
     # 1. batched (first call compiles; the second is timed)
@@ -84,7 +84,7 @@ def bench_paths(n_runs: int, duration: float, n_loop: int, ivp_duration: float) 
     for j in range(n_loop):
         scaled = Road(s=roads[j].s, heights=a * roads[j].heights, slopes=a * roads[j].slopes)
         t0 = time.perf_counter()
-        r = sim.simulate(p, scaled, duration=duration, speed=v, controller=ctrl, x0=np.array(runs[j]["x0"]))
+        r = sim.simulate(p, scaled, duration=duration, speed=v, controller=ctrl, x0=runs[j].x0)
         walls.append(time.perf_counter() - t0)
         builds.append(r.stats.get("build_s", 0.0))
         n = min(r.x.shape[1], res[j].x.shape[1])
@@ -107,7 +107,7 @@ def bench_paths(n_runs: int, duration: float, n_loop: int, ivp_duration: float) 
         return np.asarray(f(x, u, np.array([rd.height(x[0]), rd.slope(x[0])]))).ravel()
 
     t0 = time.perf_counter()
-    sol = solve_ivp(rhs, (0.0, ivp_duration), np.array(runs[0]["x0"]), method="RK45", rtol=1e-6, atol=1e-8)
+    sol = solve_ivp(rhs, (0.0, ivp_duration), runs[0].x0, method="RK45", rtol=1e-6, atol=1e-8)
     wall = time.perf_counter() - t0
     out["ivp_duration_s"] = ivp_duration
     out["ivp_sim_s_per_s"] = ivp_duration / wall
