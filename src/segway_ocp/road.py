@@ -369,7 +369,12 @@ class Road:
     def from_spec(cls, text: "str | RoadChoice", length: float, seed: int = 0, *, problem: Problem | None = None,
                   ds: float = DEFAULT_DS, lead_in: float = DEFAULT_LEAD_IN,
                   envelope: bool | None = None) -> "Road":
-        """The road a ``--road`` value names (``parse_road_spec``): an ISO class or an obstacle road."""
+        """The road a ``--road`` value names (``parse_road_spec``): an ISO class or an obstacle road.
+
+        ``length`` [m] is the least road length, ``ds`` [m] the grid step, ``lead_in`` [m] the raised-cosine
+        fade-in; ``seed`` picks the ISO realisation; ``envelope`` (default: when the problem uses the gradient
+        law) applies the wheel's envelope.
+        """
         choice = text if isinstance(text, RoadChoice) else parse_road_spec(text, problem)
         if choice.is_obstacle:
             return cls.obstacle(choice, problem=problem, length=length, ds=ds, lead_in=lead_in, envelope=envelope)
@@ -378,7 +383,7 @@ class Road:
 
     @classmethod
     def flat(cls, length: float = 100.0, *, ds: float = DEFAULT_DS) -> "Road":
-        """A flat road (yr = 0)."""
+        """A flat road (yr = 0) of ``length`` [m] on a grid of step ``ds`` [m]."""
         _check_length(length, ds)
         n = int(math.ceil(length / ds))
         return cls._from_periodic(np.zeros(n), np.zeros(n), ds, "flat", {"period_m": n * ds, "ds_m": ds})
