@@ -8,6 +8,7 @@ from ..lqr import LQRDesign, design_dlqr, design_lqr
 from ..model import INPUT_NAMES
 from ..simulate import simulate
 from . import common as cli
+from .export import add_animate, add_export_c, export_lqr_from_args, write_animation
 
 PROG = "python -m segway_ocp.lqr"
 DESIGNS = ("continuous", "discrete")
@@ -37,6 +38,8 @@ def _parser() -> cli.ArgParser:
     parser.add_argument("--design", default="continuous", choices=DESIGNS,
                         help="continuous LQR (control.lqr) or discrete LQR at --dt (control.dlqr) "
                              "(default continuous)")
+    add_animate(parser)
+    add_export_c(parser)
     return parser
 
 
@@ -75,6 +78,10 @@ def main(argv=None) -> int:
     overrides = {"controller": "lqr", "theta0_deg": args.theta0, "lqr": {k: summary[k] for k in (
         "design", "dt_s", "method", "K", "closed_loop_eigenvalues", "margins", "riccati_residual")},
         "sampled_spectral_radius": rho}
-    cli.finish(res, stem, args, title=f"lqr: {problem.name}, road {road_cls}, {args.speed:g} km/h, "
-                                      f"theta0 {args.theta0:g} deg", record_overrides=overrides)
+    title = f"lqr: {problem.name}, road {road_cls}, {args.speed:g} km/h, theta0 {args.theta0:g} deg"
+    if args.animate is not None:
+        overrides["animation"] = str(write_animation(res, args, stem, problem=problem, road=road, title=title))
+    if args.export_c:
+        overrides["export_c"] = str(export_lqr_from_args(args, problem, road, d, x0=cli.initial_state(args)))
+    cli.finish(res, stem, args, title=title, record_overrides=overrides)
     return 0

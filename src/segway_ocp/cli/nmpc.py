@@ -11,6 +11,7 @@ from ..plots.nmpc import plot_nmpc
 from ..results import closed_loop_record, save_result
 from ..simulate import simulate
 from . import common as cli
+from .export import add_animate, add_export_c, export_nmpc_from_args, nmpc_overlays, write_animation
 
 __all__ = ["main"]
 
@@ -34,6 +35,8 @@ def _parser():
     parser.add_argument("--no-compare", action="store_true", help="skip the DLQR run beside the NMPC's")
     parser.add_argument("--no-jit", action="store_true",
                         help="run on CasADi's virtual machine, no gcc (5-10x slower; for debugging)")
+    add_export_c(parser)
+    add_animate(parser)
     return parser
 
 
@@ -107,6 +110,7 @@ def _run(args, problem, opts, out) -> int:
     nm = build_nmpc(problem, v, options=opts,
                     on_compile=lambda: print("compiling the NMPC (once) ...", file=sys.stderr, flush=True))
     x0 = start_state(v, math.radians(args.theta0))
+    c_dir = export_nmpc_from_args(args, nm, road, v, x0) if args.export_c else None
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = run_nmpc(problem, road, duration=args.duration, speed=v, x0=x0, nmpc=nm, progress=bar.update,
                        deadline=None if opts.mode == "ipopt" else "dt",
@@ -123,6 +127,12 @@ def _run(args, problem, opts, out) -> int:
     rec = closed_loop_record(res, mode=opts.mode, horizon=opts.horizon, nmpc_dt_s=opts.dt,
                              **{k: st[k] for k in keys})
     rec["files"] = [str(stem) + ".npz", str(stem) + ".json"] + [str(p) for p in pngs]
+    if args.animate is not None:
+        preview, predicted = nmpc_overlays(res, nm, road, v)
+        rec["files"].append(str(write_animation(res, args, stem, problem=problem, road=road, preview=preview,
+                                                predicted=predicted, title=f"nmpc ({opts.mode}): {problem.name}, "
+                                                f"{args.road}, {args.speed:g} km/h")))
+    rec["export_c"] = str(c_dir) if c_dir else None
     rec["status_line"] = cli.status_line(rec)
     rec["lqr"] = None if args.no_compare else _compare(problem, road, nm, v, x0, args)
     if args.json:

@@ -6,6 +6,7 @@ import math
 
 from ..simulate import INTEGRATORS, simulate
 from . import common as cli
+from .export import add_animate, write_animation
 
 PROG = "python -m segway_ocp.simulate"
 
@@ -17,6 +18,7 @@ def _parser() -> cli.ArgParser:
     cli.add_dt(parser)
     parser.add_argument("--controller", default=cli.DEFAULT_CONTROLLER, choices=cli.CONTROLLERS,
                         help=f"feedback law (default {cli.DEFAULT_CONTROLLER})")
+    add_animate(parser)
     return parser
 
 
@@ -46,7 +48,10 @@ def main(argv=None) -> int:
     stem = cli.output_stem(out, problem=problem.name, road=road_cls, speed_kmh=args.speed, seed=args.seed,
                            controller=args.controller, duration_s=args.duration, dt_s=args.dt,
                            integrator=args.integrator, theta0=args.theta0)
-    cli.finish(res, stem, args, title=f"simulate: {problem.name}, road {road_cls}, {args.speed:g} km/h, "
-                                      f"{args.controller}, theta0 {args.theta0:g} deg",
-               record_overrides={"theta0_deg": args.theta0, "theta0_rad": math.radians(args.theta0)})
+    title = (f"simulate: {problem.name}, road {road_cls}, {args.speed:g} km/h, {args.controller}, "
+             f"theta0 {args.theta0:g} deg")
+    overrides = {"theta0_deg": args.theta0, "theta0_rad": math.radians(args.theta0)}
+    if args.animate is not None:
+        overrides["animation"] = str(write_animation(res, args, stem, problem=problem, road=road, title=title))
+    cli.finish(res, stem, args, title=title, record_overrides=overrides)
     return 0
