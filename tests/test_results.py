@@ -84,3 +84,25 @@ def test_save_and_load_round_trip(tmp_path):
     np.testing.assert_array_equal(back.x, res.x)
     np.testing.assert_array_equal(back.saturated, res.saturated)
     assert back.status is RunStatus.COMPLETED and back.message == res.message and back.config["seed"] == 3
+
+
+def test_to_xarray_round_trips_through_netcdf(tmp_path):
+    """Every signal, its units and the run's metadata survive to_xarray -> NetCDF -> from_xarray exactly."""
+    import xarray as xr
+
+    road = Road.sine(0.01, 2.0, 50.0)
+    res = simulate(transporter(), road, duration=0.3, speed=3.0, dt=1e-3, jit=False,
+                   u_ff=np.vstack([np.full(300, 150.0), np.zeros(300)]), config={"road": "sine"})
+    ds = res.to_xarray()
+    assert ds["theta"].attrs["units"] == "rad" and ds["tau"].attrs["units"] == "N m" and ds["time"].size == res.t.size
+    path = tmp_path / "run.nc"
+    ds.to_netcdf(path, engine="h5netcdf")
+    with xr.open_dataset(path, engine="h5netcdf") as back:
+        again = type(res).from_xarray(back.load())
+    for name in ("t", "x", "u", "road", "F_c"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(res, name))
+    np.testing.assert_array_equal(again.contact, res.contact)
+    np.testing.assert_array_equal(again.saturated, res.saturated)
+    assert again.saturated[0].sum() == res.saturated[0].sum() > 0  # the 150 N m input is beyond tau_max = 100
+    assert (again.fell, again.status, again.message, again.config) == (res.fell, res.status, res.message,
+                                                                      json_safe(res.config))

@@ -23,6 +23,7 @@ from typing import BinaryIO, Callable
 import numpy as np
 
 from . import __version__
+from .model import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 
 __all__ = ["RunStatus", "SimResult", "closed_loop_record", "save_result", "load_result", "write_atomic",
            "write_json_atomic", "write_text_atomic", "strict_json", "json_safe", "versions"]
@@ -111,6 +112,21 @@ class SimResult:
     def theta_deg(self) -> np.ndarray:
         """Pitch [deg]."""
         return np.degrees(self.x[2])
+
+    def to_xarray(self):
+        """The run as an ``xarray.Dataset``: one variable per signal over the coordinate ``time`` [s].
+
+        Each variable carries its ``units`` attribute (states and inputs from ``model.STATE_UNITS`` /
+        ``INPUT_UNITS``); ``config``, ``stats`` and the outcome are JSON text attributes, so the dataset
+        writes to NetCDF as it is (``ds.to_netcdf(path, engine="h5netcdf")``) and ``from_xarray`` reads it back.
+        Job-specific arrays of ``extra`` with one value per sample become variables ``extra_<name>``.
+        """
+        return _to_xarray(self)
+
+    @classmethod
+    def from_xarray(cls, ds) -> "SimResult":
+        """The run that ``to_xarray`` wrote (also after a NetCDF round trip)."""
+        return _from_xarray(cls, ds)
 
     def metrics(self, speed: float | None = None) -> dict:
         """Pitch, speed-error, torque, saturation and flight figures of the run (SPEC section 6 keys).
@@ -274,6 +290,53 @@ def _json_default(o):
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _signal_table():
+    """(variable name, field, row or None, units) of every signal a SimResult holds."""
+    rows = [(n, "x", i, u) for i, (n, u) in enumerate(zip(STATE_NAMES, STATE_UNITS))]
+    rows += [(n, "u", i, u) for i, (n, u) in enumerate(zip(INPUT_NAMES, INPUT_UNITS))]
+    rows += [("yr", "road", 0, "m"), ("yr_slope", "road", 1, "1"), ("F_c", "F_c", None, "N"),
+             ("contact", "contact", None, "1"), ("saturated_tau", "saturated", 0, "1"),
+             ("saturated_tau_w", "saturated", 1, "1")]
+    return rows
+
+
+def _to_xarray(res: SimResult):
+    import xarray as xr
+
+    data = {}
+    for name, fld, row, units in _signal_table():
+        arr = getattr(res, fld)
+        arr = arr if row is None else arr[row]
+        if arr.dtype == bool:
+            arr = arr.astype(np.int8)  # NetCDF has no boolean type
+        data[name] = ("time", arr, {"units": units})
+    for k, v in res.extra.items():
+        v = np.asarray(v)
+        if v.ndim == 1 and v.size == res.t.size and v.dtype.kind in "fiub":
+            data[f"extra_{k}"] = ("time", v)
+    attrs = {"fell": int(res.fell), "t_end_s": float(res.t_end), "success": int(res.success),
+             "message": res.message, "status": "" if res.status is None else res.status.name,
+             "config_json": strict_json(res.config), "stats_json": strict_json(res.stats),
+             "versions_json": strict_json(versions())}
+    return xr.Dataset(data, coords={"time": ("time", res.t, {"units": "s"})}, attrs=attrs)
+
+
+def _from_xarray(cls, ds):
+    def rows(fld, names):
+        return np.vstack([ds[n].values for n in names])
+
+    table = _signal_table()
+    names = {fld: [n for n, f, _, _ in table if f == fld] for fld in ("x", "u", "road", "saturated")}
+    extra = {k[6:]: ds[k].values for k in ds.data_vars if k.startswith("extra_")}
+    return cls(t=ds["time"].values, x=rows("x", names["x"]), u=rows("u", names["u"]),
+               road=rows("road", names["road"]), contact=ds["contact"].values.astype(bool),
+               F_c=ds["F_c"].values, saturated=rows("saturated", names["saturated"]).astype(bool),
+               fell=bool(ds.attrs["fell"]), t_end=float(ds.attrs["t_end_s"]), success=bool(ds.attrs["success"]),
+               message=str(ds.attrs["message"]), config=json.loads(ds.attrs["config_json"]),
+               stats=json.loads(ds.attrs["stats_json"]), extra=extra,
+               status=RunStatus[ds.attrs["status"]] if ds.attrs.get("status") else None)
 
 
 def save_result(res: SimResult, stem) -> tuple[Path, Path]:
