@@ -89,7 +89,7 @@ def road_table(roads) -> RoadTable:
 
 
 def locate(s, grid, j):
-    """Table indices (4 per point, point after point) and t of the points s (SX), as ``Road._locate``."""
+    """Table indices (4 per point, point after point) and t of the points s [m] (SX), as ``Road._locate``."""
     n, ds = grid[0], grid[1]
     period = n * ds
     sw = s - period * ca.floor(s / period)
@@ -137,7 +137,7 @@ def plant_sample(problem: Problem, dt: float, n_steps: int, cap: int) -> ca.Func
     return ca.Function("plant_sample", [X, U, T, G, R], [x], ["x", "u", "table", "grid", "rd"], ["x_next"])
 
 
-def guards(x, xn, alive, fall):
+def guards(xn, alive, fall):
     """(finite, upright, run status of the sample) as in ``simulate``: NaN compares false."""
     finite = 1
     for i in range(NX):
@@ -166,7 +166,7 @@ def law_sample(problem: Problem, ctrl: Controller, h: float, n_steps: int, cap: 
     u_raw = ca.if_else(fin, u_raw, 0)
     u = ca.fmin(ca.fmax(u_raw, -lim), lim)
     xn = plant(x, u, T, G, ca.vertcat(run[2], run[1]))
-    finite, upright, status = guards(x, xn, alive, fall)
+    finite, upright, status = guards(xn, alive, fall)
     ok = ca.logic_and(ca.logic_and(alive > 0.5, finite), upright)
     zn = ca.vertcat(ca.if_else(ok, xn, x), ok)
     rd = road_at(T, G, ca.vertcat(run[2], run[1]))(x[0])  # the road and tyre force at the sample's start

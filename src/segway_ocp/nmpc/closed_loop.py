@@ -52,8 +52,8 @@ def _check_run(nm: NMPC, duration, speed, x0, plant_dt):
 class _Loop:
     """The controller's memory between samples and the per-sample records."""
 
-    def __init__(self, nm: NMPC, n: int):
-        self.nm, self.plan, self.streak, self.preview = nm, None, 0, True
+    def __init__(self, nm: NMPC, n: int, preview: bool = True):
+        self.nm, self.plan, self.streak, self.preview = nm, None, 0, preview
         self.shift, self.initial = dense_call(nm.shift), dense_call(nm.initial)  # buffered: no DM conversions
         self.u_prev = np.zeros(2)
         self.counts = Counter()
@@ -158,15 +158,13 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     """
     if nmpc is None:
         nmpc = build_nmpc(problem, speed, mode=mode, **({} if jit is None else {"jit": jit}), **build_options)
-    nm = nmpc
-    jit = nm.options.jit if jit is None else jit
+    nm, jit = nmpc, (nmpc.options.jit if jit is None else jit)
     v = float(speed)
     n, n_plant, x = _check_run(nm, duration, v, x0, plant_dt)
     deadline = nm.dt if deadline == "dt" else deadline
     plant = plant if plant is not None else plant_step(problem, road, plant_dt, n_plant, jit=jit)
     faults = set(int(k) for k in faults)
-    lp = _Loop(nm, n)
-    lp.preview = bool(preview)
+    lp = _Loop(nm, n, bool(preview))
     X, U = np.zeros((6, n + 1)), np.zeros((2, n))
     X[:, 0] = x
     code, m = 0, 0

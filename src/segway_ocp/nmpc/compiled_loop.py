@@ -132,7 +132,7 @@ def _nmpc_sample(nm: NMPC, plant_dt: float, cap: int) -> ca.Function:
     pv = _preview(nm, cap)(x[0], run, T, G)
     u, sstat, fb, (plan, has, streak), rec = _nmpc_control(nm, z, k, fault, pv, ref)
     xn = plant(x, u, T, G, ca.vertcat(run[2], run[1]))
-    finite, upright, status = guards(x, xn, alive, nm.problem.limits.fall_angle)
+    finite, upright, status = guards(xn, alive, nm.problem.limits.fall_angle)
     live = ca.logic_and(alive > 0.5, finite)
     x_rec = ca.if_else(live, xn, x)
     zn = ca.vertcat(x_rec, ca.logic_and(live, upright), ca.if_else(live, plan, z[NX + 1:NX + 1 + nm.n_plan]),
@@ -275,7 +275,8 @@ class CompiledLoop:
         if faults is not None:
             fa = np.asarray(faults, float)
             F[:, :min(n, fa.shape[1])] = fa[:, :n]
-        Z, R, C = self._start(runs, self.preview if preview is None else preview)
+        preview = self.preview if preview is None else bool(preview)
+        Z, R, C = self._start(runs, preview)
         call = self._mapped(nr)
         X0 = Z[:NX].copy()
         pieces = []
@@ -294,7 +295,9 @@ class CompiledLoop:
         outs = {nm_: np.concatenate([p[j] for p in pieces], axis=2)[:, :, :n].transpose(1, 0, 2)
                 for j, nm_ in enumerate(names)}
         outs = self._pad(outs, n)
-        return self._batch(outs, X0, n, wall, tuple(runs))
+        b = self._batch(outs, X0, n, wall, tuple(runs))
+        b.meta["preview"] = preview if self.kind == "nmpc" else None
+        return b
 
     @staticmethod
     def _pad(outs: dict, n: int) -> dict:
@@ -320,7 +323,7 @@ class CompiledLoop:
                          meta={"controller": self.name, "compiled": self.compiled, "build_s": self.build_s})
 
     def results(self, roads, runs, *, duration: float, **kw) -> list[SimResult]:
-        """``run`` as one ``SimResult`` per run (arrays at the samples, as ``run_nmpc`` and ``simulate`` give)."""
+        """``run`` (``duration`` [s], the same arguments) as one ``SimResult`` per run (as ``run_nmpc`` gives)."""
         tab = roads if isinstance(roads, RoadTable) else road_table(roads)
         b = self.run(tab, runs, duration=duration, **kw)
         return [_result(self, tab, b, i, duration) for i in range(len(b.runs))]
@@ -347,7 +350,7 @@ def _result(loop: CompiledLoop, tab: RoadTable, b: LoopBatch, i: int, duration: 
            "speed_kmh": 3.6 * r.speed, "contact": "switching", "road_label": road.label, "problem": problem.name,
            "controller": loop.name, "loop": "compiled", **r.config}
     if loop.nmpc is not None:
-        cfg.update(horizon=loop.nmpc.horizon, mode=loop.nmpc.mode, preview=bool(b.outputs and loop.preview))
+        cfg.update(horizon=loop.nmpc.horizon, mode=loop.nmpc.mode, preview=b.meta["preview"])
     fell = status.stopped_early
     extra = {k: v[i, 0, :m] for k, v in b.outputs.items() if v.shape[1] == 1}
     return SimResult(t=t, x=X, u=u_full, road=rd, contact=Fc > 0, F_c=Fc,
