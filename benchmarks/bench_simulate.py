@@ -34,7 +34,7 @@ from segway_ocp.loop import plant_sample, road_table
 from segway_ocp.nmpc import run_nmpc
 from segway_ocp.nmpc.compiled_loop import compiled_loop
 from segway_ocp.road import road_bank
-from segway_ocp.simulate import _sample_function, batch_runs, simulate, simulate_batch
+from segway_ocp.simulate import _sample_function, batch_runs, plant_step, simulate, simulate_batch
 
 
 def best(fn, repeat):
@@ -60,9 +60,9 @@ def profile(p, road, ctrl, tab):
 
 def single_rows(args, p, road, v, x0, ctrl, T, dt):
     n_steps = int(round(T / dt))
-    first = simulate(p, road, duration=T, speed=v, controller=ctrl, x0=x0, dt=dt, chunk=2000)
+    first = simulate(p, road, duration=T, speed=v, controller=ctrl, x0=x0, dt=dt, chunk=2000, road_as_data=False)
     t_single, res = best(lambda: simulate(p, road, duration=T, speed=v, controller=ctrl, x0=x0, dt=dt,
-                                          chunk=2000), args.repeat)
+                                          chunk=2000, road_as_data=False), args.repeat)
     assert res.success, res.message
     tab = road_table([road])
     tb = time.perf_counter()
@@ -82,7 +82,11 @@ def single_rows(args, p, road, v, x0, ctrl, T, dt):
     t_lb, lb = best(lambda: loop.run(tab, runs, duration=T), args.repeat)
     np.testing.assert_allclose(lb.x[-1], bres[-1].x, rtol=0, atol=1e-9)
     builds = (first.stats.get("build_s", float("nan")), loop_build)
+    t_new, res_new = best(lambda: simulate(p, road, duration=T, speed=v, controller=ctrl, x0=x0, dt=dt),
+                          args.repeat)
+    np.testing.assert_allclose(res_new.x, res.x, rtol=0, atol=1e-9)
     return n_steps, [("previous: simulate (road_bank interpolant)", n_steps / t_single),
+                     ("simulate now (road table input)", n_steps / t_new),
                      ("compiled loop, 1 run (road table input)", n_steps / t_loop),
                      (f"previous: simulate_batch of {nb} (map, threads)", nb * n_steps / t_batch),
                      (f"compiled loop, {nb} runs (map, threads)", nb * n_steps / t_lb),
@@ -117,8 +121,9 @@ def closed_loop_rows(args):
     law = compiled_loop(p, ctrl, roads=tab)
     T = args.loop_duration
     t_law, _ = best(lambda: law.run(tab, runs, duration=T), args.repeat)
-    t_sb, _ = best(lambda: simulate_batch(p, roads, duration=T, runs=batch_runs([v] * nr, road=list(range(nr))),
-                                          controller=ctrl), 1)
+    sb_runs = batch_runs([v] * nr, road=list(range(nr)))
+    simulate_batch(p, roads, duration=T, runs=sb_runs, controller=ctrl)  # its compile (per road bank) not timed
+    t_sb, _ = best(lambda: simulate_batch(p, roads, duration=T, runs=sb_runs, controller=ctrl), args.repeat)
     rows = [("PD law: previous simulate_batch", nr * T / t_sb), ("PD law: compiled loop", nr * T / t_law)]
     if args.no_nmpc:
         return rows, None
@@ -127,7 +132,8 @@ def closed_loop_rows(args):
     build = time.perf_counter() - tb
     t_nm, bn = best(lambda: nm_loop.run(tab, runs, duration=T), 1)
     Tp = min(T, 2.0)
-    t_py, _ = best(lambda: run_nmpc(p, roads[0], duration=Tp, speed=v, nmpc=nm_loop.nmpc), 1)
+    plant = plant_step(p, roads[0], 1e-3, int(round(nm_loop.sample_time / 1e-3)))  # its compile not timed
+    t_py, _ = best(lambda: run_nmpc(p, roads[0], duration=Tp, speed=v, nmpc=nm_loop.nmpc, plant=plant), 1)
     rows += [("NMPC RTI: previous run_nmpc (Python loop, 1 core)", Tp / t_py),
              (f"NMPC RTI: compiled loop ({nr} runs, threads)", bn.simulated_s / t_nm)]
     return rows, build
@@ -155,13 +161,13 @@ def main(argv=None) -> int:
     rows.append(("scipy solve_ivp RK45 (RHS evals / 4)", ivp))
     print()
     print(f"{'method':<50} {'RK4 steps/s':>12} {'vs solve_ivp':>13} {'vs previous':>12}")
-    previous = {1: rows[0][1], 3: rows[2][1]}  # each compiled-loop row against the previous path above it
+    previous = {1: rows[0][1], 2: rows[0][1], 4: rows[3][1]}  # against the previous path above
     for i, (name, rate) in enumerate(rows):
         ratio = f"{rate / previous[i]:>12.2f}" if i in previous else f"{'':>12}"
         print(f"{name:<50} {rate:>12.3e} {rate / ivp:>13.1f} {ratio}")
     print(f"one-off builds: simulate {builds[0]:.2f} s (per road), compiled loop {builds[1]:.2f} s (per capacity); "
           f"solve_ivp final pitch differs from RK4 by {err_ivp:.1e} rad")
-    single = max(rows[0][1], rows[1][1])
+    single = rows[1][1]
     print(f"goal single trajectory >= 7e6 RK4 steps/s -> {'met' if single >= 7e6 else 'NOT met'} ({single:.2e})")
     print()
     lrows, build = closed_loop_rows(args)

@@ -23,7 +23,9 @@ def paper():
 
 
 def test_law_loop_equals_simulate(paper):
-    """PD/LQR law: every run of the mapped loop equals simulate() on its scaled road (to 1e-9), a fall included."""
+    """PD/LQR law: every run of the mapped loop equals simulate()'s previous path (the road embedded in a
+    road_bank interpolant, _casadi.rk4) on its scaled road, to 1e-9, a fall included; and simulate()'s default
+    path (the road as data) equals that reference too."""
     p, roads, tab = paper
     v = 30 / 3.6
     ctrl = pd_balance(p, v)
@@ -34,7 +36,12 @@ def test_law_loop_equals_simulate(paper):
     assert b.status[2] is RunStatus.FELL and b.status[0] is RunStatus.COMPLETED
     for i, r in enumerate(runs):
         law = ctrl if r.c is None else type(ctrl)(ctrl.fn, r.c, ctrl.name)
-        ref = simulate(p, _scaled(roads[r.road], r.scale), duration=3.0, speed=v, controller=law, x0=r.x0)
+        road = _scaled(roads[r.road], r.scale)
+        ref = simulate(p, road, duration=3.0, speed=v, controller=law, x0=r.x0, road_as_data=False)
+        now = simulate(p, road, duration=3.0, speed=v, controller=law, x0=r.x0)
+        assert now.stats["road_as_data"] and "road_as_data" not in ref.stats
+        np.testing.assert_allclose(now.x, ref.x, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(now.F_c, ref.F_c, rtol=1e-12, atol=1e-9)
         m = int(b.samples[i])
         assert ref.status is b.status[i]
         assert ref.x.shape[1] == m + 1

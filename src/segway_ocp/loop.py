@@ -1,8 +1,10 @@
 """Roads as data and the compiled closed loop's plant: the pieces every controller's loop is built from.
 
-- ``road_table``: the Hermite coefficients c0..c3 of roads on one grid (``Road.coefficients``) stacked into
-  one vector of a fixed capacity (a power of two, zero padded) plus the grid [n, ds]; a run names its road by
-  index ``j`` and a height scale ``a``. A loop is compiled per capacity, never per road.
+- ``road_table``: the Hermite coefficients c0..c3 of roads on one grid (``Road.coefficients``), one column
+  per road of a fixed capacity (a power of two, zero padded), plus the grid [n, ds]. Each run of a batch gets
+  its road's column as a mapped input (a ``map`` over runs offsets a pointer into a mapped input; an input
+  shared by all runs would be repeated, i.e. copied, once per run and call) and a height scale ``a``. A loop is
+  compiled per capacity, never per road.
 - ``plant_sample``: RK4 steps of the switching-contact ``model.ode`` with the road read from the table by index
   arithmetic (``Road._locate``'s formula; the generated C reads the table through the input's pointer, no
   copy), the same arithmetic as ``road.road_bank`` and ``_casadi.rk4``.
@@ -49,8 +51,8 @@ class RoadTable:
 
     Attributes
     ----------
-    table : ndarray (capacity,)
-        c0..c3 of every interval, road after road, then zeros.
+    table : ndarray (capacity, roads), Fortran order
+        Column j: c0..c3 of every interval of road j, then zeros.
     n : int
         Intervals per road.
     ds : float
@@ -65,8 +67,12 @@ class RoadTable:
 
     @property
     def capacity(self) -> int:
-        """Length of ``table`` (a power of two): the compiled loop is built per capacity."""
-        return int(self.table.size)
+        """Rows of ``table`` (a power of two): the compiled loop is built per capacity."""
+        return int(self.table.shape[0])
+
+    def columns(self, roads) -> np.ndarray:
+        """The columns of the road indices ``roads`` (capacity, len(roads)), Fortran order (one gather)."""
+        return np.asfortranarray(self.table[:, list(roads)])
 
     @property
     def grid(self) -> np.ndarray:
@@ -81,10 +87,11 @@ def road_table(roads) -> RoadTable:
         raise RoadError("road_table needs at least one Road")
     if any(r.grid_key() != roads[0].grid_key() for r in roads):
         raise RoadError("road_table needs roads on a common grid (same length and ds)")
-    coef = np.concatenate([r.coefficients.ravel() for r in roads] + [np.zeros(4)])
-    cap = 1 << max(10, int(math.ceil(math.log2(coef.size))))
-    table = np.zeros(cap)
-    table[:coef.size] = coef
+    size = roads[0].coefficients.size + 4  # one zero pad row: no end case
+    cap = 1 << max(10, int(math.ceil(math.log2(size))))
+    table = np.zeros((cap, len(roads)), order="F")
+    for j, r in enumerate(roads):
+        table[:size - 4, j] = r.coefficients.ravel()
     return RoadTable(table=table, n=roads[0].s.size - 1, ds=roads[0].ds, roads=roads)
 
 

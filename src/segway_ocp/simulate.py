@@ -233,9 +233,9 @@ def _controller_name(ctrl, pyctrl) -> str:
 def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.0, dt: float = 1e-3,
              n_sub: int = 1, integrator: str = "rk4", controller=None, u_ff: np.ndarray | None = None,
              x0: np.ndarray | None = None, contact: str = "switching", smoothing: float | None = None,
-             stop_on_fall: bool = True,
-             jit: bool = True, rtol: float = 1e-10, atol: float = 1e-10, chunk: int = 1000,
-             progress: Callable[[float], None] | None = None, config: dict | None = None) -> SimResult:
+             stop_on_fall: bool = True, jit: bool = True, rtol: float = 1e-10, atol: float = 1e-10,
+             chunk: int = 1000, progress: Callable[[float], None] | None = None, config: dict | None = None,
+             road_as_data: bool = True) -> SimResult:
     """Simulate the vehicle over ``road`` for ``duration`` seconds.
 
     Parameters
@@ -270,9 +270,12 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     rtol, atol : float
         CVODES tolerances (dimensionless; atol in SI state units).
     chunk : int
-        Samples per compiled RK4 chunk (the Python loop runs over chunks, never over steps).
+        Samples per compiled RK4 chunk (the Python loop runs over chunks; road as data: ``loop.LAW_BLOCK``).
     progress : callable, optional
         Called with the simulated time [s] after each chunk or sample batch.
+    road_as_data : bool
+        With a compiled ``Controller``, the switching contact, no ``u_ff`` and ``jit``: the road is a table
+        input (``loop.law_chunk``: one compile for every road); otherwise embedded (``road.road_bank``).
     config : dict, optional
         Extra entries for the result's ``config`` (problem name, road label, ...).
 
@@ -296,6 +299,8 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     wall0 = time.perf_counter()
     if integrator == "cvodes":
         X, Y, stats = _run_cvodes(problem, road, n, h, ctrl, pyctrl, u_ff, x0, fall, rtol, atol, progress)
+    elif pyctrl is None and road_as_data and jit and ctrl is not None and contact == "switching" and not u_ff.any():
+        X, Y, stats = _run_table(problem, road, n, h, (dt, n_sub, None, None, fall, jit, chunk), ctrl, x0, progress)
     elif pyctrl is None:
         X, Y, stats = _run_rk4(problem, road, n, h, (dt, n_sub, contact, smoothing, fall, jit, chunk), ctrl,
                                u_ff, x0, progress)
@@ -307,8 +312,7 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
 
 
 def _run_table(problem, road, n, h, how, ctrl, x0, progress):
-    """A compiled law on the switching contact: ``loop.law_chunk`` with the road as a table input (no compile
-    per road), the Python loop over chunks of ``loop.LAW_BLOCK`` samples."""
+    """A compiled law, switching contact: ``loop.law_chunk``, the road a table input (no compile per road)."""
     dt, n_sub, _, _, fall, jit, _ = how
     tab = road_table([road])
     fn, compiled, build_s = law_chunk(problem, ctrl, dt, n_sub, tab.capacity, fall, jit)
@@ -319,7 +323,7 @@ def _run_table(problem, road, n, h, how, ctrl, x0, progress):
     run = np.array([0.0, 1.0, 0.0, 0.0])
     Xs, Ys, k = [z[:, None]], [], 0
     while k < n:
-        outs = call(z, np.arange(k, k + m, dtype=float)[None, :], np.zeros((1, m)), run, c, tab.table, tab.grid)
+        outs = call(z, np.arange(k, k + m, dtype=float)[None, :], np.zeros((1, m)), run, c, tab.table[:, 0], tab.grid)
         take = min(m, n - k)
         z = outs[0].ravel()
         Xs.append(outs[1][:, :take])
@@ -337,8 +341,6 @@ def _run_table(problem, road, n, h, how, ctrl, x0, progress):
 def _run_rk4(problem, road, n, h, how, ctrl, u_ff, x0, progress):
     """Compiled chunks of samples; the Python loop runs over chunks."""
     dt, n_sub, contact, smoothing, fall, jit, chunk = how
-    if ctrl is not None and contact == "switching" and not np.any(u_ff):
-        return _run_table(problem, road, n, h, how, ctrl, x0, progress)
     cvec = np.zeros(1) if ctrl is None or ctrl.c.size == 0 else ctrl.c
     p = np.array([0.0, 1.0])
     xa = np.append(x0, 1.0)

@@ -5,13 +5,13 @@ table, or a ``controllers.Controller`` law such as the LQR or PD) and the plant'
 the road read from the same table). Samples are chained into a *chunk* (calls unrolled in two levels, so the
 road table is passed by pointer, never copied per sample: a ``mapaccum`` would repeat a non-accumulated input
 once per sample), the chunk is generated into one C library with the NMPC's solver (``_casadi.compile_library``,
-cached on disk between processes) and mapped over runs on threads (``Function.map`` with the table shared).
-The Python loop runs over chunks only.
+cached on disk between processes) and mapped over runs on threads (``Function.map``; each run's road column is
+a mapped input, so nothing is copied). The Python loop runs over chunks only.
 
 Roads as data: the Hermite coefficients c0..c3 of every road (``Road.coefficients``) stacked into one table of
-a fixed capacity (a power of two, zero padded) plus the grid [n, ds]; a run names its road by index ``j`` and a
-height scale ``a``. One compile serves every road of that capacity (per problem, controller set-up, horizon
-and sample time).
+a fixed capacity (a power of two, zero padded; each run gets its road's column) plus the grid [n, ds]; a run
+names its road by index and a height scale ``a``. One compile serves every road of that capacity (per problem,
+controller set-up, horizon and sample time).
 
 Recorded inside the loop as named per-sample outputs: the run status (``results.RunStatus``; -1 once
 stopped), the solve status (``SolveStatus``; a fault injected by the caller is ``INJECTED``), the fallback
@@ -220,7 +220,7 @@ class CompiledLoop:
     def _mapped(self, n_runs: int):
         if n_runs == 1:
             return dense_call(self.chunk)
-        return self._maps.get(n_runs, lambda: dense_call(self.chunk.map("runs", "thread", n_runs, [5, 6], [])))
+        return self._maps.get(n_runs, lambda: dense_call(self.chunk.map("runs", "thread", n_runs, [6], [])))
 
     def _start(self, runs: list[Run], preview: bool):
         nr = len(runs)
@@ -229,7 +229,7 @@ class CompiledLoop:
         C = np.zeros((self.chunk.size1_in(4), nr))
         for i, r in enumerate(runs):
             Z[:NX, i], Z[NX, i] = r.x0, 1.0
-            R[:, i] = [r.speed, r.scale, r.road, float(preview)]
+            R[:, i] = [r.speed, r.scale, 0.0, float(preview)]  # the run's own table column: index 0
             if self.controller is not None and self.controller.c.size:
                 C[:, i] = self.controller.c if r.c is None else r.c
         return Z, R, C
@@ -278,12 +278,13 @@ class CompiledLoop:
         preview = self.preview if preview is None else bool(preview)
         Z, R, C = self._start(runs, preview)
         call = self._mapped(nr)
+        cols = tab.columns([r.road for r in runs])
         X0 = Z[:NX].copy()
         pieces = []
         wall0 = time.perf_counter()
         for q in range(n_chunks):
             K = np.tile(np.arange(q * m, (q + 1) * m, dtype=float), nr)[None, :]
-            outs = call(Z, K, F[:, q * m:(q + 1) * m].reshape(1, -1), R, C, tab.table, tab.grid)
+            outs = call(Z, K, F[:, q * m:(q + 1) * m].reshape(1, -1), R, C, cols, tab.grid)
             Z = outs[0]
             pieces.append([o.reshape(o.shape[0], nr, m) for o in outs[1:]])
             if progress is not None:
