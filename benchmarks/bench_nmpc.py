@@ -1,231 +1,363 @@
-"""Per-sample solve time and closed-loop quality of segway_ocp's NMPC beside IPOPT and do-mpc, in one run.
+"""segway_ocp's NMPC beside IPOPT, do-mpc, rockit and the LQR on scenarios where bounds and preview matter.
 
-    python benchmarks/bench_nmpc.py [--problem paper] [--road H] [--speed 30] [--duration 10] [--seed 0]
-                                    [--sweep] [--no-dompc]
+    python benchmarks/bench_nmpc.py --quick                 # one class (F), 15 km/h, 3 s: a smoke run
+    python benchmarks/bench_nmpc.py                         # classes D-H (+ curb:0.04 when the code has it),
+                                                            # 10 and 20 km/h, 5 s each (~10 min here)
+    options: --problem transporter --classes D E F G H --speeds 10 20 --duration 5 --seed 0 --theta0 5
+             --no-dompc --no-rockit --dompc-solver mumps|spral --rockit-solver fatrop|ipopt
+             --check-stride 1 --json PATH
 
-Scenario: one closed loop (switching-contact plant, 1 ms RK4, input held over the 20 ms sample), from a 5 deg
-tilt; every controller solves the same OCP - same model (``model.ode(problem, "smooth")``), horizon N = 40,
-dt = 0.02 s, 4 RK4 steps per interval, weights, DLQR terminal cost, soft-bound penalties, input bounds and road preview:
-  1. segway_ocp NMPC, RTI: one Gauss-Newton step per sample (JIT-compiled Function);
-  2. segway_ocp NMPC, converged: Gauss-Newton SQP to 1e-6;
-  3. the same OCP (multiple shooting, same RK4 stages) on IPOPT, exact Hessian, converged to 1e-8;
-  4. do-mpc 5.x with its defaults (orthogonal collocation, IPOPT), the same cost terms (lterm/mterm/rterm).
-IPOPT and do-mpc run without deadline (a late solve is still applied): they are the references. Printed: solve
-time per sample (median, p95, max, after the first sample), the closed-loop cost (the OCP's stage cost summed
-over the run, ``nmpc.quality_metrics``), max |theta|, and ratios. ``--sweep`` adds every road class of the
-problem for RTI / converged / IPOPT (cost ratios, samples over dt). do-mpc is not a dependency of segway_ocp;
-install it to get its column (``pip install do-mpc``). The machine is shared: times are noisy, medians robust.
+Every controller solves the same OCP (``nmpc.build_nmpc``'s: model.ode(problem, "smooth"), N = 40, dt =
+0.02 s, 4 RK4 steps per interval with the road held at each step's midpoint, the [nmpc] weights, DLQR terminal
+cost, torque box, soft-theta penalty, our preview samples) - see benchmarks/anchors/ for how do-mpc and rockit
+are set up - from the one start state ``controllers.start_state(v, theta0)``, in one closed loop on the
+switching-contact plant (1 ms RK4, input held over dt). Controllers: ours RTI, ours converged, ours RTI with
+the preview zeroed (road ahead assumed flat), IPOPT on our OCP (``mode="ipopt"``, no deadline), do-mpc,
+rockit, and the DLQR designed at dt (``lqr.lqr_controller(..., dt=dt)``, clipped to the box).
+
+Per run: whole-step median / p99 / max [ms] (what the loop waits for, samples after the first), the solver call
+alone (median), fallbacks, solver failures, overruns (> dt), closed-loop cost (SPEC section 6, one evaluator,
+``anchors.common.closed_loop_cost``), fell, max |theta|, torque RMS. Ratios are taken inside one run (the
+machine is shared; absolute times are only indicative). A reference that failed is reported as failed.
+
+The objective check: on each sample of the IPOPT loop (every ``--check-stride``-th), ours converged and IPOPT
+both solve the sample's OCP from the same DLQR guess; on samples where IPOPT's plan has an input at its bound,
+the relative objective gap (one evaluator, ``anchors.common.ocp_objective``) must be <= 1e-6.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
+import json
 import math
+import os
+import sys
+import tempfile
 import time
 import warnings
 
 import numpy as np
 
-from segway_ocp import Road, load_problem, ode
-from segway_ocp import nmpc as nm_mod
-from segway_ocp.model import contact_force
-from segway_ocp.results import SimResult
-from segway_ocp.road import class_table
-from segway_ocp.simulate import plant_step
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from anchors import common  # noqa: E402
+from segway_ocp import Road, load_problem  # noqa: E402
+from segway_ocp import nmpc as nm_mod  # noqa: E402
+from segway_ocp.controllers import start_state  # noqa: E402
+from segway_ocp.lqr import lqr_controller  # noqa: E402
+
+OURS = ("rti", "converged", "rti_flat", "ipopt")
+LABELS = {"rti": "ours RTI", "converged": "ours converged", "rti_flat": "ours RTI, flat preview",
+          "ipopt": "IPOPT (our OCP)", "dompc": "do-mpc", "rockit": "rockit", "lqr": "DLQR"}
 
 
-def dompc_controller(problem, speed, road, *, design):
-    """do-mpc (5.x, default collocation + IPOPT) on the same OCP; returns step(x, t) -> u, or None."""
-    try:
-        with warnings.catch_warnings():  # do-mpc announces its optional features on import
-            warnings.simplefilter("ignore")
-            import do_mpc
-    except ImportError:
-        return None
-    import casadi as ca
+def flat_preview(nm):
+    """The same built NMPC whose preview is zeroed (the road ahead assumed flat); the plant still feels it."""
+    base = type(nm)
 
-    s = problem.nmpc
-    N, dt = s.horizon, s.dt
-    v = problem.vehicle
-    W = (v.m + v.mw) * v.g
-    th_soft = math.radians(s.theta_soft_deg)
-    wc = design.options["contact_weight"]
-    f = ode(problem, "smooth")
-    model = do_mpc.model.Model("continuous")
-    x = model.set_variable("_x", "x", shape=(6, 1))
-    u = model.set_variable("_u", "u", shape=(2, 1))
-    rd_mid = model.set_variable("_tvp", "road_mid", shape=(2, 1))
-    rd_node = model.set_variable("_tvp", "road_node", shape=(2, 1))
-    xr = model.set_variable("_tvp", "xref", shape=(6, 1))
-    model.set_rhs("x", f(x, u, rd_mid))
-    model.setup()
-    mpc = do_mpc.controller.MPC(model)
-    mpc.settings.n_horizon = N
-    mpc.settings.t_step = dt
-    mpc.settings.store_full_solution = False
-    mpc.settings.nlpsol_opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"}
-    Q, R, P = np.diag(s.q), np.diag(s.r), design.P
-    e = x - xr
+    def preview(self, road, x_pos, speed):
+        return 0.0 * np.asarray(base.preview(self, road, x_pos, speed), float)
 
-    def pen(xx, rd):
-        F_lin = v.k * (rd[0] - xx[1] + v.static_deflection) + v.c * (rd[1] * xx[3] - xx[4])
-        return (s.slack_weight * ca.fmax(ca.fabs(xx[2]) - th_soft, 0) ** 2
-                + wc * ca.fmax(-F_lin / W, 0) ** 2)
+    sub = type("FlatPreview" + base.__name__, (base,), {"preview": preview})
+    out = copy.copy(nm)
+    object.__setattr__(out, "__class__", sub)
+    return out
 
-    lterm = ca.bilin(Q, e, e) + ca.bilin(R, u, u) + pen(x, rd_node)
-    mterm = ca.bilin(P, e, e) + pen(x, rd_node)
-    mpc.set_objective(lterm=lterm, mterm=mterm)
-    mpc.set_rterm(u=np.array(s.r_rate))
-    lim = np.array([problem.limits.tau_max, problem.limits.tau_w_max])
-    mpc.bounds["lower", "_u", "u"] = -lim
-    mpc.bounds["upper", "_u", "u"] = lim
-    tvp = mpc.get_tvp_template()
-    state = {"x_pos": 0.0}
 
-    def tvp_fun(t_now):
-        t_now = float(np.asarray(t_now, dtype=float).ravel()[0])
-        tk = dt * np.arange(N + 1)
-        s_mid = state["x_pos"] + speed * (tk + 0.5 * dt)
-        s_node = state["x_pos"] + speed * tk
-        for k in range(N + 1):
-            tvp["_tvp", k, "road_mid"] = np.array([road.height(s_mid[k]), road.slope(s_mid[k])])
-            tvp["_tvp", k, "road_node"] = np.array([road.height(s_node[k]), road.slope(s_node[k])])
-            tvp["_tvp", k, "xref"] = np.array([speed * (t_now + tk[k]), 0, 0, speed, 0, 0])
-        return tvp
+def make_road(problem, spec: str, length: float, seed: int):
+    """An ISO class letter or an obstacle spec ("curb:0.04"); None when this code cannot build it."""
+    if hasattr(Road, "from_spec"):
+        return Road.from_spec(spec, length, seed, problem=problem)
+    if len(spec) == 1:
+        return Road.iso8608(spec, length, seed=seed, problem=problem)
+    return None
 
-    mpc.set_tvp_fun(tvp_fun)
-    mpc.setup()
 
-    def step(xk, t, first):
-        state["x_pos"] = float(xk[0])
-        if first:
-            mpc.x0 = xk
-            mpc.u0 = np.zeros(2)
-            mpc.set_initial_guess()
-        return np.asarray(mpc.make_step(np.asarray(xk, float).reshape(6, 1))).ravel()
+def from_sim(name, res) -> common.LoopResult:
+    """Our run_nmpc SimResult as a LoopResult (its own step timing, fallbacks and failure counts)."""
+    st = res.stats
+    return common.LoopResult(name=name, X=res.x, U=res.u[:, :-1], step_ms=np.asarray(res.extra["step_ms"]),
+                             solve_ms=np.asarray(res.extra["solve_ms"]), fell=bool(res.fell),
+                             failures=int(st.get("solver_failures", 0)), fallbacks=int(st.get("fallbacks", 0)),
+                             overruns=int(st.get("overruns", 0)))
+
+
+def lqr_step(problem, speed, dt, lim):
+    ctrl = lqr_controller(problem, speed, dt=dt)
+    fn, c = ctrl.fn, ctrl.c
+
+    def step(k, x, u_prev):
+        t0 = time.perf_counter()
+        u = np.clip(np.asarray(fn(k * dt, x, c)).ravel(), -lim, lim)
+        return u, 1e3 * (time.perf_counter() - t0), True
 
     return step
 
 
-def run_dompc(problem, road, speed, x0, duration, design):
-    step = dompc_controller(problem, speed, road, design=design)
-    if step is None:
-        return None
-    h = problem.nmpc.dt
-    n = int(round(duration / h))
-    plant = plant_step(problem, road, 1e-3, int(round(h / 1e-3)))
-    lim = np.array([problem.limits.tau_max, problem.limits.tau_w_max])
-    X = [np.asarray(x0, float)]
-    U, ms = [], []
-    fell = False
-    for k in range(n):
+def summarise(r: common.LoopResult, d: common.OCPData, speed: float) -> dict:
+    ms = r.step_ms[1:] if r.step_ms.size > 1 else r.step_ms
+    sv = r.solve_ms[1:] if r.solve_ms.size > 1 else r.solve_ms
+    q = lambda f, a: float(f(a)) if a.size and np.all(np.isfinite(a)) else None  # noqa: E731
+    U = r.U
+    return {"controller": r.name, "failed": r.failed or None, "samples": int(U.shape[1]),
+            "step_ms_median": q(np.median, ms), "step_ms_p99": q(lambda a: np.percentile(a, 99), ms),
+            "step_ms_max": q(np.max, ms), "solve_ms_median": q(np.median, sv), "fallbacks": r.fallbacks,
+            "solver_failures": r.failures, "overruns": int(np.sum(ms > 1e3 * d.dt)),
+            "closed_loop_cost": common.closed_loop_cost(d, r.X, U, speed) if U.size else None,
+            "fell": bool(r.fell), "max_abs_theta_deg": float(np.degrees(np.max(np.abs(r.X[2])))),
+            "torque_rms": float(np.sqrt(np.mean(np.sum(U**2, axis=0)))) if U.size else None,
+            "saturated_fraction": float(np.mean(np.any(np.abs(U) >= d.lim[:, None] * (1 - 1e-6), axis=0)))
+            if U.size else None}
+
+
+def objective_check(built, d, road, speed, ipopt_run: common.LoopResult, stride: int) -> dict:
+    """Ours converged vs IPOPT on the samples of the IPOPT loop (same OCP, same guess): objective gaps."""
+    conv, ipo = built["converged"], built["ipopt"]
+    X, U = ipopt_run.X, ipopt_run.U
+    rows = []
+    for k in range(0, U.shape[1], stride):
+        x = X[:, k]
+        ref = np.array([speed * k * d.dt, speed])
+        pv = d.preview(road, x[0], speed)
+        u_prev = U[:, k - 1] if k else np.zeros(2)
+        guess = np.asarray(conv.initial(x, ref, pv)).ravel()
+        out = {}
+        for name, nm in (("converged", conv), ("ipopt", ipo)):
+            u0, plan, status, _ = nm.solve(x, ref, pv, guess, u_prev)
+            plan = np.asarray(plan).ravel()
+            out[name] = (int(status), ocp_obj(d, nm, plan, ref, speed, u_prev), nm.inputs(plan))
+        active = bool(np.any(np.abs(out["ipopt"][2]) >= d.lim[:, None] * (1 - 1e-6)))
+        ji, jc = out["ipopt"][1], out["converged"][1]
+        rows.append({"k": k, "active": active, "gap": (jc - ji) / max(abs(ji), 1e-12),
+                     "status_conv": out["converged"][0], "status_ipopt": out["ipopt"][0]})
+    act = [r for r in rows if r["active"]]
+    gaps = np.array([r["gap"] for r in act])
+    return {"samples": len(rows), "active_samples": len(act),
+            "max_rel_gap": float(np.max(gaps)) if act else None,
+            "min_rel_gap": float(np.min(gaps)) if act else None,
+            "over_1e-6": int(np.sum(gaps > 1e-6)) if act else 0,
+            "conv_not_ok": sum(r["status_conv"] != 0 for r in act),
+            "ipopt_not_ok": sum(r["status_ipopt"] != 0 for r in act)}
+
+
+def ocp_obj(d, nm, plan, ref, speed, u_prev) -> float:
+    return common.ocp_objective(d, nm.states(plan), nm.inputs(plan), float(ref[0]), speed, u_prev)
+
+
+def build_all(p, args, speeds):
+    """Our three builds (JIT), the flat-preview copy and the anchors, each once; times printed."""
+    built, notes = {}, []
+    for mode in ("rti", "converged", "ipopt"):
         t0 = time.perf_counter()
-        u = np.clip(step(X[-1], k * h, k == 0), -lim, lim)
-        ms.append(1e3 * (time.perf_counter() - t0))
-        U.append(u)
-        xn = np.asarray(plant(X[-1], u)).ravel()
-        X.append(xn)
-        if abs(xn[2]) > problem.limits.fall_angle or not np.all(np.isfinite(xn)):
-            fell = True
-            break
-    X = np.array(X).T
-    U = np.array(U).T
-    t = np.arange(X.shape[1]) * h
-    rd = np.vstack([road.height(X[0]), road.slope(X[0])])
-    Fc = contact_force(problem, "switching")
-    F = np.array([float(Fc(X[:, i], rd[:, i])) for i in range(X.shape[1])])
-    uf = np.hstack([U, U[:, -1:]])
-    res = SimResult(t=t, x=X, u=uf, road=rd, contact=F > 0, F_c=F, saturated=np.abs(uf) >= lim[:, None],
-                    fell=fell, t_end=float(t[-1]), success=not fell, message="", config={"speed_m_s": speed},
-                    stats={}, extra={"solve_ms": np.array(ms)})
-    return res
+        built[mode] = nm_mod.build_nmpc(p, speeds[0], mode=mode)
+        notes.append(f"build {mode} {time.perf_counter() - t0:.1f} s")
+    built["rti_flat"] = flat_preview(built["rti"])
+    d = common.ocp_data(built["rti"])
+    anchors = {}
+    if not args.no_dompc:
+        anchors["dompc"] = _anchor("dompc", d, args, notes)
+    if not args.no_rockit:
+        anchors["rockit"] = _anchor("rockit", d, args, notes)
+    return built, d, anchors, notes
 
 
-def summary(res, problem):
-    q = nm_mod.quality_metrics(res, problem)
-    ms = res.extra["solve_ms"]
-    ms = ms[1:] if ms.size > 1 else ms
-    return {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95)), "max": float(np.max(ms)),
-            "over_dt": int(np.sum(ms > 1e3 * problem.nmpc.dt)), "cost": q["cost"],
-            "max_theta": q["max_abs_theta_deg"], "fell": q["fell"],
-            "fallbacks": int(res.stats.get("fallbacks", 0) or 0)}
+def _anchor(name, d, args, notes):
+    """Build one anchor; a failure to build is kept as its message (reported, never replaced)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if name == "dompc":
+            from anchors import dompc_ocp as mod
+            opt = {"linear_solver": args.dompc_solver}
+        else:
+            from anchors import rockit_ocp as mod
+            opt = {"solver": args.rockit_solver}
+        why = mod.available()
+        if why:
+            notes.append(f"{name}: {why}")
+            return why
+        t0 = time.perf_counter()
+        try:
+            loop = mod.build(d, **opt)
+        except Exception as exc:  # noqa: BLE001 - reported as failed
+            msg = f"{name} failed to build: {type(exc).__name__}: {str(exc).splitlines()[0][:160]}"
+            notes.append(msg)
+            return msg
+        notes.append(f"build {name} ({', '.join(f'{k}={v}' for k, v in opt.items())}) "
+                     f"{time.perf_counter() - t0:.1f} s")
+        return loop
+
+
+def run_scenario(p, spec, v_kmh, args, built, d, anchors):
+    v = v_kmh / 3.6
+    road = make_road(p, spec, v * args.duration * 1.2 + 30.0, args.seed)
+    if road is None:
+        return None
+    x0 = start_state(v, math.radians(args.theta0))
+    rows, runs = {}, {}
+    for key in OURS:
+        res = nm_mod.run_nmpc(p, road, duration=args.duration, speed=v, x0=x0, nmpc=built[key],
+                              deadline=None if key == "ipopt" else "dt")
+        runs[key] = from_sim(LABELS[key], res)
+    runs["lqr"] = common.run_loop(LABELS["lqr"], d, road, v, x0, args.duration, lqr_step(p, v, d.dt, d.lim))
+    for key, loop in anchors.items():
+        if isinstance(loop, str):
+            runs[key] = common.LoopResult(name=LABELS[key], X=x0.reshape(6, 1), U=np.zeros((2, 0)),
+                                          step_ms=np.zeros(0), solve_ms=np.zeros(0), fell=False, failed=loop)
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            runs[key] = common.run_loop(LABELS[key], d, road, v, x0, args.duration, loop(road, v))
+    for key, r in runs.items():
+        rows[key] = summarise(r, d, v)
+    check = objective_check(built, d, road, v, runs["ipopt"], args.check_stride)
+    return {"road": spec, "speed_kmh": v_kmh, "rows": rows, "objective_check": check}
+
+
+def fmt(x, f="{:.3f}"):
+    return "-" if x is None else f.format(x)
+
+
+def print_scenario(sc):
+    rows = sc["rows"]
+    ci = rows["ipopt"]["closed_loop_cost"] if not rows["ipopt"]["fell"] else None
+    t_rti = rows["rti"]["step_ms_median"]
+    print(f"\n== road {sc['road']}, {sc['speed_kmh']:g} km/h ==")
+    hdr = (f"{'controller':<24} {'med ms':>8} {'p99 ms':>8} {'max ms':>8} {'solve':>8} {'fb':>4} {'fail':>4} "
+           f"{'>dt':>4} {'cost':>10} {'cost/IPOPT':>10} {'fell':>5} {'max|th|':>7} {'tau RMS':>8} {'sat':>5} "
+           f"{'x RTI':>8}")
+    print(hdr)
+    print("-" * len(hdr))
+    for key, r in rows.items():
+        if r["failed"]:
+            print(f"{r['controller']:<24} FAILED: {r['failed']}")
+            continue
+        ratio = (r["closed_loop_cost"] / ci) if (ci and not r["fell"]) else None
+        slow = (r["step_ms_median"] / t_rti) if (t_rti and r["step_ms_median"]) else None
+        print(f"{r['controller']:<24} {fmt(r['step_ms_median']):>8} {fmt(r['step_ms_p99']):>8} "
+              f"{fmt(r['step_ms_max']):>8} {fmt(r['solve_ms_median']):>8} {r['fallbacks']:>4d} "
+              f"{r['solver_failures']:>4d} {r['overruns']:>4d} {fmt(r['closed_loop_cost'], '{:.4g}'):>10} "
+              f"{fmt(ratio, '{:.5f}'):>10} {str(r['fell']):>5} {r['max_abs_theta_deg']:>7.2f} "
+              f"{fmt(r['torque_rms'], '{:.1f}'):>8} {fmt(r['saturated_fraction'], '{:.2f}'):>5} "
+              f"{fmt(slow, '{:.1f}x'):>8}")
+    c = sc["objective_check"]
+    print(f"objective check (converged vs IPOPT, same guess): {c['samples']} samples, {c['active_samples']} with "
+          f"a bound active; rel. gap max {fmt(c['max_rel_gap'], '{:.2e}')}, min {fmt(c['min_rel_gap'], '{:.2e}')}, "
+          f"{c['over_1e-6']} over 1e-6; not ok: converged {c['conv_not_ok']}, IPOPT {c['ipopt_not_ok']}")
+
+
+def goals(scen: list[dict], dt_ms: float) -> list[tuple[str, bool | None, str]]:
+    """The issue's goals, each (text, met (None: could not be measured), the measured figures)."""
+    out = []
+    R = lambda key: [s["rows"][key] for s in scen]  # noqa: E731
+    ok = lambda rs: [r for r in rs if not r["failed"] and r["step_ms_median"] is not None]  # noqa: E731
+    chk = [s["objective_check"] for s in scen]
+    n_act = sum(c["active_samples"] for c in chk)
+    worst = max((c["max_rel_gap"] for c in chk if c["max_rel_gap"] is not None), default=None)
+    bad = sum(c["over_1e-6"] + c["conv_not_ok"] for c in chk)
+    out.append(("converged objective within 1e-6 of IPOPT on every active-bound sample",
+                (bad == 0) if n_act else None, f"{n_act} active samples, {bad} over 1e-6 or not ok, worst gap "
+                f"{fmt(worst, '{:.2e}')}"))
+    cm = max(r["step_ms_median"] for r in ok(R("converged")))
+    out.append(("converged whole step median <= 1 ms", cm <= 1.0, f"worst scenario median {cm:.3f} ms"))
+    rti = ok(R("rti"))
+    med, p99, mx = (max(r[k] for r in rti) for k in ("step_ms_median", "step_ms_p99", "step_ms_max"))
+    out.append(("RTI whole step median <= 0.3 ms", med <= 0.3, f"worst scenario median {med:.3f} ms"))
+    out.append(("RTI whole step p99 <= 1 ms", p99 <= 1.0, f"worst scenario p99 {p99:.3f} ms"))
+    out.append(("RTI: no step over dt", mx <= dt_ms, f"max step {mx:.3f} ms (dt {dt_ms:g} ms)"))
+    ratios = []
+    for s in scen:
+        ri, rr = s["rows"]["ipopt"], s["rows"]["rti"]
+        if len(s["road"]) == 1 and s["road"] in "DEFGH" and not ri["fell"]:
+            ratios.append(math.inf if rr["fell"] else rr["closed_loop_cost"] / ri["closed_loop_cost"])
+    out.append(("RTI closed-loop cost <= 1.02 x IPOPT's on D-H", (max(ratios) <= 1.02) if ratios else None,
+                f"worst ratio {fmt(max(ratios) if ratios else None, '{:.4f}')} over {len(ratios)} runs"))
+    for key, need in (("dompc", 50.0), ("rockit", 5.0)):
+        sp = [s["rows"][key]["step_ms_median"] / s["rows"]["rti"]["step_ms_median"] for s in scen
+              if key in s["rows"] and not s["rows"][key]["failed"] and s["rows"][key]["step_ms_median"]]
+        failed = [s for s in scen if key in s["rows"] and s["rows"][key]["failed"]]
+        txt = (f"min {min(sp):.0f}x, median {np.median(sp):.0f}x over {len(sp)} runs" if sp else "not measured")
+        if failed:
+            txt += f"; {len(failed)} runs failed"
+        out.append((f"ours RTI >= {need:g}x faster per whole step than {LABELS[key]}",
+                    (min(sp) >= need) if sp else None, txt))
+    falls = {k: sum(r["fell"] for r in R(k)) for k in ("rti", "rti_flat", "lqr")}
+    out.append(("with preview the NMPC falls in fewer runs than without and than the LQR",
+                falls["rti"] < falls["rti_flat"] and falls["rti"] < falls["lqr"],
+                f"falls: RTI {falls['rti']}, RTI flat preview {falls['rti_flat']}, DLQR {falls['lqr']} "
+                f"of {len(scen)} runs"))
+    return out
+
+
+def parse(argv):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--problem", default="transporter")
+    ap.add_argument("--classes", nargs="+", default=list("DEFGH"))
+    ap.add_argument("--obstacles", nargs="*", default=["curb:0.04"], help="obstacle specs (skipped when the "
+                    "code cannot build them)")
+    ap.add_argument("--speeds", nargs="+", type=float, default=[10.0, 20.0], help="[km/h]")
+    ap.add_argument("--duration", type=float, default=5.0, help="[s] per run")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--theta0", type=float, default=5.0, help="start tilt [deg]")
+    ap.add_argument("--quick", action="store_true", help="class F only, 15 km/h, 3 s, no obstacle")
+    ap.add_argument("--no-dompc", action="store_true")
+    ap.add_argument("--no-rockit", action="store_true")
+    ap.add_argument("--dompc-solver", default="mumps", choices=("mumps", "spral"))
+    ap.add_argument("--rockit-solver", default="fatrop", choices=("fatrop", "ipopt"))
+    ap.add_argument("--check-stride", type=int, default=1, help="objective check on every n-th sample")
+    ap.add_argument("--json", default=None, help="write every figure to this file")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.classes, args.speeds, args.duration, args.obstacles = ["F"], [15.0], 3.0, []
+    for name, val, lo in (("--duration", args.duration, 0.1), ("--check-stride", args.check_stride, 1)):
+        if not (math.isfinite(val) and val >= lo):
+            ap.error(f"{name} {val} is not allowed; expected a number >= {lo}")
+    if any(not (1.0 <= s <= 60.0) for s in args.speeds):
+        ap.error(f"--speeds {args.speeds} is not allowed; expected speeds in [1, 60] km/h")
+    return args
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--problem", default="paper")
-    ap.add_argument("--road", default="H")
-    ap.add_argument("--speed", type=float, default=30.0, help="[km/h]")
-    ap.add_argument("--duration", type=float, default=10.0, help="[s]")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--theta0", type=float, default=5.0, help="[deg]")
-    ap.add_argument("--sweep", action="store_true", help="also every road class: RTI / converged / IPOPT")
-    ap.add_argument("--no-dompc", action="store_true", help="skip the do-mpc column")
-    args = ap.parse_args(argv)
+    args = parse(argv)
+    t_all = time.perf_counter()
     p = load_problem(args.problem)
-    v = args.speed / 3.6
-    x0 = np.array([0, 0, math.radians(args.theta0), v, 0, 0])
-
-    def road_of(cls):
-        return Road.iso8608(cls, v * args.duration * 1.2 + 30, seed=args.seed, problem=p)
-
-    builds = {}
-    for mode in ("rti", "converged", "ipopt"):
-        t0 = time.perf_counter()
-        builds[mode] = nm_mod.build_nmpc(p, v, mode=mode)
-        builds[mode + "_s"] = time.perf_counter() - t0
-    print(f"scenario: {p.name}, class {args.road}, {args.speed:g} km/h, {args.duration:g} s, seed {args.seed}, "
-          f"theta0 {args.theta0:g} deg; N = {p.nmpc.horizon}, dt = {p.nmpc.dt:g} s, RK4 {builds['rti'].n_sub} x "
-          f"{1e3 * p.nmpc.dt / builds['rti'].n_sub:g} ms per interval; build (JIT) rti {builds['rti_s']:.1f} s, "
-          f"converged {builds['converged_s']:.1f} s, ipopt {builds['ipopt_s']:.1f} s")
-    road = road_of(args.road)
-    rows = {}
-    for mode, label in (("rti", "segway_ocp RTI"), ("converged", "segway_ocp converged"),
-                        ("ipopt", "IPOPT (same OCP)")):
-        res = nm_mod.run_nmpc(p, road, duration=args.duration, speed=v, x0=x0, nmpc=builds[mode],
-                              deadline=None if mode == "ipopt" else "dt")
-        rows[label] = summary(res, p)
-    if args.no_dompc:
-        print("do-mpc: skipped (--no-dompc)")
-    else:
-        t0 = time.perf_counter()
-        res = run_dompc(p, road, v, x0, args.duration, builds["rti"])
-        if res is None:
-            print("do-mpc: not installed (pip install do-mpc), column skipped")
-        else:
-            rows["do-mpc 5.x (collocation)"] = summary(res, p)
-            print(f"do-mpc run (setup + loop): {time.perf_counter() - t0:.1f} s")
-    ref_t = rows.get("do-mpc 5.x (collocation)", rows["IPOPT (same OCP)"])["median"]
-    ref_c = rows["IPOPT (same OCP)"]["cost"]
-    hdr = (f"{'controller':<26} {'median ms':>10} {'p95 ms':>8} {'max ms':>8} {'>dt':>4} {'cost':>10} "
-           f"{'max|th| deg':>11} {'fell':>5} {'fallbk':>6} {'speed-up':>9} {'cost/IPOPT':>10}")
-    print(hdr)
-    print("-" * len(hdr))
-    for name, r in rows.items():
-        print(f"{name:<26} {r['median']:>10.3f} {r['p95']:>8.3f} {r['max']:>8.3f} {r['over_dt']:>4d} "
-              f"{r['cost']:>10.4g} {r['max_theta']:>11.3f} {str(r['fell']):>5} {r['fallbacks']:>6d} "
-              f"{ref_t / r['median']:>8.1f}x {r['cost'] / ref_c:>10.7f}")
-    print(f"speed-up: median solve time of {'do-mpc' if 'do-mpc 5.x (collocation)' in rows else 'IPOPT'} / "
-          "this one's; cost/IPOPT: closed-loop cost over the converged IPOPT loop's")
-    if args.sweep:
-        print()
-        hdr = (f"{'class':<5} {'rti med':>8} {'rti max':>8} {'conv med':>8} {'conv max':>8} {'ipopt med':>9} "
-               f"{'>dt rti/conv':>12} {'cost rti/ipopt':>14} {'cost conv/ipopt':>15} {'fell r/c/i':>10} "
-               f"{'fallbk r/c':>10}")
-        print(hdr)
-        print("-" * len(hdr))
-        for cls in sorted(class_table(p)):
-            rd = road_of(cls)
-            out = {m: summary(nm_mod.run_nmpc(p, rd, duration=args.duration, speed=v, x0=x0, nmpc=builds[m],
-                                              deadline=None if m == "ipopt" else "dt"), p)
-                   for m in ("rti", "converged", "ipopt")}
-            ci = out["ipopt"]["cost"]
-            print(f"{cls:<5} {out['rti']['median']:>8.3f} {out['rti']['max']:>8.3f} {out['converged']['median']:>8.3f} "
-                  f"{out['converged']['max']:>8.3f} {out['ipopt']['median']:>9.2f} "
-                  f"{out['rti']['over_dt']:>5d}/{out['converged']['over_dt']:<6d} "
-                  f"{out['rti']['cost'] / ci:>14.7f} {out['converged']['cost'] / ci:>15.7f} "
-                  f"{'/'.join('y' if out[m]['fell'] else 'n' for m in ('rti', 'converged', 'ipopt')):>10} "
-                  f"{out['rti']['fallbacks']:>5d}/{out['converged']['fallbacks']:<5d}")
+    speeds = [s / 3.6 for s in args.speeds]
+    built, d, anchors, notes = build_all(p, args, speeds)
+    law = getattr(getattr(p, "contact", None), "road_force", "vertical (this code has no road_force)")
+    print(f"problem {p.name} (road force: {law}); N = {d.N}, dt = {d.dt:g} s, RK4 {d.n_sub} x "
+          f"{1e3 * d.dt / d.n_sub:g} ms per interval; start state start_state(v, {args.theta0:g} deg); "
+          f"{args.duration:g} s runs, seed {args.seed}")
+    print("; ".join(notes))
+    scen, skipped = [], []
+    for spec in list(args.classes) + list(args.obstacles):
+        for v_kmh in args.speeds:
+            sc = run_scenario(p, spec, v_kmh, args, built, d, anchors)
+            if sc is None:
+                skipped.append(spec)
+                break
+            print_scenario(sc)
+            sys.stdout.flush()
+            scen.append(sc)
+    if skipped:
+        print(f"\nnot run (this code cannot build the road): {', '.join(skipped)}")
+    print("\n== goals (issue 11), ratios within this run ==")
+    gl = goals(scen, 1e3 * d.dt)
+    for text, met, fig in gl:
+        print(f"  [{'MET' if met else ('n/a' if met is None else 'NOT MET')}] {text}: {fig}")
+    print(f"columns: med/p99/max = whole controller step (what the loop waits for), samples after the first; "
+          f"solve = the solver call alone; fb = fallback samples; fail = solver-reported failures; cost = "
+          f"SPEC 6 closed-loop cost (dt-weighted OCP stage cost); x RTI = median step / ours RTI's. "
+          f"wall {time.perf_counter() - t_all:.0f} s")
+    if args.json:
+        rec = {"problem": p.name, "road_force": str(law), "args": vars(args), "notes": notes, "scenarios": scen,
+               "goals": [{"goal": t, "met": m, "measured": f} for t, m, f in gl]}
+        folder = os.path.dirname(os.path.abspath(args.json))
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            json.dump(rec, fh, indent=1, default=float)
+        os.replace(tmp, args.json)
+        print(f"wrote {args.json}")
     return 0
 
 
