@@ -2,10 +2,10 @@
 
     python benchmarks/bench_nmpc.py --quick                 # one class (F), 15 km/h, 3 s: a smoke run
     python benchmarks/bench_nmpc.py                         # classes D-H (+ curb:0.04 when the code has it),
-                                                            # 10 and 20 km/h, 5 s each (~10 min here)
+                                                            # 10 and 20 km/h, 5 s each (anchors: first 1 s)
     options: --problem transporter --classes D E F G H --speeds 10 20 --duration 5 --seed 0 --theta0 5
              --no-dompc --no-rockit --dompc-solver mumps|spral --rockit-solver fatrop|ipopt
-             --check-stride 1 --json PATH
+             --check-stride 5 --anchor-duration 1 --json PATH
 
 Every controller solves the same OCP (``nmpc.build_nmpc``'s: model.ode(problem, "smooth"), N = 40, dt =
 0.02 s, 4 RK4 steps per interval with the road held at each step's midpoint, the [nmpc] weights, DLQR terminal
@@ -207,9 +207,12 @@ def run_scenario(p, spec, v_kmh, args, built, d, anchors):
             continue
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            runs[key] = common.run_loop(LABELS[key], d, road, v, x0, args.duration, loop(road, v))
+            runs[key] = common.run_loop(LABELS[key], d, road, v, x0, min(args.anchor_duration, args.duration),
+                                        loop(road, v))
     for key, r in runs.items():
         rows[key] = summarise(r, d, v)
+        if key in anchors and r.step_ms.size > 1:  # ours over the same (first) samples, for the speed-up
+            rows[key]["rti_step_ms_median_same_samples"] = float(np.median(runs["rti"].step_ms[1:r.step_ms.size]))
     check = objective_check(built, d, road, v, runs["ipopt"], args.check_stride)
     return {"road": spec, "speed_kmh": v_kmh, "rows": rows, "objective_check": check}
 
@@ -233,7 +236,8 @@ def print_scenario(sc):
             print(f"{r['controller']:<24} FAILED: {r['failed']}")
             continue
         ratio = (r["closed_loop_cost"] / ci) if (ci and not r["fell"]) else None
-        slow = (r["step_ms_median"] / t_rti) if (t_rti and r["step_ms_median"]) else None
+        t_ref = r.get("rti_step_ms_median_same_samples", t_rti)
+        slow = (r["step_ms_median"] / t_ref) if (t_ref and r["step_ms_median"]) else None
         print(f"{r['controller']:<24} {fmt(r['step_ms_median']):>8} {fmt(r['step_ms_p99']):>8} "
               f"{fmt(r['step_ms_max']):>8} {fmt(r['solve_ms_median']):>8} {r['fallbacks']:>4d} "
               f"{r['solver_failures']:>4d} {r['overruns']:>4d} {fmt(r['closed_loop_cost'], '{:.4g}'):>10} "
@@ -273,7 +277,7 @@ def goals(scen: list[dict], dt_ms: float) -> list[tuple[str, bool | None, str]]:
     out.append(("RTI closed-loop cost <= 1.02 x IPOPT's on D-H", (max(ratios) <= 1.02) if ratios else None,
                 f"worst ratio {fmt(max(ratios) if ratios else None, '{:.4f}')} over {len(ratios)} runs"))
     for key, need in (("dompc", 50.0), ("rockit", 5.0)):
-        sp = [s["rows"][key]["step_ms_median"] / s["rows"]["rti"]["step_ms_median"] for s in scen
+        sp = [s["rows"][key]["step_ms_median"] / s["rows"][key]["rti_step_ms_median_same_samples"] for s in scen
               if key in s["rows"] and not s["rows"][key]["failed"] and s["rows"][key]["step_ms_median"]]
         failed = [s for s in scen if key in s["rows"] and s["rows"][key]["failed"]]
         txt = (f"min {min(sp):.0f}x, median {np.median(sp):.0f}x over {len(sp)} runs" if sp else "not measured")
@@ -297,6 +301,9 @@ def parse(argv):
                     "code cannot build them)")
     ap.add_argument("--speeds", nargs="+", type=float, default=[10.0, 20.0], help="[km/h]")
     ap.add_argument("--duration", type=float, default=5.0, help="[s] per run")
+    ap.add_argument("--anchor-duration", type=float, default=1.0, help="[s] do-mpc and rockit run the first "
+                    "this many seconds of each scenario (their steps take 0.1-1 s); their speed-up is against "
+                    "our RTI's median over the same samples")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--theta0", type=float, default=5.0, help="start tilt [deg]")
     ap.add_argument("--quick", action="store_true", help="class F only, 15 km/h, 3 s, no obstacle")
@@ -304,11 +311,12 @@ def parse(argv):
     ap.add_argument("--no-rockit", action="store_true")
     ap.add_argument("--dompc-solver", default="mumps", choices=("mumps", "spral"))
     ap.add_argument("--rockit-solver", default="fatrop", choices=("fatrop", "ipopt"))
-    ap.add_argument("--check-stride", type=int, default=1, help="objective check on every n-th sample")
+    ap.add_argument("--check-stride", type=int, default=5, help="objective check on every n-th sample")
     ap.add_argument("--json", default=None, help="write every figure to this file")
     args = ap.parse_args(argv)
     if args.quick:
         args.classes, args.speeds, args.duration, args.obstacles = ["F"], [15.0], 3.0, []
+        args.anchor_duration = min(args.anchor_duration, 1.0)
     for name, val, lo in (("--duration", args.duration, 0.1), ("--check-stride", args.check_stride, 1)):
         if not (math.isfinite(val) and val >= lo):
             ap.error(f"{name} {val} is not allowed; expected a number >= {lo}")
@@ -346,7 +354,8 @@ def main(argv=None) -> int:
         print(f"  [{'MET' if met else ('n/a' if met is None else 'NOT MET')}] {text}: {fig}")
     print(f"columns: med/p99/max = whole controller step (what the loop waits for), samples after the first; "
           f"solve = the solver call alone; fb = fallback samples; fail = solver-reported failures; cost = "
-          f"SPEC 6 closed-loop cost (dt-weighted OCP stage cost); x RTI = median step / ours RTI's. "
+          f"SPEC 6 closed-loop cost (dt-weighted OCP stage cost); x RTI = median step / ours RTI's (anchors: over their "
+          f"first {args.anchor_duration:g} s, against ours over the same samples). "
           f"wall {time.perf_counter() - t_all:.0f} s")
     if args.json:
         rec = {"problem": p.name, "road_force": str(law), "args": vars(args), "notes": notes, "scenarios": scen,

@@ -116,9 +116,10 @@ def build(d: OCPData, *, solver: str = "fatrop"):
 
 def _feasible(d: OCPData, X, U, stage, tol: float = 1e-6) -> bool:
     """The solver's own success flag is not exposed through to_function: check the returned plan instead
-    (finite, shooting gaps below ``tol`` with our stage map, inputs inside the box to 1e-9 relative)."""
+    (finite, shooting gaps below ``tol`` with our stage map, inputs inside the box to 1e-6 relative: fatrop
+    has no honor_original_bounds and returns |tau| = tau_max (1 + 1e-8) on active bounds; the loop clips)."""
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
         return False
     nr, ns = d.n_road, d.n_sub
     gaps = np.asarray(d.F.map(d.N)(X[:, :-1], U, ca.reshape(ca.DM(stage), nr, ns * d.N))) - X[:, 1:]
-    return bool(np.max(np.abs(gaps)) < tol and np.all(np.abs(U) <= d.lim[:, None] * (1 + 1e-9)))
+    return bool(np.max(np.abs(gaps)) < tol and np.all(np.abs(U) <= d.lim[:, None] * (1 + 1e-6)))
