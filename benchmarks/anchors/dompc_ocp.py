@@ -101,8 +101,9 @@ def build(d: OCPData, *, linear_solver: str = "mumps"):
             mpc.x0 = xk
             mpc.u0 = np.zeros(2)
             mpc.set_initial_guess()
-            mpc.lam_x_num = 0 * mpc.lam_x_num  # no multipliers carried over from another run
-            mpc.lam_g_num = 0 * mpc.lam_g_num
+            for name in ("lam_x_num", "lam_g_num"):  # no multipliers carried over from another run
+                if getattr(mpc, name, None) is not None:
+                    setattr(mpc, name, 0 * getattr(mpc, name))
             for j in range(N + 1):
                 mpc.opt_x_num["_x", j, 0, -1] = Xg[:, j]
             for j in range(N):
