@@ -213,6 +213,9 @@ def run_scenario(p, spec, v_kmh, args, built, d, anchors):
         rows[key] = summarise(r, d, v)
         if key in anchors and r.step_ms.size > 1:  # ours over the same (first) samples, for the speed-up
             rows[key]["rti_step_ms_median_same_samples"] = float(np.median(runs["rti"].step_ms[1:r.step_ms.size]))
+            ri, m = runs["ipopt"], r.U.shape[1]
+            if not r.fell and ri.U.shape[1] >= m:  # IPOPT's cost over the same samples
+                rows[key]["ipopt_cost_same_samples"] = common.closed_loop_cost(d, ri.X[:, :m + 1], ri.U[:, :m], v)
     check = objective_check(built, d, road, v, runs["ipopt"], args.check_stride)
     return {"road": spec, "speed_kmh": v_kmh, "rows": rows, "objective_check": check}
 
@@ -235,7 +238,8 @@ def print_scenario(sc):
         if r["failed"]:
             print(f"{r['controller']:<24} FAILED: {r['failed']}")
             continue
-        ratio = (r["closed_loop_cost"] / ci) if (ci and not r["fell"]) else None
+        c_ref = r.get("ipopt_cost_same_samples", ci) if key in ("dompc", "rockit") else ci
+        ratio = (r["closed_loop_cost"] / c_ref) if (c_ref and not r["fell"]) else None
         t_ref = r.get("rti_step_ms_median_same_samples", t_rti)
         slow = (r["step_ms_median"] / t_ref) if (t_ref and r["step_ms_median"]) else None
         print(f"{r['controller']:<24} {fmt(r['step_ms_median']):>8} {fmt(r['step_ms_p99']):>8} "
@@ -355,7 +359,8 @@ def main(argv=None) -> int:
     print(f"columns: med/p99/max = whole controller step (what the loop waits for), samples after the first; "
           f"solve = the solver call alone; fb = fallback samples; fail = solver-reported failures; cost = "
           f"SPEC 6 closed-loop cost (dt-weighted OCP stage cost); x RTI = median step / ours RTI's (anchors: over their "
-          f"first {args.anchor_duration:g} s, against ours over the same samples). "
+          f"first {args.anchor_duration:g} s, against ours over the same samples; their cost/IPOPT likewise "
+          f"against IPOPT's cost over those samples). "
           f"wall {time.perf_counter() - t_all:.0f} s")
     if args.json:
         rec = {"problem": p.name, "road_force": str(law), "args": vars(args), "notes": notes, "scenarios": scen,
