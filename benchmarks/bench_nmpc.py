@@ -124,9 +124,8 @@ def objective_check(built, d, road, speed, ipopt_run: common.LoopResult, stride:
         guess = np.asarray(conv.initial(x, ref, pv)).ravel()
         out = {}
         for name, nm in (("converged", conv), ("ipopt", ipo)):
-            u0, plan, status, _ = nm.solve(x, ref, pv, guess, u_prev)
-            plan = np.asarray(plan).ravel()
-            out[name] = (int(status), ocp_obj(d, nm, plan, ref, speed, u_prev), nm.inputs(plan))
+            plan, status = solve_once(nm, x, ref, pv, guess, u_prev)
+            out[name] = (status, ocp_obj(d, nm, plan, ref, speed, u_prev), nm.inputs(plan))
         active = bool(np.any(np.abs(out["ipopt"][2]) >= d.lim[:, None] * (1 - 1e-6)))
         ji, jc = out["ipopt"][1], out["converged"][1]
         rows.append({"k": k, "active": active, "gap": (jc - ji) / max(abs(ji), 1e-12),
@@ -139,6 +138,15 @@ def objective_check(built, d, road, speed, ipopt_run: common.LoopResult, stride:
             "over_1e-6": int(np.sum(gaps > 1e-6)) if act else 0,
             "conv_not_ok": sum(r["status_conv"] != 0 for r in act),
             "ipopt_not_ok": sum(r["status_ipopt"] != 0 for r in act)}
+
+
+def solve_once(nm, x, ref, pv, guess, u_prev):
+    """One solve of a built NMPC -> (plan, status code; 0 = success): a tuple (u0, plan, status, info) from
+    the single-module nmpc, a dict of named outputs from the nmpc package."""
+    out = nm.solve(x, ref, pv, guess, np.asarray(u_prev, float))
+    if isinstance(out, dict):
+        return np.asarray(out["plan_out"], float).ravel(), int(out["status"])
+    return np.asarray(out[1], float).ravel(), int(out[2])
 
 
 def ocp_obj(d, nm, plan, ref, speed, u_prev) -> float:
