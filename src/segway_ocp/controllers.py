@@ -6,6 +6,9 @@
 - ``start_state``: SPEC section 3a, the flat-road equilibrium plus the tilt, x0 = [0, 0, theta0, v, 0, 0]. Every
   road is faded in over its lead-in, so this state is an equilibrium of the road under the wheel at s = 0; no job
   builds its own start.
+- ``Run``: one run of a batch (``simulate.simulate_batch``): speed, tilt, road index and scale, controller
+  parameters; its start is ``start_state(speed, theta0)``. ``batch_runs`` builds the list (also importable
+  from ``simulate``).
 
 Units: SI (m, rad, s, N m); speeds in m/s.
 """
@@ -14,7 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import casadi as ca
@@ -22,7 +25,8 @@ import numpy as np
 
 from .problem import Problem
 
-__all__ = ["Controller", "linear_feedback", "pd_balance", "as_controller", "start_state"]
+__all__ = ["Controller", "Run", "batch_runs", "as_run", "linear_feedback", "pd_balance", "as_controller",
+           "start_state"]
 
 
 def start_state(speed: float = 0.0, theta0: float = 0.0) -> np.ndarray:
@@ -45,15 +49,119 @@ def start_state(speed: float = 0.0, theta0: float = 0.0) -> np.ndarray:
     return np.array([0.0, 0.0, float(theta0), float(speed), 0.0, 0.0])
 
 
+@dataclass(frozen=True, eq=False)
+class Run:
+    """One run of a batch, starting at ``start_state(speed, theta0)`` (SPEC section 3a).
+
+    Attributes
+    ----------
+    speed : float
+        Reference and initial forward speed [m/s].
+    theta0 : float
+        Initial pitch [rad].
+    road : int
+        Index into the batch's roads.
+    scale : float
+        Height factor applied to that road (dimensionless; 0 is a flat road).
+    c : ndarray or None
+        Controller parameters (None: the batch controller's own ``c``).
+    config : dict
+        Extra entries for the run's result ``config`` (seed, tag, ...).
+    """
+
+    speed: float
+    theta0: float = 0.0
+    road: int = 0
+    scale: float = 1.0
+    c: np.ndarray | None = None
+    config: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name in ("speed", "theta0", "scale"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float, np.floating, np.integer)) and math.isfinite(value)):
+                raise ValueError(f"Run.{name} = {value!r} is not allowed; expected a finite number")
+        if not (isinstance(self.road, (int, np.integer)) and self.road >= 0):
+            raise ValueError(f"Run.road = {self.road!r} is not allowed; expected an index >= 0")
+
+    @property
+    def x0(self) -> np.ndarray:
+        """The start state ``[0, 0, theta0, speed, 0, 0]`` (m, m, rad, m/s, m/s, rad/s)."""
+        return start_state(self.speed, self.theta0)
+
+
+def batch_runs(speeds, *, theta0=0.0, controllers=None, road=0, scale=1.0, config=None) -> list[Run]:
+    """The run list of ``simulate.simulate_batch``: one ``Run`` per speed, each starting at ``start_state``.
+
+    Every argument but ``speeds`` is either one value for all runs or a sequence with one value per run.
+
+    Parameters
+    ----------
+    speeds : sequence of float
+        Forward speeds [m/s].
+    theta0 : float or sequence
+        Initial pitch [rad].
+    controllers : None or sequence of Controller (or None entries)
+        Per run, the controller whose parameters ``c`` the run uses (None: the batch controller's own).
+    road : int or sequence of int
+        Index into the batch's roads.
+    scale : float or sequence
+        Road height factor (dimensionless).
+    config : dict or sequence of dict
+        Extra result ``config`` entries per run.
+
+    Returns
+    -------
+    list of Run
+    """
+    speeds = [float(v) for v in np.atleast_1d(np.asarray(speeds, dtype=float))]
+    n = len(speeds)
+
+    def per_run(value, name):
+        if isinstance(value, (list, tuple, np.ndarray)):
+            if len(value) != n:
+                raise ValueError(f"{name} has {len(value)} entries; expected one per speed ({n})")
+            return list(value)
+        return [value] * n
+
+    th, ctrls, rd, sc = (per_run(theta0, "theta0"), per_run(controllers, "controllers"), per_run(road, "road"),
+                         per_run(scale, "scale"))
+    cfg = per_run(config if config is not None else {}, "config")
+    return [Run(speed=v, theta0=float(a), road=int(j), scale=float(s), c=None if c is None else np.asarray(c.c),
+                config=dict(g)) for v, a, c, j, s, g in zip(speeds, th, ctrls, rd, sc, cfg)]
+
+
+def as_run(r) -> Run:
+    """A ``Run``; old-style dicts (``road``, ``scale``, ``speed``, ``x0``, ``c``, ``config``) still work."""
+    if isinstance(r, Run):
+        return r
+    if not isinstance(r, dict):
+        raise ValueError(f"run = {r!r} is not allowed; expected a controllers.Run (see simulate.batch_runs)")
+    return Run(speed=float(r.get("speed", 0.0)), theta0=float(r["x0"][2]) if "x0" in r else 0.0,
+               road=int(r.get("road", 0)), scale=float(r.get("scale", 1.0)),
+               c=None if r.get("c") is None else np.asarray(r["c"]), config=dict(r.get("config", {})))
+
+
 @dataclass(frozen=True)
 class Controller:
-    """A controller compiled into the simulation loop: ``fn(t, x, c) -> u_raw`` with parameters ``c``."""
+    """A controller compiled into the simulation loop: ``fn(t, x, c) -> u_raw`` with parameters ``c``.
+
+    Attributes
+    ----------
+    fn : casadi.Function
+        ``fn(t [s], x (6,) SI state, c) -> u (2,) [N m]``.
+    c : ndarray
+        Parameter vector (units as ``fn`` defines them).
+    name : str
+        Shown in results and summaries.
+    """
 
     fn: ca.Function
     c: np.ndarray
     name: str
 
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        """u = fn(t, x, c) [N m] at time ``t`` [s] and state ``x`` (SI)."""
         return np.asarray(self.fn(t, x, self.c)).ravel()
 
 
@@ -81,13 +189,14 @@ def linear_feedback(K, speed: float = 0.0, *, x0: float = 0.0, u_ref=(0.0, 0.0),
 
 def pd_balance(problem: Problem, speed: float = 0.0, *, zeta: float = 1.0, bandwidth: float | None = None,
                speed_gain: float | None = None) -> Controller:
-    """The simple PD balance law (the default controller until an LQR is chosen).
+    """The simple PD balance law about upright at ``speed`` [m/s] (the default until an LQR is chosen).
 
     tau = -(Kp theta + Kd thetadot) balances the body directly: with the pitch inertia J = m L^2 and the
     gravity stiffness m g L it places the pitch poles at -zeta*wb +- ... for Kp = m g L + J wb^2 and
     Kd = 2 zeta J wb (wb = ``bandwidth`` rad/s, default 2.5 x the open-loop pitch pole sqrt(g/L)).
     tau_w = -Kv r (xdot - v) holds the speed (Kv = ``speed_gain``, default (m + mw) / 0.5 s, i.e. a 0.5 s
-    time constant); the reaction -tau_w on the body is rejected by the pitch loop.
+    time constant); the reaction -tau_w on the body is rejected by the pitch loop. ``zeta`` is dimensionless,
+    ``bandwidth`` in [rad/s], ``speed_gain`` in [N s/m].
     """
     v = problem.vehicle
     J = v.m * v.L**2
@@ -102,6 +211,11 @@ def pd_balance(problem: Problem, speed: float = 0.0, *, zeta: float = 1.0, bandw
 
 
 def as_controller(controller) -> tuple[Controller | None, Callable | None]:
+    """Sort a controller argument into (compiled Controller or None, Python callable or None).
+
+    Accepts None (open loop), a ``Controller``, a CasADi Function ``(t [s], x) -> u [N m]``, or a Python
+    callable ``(t [s], x) -> u [N m]``; anything else is a ValueError naming what is allowed.
+    """
     if controller is None:
         return None, None
     if isinstance(controller, Controller):
