@@ -22,7 +22,8 @@ machine is shared; absolute times are only indicative). A reference that failed 
 
 The objective check: on each sample of the IPOPT loop (every ``--check-stride``-th), ours converged and IPOPT
 both solve the sample's OCP from the same DLQR guess; on samples where IPOPT's plan has an input at its bound,
-the relative objective gap (one evaluator, ``anchors.common.ocp_objective``) must be <= 1e-6.
+the relative objective gap (one evaluator, ``anchors.common.ocp_objective``) must be <= 1e-6. Samples whose
+IPOPT solve failed are counted and left out of the gap (a failed solve is no reference).
 """
 
 from __future__ import annotations
@@ -131,13 +132,14 @@ def objective_check(built, d, road, speed, ipopt_run: common.LoopResult, stride:
         rows.append({"k": k, "active": active, "gap": (jc - ji) / max(abs(ji), 1e-12),
                      "status_conv": out["converged"][0], "status_ipopt": out["ipopt"][0]})
     act = [r for r in rows if r["active"]]
-    gaps = np.array([r["gap"] for r in act])
-    return {"samples": len(rows), "active_samples": len(act),
-            "max_rel_gap": float(np.max(gaps)) if act else None,
-            "min_rel_gap": float(np.min(gaps)) if act else None,
-            "over_1e-6": int(np.sum(gaps > 1e-6)) if act else 0,
-            "conv_not_ok": sum(r["status_conv"] != 0 for r in act),
-            "ipopt_not_ok": sum(r["status_ipopt"] != 0 for r in act)}
+    good = [r for r in act if r["status_ipopt"] == 0]  # a failed IPOPT solve is no reference
+    gaps = np.array([r["gap"] for r in good])
+    return {"samples": len(rows), "active_samples": len(act), "active_ipopt_ok": len(good),
+            "max_rel_gap": float(np.max(gaps)) if good else None,
+            "min_rel_gap": float(np.min(gaps)) if good else None,
+            "over_1e-6": int(np.sum(gaps > 1e-6)) if good else 0,
+            "conv_not_ok": sum(r["status_conv"] != 0 for r in good),
+            "ipopt_not_ok": len(act) - len(good)}
 
 
 def solve_once(nm, x, ref, pv, guess, u_prev):
@@ -258,7 +260,7 @@ def print_scenario(sc):
               f"{fmt(slow, '{:.1f}x'):>8}")
     c = sc["objective_check"]
     print(f"objective check (converged vs IPOPT, same guess): {c['samples']} samples, {c['active_samples']} with "
-          f"a bound active; rel. gap max {fmt(c['max_rel_gap'], '{:.2e}')}, min {fmt(c['min_rel_gap'], '{:.2e}')}, "
+          f"a bound active, {c.get('active_ipopt_ok', '?')} of them with IPOPT ok; on those: rel. gap max {fmt(c['max_rel_gap'], '{:.2e}')}, min {fmt(c['min_rel_gap'], '{:.2e}')}, "
           f"{c['over_1e-6']} over 1e-6; not ok: converged {c['conv_not_ok']}, IPOPT {c['ipopt_not_ok']}")
 
 
@@ -268,11 +270,11 @@ def goals(scen: list[dict], dt_ms: float) -> list[tuple[str, bool | None, str]]:
     R = lambda key: [s["rows"][key] for s in scen]  # noqa: E731
     ok = lambda rs: [r for r in rs if not r["failed"] and r["step_ms_median"] is not None]  # noqa: E731
     chk = [s["objective_check"] for s in scen]
-    n_act = sum(c["active_samples"] for c in chk)
+    n_act = sum(c.get("active_ipopt_ok", c["active_samples"]) for c in chk)
     worst = max((c["max_rel_gap"] for c in chk if c["max_rel_gap"] is not None), default=None)
     bad = sum(c["over_1e-6"] + c["conv_not_ok"] for c in chk)
     out.append(("converged objective within 1e-6 of IPOPT on every active-bound sample",
-                (bad == 0) if n_act else None, f"{n_act} active samples, {bad} over 1e-6 or not ok, worst gap "
+                (bad == 0) if n_act else None, f"{n_act} active samples with IPOPT ok, {bad} over 1e-6 or converged not ok, worst gap "
                 f"{fmt(worst, '{:.2e}')}"))
     cm = max(r["step_ms_median"] for r in ok(R("converged")))
     out.append(("converged whole step median <= 1 ms", cm <= 1.0, f"worst scenario median {cm:.3f} ms"))
