@@ -198,14 +198,18 @@ def road_at(T, G, R):
 
 
 def law_chunk(problem: Problem, ctrl: Controller, dt: float, n_steps: int, cap: int, fall: float, jit: bool,
-              on_compile=None):
-    """The compiled chunk of ``LAW_CHUNK`` samples of a law (cached in memory and on disk).
+              on_compile=None, compiler=None, cache: BoundedCache | None = None):
+    """The compiled chunk of ``LAW_BLOCK`` samples of a law (cached in memory and on disk).
+
+    ``dt`` [s] the plant step, ``n_steps`` steps per sample, ``fall`` the fall angle [rad]. ``compiler(fn,
+    jit) -> (fn, compiled)`` replaces the disk-cached library (``_casadi.compile_library``) and ``cache`` the
+    module's in-memory cache (``simulate`` JIT-compiles in its own cache).
 
     Returns
     -------
     (casadi.Function, bool, float)
         The chunk ``(z, k, fault, run, c, table, grid) -> (z_next, *LAW_OUTPUTS)``, whether it is compiled, and
-        its build time [s] (0 when cached in memory).
+        its build time [s] (of the first build, when cached).
     """
     key = digest("law", params(problem), problem.limits, ctrl.fn.serialize(), cap, dt, n_steps, fall, jit)
 
@@ -213,10 +217,13 @@ def law_chunk(problem: Problem, ctrl: Controller, dt: float, n_steps: int, cap: 
         t0 = time.perf_counter()
         sample = law_sample(problem, ctrl, dt * n_steps, n_steps, cap, fall)
         chunk = unroll(unroll(sample, LAW_BLOCK[0], "law_block"), LAW_BLOCK[1], "law_chunk")
-        (fn,), compiled = compile_library([chunk], jit=jit, prefix="loop_law", on_compile=on_compile)
+        if compiler is not None:
+            fn, compiled = compiler(chunk, jit)
+        else:
+            (fn,), compiled = compile_library([chunk], jit=jit, prefix="loop_law", on_compile=on_compile)
         return fn, compiled, time.perf_counter() - t0
 
-    return _CHUNKS.get(key, build)
+    return (_CHUNKS if cache is None else cache).get(key, build)
 
 
 

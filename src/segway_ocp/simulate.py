@@ -315,7 +315,8 @@ def _run_table(problem, road, n, h, how, ctrl, x0, progress):
     """A compiled law, switching contact: ``loop.law_chunk``, the road a table input (no compile per road)."""
     dt, n_sub, _, _, fall, jit, _ = how
     tab = road_table([road])
-    fn, compiled, build_s = law_chunk(problem, ctrl, dt, n_sub, tab.capacity, fall, jit)
+    fn, compiled, build_s = law_chunk(problem, ctrl, dt, n_sub, tab.capacity, fall, jit, compiler=lambda f, j: \
+        compiled_function(f.name(), f.mx_in(), f.call(f.mx_in()), f.name_in(), f.name_out(), j), cache=_CHUNKS)
     call = dense_call(fn)
     m = fn.size2_in(1)
     z = np.append(x0, 1.0)

@@ -10,18 +10,22 @@ SI units inside, km/h on the command line).
 - ``sqp``: Gauss-Newton SQP (``rti``: one step per sample; ``converged``: to tolerance);
 - ``ipopt``: the same OCP on IPOPT, the reference, its return status checked;
 - ``build``: ``build_nmpc`` -> ``NMPC`` (compiled code cached in memory and on disk);
-- ``closed_loop``: ``run_nmpc`` with its fallbacks, ``closed_loop_cost``.
+- ``closed_loop``: ``run_nmpc`` with its fallbacks, ``closed_loop_cost`` (the Python loop: the reference,
+  per-sample timing, ``mode="ipopt"``);
+- ``compiled_loop``: ``compiled_loop`` -> ``CompiledLoop``, the whole closed loop of the NMPC (or any compiled
+  law) as one compiled CasADi Function mapped over runs, the roads as data (``loop.road_table``).
 
 The command line is ``segway_ocp.cli.nmpc`` (``python -m segway_ocp.nmpc``).
 """
 
 from .build import NMPC, FunctionSolve, build_nmpc, cache_dir
 from .closed_loop import closed_loop_cost, quality_metrics, run_nmpc
+from .compiled_loop import LOOP_CONTROLLERS, CompiledLoop, LoopBatch, compiled_loop
 from .ocp import MODES, NMPCOptions, dlqr, stage_cost, stage_functions
 from .status import Fallback, SolveStatus
 
 __all__ = ["MODES", "NMPC", "NMPCOptions", "build_nmpc", "run_nmpc", "closed_loop_cost", "quality_metrics",
            "dlqr", "stage_functions", "stage_cost", "SolveStatus", "Fallback", "cache_dir", "FunctionSolve",
-           "DEFAULT_N_SUB"]
+           "DEFAULT_N_SUB", "compiled_loop", "CompiledLoop", "LoopBatch", "LOOP_CONTROLLERS"]
 
 DEFAULT_N_SUB = NMPCOptions().n_sub
