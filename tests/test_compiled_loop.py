@@ -84,3 +84,21 @@ def test_nmpc_loop_equals_run_nmpc(preview):
         np.testing.assert_allclose(b.u[i][:, :m], ref.u[:, :m], rtol=0, atol=1e-9)
         np.testing.assert_array_equal(b.outputs["fallback"][i, 0, :m], ref.extra["fallback"])
         np.testing.assert_array_equal(b.outputs["solve_status"][i, 0, :m], ref.extra["status"])
+
+
+def test_lqr_loop_equals_simulate(paper):
+    """The LQR (lqr.lqr_controller) in the compiled loop equals simulate()'s previous path to 1e-9."""
+    from segway_ocp.lqr import lqr_controller
+
+    p, roads, tab = paper
+    v = 20 / 3.6
+    ctrl = lqr_controller(p, v)
+    loop = compiled_loop(p, ctrl, roads=tab)
+    runs = [Run(speed=v, theta0=0.1, road=0, scale=1.5), Run(speed=v, road=1)]
+    b = loop.run(tab, runs, duration=2.0)
+    for i, r in enumerate(runs):
+        ref = simulate(p, _scaled(roads[r.road], r.scale), duration=2.0, speed=v, controller=ctrl, x0=r.x0,
+                       road_as_data=False)
+        m = int(b.samples[i])
+        assert ref.status is b.status[i] and ref.x.shape[1] == m + 1
+        np.testing.assert_allclose(b.x[i][:, :m + 1], ref.x, rtol=0, atol=1e-9)
