@@ -32,7 +32,7 @@ def test_law_loop_equals_simulate(paper):
     loop = compiled_loop(p, ctrl, roads=tab)
     runs = [Run(speed=v, theta0=0.05, road=1, scale=0.7), Run(speed=v, road=0),
             Run(speed=v, theta0=0.05, road=0, c=np.zeros(16))]  # zero gains: the last one falls
-    b = loop.run(tab, runs, duration=3.0)
+    b = loop.run(tab, runs, duration=3.0, group=2)  # two mapped calls: 2 runs, then 1
     assert b.status[2] is RunStatus.FELL and b.status[0] is RunStatus.COMPLETED
     for i, r in enumerate(runs):
         law = ctrl if r.c is None else type(ctrl)(ctrl.fn, r.c, ctrl.name)

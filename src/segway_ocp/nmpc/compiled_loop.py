@@ -235,7 +235,7 @@ class CompiledLoop:
         return Z, R, C
 
     def run(self, roads, runs, *, duration: float, preview: bool | None = None, faults=None,
-            progress=None) -> LoopBatch:
+            progress=None, group: int = 64) -> LoopBatch:
         """Run a batch: every run on its road (``Run.road`` index into ``roads``, scaled by ``Run.scale``).
 
         Parameters
@@ -252,11 +252,20 @@ class CompiledLoop:
             NMPC only: samples whose solve is declared failed (``SolveStatus.INJECTED``).
         progress : callable, optional
             Called with the simulated time [s] after each chunk.
+        group : int
+            Runs per mapped call (each holds its road's column, ``capacity`` doubles): larger batches run group
+            after group (results in order).
 
         Returns
         -------
         LoopBatch
         """
+        runs = list(runs)
+        if len(runs) > group >= 1:
+            parts = [self.run(roads, runs[i:i + group], duration=duration, preview=preview, progress=progress,
+                              faults=None if faults is None else np.asarray(faults)[i:i + group])
+                     for i in range(0, len(runs), group)]
+            return _merge(parts)
         tab = roads if isinstance(roads, RoadTable) else road_table(roads)
         if tab.capacity != self.capacity:
             raise ValueError(f"the road table has capacity {tab.capacity}; this loop was built for "
@@ -328,6 +337,16 @@ class CompiledLoop:
         tab = roads if isinstance(roads, RoadTable) else road_table(roads)
         b = self.run(tab, runs, duration=duration, **kw)
         return [_result(self, tab, b, i, duration) for i in range(len(b.runs))]
+
+
+def _merge(parts: list[LoopBatch]) -> LoopBatch:
+    """Batches of the same loop and duration, one after the other, as one."""
+    cat = lambda name: np.concatenate([getattr(b, name) for b in parts], axis=0)  # noqa: E731
+    outs = {k: np.concatenate([b.outputs[k] for b in parts], axis=0) for k in parts[0].outputs}
+    return LoopBatch(x=cat("x"), u=cat("u"), outputs=outs, samples=cat("samples"),
+                     status=[s for b in parts for s in b.status], wall_s=sum(b.wall_s for b in parts),
+                     sample_time=parts[0].sample_time, runs=tuple(r for b in parts for r in b.runs),
+                     meta=dict(parts[0].meta))
 
 
 def _result(loop: CompiledLoop, tab: RoadTable, b: LoopBatch, i: int, duration: float) -> SimResult:
