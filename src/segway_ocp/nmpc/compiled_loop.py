@@ -430,7 +430,7 @@ def compiled_loop(problem: Problem, controller, *, roads, plant_dt: float = 1e-3
                      plant_dt, jit)
         loop = _LOOPS.get(key, lambda: _build_nmpc_loop(problem, opts, design_speed, plant_dt, cap, jit,
                                                        on_compile))
-        return _renamed(loop, controller)
+        return _replaced(loop, name=controller, preview=controller == "nmpc")
     if not isinstance(controller, Controller):
         raise ValueError(f"controller = {controller!r} is not allowed; expected one of "
                          f"{', '.join(LOOP_CONTROLLERS)} or a controllers.Controller")
@@ -441,14 +441,15 @@ def compiled_loop(problem: Problem, controller, *, roads, plant_dt: float = 1e-3
     fall = problem.limits.fall_angle if stop_on_fall else math.inf
     key = digest("law", params(problem), problem.limits, controller.fn.serialize(), cap, plant_dt, n_steps,
                  fall, jit)
-    return _LOOPS.get(key, lambda: _build_law_loop(problem, controller, plant_dt, n_steps, cap, fall, jit,
+    loop = _LOOPS.get(key, lambda: _build_law_loop(problem, controller, plant_dt, n_steps, cap, fall, jit,
                                                   on_compile))
+    # one compiled structure serves every law of that Function: this controller's own c is the runs' default
+    return _replaced(loop, name=controller.name, controller=controller)
 
 
-def _renamed(loop: CompiledLoop, controller: str) -> CompiledLoop:
-    preview = controller == "nmpc"
-    return CompiledLoop(**{**{f: getattr(loop, f) for f in loop.__dataclass_fields__}, "name": controller,
-                           "preview": preview, "_maps": loop._maps})
+def _replaced(loop: CompiledLoop, **changes) -> CompiledLoop:
+    """The cached loop with other ``name``, ``preview`` or ``controller`` (the compiled chunk and maps shared)."""
+    return CompiledLoop(**{**{f: getattr(loop, f) for f in loop.__dataclass_fields__}, **changes})
 
 
 def _finish(problem, name, kind, sample: ca.Function, m1: int, m2: int, h, plant_dt, cap, jit, on_compile,
