@@ -12,6 +12,7 @@ flags, and loaded with ``casadi.external``; a second run with the same model and
 
 from __future__ import annotations
 
+import subprocess  # noqa: F401 - the old patch point nmpc.build.subprocess.run (gcc runs in _casadi)
 import time
 from dataclasses import dataclass, field
 
