@@ -5,9 +5,35 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..linear import Linearization
-from .common import STYLE, plt, save_figure
+from .common import STYLE, plt, run_title, save_figure
 
-__all__ = ["plot_poles"]
+__all__ = ["plot_poles", "build_poles_figure"]
+
+
+def build_poles_figure(lin: Linearization, *, design=None) -> "plt.Figure":
+    """The ``plot_poles`` figure (not saved).
+
+    The title names the problem, the road (the linearisation is about steady rolling on a level road), the
+    speed [km/h] and the controller (``LQR`` when ``design`` is given, else ``open loop``).
+    """
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(figsize=(7.5, 4.8))
+        ev = lin.eigenvalues
+        ax.plot(ev.real, ev.imag, "x", ms=9, mew=2, color="C3", label="open loop")
+        if design is not None:
+            cl = design.continuous_eigenvalues
+            ax.plot(cl.real, cl.imag, "o", ms=7, mfc="none", mew=1.5, color="C0", label="closed loop (LQR)")
+        ax.axvline(0, color="0.3", lw=0.8)
+        ax.axhline(0, color="0.3", lw=0.8)
+        ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xlabel("Re λ [1/s] (symmetric log, linear within ±1)")
+        ax.set_ylabel("Im λ [1/s]")
+        ax.legend(loc="best")
+        cfg = {"problem": lin.problem_name, "road": "level (linearisation)", "speed_kmh": 3.6 * lin.speed,
+               "controller": "LQR" if design is not None else "open loop"}
+        fig.suptitle(run_title(cfg, "poles"))
+        fig.tight_layout()
+    return fig
 
 
 def plot_poles(lin: Linearization, path, *, design=None, title: str = "") -> Path:
@@ -21,20 +47,10 @@ def plot_poles(lin: Linearization, path, *, design=None, title: str = "") -> Pat
     design : LQRDesign, optional
         Adds its closed-loop eigenvalues [1/s] (continuous designs; discrete ones show log(z) / dt).
     title : str
-        Figure title (default: problem and speed [km/h]).
+        Not used: the title is built by ``common.run_title``; kept so existing callers work.
+
+    Returns
+    -------
+    Path
     """
-    with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(6.0, 4.5))
-        ev = lin.eigenvalues
-        ax.plot(ev.real, ev.imag, "x", ms=9, mew=2, color="C3", label="open loop")
-        if design is not None:
-            cl = design.continuous_eigenvalues
-            ax.plot(cl.real, cl.imag, "o", ms=7, mfc="none", mew=1.5, color="C0", label="closed loop (LQR)")
-        ax.axvline(0, color="0.3", lw=0.8)
-        ax.axhline(0, color="0.3", lw=0.8)
-        ax.set_xscale("symlog", linthresh=1.0)
-        ax.set_xlabel("Re(lambda) [1/s] (symmetric log, linear within ±1)")
-        ax.set_ylabel("Im(lambda) [1/s]")
-        ax.set_title(title or f"poles: {lin.problem_name}, v = {3.6 * lin.speed:.4g} km/h")
-        ax.legend(loc="best")
-        return save_figure(fig, path)
+    return save_figure(build_poles_figure(lin, design=design), path)

@@ -1,4 +1,8 @@
-"""Figures of an NMPC run: states, torques, the previewed road, the solve-time histogram."""
+"""Figures of an NMPC run: states, torques, the previewed road, the solve-time histogram.
+
+Each is built by a ``build_*`` function (returns the ``Figure``, titled by ``common.run_title``) and written by
+``plot_nmpc``.
+"""
 
 from __future__ import annotations
 
@@ -6,65 +10,105 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import STYLE, plt, save_figure
+from .common import STYLE, fell_note, plt, run_title, save_figure
 
-__all__ = ["plot_nmpc"]
+__all__ = ["plot_nmpc", "build_nmpc_figures"]
+
+_SUFFIXES = ("states", "torques", "preview", "solve_ms")
+
+
+def build_nmpc_figures(res, road, *, nmpc=None) -> dict:
+    """The four figures of ``plot_nmpc``, not saved: ``{"states": Figure, "torques": ..., "preview": ...,
+    "solve_ms": ...}``.
+
+    Parameters
+    ----------
+    res : SimResult
+        An NMPC closed-loop run (``config`` with problem, road, speed_kmh, controller; ``extra`` with
+        ``solve_ms`` [ms] and ``fallback``).
+    road : Road
+        The road driven (heights [m] against position [m]).
+    nmpc : NMPC, optional
+        The controller (horizon and sample time draw the previewed road).
+    """
+    return {"states": _states(res), "torques": _torques(res), "preview": _preview(res, road, nmpc),
+            "solve_ms": _solve_times(res)}
 
 
 def plot_nmpc(res, road, stem, *, title: str = "", nmpc=None) -> list:
-    """PNGs of a run: states, torques, the previewed road, the solve-time histogram. Returns the paths."""
+    """PNGs of a run: ``<stem>_states.png``, ``_torques.png``, ``_preview.png``, ``_solve_ms.png``.
+
+    Parameters
+    ----------
+    res, road, nmpc
+        As ``build_nmpc_figures``.
+    stem : path-like
+        Output stem.
+    title : str
+        Not used: titles come from ``res.config`` (``common.run_title``); kept so existing callers work.
+
+    Returns
+    -------
+    list of Path
+    """
     stem = Path(stem)
-    paths = []
+    figs = build_nmpc_figures(res, road, nmpc=nmpc)
+    return [save_figure(figs[k], stem.with_name(f"{stem.name}_{k}.png")) for k in _SUFFIXES]
+
+
+def _states(res):
     t = res.t
-    head = title + (f"  (FELL at {res.t_end:.2f} s)" if res.fell else "")
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(4, 1, figsize=(7.5, 7.5), sharex=True)
         v = res.config.get("speed_m_s", 0.0)
         ax[0].plot(t, np.degrees(res.x[2]), color="C1")
-        ax[0].set_ylabel("theta [deg]")
-        ax[1].plot(t, 3.6 * res.x[3], color="C0", label="xdot")
+        ax[0].set_ylabel("pitch θ [deg]")
+        ax[1].plot(t, 3.6 * res.x[3], color="C0", label="speed ẋ")
         ax[1].axhline(3.6 * v, color="0.4", ls="--", lw=0.8, label="requested")
         ax[1].set_ylabel("speed [km/h]")
         ax[1].legend(loc="upper right")
-        ax[2].plot(t, 1e3 * res.x[1], color="C2", label="y")
+        ax[2].plot(t, 1e3 * res.x[1], color="C2", label="wheel y")
         ax[2].plot(t, 1e3 * res.road[0], color="0.5", lw=0.8, label="road under the wheel")
-        ax[2].set_ylabel("[mm]")
+        ax[2].set_ylabel("height [mm]")
         ax[2].legend(loc="upper right")
         ax[3].plot(t, np.degrees(res.x[5]), color="C3")
-        ax[3].set_ylabel("thetadot [deg/s]")
-        ax[3].set_xlabel("time [s]")
-        ax[0].set_title(head)
-        paths.append(save_figure(fig, stem.with_name(stem.name + "_states.png")))
-        paths.append(_torques(res, t, head, stem))
-        paths.append(_preview(res, road, t, head, stem, nmpc))
-        paths.append(_solve_times(res, stem))
-    return paths
+        ax[3].set_ylabel("pitch rate θ̇ [deg/s]")
+        ax[3].set_xlabel("time t [s]")
+        fig.suptitle(run_title(res.config, "states") + fell_note(res))
+        fig.align_ylabels(ax)
+        fig.tight_layout()
+    return fig
 
 
-def _torques(res, t, head, stem):
+def _torques(res):
+    t = res.t
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(2, 1, figsize=(7.5, 5), sharex=True)
         lim = [res.config.get("tau_max"), res.config.get("tau_w_max")]
-        for i, (name, c) in enumerate((("tau (body)", "C0"), ("tau_w (wheel)", "C1"))):
+        for i, (name, c) in enumerate((("body torque τ", "C0"), ("wheel torque τw", "C1"))):
             ax[i].step(t, res.u[i], where="post", color=c)
             if lim[i]:
                 for sgn in (-1, 1):
-                    ax[i].axhline(sgn * lim[i], color="C3", ls="--", lw=0.8)
+                    ax[i].axhline(sgn * lim[i], color="C3", ls="--", lw=0.8, label="limit" if sgn > 0 else None)
+                ax[i].legend(loc="upper right")
             ax[i].set_ylabel(f"{name} [N m]")
         fb = res.extra.get("fallback")
         if fb is not None and np.any(fb):
             for i in range(2):
                 ax[i].plot(t[:-1][fb > 0], res.u[i, :-1][fb > 0], "kx", ms=4, label="fallback")
-            ax[0].legend(loc="upper right")
-        ax[1].set_xlabel("time [s]")
-        ax[0].set_title(head)
-        return save_figure(fig, stem.with_name(stem.name + "_torques.png"))
+                ax[i].legend(loc="upper right")
+        ax[1].set_xlabel("time t [s]")
+        fig.suptitle(run_title(res.config, "torques") + fell_note(res))
+        fig.align_ylabels(ax)
+        fig.tight_layout()
+    return fig
 
 
-def _preview(res, road, t, head, stem, nmpc):
+def _preview(res, road, nmpc):
     v = res.config.get("speed_m_s", 0.0)
+    t = res.t
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(7.5, 3.5))
+        fig, ax = plt.subplots(figsize=(7.5, 3.8))
         xs = res.x[0]
         s_lo, s_hi = float(np.min(xs)), float(np.max(xs))
         reach = (nmpc.horizon * nmpc.dt * v) if nmpc is not None else 0.0
@@ -77,26 +121,28 @@ def _preview(res, road, t, head, stem, nmpc):
                 ax.plot(sp, 1e3 * road.height(sp), color=f"C{j + 1}", lw=2, alpha=0.7,
                         label=f"preview at t = {t[k]:.1f} s")
         ax.set_xlabel("position s [m]")
-        ax.set_ylabel("road height [mm]")
-        ax.set_title(head or "previewed road")
-        ax.legend(loc="upper right", fontsize=7)
-        return save_figure(fig, stem.with_name(stem.name + "_preview.png"))
+        ax.set_ylabel("road height yr [mm]")
+        ax.legend(loc="upper right", ncol=2)
+        fig.suptitle(run_title(res.config, "previewed road") + fell_note(res))
+        fig.tight_layout()
+    return fig
 
 
-def _solve_times(res, stem):
+def _solve_times(res):
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(6, 3.5))
+        fig, ax = plt.subplots(figsize=(7.5, 3.8))
         ms = res.extra.get("solve_ms", np.zeros(0))
         ms = ms[1:] if ms.size > 1 else ms
         if ms.size:
-            ax.hist(ms, bins=60, color="C0")
+            ax.hist(ms, bins=np.geomspace(max(ms.min(), 1e-6), max(ms.max(), 2e-6), 61), color="C0")
             for q, ls in ((50, "-"), (95, "--")):
                 ax.axvline(np.percentile(ms, q), color="C3", ls=ls, lw=1, label=f"p{q} {np.percentile(ms, q):.3f} ms")
             ax.axvline(ms.max(), color="k", ls=":", lw=1, label=f"max {ms.max():.3f} ms")
             ax.set_xscale("log")
             ax.legend(loc="upper right")
-        ax.set_xlabel("solve time [ms]")
-        ax.set_ylabel("samples")
-        ax.set_title(f"{res.config.get('controller', 'nmpc')}: solve time per sample (dt = "
-                     f"{1e3 * res.config.get('sample_s', 0):g} ms)")
-        return save_figure(fig, stem.with_name(stem.name + "_solve_ms.png"))
+        ax.set_xlabel("solve time per sample [ms]")
+        ax.set_ylabel("samples [1]")
+        dt_ms = 1e3 * res.config.get("sample_s", 0)
+        fig.suptitle(run_title(res.config, f"solve time (sample dt = {dt_ms:g} ms)"))
+        fig.tight_layout()
+    return fig

@@ -33,6 +33,24 @@ def _log_envelope(f, A, n: int = 1500):
     return f[idx], A[idx]
 
 
+def _road_name(road) -> str:
+    """The road's class (``meta["class"]``) or, failing that, its label."""
+    meta = getattr(road, "meta", None) or {}
+    return str(meta.get("class", getattr(road, "label", road)))
+
+
+def _speeds_kmh(speeds_m_s) -> str:
+    return ", ".join(f"{3.6 * v:.4g}" for v in speeds_m_s) + " km/h"
+
+
+def _runs_title(what: str, runs: dict) -> str:
+    """``"<what>: problem P, road R, speeds a, b, c km/h, controller C"`` for a batch of runs (``main_runs``)."""
+    first = runs["tilt"][0].config
+    road = first.get("road") or _road_name(runs.get("road"))
+    return (f"{what}: problem {first.get('problem', '?')}, road {road}, speeds {_speeds_kmh(runs['speeds'])}, "
+            f"controller {runs['controller']}")
+
+
 def _finish(fig, axes, xlabel: str, title: str, path):
     """Label every panel's x axis, add legends and the title, save."""
     for a in axes:
@@ -53,8 +71,9 @@ def fig3(roads, out):
             a.set_ylabel("elevation yr [mm]")
             a.legend(loc="upper right")
         ax[-1].set_xlabel("distance s [m]")
-        ax[0].set_title("Fig. 3: ISO 8608 road profiles with the seed's Gd(n0) (harmonic synthesis, "
-                        f"seed {roads['seed']})")
+        fig.suptitle("Fig. 3: ISO 8608 road profiles with the seed's Gd(n0) (harmonic synthesis, "
+                     f"seed {roads['seed']})")
+        fig.tight_layout()
         return save_figure(fig, out / "fig03_roads.png")
 
 
@@ -80,8 +99,8 @@ def fig4(runs, out):
         ax[1, 0].set_ylabel("theta [deg]")
         ax[1, 1].set_title("(b') pitch, first 3 s")
         ax[1, 1].set_ylabel("theta [deg]")
-        return _finish(fig, ax.ravel(), "time t [s]", f"Fig. 4: closed-loop response ({runs['controller']}), "
-                       f"problem {runs['tilt'][0].config['problem']}", out / "fig04_time_response.png")
+        return _finish(fig, ax.ravel(), "time t [s]", _runs_title("Fig. 4: closed-loop response", runs),
+                       out / "fig04_time_response.png")
 
 
 def fig5(runs, nums, out):
@@ -105,7 +124,7 @@ def fig5(runs, nums, out):
             a.set_xlabel("frequency [Hz]")
             a.set_xlim(1e-2, 100)
             a.legend(loc="lower left")
-        fig.suptitle("Fig. 5: amplitude spectra of the closed-loop response on class H")
+        fig.suptitle(_runs_title("Fig. 5: amplitude spectra", runs))
         fig.tight_layout()
         return save_figure(fig, out / "fig05_fft.png")
 
@@ -122,7 +141,7 @@ def fig6(runs, nums, out):
             a.set_xlabel("y [mm]")
             a.set_ylabel("density [1/m]")
             a.legend(loc="upper right")
-        fig.suptitle("Fig. 6: kernel density of y over the whole run (seed Eqs. 29-31)")
+        fig.suptitle(_runs_title("Fig. 6: kernel density of y (seed Eqs. 29-31)", runs))
         fig.tight_layout()
         return save_figure(fig, out / "fig06_kde.png")
 
@@ -138,8 +157,8 @@ def fig7(runs, nums, out, settings):
             a.set_title(f"({'abcd'[i]}) {3.6 * v:g} km/h: max {d['waterfall_max_density_per_m']:.3g} 1/m")
             a.set_xlabel("window centre t [s]")
             a.set_ylabel("y [mm]")
-        fig.suptitle(f"Fig. 7: density waterfall of y ({settings.kde_window:g} s windows every "
-                     f"{settings.kde_step:g} s)")
+        fig.suptitle(_runs_title(f"Fig. 7: density waterfall of y ({settings.kde_window:g} s windows every "
+                                 f"{settings.kde_step:g} s)", runs))
         fig.tight_layout()
         return save_figure(fig, out / "fig07_kde_waterfall.png")
 
@@ -195,7 +214,9 @@ def fig8(si, lyap, runs, problem, out):
         a.set_ylabel("Lyapunov exponent [1/s]")
         a.set_title("(d) closed-loop Lyapunov exponents, sine road")
         a.legend(loc="lower right", ncol=2)
-        fig.suptitle(f"Fig. 8: stability against speed ({si.controller}; class H for a-c)")
+        fig.suptitle(f"Fig. 8: stability against speed: problem {problem.name}, road {_road_name(runs['road'])} "
+                     f"(a-c), sine (d), speeds {si.speeds[0]:.3g}-{si.speeds[-1]:.3g} m/s "
+                     f"({_speeds_kmh([si.speeds[0]])[:-5]}-{_speeds_kmh([si.speeds[-1]])}), controller {si.controller}")
         fig.tight_layout()
         return save_figure(fig, out / "fig08_stability.png")
 
@@ -259,5 +280,6 @@ def fig10b(sweep, out):
                        label=f"max |theta| after {sweep.t_transient:g} s")
         ax[1].set_ylabel("max |theta| [rad]")
         ax[1].set_ylim(1e-16, 1.0)
-        return _finish(fig, ax, "speed v [m/s]", f"Fig. 10b: the vehicle's own bifurcation diagram against speed "
-                       f"({sweep.controller}, {sweep.road})", out / "fig10b_segway_speed.png")
+        return _finish(fig, ax, "speed v [m/s]", f"Fig. 10b: bifurcation diagram against speed: road {sweep.road}, "
+                       f"speeds {_speeds_kmh([sweep.speeds[0]])[:-5]}-{_speeds_kmh([sweep.speeds[-1]])}, "
+                       f"controller {sweep.controller}", out / "fig10b_segway_speed.png")
