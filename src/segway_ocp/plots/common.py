@@ -106,7 +106,7 @@ def build_run_figure(res: SimResult) -> "plt.Figure":
         ax[4].set_ylabel("tyre Fc [N]")
         ax[4].set_xlabel("time t [s]")
         ax[4].legend(loc="upper right")
-        fig.suptitle(run_title(res.config) + fell_note(res))
+        fig.suptitle(run_title(res.config, "closed loop") + fell_note(res))
         fig.align_ylabels(ax)
         fig.tight_layout()
     return fig

@@ -108,7 +108,7 @@ def _preview(res, road, nmpc):
     v = res.config.get("speed_m_s", 0.0)
     t = res.t
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(7.5, 3.8))
+        fig, ax = plt.subplots(figsize=(7.5, 4.4))
         xs = res.x[0]
         s_lo, s_hi = float(np.min(xs)), float(np.max(xs))
         reach = (nmpc.horizon * nmpc.dt * v) if nmpc is not None else 0.0
@@ -122,7 +122,7 @@ def _preview(res, road, nmpc):
                         label=f"preview at t = {t[k]:.1f} s")
         ax.set_xlabel("position s [m]")
         ax.set_ylabel("road height yr [mm]")
-        ax.legend(loc="upper right", ncol=2)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=4, frameon=False)
         fig.suptitle(run_title(res.config, "previewed road") + fell_note(res))
         fig.tight_layout()
     return fig
@@ -140,9 +140,9 @@ def _solve_times(res):
             ax.axvline(ms.max(), color="k", ls=":", lw=1, label=f"max {ms.max():.3f} ms")
             ax.set_xscale("log")
             ax.legend(loc="upper right")
-        ax.set_xlabel("solve time per sample [ms]")
-        ax.set_ylabel("samples [1]")
         dt_ms = 1e3 * res.config.get("sample_s", 0)
-        fig.suptitle(run_title(res.config, f"solve time (sample dt = {dt_ms:g} ms)"))
+        ax.set_xlabel(f"solve time per sample [ms] (sample time {dt_ms:g} ms)")
+        ax.set_ylabel("samples [1]")
+        fig.suptitle(run_title(res.config, "solve times"))
         fig.tight_layout()
     return fig
