@@ -210,3 +210,22 @@ def test_paper_lorenz_and_road_figures(captured, tmp_path):
     assert len(captured) == 4
     for fig in captured:
         _check_paper(fig, vehicle=False)
+
+
+def test_paper_stability_figure(captured, tmp_path):
+    from .problems import paper
+    runs = _paper_runs()
+    runs["road"] = Road.from_samples(np.linspace(0, 20, 401), np.zeros(401), label="H")
+    sp = np.array([5.0, 10.0, 15.0])
+    si = SimpleNamespace(deltas=np.array([0.0, 1.0]), speeds=sp, sigma=np.array([-sp, sp - 10]),
+                         theta0_deg=np.array([5.0, 5.0]), vdot_max=np.ones((2, 3)), energy_injected=np.ones((2, 3)),
+                         controller="pd")
+    lyap = {"results": [SimpleNamespace(speed=v, exponents=np.array([-1.0, -2.0]), linear_real_parts=np.array([-1.0]))
+                        for v in sp]}
+    ppaper.fig8(si, lyap, runs, paper(), tmp_path)
+    (fig,) = captured
+    check_axes(fig)
+    _fonts_ok(fig)
+    st = fig._suptitle.get_text()
+    for word in ("problem paper", "road H", "km/h", "controller pd"):
+        assert word in st, f"title {st!r} lacks {word!r}"
