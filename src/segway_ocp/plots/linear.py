@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..linear import Linearization
-from .common import STYLE, plt, run_title, save_figure
+from .common import STYLE, plt, run_title, save_figure, warn_title
 
 __all__ = ["plot_poles", "build_poles_figure"]
 
@@ -47,10 +47,11 @@ def plot_poles(lin: Linearization, path, *, design=None, title: str = "") -> Pat
     design : LQRDesign, optional
         Adds its closed-loop eigenvalues [1/s] (continuous designs; discrete ones show log(z) / dt).
     title : str
-        Not used: the title is built by ``common.run_title``; kept so existing callers work.
+        Deprecated (a ``DeprecationWarning`` when given; not drawn): the title is built by ``common.run_title``.
 
     Returns
     -------
     Path
     """
+    warn_title("plot_poles", title)
     return save_figure(build_poles_figure(lin, design=design), path)

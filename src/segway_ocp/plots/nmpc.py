@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import STYLE, fell_note, plt, run_title, save_figure
+from .common import STYLE, fell_note, plt, run_title, save_figure, warn_title
 
 __all__ = ["plot_nmpc", "build_nmpc_figures"]
 
@@ -45,12 +45,14 @@ def plot_nmpc(res, road, stem, *, title: str = "", nmpc=None) -> list:
     stem : path-like
         Output stem.
     title : str
-        Not used: titles come from ``res.config`` (``common.run_title``); kept so existing callers work.
+        Deprecated (a ``DeprecationWarning`` when given; not drawn): titles come from ``res.config``
+        (``common.run_title``).
 
     Returns
     -------
     list of Path
     """
+    warn_title("plot_nmpc", title)
     stem = Path(stem)
     figs = build_nmpc_figures(res, road, nmpc=nmpc)
     return [save_figure(figs[k], stem.with_name(f"{stem.name}_{k}.png")) for k in _SUFFIXES]
