@@ -32,7 +32,7 @@ def main(out_dir="results/examples", quick: bool = False) -> dict:
         print(f"  {key}: {value}")
     out = Path(out_dir)
     title = "transporter, ISO 8608 class D, 15 km/h, LQR"
-    png = plot_run(res, out / "simulate_D.png", title=title)
+    png = plot_run(res, out / "simulate_D.png")
     gif = animate_run(res, out / "simulate_D.gif", problem=problem, road=road, title=title,
                       max_seconds=1.0 if quick else 8.0, fps=10 if quick else 20)
     stem = save_result(res, out / "simulate_D")

@@ -229,11 +229,3 @@ def test_paper_stability_figure(captured, tmp_path):
     st = fig._suptitle.get_text()
     for word in ("problem paper", "road H", "km/h", "controller pd"):
         assert word in st, f"title {st!r} lacks {word!r}"
-
-
-def test_a_passed_title_warns_and_the_figure_keeps_the_run_title(tmp_path, monkeypatch):
-    seen = []
-    monkeypatch.setattr(common, "save_figure", lambda fig, path: seen.append(fig) or path)
-    with pytest.warns(DeprecationWarning, match="run_title"):
-        common.plot_run(_result(), tmp_path / "r.png", title="something else")
-    check_title(seen[0], CONFIG)

@@ -345,7 +345,7 @@ def finish(res, stem: Path, args, *, title: str, record_overrides: dict | None =
     if plot:
         if long_run:
             _say(args, f"plotting {stem}.png ...")
-        png = plot_run(res, stem.with_suffix(".png"), title=title)
+        png = plot_run(res, stem.with_suffix(".png"))
     rec = closed_loop_record(res, **(record_overrides or {}))
     rec["files"] = [str(stem.with_suffix(".npz")), str(stem.with_suffix(".json"))] + ([str(png)] if png else [])
     if rec.get("compiled") is False and res.stats.get("jit_requested"):

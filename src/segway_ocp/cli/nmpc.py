@@ -119,8 +119,7 @@ def _run(args, problem, opts, out) -> int:
                                "tau_w_max": problem.limits.tau_w_max})
     stem = _stem(out, args, problem, opts)
     save_result(res, stem)
-    pngs = plot_nmpc(res, road, stem, title=f"nmpc ({opts.mode}): {problem.name}, class {args.road}, "
-                     f"{args.speed:g} km/h", nmpc=nm)
+    pngs = plot_nmpc(res, road, stem, nmpc=nm)
     st = res.stats
     keys = ("step_ms_median", "step_ms_p99", "fallbacks", "overruns", "closed_loop_cost", "solver_failures",
             "compiled", "first_solve_ms", "real_time_factor", "fallback_plan", "fallback_lqr", "statuses")

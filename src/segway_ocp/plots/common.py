@@ -9,7 +9,6 @@ and saved by the public function.
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import matplotlib
@@ -79,13 +78,6 @@ def save_figure(fig, path) -> Path:
     return path
 
 
-def warn_title(func: str, title: str) -> None:
-    """A ``DeprecationWarning`` when a caller still passes ``title``: titles come from ``run_title``."""
-    if title:
-        warnings.warn(f"{func}(title={title!r}) is deprecated and not drawn: the figure title is built from the "
-                      "result's config by plots.common.run_title", DeprecationWarning, stacklevel=3)
-
-
 def fell_note(res: SimResult) -> str:
     """``"  (FELL at t s)"`` for a run that fell, else ``""``."""
     return f"  (FELL at {res.t_end:.2f} s)" if res.fell else ""
@@ -120,7 +112,7 @@ def build_run_figure(res: SimResult) -> "plt.Figure":
     return fig
 
 
-def plot_run(res: SimResult, path, *, title: str = "") -> Path:
+def plot_run(res: SimResult, path) -> Path:
     """Road [mm], vertical displacement [mm], pitch [deg], torques [N m] and tyre force [N] against time [s].
 
     Parameters
@@ -128,13 +120,11 @@ def plot_run(res: SimResult, path, *, title: str = "") -> Path:
     res : SimResult
     path : path-like
         PNG to write (atomically).
-    title : str
-        Deprecated (a ``DeprecationWarning`` when given; not drawn): the title comes from ``res.config``
-        (``run_title``).
+
+    The title comes from ``res.config`` (``run_title``).
 
     Returns
     -------
     Path
     """
-    warn_title("plot_run", title)
     return save_figure(build_run_figure(res), path)

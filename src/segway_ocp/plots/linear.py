@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..linear import Linearization
-from .common import STYLE, plt, run_title, save_figure, warn_title
+from .common import STYLE, plt, run_title, save_figure
 
 __all__ = ["plot_poles", "build_poles_figure"]
 
@@ -36,7 +36,7 @@ def build_poles_figure(lin: Linearization, *, design=None) -> "plt.Figure":
     return fig
 
 
-def plot_poles(lin: Linearization, path, *, design=None, title: str = "") -> Path:
+def plot_poles(lin: Linearization, path, *, design=None) -> Path:
     """Pole map: open-loop eigenvalues (x) and closed-loop eigenvalues (o) [1/s]; symmetric-log real axis.
 
     Parameters
@@ -46,12 +46,9 @@ def plot_poles(lin: Linearization, path, *, design=None, title: str = "") -> Pat
         PNG to write (atomically).
     design : LQRDesign, optional
         Adds its closed-loop eigenvalues [1/s] (continuous designs; discrete ones show log(z) / dt).
-    title : str
-        Deprecated (a ``DeprecationWarning`` when given; not drawn): the title is built by ``common.run_title``.
 
     Returns
     -------
     Path
     """
-    warn_title("plot_poles", title)
     return save_figure(build_poles_figure(lin, design=design), path)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import STYLE, fell_note, plt, run_title, save_figure, warn_title
+from .common import STYLE, fell_note, plt, run_title, save_figure
 
 __all__ = ["plot_nmpc", "build_nmpc_figures"]
 
@@ -35,7 +35,7 @@ def build_nmpc_figures(res, road, *, nmpc=None) -> dict:
             "solve_ms": _solve_times(res)}
 
 
-def plot_nmpc(res, road, stem, *, title: str = "", nmpc=None) -> list:
+def plot_nmpc(res, road, stem, *, nmpc=None) -> list:
     """PNGs of a run: ``<stem>_states.png``, ``_torques.png``, ``_preview.png``, ``_solve_ms.png``.
 
     Parameters
@@ -44,15 +44,11 @@ def plot_nmpc(res, road, stem, *, title: str = "", nmpc=None) -> list:
         As ``build_nmpc_figures``.
     stem : path-like
         Output stem.
-    title : str
-        Deprecated (a ``DeprecationWarning`` when given; not drawn): titles come from ``res.config``
-        (``common.run_title``).
 
     Returns
     -------
     list of Path
     """
-    warn_title("plot_nmpc", title)
     stem = Path(stem)
     figs = build_nmpc_figures(res, road, nmpc=nmpc)
     return [save_figure(figs[k], stem.with_name(f"{stem.name}_{k}.png")) for k in _SUFFIXES]
