@@ -62,15 +62,30 @@ def _dense_solve(H, g, lb, ub):
     return np.asarray(qp(h=H, g=g, lbx=lb, ubx=ub)["x"]).ravel()
 
 
-@pytest.fixture(scope="module")
-def solver():
-    return qp_solver(QPDims(NX, NU, N), max_iter=40, tol=1e-10)
+_PHASES = {"active_set": {"as_iter": 20, "max_iter": 1}, "interior_point": {"as_iter": 0, "max_iter": 40}}
+
+
+@pytest.fixture(scope="module", params=sorted(_PHASES))
+def solver(request):
+    """Each phase alone: the active-set iterations (checked below to have certified without the fallback)
+    and the interior-point method."""
+    return request.param, qp_solver(QPDims(NX, NU, N), tol=1e-10, **_PHASES[request.param])
+
+
+def _solve(solver, d):
+    phase, fn = solver
+    out = fn.call({k: d[k] for k in QP_INPUTS})
+    if phase == "active_set":
+        assert float(out["ipm_iterations"]) == 0 and float(out["as_iterations"]) >= 1
+    else:
+        assert float(out["as_iterations"]) == 0 and float(out["ipm_iterations"]) >= 1
+    return out
 
 
 @pytest.mark.parametrize("seed", range(4))
 def test_matches_the_dense_qp_with_active_bounds(solver, seed):
     d = _random_qp(seed)
-    out = solver.call({k: d[k] for k in QP_INPUTS})
+    out = _solve(solver, d)
     u = np.asarray(out["u"]).ravel(order="F")
     H, g, c0 = _condense(d)
     lb, ub = d["lb"].ravel(order="F"), d["ub"].ravel(order="F")
@@ -92,7 +107,7 @@ def test_matches_the_dense_qp_with_active_bounds(solver, seed):
 
 def test_without_active_bounds_it_is_the_linear_solve(solver):
     d = _random_qp(7, bound=1e3)
-    out = solver.call({k: d[k] for k in QP_INPUTS})
+    out = _solve(solver, d)
     H, g, _ = _condense(d)
     u_lin = np.linalg.solve(H, -g)
     assert np.abs(u_lin).max() < 1e2  # inactive bounds
@@ -100,8 +115,30 @@ def test_without_active_bounds_it_is_the_linear_solve(solver):
     assert np.abs(np.asarray(out["lam"])).max() <= 1e-8  # no bound multiplier left
 
 
-def test_an_iteration_cap_is_reported_not_hidden():
+@pytest.mark.parametrize("as_iter", [0, 1])
+def test_an_iteration_cap_is_reported_not_hidden(as_iter):
+    # one active-set iteration from the empty working set, then one interior-point iteration: neither certifies
     d = _random_qp(0)
-    out = qp_solver(QPDims(NX, NU, N), max_iter=1, tol=1e-10).call({k: d[k] for k in QP_INPUTS})
-    assert float(out["converged"]) == 0
-    assert max(float(out["stationarity"]), float(out["complementarity"])) > 1e-10
+    out = qp_solver(QPDims(NX, NU, N), max_iter=1, as_iter=as_iter, tol=1e-10).call({k: d[k] for k in QP_INPUTS})
+    assert float(out["converged"]) == 0 and float(out["iterations"]) == as_iter + 1
+    kkt = max(float(out["stationarity"]), float(out["complementarity"]), float(out["feasibility"]))
+    assert kkt > 1e-10
+
+
+def test_a_failed_active_set_phase_falls_back_to_the_interior_point_method():
+    d = _random_qp(1)
+    out = qp_solver(QPDims(NX, NU, N), max_iter=40, as_iter=1, tol=1e-10).call({k: d[k] for k in QP_INPUTS})
+    assert float(out["as_iterations"]) == 1 and float(out["ipm_iterations"]) >= 1
+    assert float(out["converged"]) == 1
+
+
+def test_warm_started_at_the_solution_one_active_set_iteration_certifies():
+    d = _random_qp(2)
+    H, g, _ = _condense(d)
+    lb, ub = d["lb"].ravel(order="F"), d["ub"].ravel(order="F")
+    ud = _dense_solve(H, g, lb, ub)
+    d["u_init"] = ud.reshape(N, NU).T
+    out = qp_solver(QPDims(NX, NU, N), max_iter=40, tol=1e-10).call({k: d[k] for k in QP_INPUTS})
+    assert float(out["as_iterations"]) == 1 and float(out["ipm_iterations"]) == 0
+    assert float(out["converged"]) == 1
+    assert np.abs(np.asarray(out["u"]).ravel(order="F") - ud).max() <= 1e-8 * np.abs(ud).max()

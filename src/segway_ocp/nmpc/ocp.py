@@ -51,7 +51,10 @@ class NMPCOptions:
         RK4 steps per interval.
     mode : {"rti", "converged", "ipopt"}
     qp_iter : int
-        Interior-point iterations at most per QP.
+        Interior-point iterations at most per QP (its fallback when the active-set iterations do not certify).
+    qp_as_iter : int
+        Primal-dual active-set iterations at most per QP, from the working set of the plan's inputs at their
+        bounds (0: the interior-point method alone).
     qp_tol : float
         QP KKT tolerance (stationarity and complementarity, the cost's units).
     max_iter : int
@@ -73,6 +76,7 @@ class NMPCOptions:
     n_sub: int = 4
     mode: str = "rti"
     qp_iter: int = 30
+    qp_as_iter: int = 8
     qp_tol: float = 1e-8
     max_iter: int = 20
     tol: float = 1e-7
@@ -88,6 +92,7 @@ class NMPCOptions:
                    "a sample time in (0, 0.2] s"),
                   ("n_sub", isinstance(self.n_sub, int) and 1 <= self.n_sub <= 20, "an integer in [1, 20]"),
                   ("qp_iter", isinstance(self.qp_iter, int) and self.qp_iter >= 1, "an integer >= 1"),
+                  ("qp_as_iter", isinstance(self.qp_as_iter, int) and self.qp_as_iter >= 0, "an integer >= 0"),
                   ("max_iter", isinstance(self.max_iter, int) and self.max_iter >= 0, "an integer >= 0"),
                   ("tol", self.tol > 0, "a number > 0"), ("qp_tol", self.qp_tol > 0, "a number > 0"),
                   ("replay_samples", isinstance(self.replay_samples, int) and self.replay_samples >= 0,

@@ -42,7 +42,7 @@ __all__ = ["QPDims", "qp_solver", "QP_INPUTS", "QP_OUTPUTS"]
 QP_INPUTS = ("x0", "A", "B", "c", "Q", "S", "R", "q", "r", "QN", "qN", "lb", "ub", "u_init")
 #: Outputs of the solve Function.
 QP_OUTPUTS = ("u", "x", "lam", "objective", "stationarity", "complementarity", "feasibility", "iterations",
-              "converged")
+              "converged", "as_iterations", "ipm_iterations")
 _TAU = 0.995  # fraction to the boundary (at least)
 _FLOOR = 1e4 * 2.220446049250313e-16  # tolerance floor relative to the data's largest entry (round-off level)
 
@@ -130,6 +130,17 @@ class _Stages:
         du = Km @ dx + kff
         dxn = A @ dx + B @ du + c
         self.forward = ca.Function("qp_forward", [dx, A, B, c, Kv, kff, P, p], [dxn, du, Pm @ dxn + p])
+        # active-set sweep: factor and solve at once with the inputs m_i = 1 fixed at du_i = b_i
+        m, b = ca.SX.sym("m", nu), ca.SX.sym("b", nu)
+        Fm, Mm = ca.diag(1 - m), ca.diag(m)
+        Ruu, Rux = R + B.T @ Pm @ B, S + B.T @ Pm @ A
+        Hi = ca.inv(Fm @ Ruu @ Fm + Mm)  # block-diagonal in (free, fixed): the free block's inverse and I
+        Ka = -Hi @ Fm @ Rux
+        ka = -Hi @ (Fm @ (ru + Ruu @ Mm @ b) - Mm @ b)
+        Pa = Q + A.T @ Pm @ A + Ka.T @ Ruu @ Ka + Ka.T @ Rux + Rux.T @ Ka  # cost-to-go of the policy
+        pa = q + A.T @ pc + Ka.T @ (Ruu @ ka + ru) + Rux.T @ ka
+        self.fixed_sweep = ca.Function("qp_fixed_sweep", [P, p, A, B, c, Q, S, R, q, r, m, b],
+                                       [ca.vec(0.5 * (Pa + Pa.T)), pa, ca.vec(Ka), ka, P, p])
 
 
 class _IPM:
@@ -157,16 +168,26 @@ class _IPM:
         obj = ca.sum2(val) + 0.5 * ca.bilin(D["QN"], xN, xN) + ca.dot(D["qN"], xN)
         return gq, gr, gN, dfc, obj
 
-    def residuals(self, X, U, Pi, ll, lu):
-        """(stationarity, complementarity, feasibility, objective) at an iterate."""
+    def kkt_parts(self, X, U, Pi):
+        """dL/du without the bound multipliers (nu, N), max |dL/dx|, max bound violation and defect, objective."""
         D, N = self.data, self.d.N
         gq, gr, gN, dfc, obj = self.local(X, U)
         Pin = ca.horzcat(ca.MX.zeros(self.d.nx, 1), Pi)  # pi_0 (of the fixed x_0) is not needed
         su, sx = self.st.stat.map(N)(D["A"], D["B"], gq, gr, Pin[:, :N], Pi)
-        stat = ca.fmax(ca.mmax(ca.fabs(su - ll + lu)), ca.mmax(ca.fabs(sx[:, 1:])))
-        stat = ca.fmax(stat, ca.mmax(ca.fabs(gN - Pi[:, N - 1])))
+        statx = ca.fmax(ca.mmax(ca.fabs(sx[:, 1:])), ca.mmax(ca.fabs(gN - Pi[:, N - 1])))
+        viol = ca.fmax(ca.mmax(D["lb"] - U), ca.mmax(U - D["ub"]))
+        return su, statx, ca.fmax(ca.mmax(ca.fabs(dfc)), viol), obj
+
+    def residuals(self, X, U, Pi, ll, lu, parts=None):
+        """(stationarity, complementarity, feasibility, objective) at an iterate (multipliers ll, lu >= 0).
+
+        The feasibility is the larger of the dynamics defect and the bound violation.
+        """
+        D = self.data
+        su, statx, feas, obj = self.kkt_parts(X, U, Pi) if parts is None else parts
+        stat = ca.fmax(ca.mmax(ca.fabs(su - ll + lu)), statx)
         comp = ca.fmax(ca.mmax((U - D["lb"]) * ll), ca.mmax((D["ub"] - U) * lu))
-        return stat, comp, ca.mmax(ca.fabs(dfc)), obj
+        return stat, comp, feas, obj
 
     def _factor(self, Dg):
         D, N, nx, nu = self.data, self.d.N, self.d.nx, self.d.nu
@@ -233,8 +254,68 @@ class _IPM:
         return X, U, ca.MX.zeros(nx, N), mu0 / (U - lb), mu0 / (ub - U)
 
 
-def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, name: str = "riccati_qp") -> ca.Function:
-    """The interior-point solve of the stage-wise QP as one CasADi Function (not compiled: embed or compile it).
+class _ActiveSet:
+    """MX graph of one primal-dual active-set iteration (Hintermueller, Ito and Kunisch's semismooth Newton).
+
+    The inputs in the working set (masks ``ml``, ``mu`` of inputs fixed at their lower / upper bound) are fixed,
+    the equality-constrained LQ problem is solved exactly by one Riccati sweep (``fixed_sweep``) and a forward
+    sweep; the bound multipliers are read off the stationarity, ``lam = -(r + B' pi)`` on the fixed inputs. The
+    next working set keeps a fixed input whose multiplier has the right sign and adds a free input outside its
+    box. The iterate is certified by the KKT residual alone (``_IPM.residuals``: a wrong-sign multiplier is
+    clipped to 0 and stays in the stationarity, an input outside the box is in the feasibility).
+    """
+
+    def __init__(self, ipm: _IPM):
+        self.ipm = ipm
+
+    def solve(self, ml, mu):
+        """(ml', mu', X, U, Pi, lam_lb, lam_ub, stationarity, complementarity, feasibility) for working set ml, mu."""
+        ipm, D, N, nx, nu = self.ipm, self.ipm.data, self.ipm.d.N, self.ipm.d.nx, self.ipm.d.nu
+        st = ipm.st
+        X0, U0 = ca.horzcat(D["x0"], ca.MX.zeros(nx, N)), ca.MX.zeros(nu, N)
+        gq, gr, gN, dfc, _ = ipm.local(X0, U0)
+        b = ml * D["lb"] + mu * D["ub"]
+        sweep = st.fixed_sweep.mapaccum("qp_fixed_sweep", N, 2)
+        _, _, Ks, kff, Ps, ps = sweep(ca.vec(D["QN"]), gN, _rev(D["A"], nx), _rev(D["B"], nu), _rev(dfc, 1),
+                                      _rev(D["Q"], nx), _rev(D["S"], nx), _rev(D["R"], nu), _rev(gq, 1),
+                                      _rev(gr, 1), _rev(ml + mu, 1), _rev(b, 1))
+        dX, U, Pi = st.forward.mapaccum("qp_forward", N)(ca.MX.zeros(nx), D["A"], D["B"], dfc, _rev(Ks, 1),
+                                                          _rev(kff, 1), _rev(Ps, 1), _rev(ps, 1))
+        X = X0 + ca.horzcat(ca.MX.zeros(nx, 1), dX)
+        parts = ipm.kkt_parts(X, U, Pi)
+        su = parts[0]
+        ll, lu = ml * ca.fmax(su, 0), mu * ca.fmax(-su, 0)
+        stat, comp, feas, _ = ipm.residuals(X, U, Pi, ll, lu, parts)
+        free = 1 - ml - mu
+        ml_n = ml * (su >= 0) + free * (U < D["lb"])
+        mu_n = mu * (su <= 0) + free * (U > D["ub"])
+        return ml_n, mu_n, X, U, Pi, ll, lu, stat, comp, feas
+
+
+def _lazy_loop(name, step, n, cur, args, done_of):
+    """Up to ``n`` calls of ``step(*cur, *args) -> cur`` through ``Function.conditional``, until ``done_of(cur)``.
+
+    Returns the final carried values, the number of calls that ran and the final done flag.
+    """
+    syms = [ca.MX.sym(f"c{i}", step.sparsity_in(i)) for i in range(step.n_in())]
+    keep = ca.Function(name + "_keep", syms, syms[:len(cur)])
+    lazy = ca.Function.conditional(name + "_lazy", [step], keep)
+    done, iters = done_of(cur), ca.MX(0)
+    for _ in range(n):
+        cur = list(lazy(done, *cur, *args))
+        iters = iters + 1 - done
+        done = done_of(cur)
+    return cur, iters, done
+
+
+def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, as_iter: int = 8,
+              name: str = "riccati_qp") -> ca.Function:
+    """The solve of the stage-wise QP as one CasADi Function (not compiled: embed or compile it).
+
+    First up to ``as_iter`` primal-dual active-set iterations from the working set of ``u_init`` (the inputs
+    at their bounds), each one Riccati factorisation and solve; when their KKT residual is not below ``tol``,
+    the interior-point method from ``u_init`` (up to ``max_iter`` iterations). Both are evaluated lazily
+    (``Function.conditional``): only the iterations that run cost time.
 
     Parameters
     ----------
@@ -246,17 +327,21 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, name: str 
         Tolerance on the stationarity, complementarity and feasibility [the QP's own units], but not
         below 1e4 machine epsilons times the largest entry of Q, R, Q_N, q, r, q_N (round-off: a QP with a
         1e5 penalty weight cannot reach 1e-8 absolute).
+    as_iter : int
+        Active-set iterations at most (0: the interior-point method alone).
     name : str
 
     Returns
     -------
     casadi.Function
         Inputs ``QP_INPUTS`` (shapes ``dims.shapes()``; stage matrices side by side, e.g. A is
-        (nx, nx N); ``u_init`` a guess of the inputs, projected inside the box), outputs ``QP_OUTPUTS``:
+        (nx, nx N); ``u_init`` a guess of the inputs: its inputs at a bound (to 1e-9 of the box width) are the
+        first working set, and the interior-point start is it pushed inside the box), outputs ``QP_OUTPUTS``:
         ``u`` (nu, N), ``x`` (nx, N + 1), ``lam`` (nu, N) = lam_ub - lam_lb (the bound multipliers, positive
         at an active upper bound), ``objective``, ``stationarity`` (max |dL/du|, |dL/dx|), ``complementarity``
-        (max s lam), ``feasibility`` (max dynamics defect), ``iterations`` and ``converged`` (1 when all three
-        residuals are below ``tol``).
+        (max s lam), ``feasibility`` (max dynamics defect and bound violation), ``iterations`` (active-set plus
+        interior-point), ``converged`` (1 when all three residuals are below ``tol``), ``as_iterations`` and
+        ``ipm_iterations``.
 
     Notes
     -----
@@ -264,32 +349,42 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, name: str 
     """
     if not (isinstance(max_iter, int) and max_iter >= 1):
         raise ValueError(f"max_iter = {max_iter!r} is not allowed; expected an integer >= 1")
+    if not (isinstance(as_iter, int) and as_iter >= 0):
+        raise ValueError(f"as_iter = {as_iter!r} is not allowed; expected an integer >= 0")
     ipm = _IPM(dims)
     names = [k for k in QP_INPUTS if k != "u_init"]
-    data = [ipm.data[k] for k in names]
-    nx, nu, N = dims.nx, dims.nu, dims.N
-    it = [ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N), ca.MX.sym("Pi", nx, N), ca.MX.sym("ll", nu, N),
-          ca.MX.sym("lu", nu, N)]
-    nxt = ipm.step(*it)
-    step = ca.Function(name + "_step", it + data, list(nxt) + list(ipm.residuals(*nxt)[:3]))
-    keep = ca.Function(name + "_keep", it + data, it + [ca.MX(0), ca.MX(0), ca.MX(0)])
-    lazy = ca.Function.conditional(name + "_lazy", [step], keep)
-    u_init = ca.MX.sym("u_init", nu, N)
-    cur = list(ipm.start(u_init))
-    res = list(ipm.residuals(*cur)[:3])
     D = ipm.data
+    data = [D[k] for k in names]
+    nx, nu, N = dims.nx, dims.nu, dims.N
     scale = ca.fmax(1.0, ca.mmax(ca.vertcat(*[ca.mmax(ca.fabs(D[k])) for k in ("Q", "R", "QN", "q", "r", "qN")])))
+    tol_s = ca.MX.sym("tol")
     tol_eff = ca.fmax(tol, _FLOOR * scale)  # nothing below round-off of the QP's own numbers is asked for
-    done = ca.logic_and(ca.logic_and(res[0] <= tol_eff, res[1] <= tol_eff), res[2] <= tol_eff)
-    iters = ca.MX(0)
-    for _ in range(max_iter):
-        out = lazy(done, *cur, *data)
-        ran = 1 - done
-        iters = iters + ran
-        cur = out[:5]
-        res = [ca.if_else(ran, o, r) for o, r in zip(out[5:], res)]
-        done = ca.logic_and(ca.logic_and(res[0] <= tol_eff, res[1] <= tol_eff), res[2] <= tol_eff)
-    X, U, _, ll, lu = cur
+    inner, outer = data + [tol_s], data + [tol_eff]
+
+    def done_if(tl):
+        return lambda c: ca.logic_and(ca.logic_and(c[-3] <= tl, c[-2] <= tl), c[-1] <= tl)
+
+    u_init = ca.MX.sym("u_init", nu, N)
+    lb, ub = D["lb"], D["ub"]
+    ui = ca.fmin(ca.fmax(u_init, lb), ub)
+    # active-set phase from the working set of u_init
+    z = [ca.MX.zeros(nx, N + 1), ca.MX.zeros(nu, N), ca.MX.zeros(nx, N), ca.MX.zeros(nu, N), ca.MX.zeros(nu, N)]
+    cur = [ui <= lb + 1e-9 * (ub - lb), ui >= ub - 1e-9 * (ub - lb)] + z + [ca.MX(ca.inf)] * 3
+    it = [ca.MX.sym(f"a{i}", ca.MX(v).sparsity()) for i, v in enumerate(cur)]
+    as_step = ca.Function(name + "_as", it + inner, list(_ActiveSet(ipm).solve(it[0], it[1])))
+    cur, as_its, as_done = _lazy_loop(name + "_as", as_step, as_iter, cur, outer, done_if(tol_eff))
+    # interior-point fallback from u_init, evaluated only when the active-set phase did not certify
+    it = [ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N), ca.MX.sym("Pi", nx, N), ca.MX.sym("ll", nu, N),
+          ca.MX.sym("lu", nu, N), ca.MX.sym("s0"), ca.MX.sym("s1"), ca.MX.sym("s2")]
+    nxt = ipm.step(*it[:5])
+    ip_step = ca.Function(name + "_step", it + inner, list(nxt) + list(ipm.residuals(*nxt)[:3]))
+    start = list(ipm.start(u_init))
+    start = start + list(ipm.residuals(*start)[:3])
+    ip_cur, ip_its, ip_done = _lazy_loop(name + "_ipm", ip_step, max_iter, start, inner, done_if(tol_s))
+    ipm_fn = ca.Function(name + "_ipm", [u_init] + it + inner, list(ip_cur) + [ip_its, ip_done])
+    skip = ca.Function(name + "_skip", [u_init] + it + inner, it + [ca.MX(0), ca.MX(1)])
+    fallback = ca.Function.conditional(name + "_fallback", [ipm_fn], skip)
+    X, U, _, ll, lu, *res, ip_its, done = fallback(as_done, u_init, *cur[2:], *outer)
     obj = ipm.local(X, U)[4]
-    return ca.Function(name, data + [u_init], [U, X, lu - ll, obj, *res, iters, done],
+    return ca.Function(name, data + [u_init], [U, X, lu - ll, obj, *res, as_its + ip_its, done, as_its, ip_its],
                        list(names) + ["u_init"], list(QP_OUTPUTS))

@@ -5,8 +5,10 @@
   ``max_iter`` steps, evaluated lazily through ``Function.conditional``). With each QP solved to its KKT
   tolerance, a vanishing step is a KKT point of the NLP (the Gauss-Newton Hessian changes only the path).
 
-Every QP is solved by ``riccati_qp`` to its KKT residual; a QP that hits its iteration cap makes the solve's
-status ``QP_NOT_CONVERGED``.
+Every QP is solved by ``riccati_qp`` to its KKT residual: primal-dual active-set iterations warm-started from
+the plan's inputs at their bounds (the previous solution's active set, shifted), the interior-point method
+when they do not certify; a QP that is not certified by either makes the solve's status ``QP_NOT_CONVERGED``.
+``qp_iterations`` counts both (Riccati factorisations).
 """
 
 from __future__ import annotations
@@ -62,7 +64,8 @@ def sqp_function(ocp: OCP, name: str, *, max_iter: int | None, tol: float, qp_it
         (of the last QP) and ``step_inf`` (the last step, max |du| / u_max and |dx|).
     """
     pats = tuple((k, ocp.lin.sparsity_out(i)) for k, i in (("A", 1), ("B", 2), ("Q", 3), ("S", 4), ("R", 5)))
-    qp = qp_solver(QPDims(NX + NU, NU, ocp.N, pats), max_iter=qp_iter, tol=qp_tol, name="riccati_qp")
+    qp = qp_solver(QPDims(NX + NU, NU, ocp.N, pats), max_iter=qp_iter, tol=qp_tol, as_iter=ocp.opts.qp_as_iter,
+                   name="riccati_qp")
     step = _sqp_step(ocp, qp)
     x0, ref, preview, plan, u_prev = syms = ocp.symbols()
     if max_iter is None:
