@@ -54,6 +54,23 @@ def test_dlqr_solves_the_riccati_equation(paper):
     assert np.all(np.abs(np.linalg.eigvals(A - B @ K)) < 1.0 + 1e-9)  # y mode: marginally damped, not driven
 
 
+@pytest.mark.parametrize("name", ["paper", "transporter"])
+def test_shooting_jacobians_are_the_derivative_of_the_shooting_map(name):
+    # the variational equations against casadi.jacobian of the unrolled RK4 steps (another differentiation)
+    import casadi as ca
+
+    F, Fj = nmpc.stage_functions(load_problem(name), 0.02, 4)
+    x, u, rd = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("road", 2, 4)
+    ref = ca.Function("ref", [x, u, rd], [F(x, u, rd), ca.jacobian(F(x, u, rd), x), ca.jacobian(F(x, u, rd), u)])
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        args = (np.array([0.3, 0.0, 0.05, 5.0, 0.02, 0.3]) + 0.01 * rng.standard_normal(6),
+                20 * rng.standard_normal(2), 0.01 * rng.standard_normal((2, 4)))
+        for mine, theirs in zip(Fj(*args), ref(*args)):
+            mine, theirs = np.asarray(mine), np.asarray(theirs)
+            assert np.abs(mine - theirs).max() <= 1e-12 * np.abs(theirs).max()
+
+
 def test_preview_samples_the_road_along_the_reference_path(rti):
     road = Road.sine(0.05, 3.0, 100.0)
     pv = rti.preview(road, 2.0, 5.0)

@@ -116,6 +116,32 @@ class NMPCOptions:
         return dataclasses.replace(self, **changes)
 
 
+def _rk4_variational(f: ca.Function, h: float, x, u, roads):
+    """Jacobians d x_n / d x and d x_n / d u of ``roads.shape[1]`` RK4 steps of ``h`` [s] on ``f(x, u, road)``.
+
+    The variational equations of the same RK4 stages (the stage Jacobians of ``f`` by ``casadi.jacobian``,
+    propagated through the stage sums): the exact derivative of the discrete map, in half the instructions of
+    ``casadi.jacobian`` of the unrolled steps (whose forward sweeps do not share the stage Jacobians).
+    """
+    nx, nu = x.numel(), u.numel()
+    xs, us, rs = ca.SX.sym("xs", nx), ca.SX.sym("us", nu), ca.SX.sym("rs", roads.shape[0])
+    fx = f(xs, us, rs)
+    fj = ca.Function("ode_jac", [xs, us, rs], [fx, ca.jacobian(fx, xs), ca.jacobian(fx, us)])
+    Sx, Su = ca.SX.eye(nx), ca.SX.zeros(nx, nu)
+    for i in range(roads.shape[1]):
+        k, dkx, dku, sums = None, None, None, []
+        for c, w in ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):
+            xa = x if k is None else x + c * h * k
+            ax, au = (Sx, Su) if k is None else (Sx + c * h * dkx, Su + c * h * dku)
+            k, Jx, Ju = fj(xa, u, roads[:, i])
+            dkx, dku = Jx @ ax, Jx @ au + Ju
+            sums.append((w, k, dkx, dku))
+        x = x + (h / 6.0) * sum(w * kk for w, kk, _, _ in sums)
+        Sx = Sx + (h / 6.0) * sum(w * d for w, _, d, _ in sums)
+        Su = Su + (h / 6.0) * sum(w * d for w, _, _, d in sums)
+    return Sx, Su
+
+
 def stage_functions(problem: Problem, dt: float, n_sub: int = 4, *, smoothing: float | None = None):
     """The shooting map and its exact Jacobians.
 
@@ -125,16 +151,18 @@ def stage_functions(problem: Problem, dt: float, n_sub: int = 4, *, smoothing: f
         ``F(x[6], u[2], road[2 x n_sub]) -> xn[6]``: ``n_sub`` RK4 steps of ``dt / n_sub`` [s] on the
         smooth-contact ``model.ode``, column i of ``road`` ([yr, yr'] at the midpoint of step i) held over step i.
     Fj : casadi.Function
-        ``Fj(x, u, road) -> (xn, A[6x6], B[6x2])``, A = dxn/dx and B = dxn/du by ``casadi.jacobian``.
+        ``Fj(x, u, road) -> (xn, A[6x6], B[6x2])``, A = dxn/dx and B = dxn/du (the variational equations of
+        the RK4 steps, exact to round-off).
     """
-    step = rk4(ode(problem, "smooth", smoothing=smoothing), dt / n_sub, 1)
+    f = ode(problem, "smooth", smoothing=smoothing)
+    step = rk4(f, dt / n_sub, 1)
     x, u, rd = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("road", 2, n_sub)
     xn = x
     for i in range(n_sub):
         xn = step(xn, u, rd[:, i])
     F = ca.Function("shoot", [x, u, rd], [xn], ["x", "u", "road"], ["xn"])
-    Fj = ca.Function("shoot_jac", [x, u, rd], [xn, ca.jacobian(xn, x), ca.jacobian(xn, u)],
-                     ["x", "u", "road"], ["xn", "A", "B"], {"cse": True})
+    A, B = _rk4_variational(f, dt / n_sub, x, u, rd)
+    Fj = ca.Function("shoot_jac", [x, u, rd], [xn, A, B], ["x", "u", "road"], ["xn", "A", "B"], {"cse": True})
     return F, Fj
 
 
