@@ -1,4 +1,4 @@
-"""A stage-wise optimal-control QP with input boxes, solved by a Riccati-based primal-dual interior-point method.
+"""A stage-wise optimal-control QP with input boxes: warm-started primal-dual active set, Riccati interior point.
 
 Nothing here knows the vehicle. The QP (stage k = 0 .. N-1, states x_k in R^nx, inputs u_k in R^nu)::
 
@@ -6,25 +6,30 @@ Nothing here knows the vehicle. The QP (stage k = 0 .. N-1, states x_k in R^nx, 
          + 1/2 x_N' Q_N x_N + q_N' x_N
     s.t. x_0 given,  x_{k+1} = A_k x_k + B_k u_k + c_k,  lb_k <= u_k <= ub_k
 
-The iterate is the states X, the inputs U, the costates Pi of the dynamics, the bound multipliers
-lam_lb, lam_ub >= 0 and the slacks s_lb = u - lb, s_ub = ub - u > 0 (kept positive). The states are not
-eliminated: a rollout through open-loop unstable dynamics over a long horizon loses every digit (the pitch
-mode grows e^64-fold over 8 s), the Riccati recursion does not. One iteration (Mehrotra's predictor-corrector,
-as in HPIPM's Riccati IPM):
+Two phases, both certified by the same KKT residual, never by a short step:
 
-1. the barrier Hessian D = lam_lb / s_lb + lam_ub / s_ub is added to R_k and the Riccati recursion is
-   factored once (P_k, the gains K_k and (R_k + D_k + B_k' P_{k+1} B_k)^-1);
-2. the affine (predictor) step solves the LQ subproblem with the stage gradients and the dynamics defects at
-   the iterate (its costates are the new Pi); the
-   centring sigma = (mu_aff / mu)^3 and the second-order term Ds_aff Dlam_aff give the corrector right-hand
-   side, solved by a second backward sweep on the same factors;
-3. one step length for primal and dual (fraction to the boundary 0.995).
+1. **Primal-dual active set** (Hintermueller, Ito and Kunisch's semismooth Newton), warm-started from the
+   working set of ``u_init`` (the inputs at a bound: in the NMPC the shifted previous solution's active set).
+   One iteration fixes the working set's inputs at their bounds and solves the equality-constrained LQ problem
+   exactly: one Riccati sweep (factorisation and linear terms at once, the free inputs' block of
+   R + B' P B inverted) and a forward sweep. The multipliers of the fixed inputs come from the stationarity;
+   a fixed input with a wrong-sign multiplier is freed and a free input outside its box is fixed. With the
+   right working set (the usual case in real-time iteration) one iteration certifies.
+2. **Interior point** (Mehrotra's predictor-corrector, as in HPIPM's Riccati IPM), from ``u_init``, only
+   when the active-set iterations do not certify. The iterate is the states X, the inputs U, the costates Pi
+   of the dynamics, the bound multipliers lam_lb, lam_ub >= 0 and the slacks s_lb = u - lb, s_ub = ub - u > 0.
+   The states are not eliminated: a rollout through open-loop unstable dynamics over a long horizon loses
+   every digit (the pitch mode grows e^64-fold over 8 s), the Riccati recursion does not. One iteration:
+   the barrier Hessian D = lam_lb / s_lb + lam_ub / s_ub is added to R_k and the Riccati recursion is
+   factored once; the affine (predictor) step, then the corrector (centring sigma = (mu_aff / mu)^3 and the
+   second-order term Ds_aff Dlam_aff) by a second backward sweep on the same factors; one step length
+   (fraction to the boundary 0.995).
 
-Convergence is measured by the KKT residual, never by a short step: the stationarity
-``max |r_k + B_k' pi_{k+1} - lam_lb + lam_ub|`` and ``max |q_k + A_k' pi_{k+1} - pi_k|`` (r, q the stage
-gradients at the iterate), the complementarity ``max(s lam)`` and the dynamics defect. Iterations stop
-(``Function.conditional``: the remaining ones pass the iterate through) once all are below ``tol`` (not
-below round-off: see ``qp_solver``).
+The KKT residual: the stationarity ``max |r_k + B_k' pi_{k+1} - lam_lb + lam_ub|`` and
+``max |q_k + A_k' pi_{k+1} - pi_k|`` (r, q the stage gradients at the iterate, lam >= 0), the complementarity
+``max(s lam)`` and the feasibility (the dynamics defect and the bound violation). Iterations stop
+(``Function.conditional``: the remaining ones pass the iterate through, the interior-point phase is skipped
+entirely) once all are below ``tol`` (not below round-off: see ``qp_solver``).
 
 The solver is one CasADi Function of MX graphs around small SX stage functions (``mapaccum`` over the stages),
 so it embeds in a larger graph (the SQP) and JIT-compiles with it.
@@ -292,6 +297,11 @@ class _ActiveSet:
         return ml_n, mu_n, X, U, Pi, ll, lu, stat, comp, feas
 
 
+def _certified(cur, tol):
+    """1 when the last three carried values (stationarity, complementarity, feasibility) are below ``tol``."""
+    return ca.logic_and(ca.logic_and(cur[-3] <= tol, cur[-2] <= tol), cur[-1] <= tol)
+
+
 def _lazy_loop(name, step, n, cur, args, done_of):
     """Up to ``n`` calls of ``step(*cur, *args) -> cur`` through ``Function.conditional``, until ``done_of(cur)``.
 
@@ -306,6 +316,27 @@ def _lazy_loop(name, step, n, cur, args, done_of):
         iters = iters + 1 - done
         done = done_of(cur)
     return cur, iters, done
+
+
+def _ipm_fallback(ipm: _IPM, u_init, inner, tol_s, max_iter: int, name: str) -> ca.Function:
+    """``Function.conditional`` on the active-set phase's done flag: 0 runs the interior-point method from
+    ``u_init`` (lazily, up to ``max_iter`` iterations), 1 passes the active-set result through.
+
+    Inputs ``(flag, u_init, X, U, Pi, ll, lu, stat, comp, feas, *data, tol)``, outputs
+    ``(X, U, Pi, ll, lu, stat, comp, feas, ipm_iterations, done)``.
+    """
+    nx, nu, N = ipm.d.nx, ipm.d.nu, ipm.d.N
+    it = [ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N), ca.MX.sym("Pi", nx, N), ca.MX.sym("ll", nu, N),
+          ca.MX.sym("lu", nu, N), ca.MX.sym("s0"), ca.MX.sym("s1"), ca.MX.sym("s2")]
+    nxt = ipm.step(*it[:5])
+    ip_step = ca.Function(name + "_step", it + inner, list(nxt) + list(ipm.residuals(*nxt)[:3]))
+    start = list(ipm.start(u_init))
+    start = start + list(ipm.residuals(*start)[:3])
+    ip_cur, ip_its, ip_done = _lazy_loop(name + "_ipm", ip_step, max_iter, start, inner,
+                                         lambda c: _certified(c, tol_s))
+    ipm_fn = ca.Function(name + "_ipm", [u_init] + it + inner, list(ip_cur) + [ip_its, ip_done])
+    skip = ca.Function(name + "_skip", [u_init] + it + inner, it + [ca.MX(0), ca.MX(1)])
+    return ca.Function.conditional(name + "_fallback", [ipm_fn], skip)
 
 
 def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, as_iter: int = 8,
@@ -361,9 +392,6 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, as_iter: i
     tol_eff = ca.fmax(tol, _FLOOR * scale)  # nothing below round-off of the QP's own numbers is asked for
     inner, outer = data + [tol_s], data + [tol_eff]
 
-    def done_if(tl):
-        return lambda c: ca.logic_and(ca.logic_and(c[-3] <= tl, c[-2] <= tl), c[-1] <= tl)
-
     u_init = ca.MX.sym("u_init", nu, N)
     lb, ub = D["lb"], D["ub"]
     ui = ca.fmin(ca.fmax(u_init, lb), ub)
@@ -372,18 +400,8 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, as_iter: i
     cur = [ui <= lb + 1e-9 * (ub - lb), ui >= ub - 1e-9 * (ub - lb)] + z + [ca.MX(ca.inf)] * 3
     it = [ca.MX.sym(f"a{i}", ca.MX(v).sparsity()) for i, v in enumerate(cur)]
     as_step = ca.Function(name + "_as", it + inner, list(_ActiveSet(ipm).solve(it[0], it[1])))
-    cur, as_its, as_done = _lazy_loop(name + "_as", as_step, as_iter, cur, outer, done_if(tol_eff))
-    # interior-point fallback from u_init, evaluated only when the active-set phase did not certify
-    it = [ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N), ca.MX.sym("Pi", nx, N), ca.MX.sym("ll", nu, N),
-          ca.MX.sym("lu", nu, N), ca.MX.sym("s0"), ca.MX.sym("s1"), ca.MX.sym("s2")]
-    nxt = ipm.step(*it[:5])
-    ip_step = ca.Function(name + "_step", it + inner, list(nxt) + list(ipm.residuals(*nxt)[:3]))
-    start = list(ipm.start(u_init))
-    start = start + list(ipm.residuals(*start)[:3])
-    ip_cur, ip_its, ip_done = _lazy_loop(name + "_ipm", ip_step, max_iter, start, inner, done_if(tol_s))
-    ipm_fn = ca.Function(name + "_ipm", [u_init] + it + inner, list(ip_cur) + [ip_its, ip_done])
-    skip = ca.Function(name + "_skip", [u_init] + it + inner, it + [ca.MX(0), ca.MX(1)])
-    fallback = ca.Function.conditional(name + "_fallback", [ipm_fn], skip)
+    cur, as_its, as_done = _lazy_loop(name + "_as", as_step, as_iter, cur, outer, lambda c: _certified(c, tol_eff))
+    fallback = _ipm_fallback(ipm, u_init, inner, tol_s, max_iter, name)
     X, U, _, ll, lu, *res, ip_its, done = fallback(as_done, u_init, *cur[2:], *outer)
     obj = ipm.local(X, U)[4]
     return ca.Function(name, data + [u_init], [U, X, lu - ll, obj, *res, as_its + ip_its, done, as_its, ip_its],
