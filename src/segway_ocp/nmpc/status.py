@@ -32,7 +32,8 @@ class SolveStatus(enum.IntEnum):
 _SOLVE_MESSAGES = {
     SolveStatus.SUCCESS: "solved: the QP's KKT residual below its tolerance (and, in converged mode, the SQP step)",
     SolveStatus.MAX_ITER: "not converged: the SQP iteration cap was reached before the step fell below tol",
-    SolveStatus.QP_NOT_CONVERGED: "not converged: the QP's interior-point iteration cap was reached",
+    SolveStatus.QP_NOT_CONVERGED: ("not converged: the QP's KKT residual stayed above its tolerance (active-set "
+                                   "iterations and the interior-point fallback both at their caps)"),
     SolveStatus.NONFINITE: "failed: a non-finite value in the plan",
     SolveStatus.IPOPT_FAILED: "failed: IPOPT did not report success (its return status is in the result)",
     SolveStatus.RAISED: "failed: the solver raised an exception",
