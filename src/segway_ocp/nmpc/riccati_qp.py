@@ -142,8 +142,10 @@ class _Stages:
         Hi = ca.inv(Fm @ Ruu @ Fm + Mm)  # block-diagonal in (free, fixed): the free block's inverse and I
         Ka = -Hi @ Fm @ Rux
         ka = -Hi @ (Fm @ (ru + Ruu @ Mm @ b) - Mm @ b)
-        Pa = Q + A.T @ Pm @ A + Ka.T @ Ruu @ Ka + Ka.T @ Rux + Rux.T @ Ka  # cost-to-go of the policy
-        pa = q + A.T @ pc + Ka.T @ (Ruu @ ka + ru) + Rux.T @ ka
+        # cost-to-go of the policy du = Ka dx + ka: the terms Ka' (Ruu Ka + Rux) and Ka' (Ruu ka + ru) vanish
+        # (the free rows of the brackets are the stationarity, the fixed rows of Ka are zero)
+        Pa = Q + A.T @ Pm @ A + Rux.T @ Ka
+        pa = q + A.T @ pc + Rux.T @ ka
         self.fixed_sweep = ca.Function("qp_fixed_sweep", [P, p, A, B, c, Q, S, R, q, r, m, b],
                                        [ca.vec(0.5 * (Pa + Pa.T)), pa, ca.vec(Ka), ka, P, p])
 
