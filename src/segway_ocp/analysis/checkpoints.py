@@ -48,7 +48,8 @@ STALE_AFTER_S = 3600.0
 
 #: modules whose source a record depends on (the NMPC's only for NMPC sweeps)
 _RECORD_MODULES = ("problem", "model", "road", "_casadi", "controllers", "simulate", "results", "linear", "lqr",
-                   "analysis.comfort", "analysis.run_records", "analysis.stability", "analysis.checkpoints")
+                   "analysis.comfort", "analysis.run_records", "analysis.stability", "analysis.stability_nmpc",
+                   "analysis.checkpoints")
 
 
 def _source_bytes(module: str) -> bytes:
@@ -65,7 +66,7 @@ def _source_bytes(module: str) -> bytes:
 
 def code_digest(controller: str) -> str:
     """A digest of the source of the modules that compute a record of ``controller``'s sweep."""
-    modules = _RECORD_MODULES + (("nmpc",) if controller == "nmpc" else ())
+    modules = _RECORD_MODULES + (("nmpc",) if controller.startswith("nmpc") else ())
     return digest(*[_source_bytes(m) for m in modules])
 
 

@@ -34,10 +34,13 @@ A task is pure: ``run_task(spec, task) -> records``. For the fixed-gain controll
 ``open``) a task is one cell: all seeds of one (class, speed) in one ``simulate.simulate_batch`` call (one
 compiled CasADi map over the runs, on threads). A cell is the unit of checkpointing
 (``analysis.checkpoints``), so an interrupted sweep loses at most the cells in flight. NMPC runs are one task
-per run (``nmpc.run_nmpc``, real-time iteration, no solve deadline so that the records do not depend on the
-load). The NMPC's record holds its samples (50 Hz), too slow for the comfort weightings: comfort and DLC come
-from the plant's own trajectory at ``dt``, replayed from the NMPC's held inputs by ``simulate.simulate``
-(CasADi's virtual machine: no compile per road) and checked against the NMPC's record at every sample.
+per run (``analysis.stability_nmpc.nmpc_record``: ``nmpc.run_nmpc``, real-time iteration, no solve deadline so
+that the records do not depend on the load; the NMPC compiled once per speed, the plant of each road on
+CasADi's virtual machine, no compile per road). ``nmpc-nopreview`` is the same NMPC whose preview is the road
+flat ahead at the height under the wheel now (``FlatAhead``); the plant rides the real road. The NMPC's record
+holds its samples (50 Hz), too slow for the comfort weightings: comfort and DLC come from the plant's own
+trajectory at ``dt``, replayed from the NMPC's held inputs by ``simulate.plant_step`` and checked against the
+NMPC's record at every sample.
 
 Execution: in-process (tasks in order, each batch's map on threads), or on Dask: a ``distributed.Client``
 (``local_client``: a LocalCluster with one single-threaded worker process per core, or an existing cluster by
@@ -65,28 +68,30 @@ from typing import Callable
 
 import numpy as np
 
-from .. import nmpc as _nmpc
 from .._casadi import BoundedCache, digest
-from ..controllers import batch_runs, linear_feedback, pd_balance, start_state
+from ..controllers import batch_runs, linear_feedback, pd_balance
 from ..lqr import design_lqr
 from ..model import ode
 from ..problem import Problem
 from ..road import Road, class_table
 from ..simulate import simulate_batch
 from . import checkpoints, comfort
+from .stability_nmpc import FlatAhead, nmpc_record, nmpc_run
 from .cluster import WORKER_ENVIRON, connect, local_client
 from .run_records import (RUN_VARIABLES, ComfortStatus, body_acceleration, dtype_of, plant_trajectory, run_record,
-                          static_load, undefined_comfort)
+                          static_load)
 from .stability_stats import CELL_VARIABLES, critical_speeds, summarize, summary_csv, wilson_interval
 
 __all__ = ["CONTROLLERS", "RUN_VARIABLES", "CELL_VARIABLES", "ComfortStatus", "SweepSpec", "Task", "SweepResult",
-           "plan_tasks", "sweep_roads", "run_task", "run_sweep", "body_acceleration", "plant_trajectory",
+           "plan_tasks", "sweep_roads", "FlatAhead", "nmpc_run", "nmpc_record", "run_task", "run_sweep", "body_acceleration", "plant_trajectory",
            "run_record", "static_load", "summarize", "summary_csv", "wilson_interval", "critical_speeds", "connect",
            "local_client", "WORKER_ENVIRON"]
 
 #: controller names: fixed-gain feedback through the batched simulator, NMPC as independent runs
-CONTROLLERS = ("lqr", "pd", "nmpc", "open")
+#: (``nmpc-nopreview``: the same NMPC told that the road ahead is flat at the height under the wheel now)
+CONTROLLERS = ("lqr", "pd", "nmpc", "nmpc-nopreview", "open")
 _BATCHED = ("lqr", "pd", "open")
+_NMPC = ("nmpc", "nmpc-nopreview")
 
 # ----------------------------------------------------------------------------------------------------------------
 # the sweep's definition
@@ -123,12 +128,12 @@ def _check_times(spec) -> None:
     if not (math.isfinite(spec.dt) and 0 < spec.dt <= 5e-3):
         raise ValueError(f"dt = {_fmt(spec.dt)} is not allowed; expected a step in (0, 0.005] s (comfort needs "
                          "a sampling rate of 200 Hz or more)")
-    if spec.controller == "nmpc":
+    if spec.controller in _NMPC:
         h = spec.problem.nmpc.dt
         n = round(h / spec.dt)
         if n < 1 or abs(n * spec.dt - h) > 1e-9 * h:
             largest = h / math.ceil(h / 5e-3)
-            raise ValueError(f"dt = {_fmt(spec.dt)} is not allowed with controller 'nmpc': the NMPC sample time "
+            raise ValueError(f"dt = {_fmt(spec.dt)} is not allowed with controller {spec.controller!r}: the NMPC sample time "
                              f"{h:g} s must be a whole number of plant steps, e.g. dt = {largest:g}")
     fall = spec.problem.limits.fall_angle_deg
     if not (math.isfinite(spec.theta0_deg) and abs(spec.theta0_deg) < fall):
@@ -148,9 +153,10 @@ class SweepSpec:
     Attributes
     ----------
     problem : Problem
-    controller : {"lqr", "pd", "nmpc", "open"}
+    controller : {"lqr", "pd", "nmpc", "nmpc-nopreview", "open"}
         ``lqr``: ``lqr.design_lqr(problem, v).K`` per speed; ``pd``: ``controllers.pd_balance``; ``open``: no
-        input; ``nmpc``: ``nmpc.build_nmpc(problem, v, mode="rti")`` per speed.
+        input; ``nmpc``: ``nmpc.build_nmpc(problem, v, mode="rti")`` per speed; ``nmpc-nopreview``: the same
+        NMPC whose preview is the road flat ahead at the height under the wheel (``FlatAhead``).
     classes : tuple of str
         Road classes of the problem's table.
     speeds_kmh : tuple of float
@@ -284,7 +290,6 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
 # controllers, roads
 
 _GAINS = BoundedCache(64)  # LQR gains per (problem, speed)
-_NMPCS = BoundedCache(1)  # one built NMPC at a time: each holds compiled code
 _ROADS = BoundedCache(2)  # the sweep's reference roads and one class's (enveloped) roads
 
 
@@ -354,22 +359,9 @@ def _batch_records(spec: SweepSpec, task: Task, progress) -> list[dict]:
 
 
 def _nmpc_record(spec: SweepSpec, task: Task, seed: int) -> dict:
-    """One NMPC run (real-time iteration, plant at ``spec.dt``, no solve deadline) and its record."""
-    v = task.speed_kmh / 3.6
-    nm = _NMPCS.get(digest(repr(spec.problem), float(v), spec.jit),
-                    lambda: _nmpc.build_nmpc(spec.problem, v, mode="rti", jit=spec.jit))
+    """One NMPC run of a sweep's task and its record."""
     roads, scale = sweep_roads(spec, task.road_class)
-    road = _scaled(roads[spec.seeds.index(seed)], scale)
-    cfg = {"road": task.road_class, "problem": spec.problem.name, "controller": spec.controller, "seed": seed}
-    res = _nmpc.run_nmpc(spec.problem, road, duration=spec.duration, speed=v,
-                         x0=start_state(v, math.radians(spec.theta0_deg)), nmpc=nm, deadline=None,
-                         plant_dt=spec.dt, jit=spec.jit, config=cfg)
-    if res.fell:
-        return run_record(spec, res)
-    plant = plant_trajectory(spec, road, res)
-    if plant is None:
-        return {**run_record(spec, res), **undefined_comfort(ComfortStatus.REPLAY_MISMATCH)}
-    return run_record(spec, res, plant)
+    return nmpc_record(spec, _scaled(roads[spec.seeds.index(seed)], scale), task.speed_kmh / 3.6)
 
 
 def run_task(spec: SweepSpec, task: Task, progress: Callable[[float], None] | None = None) -> dict:

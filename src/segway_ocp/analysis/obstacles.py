@@ -1,0 +1,251 @@
+"""Obstacle maps: the highest curb (or bump) a controller survives against speed, by bisection on the height.
+
+A second kind of stability boundary beside the ISO maps (``analysis.stability``): for one problem, one
+controller and one speed, the vehicle starts at SPEC section 3a's start state ``start_state(v, theta0)`` on a
+flat road with one obstacle (``Road.obstacle``: ``curb:H`` or ``bump:H:L``, after the 5 m lead-in and gap, so at
+``start_m`` = 10 m; enveloped for ``gradient`` problems) and rides at constant reference speed until
+``after_s`` seconds after the time v t = start_m at which the wheel reaches the obstacle. The run survives
+if it does not fall (|theta| <= the fall angle) and does not diverge.
+
+The boundary is found on the grid of heights k ``resolution`` (k = 1, 2, ...), up to ``h_max``: with
+survival assumed monotone in the height (lower obstacles are survived if higher ones are), integer bisection
+between a survived k_lo (k = 0: the flat road) and a failed k_hi gives the highest survived grid height
+k_lo ``resolution`` and the lowest failed (k_lo + 1) ``resolution`` after about log2(h_max / resolution)
+runs. Both neighbours are run, so the answer is checked at its edge (not assumed from the bisection's path).
+
+The controllers are those of the sweeps: ``lqr`` and ``pd`` through ``simulate.simulate`` (CasADi's virtual
+machine: every height is a new road, and no compile per road), ``nmpc`` and ``nmpc-nopreview`` through
+``analysis.stability_nmpc.nmpc_run`` (the NMPC compiled once per speed, the plant on the virtual machine).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..controllers import start_state
+from ..problem import Problem
+from ..road import OBSTACLE_HEIGHT_RANGE, Road
+from ..simulate import simulate
+from .stability import _feedback
+from .stability_nmpc import nmpc_run
+
+__all__ = ["BoundStatus", "Bisection", "ObstacleSpec", "ObstacleRun", "highest_passing", "obstacle_road",
+           "obstacle_run", "obstacle_limit", "obstacle_limits", "OBSTACLE_CONTROLLERS"]
+
+#: controllers of the obstacle maps
+OBSTACLE_CONTROLLERS = ("lqr", "pd", "nmpc", "nmpc-nopreview")
+
+
+class BoundStatus(enum.IntEnum):
+    """How a bisection ended."""
+
+    BRACKETED = 0  #: the highest passing grid height and the next one (failing) are both known
+    ABOVE_RANGE = 1  #: even ``upper`` passes: the boundary is above the range searched
+    NONE_PASS = 2  #: even the first grid height fails: the boundary is below ``resolution``
+
+    @property
+    def message(self) -> str:
+        return {0: "bracketed: the next grid height fails", 1: "every height up to the upper bound passes",
+                2: "the lowest grid height already fails"}[int(self)]
+
+
+@dataclass(frozen=True)
+class Bisection:
+    """The result of ``highest_passing``.
+
+    Attributes
+    ----------
+    highest : float
+        Highest grid height that passes (0.0 when none does) [same unit as ``resolution``].
+    lowest_failing : float
+        Lowest grid height that fails (NaN when every height up to ``upper`` passes).
+    status : BoundStatus
+    evaluations : dict
+        Every height evaluated -> its outcome (True: passes).
+    """
+
+    highest: float
+    lowest_failing: float
+    status: BoundStatus
+    evaluations: dict = field(default_factory=dict)
+
+
+def highest_passing(passes: Callable[[float], bool], resolution: float, upper: float) -> Bisection:
+    """The highest grid height k ``resolution`` <= ``upper`` for which ``passes`` holds, by integer bisection.
+
+    Parameters
+    ----------
+    passes : callable
+        height -> bool, assumed monotone (True up to a threshold, False above); 0 is taken to pass.
+    resolution : float
+        Grid step of the heights (> 0).
+    upper : float
+        Largest height searched (>= resolution); the grid ends at floor(upper / resolution) steps.
+
+    Returns
+    -------
+    Bisection
+    """
+    if not (math.isfinite(resolution) and resolution > 0):
+        raise ValueError(f"resolution = {resolution!r} is not allowed; expected a step > 0")
+    if not (math.isfinite(upper) and upper >= resolution):
+        raise ValueError(f"upper = {upper!r} is not allowed; expected a height >= resolution {resolution:g}")
+    seen: dict = {}
+
+    def ok(k: int) -> bool:
+        h = round(k * resolution, 12)
+        if h not in seen:
+            seen[h] = bool(passes(h))
+        return seen[h]
+
+    k_top = int(math.floor(upper / resolution + 1e-9))
+    if ok(k_top):
+        return Bisection(round(k_top * resolution, 12), math.nan, BoundStatus.ABOVE_RANGE, seen)
+    lo, hi = 0, k_top
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    status = BoundStatus.NONE_PASS if lo == 0 else BoundStatus.BRACKETED
+    return Bisection(round(lo * resolution, 12), round(hi * resolution, 12), status, seen)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObstacleSpec:
+    """What an obstacle map computes.
+
+    Attributes
+    ----------
+    problem : Problem
+    controller : {"lqr", "pd", "nmpc", "nmpc-nopreview"}
+    kind : {"curb", "bump"}
+    length : float or None
+        Bump length L [m] (``bump`` only).
+    speeds_kmh : tuple of float
+        Reference speeds [km/h], each > 0.
+    after_s : float
+        Simulated time after the wheel reaches the obstacle [s].
+    dt : float
+        Plant RK4 step [s] (with an NMPC, a divisor of its sample time).
+    theta0_deg : float
+        Initial pitch [deg] (default 0).
+    resolution, h_max : float
+        Height grid step and largest height searched [m].
+    jit : bool
+        Compile the NMPC (the plants run on CasADi's virtual machine in any case).
+    """
+
+    problem: Problem
+    controller: str
+    kind: str = "curb"
+    length: float | None = None
+    speeds_kmh: tuple = (5.0, 10.0, 15.0, 20.0)
+    after_s: float = 5.0
+    dt: float = 1e-3
+    theta0_deg: float = 0.0
+    resolution: float = 0.005
+    h_max: float = 0.3
+    jit: bool = True
+
+    def __post_init__(self):
+        if self.controller not in OBSTACLE_CONTROLLERS:
+            raise ValueError(f"controller = {self.controller!r} is not allowed; expected one of "
+                             f"{', '.join(OBSTACLE_CONTROLLERS)}")
+        if self.kind not in ("curb", "bump") or (self.kind == "bump") != (self.length is not None):
+            raise ValueError(f"road = {self.kind!r} (length {self.length!r}) is not allowed; expected curb, or "
+                             "bump with a length L [m]")
+        speeds = tuple(float(v) for v in self.speeds_kmh)
+        if not speeds or not all(math.isfinite(v) and 0 < v <= 200 for v in speeds):
+            raise ValueError(f"speeds_kmh = {speeds!r} is not allowed; expected speeds in (0, 200] km/h")
+        if not (math.isfinite(self.after_s) and 0 < self.after_s <= 600):
+            raise ValueError(f"after_s = {self.after_s!r} is not allowed; expected a time in (0, 600] s")
+        if not (math.isfinite(self.h_max) and self.resolution <= self.h_max <= OBSTACLE_HEIGHT_RANGE[1]):
+            raise ValueError(f"h_max = {self.h_max!r} is not allowed; expected a height in [resolution, "
+                             f"{OBSTACLE_HEIGHT_RANGE[1]:g}] m")
+        object.__setattr__(self, "speeds_kmh", speeds)
+
+    def road_text(self, height: float) -> str:
+        """The ``--road`` text of the obstacle of ``height`` [m]."""
+        return f"curb:{height:.12g}" if self.kind == "curb" else f"bump:{height:.12g}:{self.length:.12g}"
+
+    def describe(self) -> dict:
+        """The spec as JSON-able metadata."""
+        return {"problem": self.problem.name, "road_force": self.problem.contact.road_force,
+                "controller": self.controller, "kind": self.kind, "length_m": self.length,
+                "speeds_kmh": list(self.speeds_kmh), "after_s": self.after_s, "dt_s": self.dt,
+                "theta0_deg": self.theta0_deg, "resolution_m": self.resolution, "h_max_m": self.h_max}
+
+
+@dataclass(frozen=True)
+class _RunSpec:
+    """The fields ``stability_nmpc.nmpc_run`` reads."""
+
+    problem: Problem
+    controller: str
+    duration: float
+    dt: float
+    theta0_deg: float
+    jit: bool
+    settle_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class ObstacleRun:
+    """One run over one obstacle: ``survived`` (no fall, no divergence), max |theta| [deg], the run."""
+
+    height: float
+    speed_kmh: float
+    survived: bool
+    max_abs_theta_deg: float
+    result: object
+
+
+def obstacle_road(spec: ObstacleSpec, height: float, speed_kmh: float) -> tuple[Road, float]:
+    """The obstacle road of ``height`` [m] and the run's duration [s] at ``speed_kmh``."""
+    v = speed_kmh / 3.6
+    probe = Road.obstacle(spec.road_text(height), problem=spec.problem, length=20.0, envelope=False)
+    duration = probe.meta["start_m"] / v + spec.after_s
+    length = v * duration + probe.meta["start_m"] + 10.0
+    return Road.obstacle(spec.road_text(height), problem=spec.problem, length=length), duration
+
+
+def obstacle_run(spec: ObstacleSpec, height: float, speed_kmh: float) -> ObstacleRun:
+    """Run ``spec.controller`` at ``speed_kmh`` over the obstacle of ``height`` [m] (module notes)."""
+    road, duration = obstacle_road(spec, height, speed_kmh)
+    v = speed_kmh / 3.6
+    run = _RunSpec(spec.problem, spec.controller, duration, spec.dt, spec.theta0_deg, spec.jit)
+    if spec.controller.startswith("nmpc"):
+        res = nmpc_run(run, road, v)
+    else:  # the sweeps' fixed-gain law (its LQR gains cached per speed)
+        res = simulate(spec.problem, road, duration=duration, speed=v, dt=spec.dt,
+                       x0=start_state(v, math.radians(spec.theta0_deg)), controller=_feedback(run, v), jit=False)
+    ok = bool(not res.fell and np.all(np.isfinite(res.x)))
+    return ObstacleRun(float(height), float(speed_kmh), ok, float(np.degrees(np.max(np.abs(res.x[2])))), res)
+
+
+def obstacle_limit(spec: ObstacleSpec, speed_kmh: float) -> tuple[Bisection, dict]:
+    """The highest obstacle survived at ``speed_kmh``: (``Bisection``, height -> ``ObstacleRun``)."""
+    runs: dict = {}
+
+    def passes(h: float) -> bool:
+        runs[h] = obstacle_run(spec, h, speed_kmh)
+        return runs[h].survived
+
+    return highest_passing(passes, spec.resolution, spec.h_max), runs
+
+
+def obstacle_limits(spec: ObstacleSpec, progress: Callable[[float, Bisection], None] | None = None) -> dict:
+    """``obstacle_limit`` at every speed of ``spec``: speed_kmh -> ``Bisection``; ``progress(speed, b)``."""
+    out = {}
+    for v in spec.speeds_kmh:
+        out[v] = obstacle_limit(spec, v)[0]
+        if progress is not None:
+            progress(v, out[v])
+    return out

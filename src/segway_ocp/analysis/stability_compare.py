@@ -1,0 +1,110 @@
+"""Stability maps of several controllers on the same roads and seeds, in one Dataset with a ``controller`` dim.
+
+Each controller's map is an ordinary sweep (``analysis.stability.run_sweep``) of the same ``SweepSpec`` with
+only ``controller`` changed, so every controller rides the same road profiles (class, seed) from the same start
+state at the same speeds; each keeps its own checkpoints (the spec's key includes the controller), so an
+interrupted comparison resumes per (controller, class, speed) cell. The maps are stacked along ``controller``
+(the first named is the reference) and the differences to the reference are added:
+
+- ``p_fall_minus_ref`` (controller, class, speed): P(fall) minus the reference's P(fall) [-];
+- ``critical_speed_minus_ref_kmh`` (controller, class): critical speed minus the reference's [km/h], NaN where
+  either has no critical speed in the sweep (``critical_speed_kmh`` NaN: none up to the highest speed).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .stability import CONTROLLERS, SweepSpec, run_sweep
+
+__all__ = ["CompareResult", "compare_specs", "parse_controllers", "run_maps", "stack_maps"]
+
+
+@dataclass(frozen=True, eq=False)
+class CompareResult:
+    """Finished maps of several controllers.
+
+    Attributes
+    ----------
+    dataset : xarray.Dataset
+        The maps stacked along ``controller`` (module notes), differences to the first controller included.
+    results : dict
+        controller -> ``SweepResult`` of its sweep.
+    wall_s : float
+        Wall time of the call [s].
+    """
+
+    dataset: object
+    results: dict
+    wall_s: float
+
+
+def parse_controllers(text: str) -> tuple:
+    """``lqr,nmpc,nmpc-nopreview`` -> a tuple of distinct controller names; ValueError naming the value."""
+    names = tuple(x.strip() for x in str(text).split(",") if x.strip())
+    if not names or any(n not in CONTROLLERS for n in names) or len(set(names)) != len(names):
+        raise ValueError(f"controller = {text!r} is not allowed; expected one or more distinct names of "
+                         f"{', '.join(CONTROLLERS)}, comma-separated")
+    return names
+
+
+def compare_specs(spec: SweepSpec, controllers) -> list[SweepSpec]:
+    """``spec`` once per controller (only ``controller`` differs)."""
+    return [replace(spec, controller=c) for c in controllers]
+
+
+def stack_maps(datasets: dict):
+    """Stack summarised sweep Datasets (controller -> Dataset, same grid) along ``controller``, with the
+    differences to the first controller (module notes)."""
+    import pandas as pd
+    import xarray as xr
+
+    names = list(datasets)
+    ds = xr.concat([datasets[c] for c in names], dim=pd.Index(names, name="controller"),
+                   combine_attrs="drop_conflicts")
+    ds = ds.assign_coords(controller=("controller", np.array(names, dtype=object)))
+    ref = names[0]
+    ds["p_fall_minus_ref"] = ds["p_fall"] - ds["p_fall"].sel(controller=ref)
+    ds["p_fall_minus_ref"].attrs = {"units": "1", "long_name": f"P(fall) minus that of {ref}"}
+    ds["critical_speed_minus_ref_kmh"] = ds["critical_speed_kmh"] - ds["critical_speed_kmh"].sel(controller=ref)
+    ds["critical_speed_minus_ref_kmh"].attrs = {
+        "units": "km/h", "long_name": f"critical speed minus that of {ref}; NaN where either has none in the sweep"}
+    ds.attrs.update({"title": f"stability maps: {', '.join(names)}", "reference_controller": ref,
+                     "specs": json.dumps([json.loads(datasets[c].attrs["spec"]) for c in names])})
+    ds.attrs.pop("spec", None)
+    return ds
+
+
+def run_maps(spec: SweepSpec, controllers, **sweep_options) -> CompareResult:
+    """The maps of ``controllers`` on ``spec``'s grid, roads and seeds, one sweep each, in the order given.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+        The grid and settings (its own ``controller`` is ignored).
+    controllers : sequence of str
+        Names of ``CONTROLLERS``; the first is the reference of the differences.
+    **sweep_options
+        Passed to every ``run_sweep`` (client, checkpoint, resume, retries, progress, on_cell, on_message);
+        ``progress`` receives the simulated seconds done over all controllers, ``on_cell`` (controller, class,
+        speed_kmh).
+
+    Returns
+    -------
+    CompareResult
+    """
+    t0 = time.perf_counter()
+    progress, on_cell = sweep_options.pop("progress", None), sweep_options.pop("on_cell", None)
+    results = {}
+    done = 0.0
+    for s in compare_specs(spec, parse_controllers(",".join(controllers))):
+        prog = None if progress is None else (lambda t, b=done: progress(b + t))
+        cell = None if on_cell is None else (lambda c, v, name=s.controller: on_cell(name, c, v))
+        results[s.controller] = run_sweep(s, progress=prog, on_cell=cell, **sweep_options)
+        done += s.n_runs * s.duration
+    ds = stack_maps({c: r.dataset for c, r in results.items()})
+    return CompareResult(dataset=ds, results=results, wall_s=time.perf_counter() - t0)
