@@ -18,6 +18,7 @@ import numpy as np
 from .._casadi import digest, usable_cores
 from ..analysis import checkpoints
 from ..analysis.stability import CONTROLLERS, SweepSpec, connect, local_client, run_sweep
+from ..analysis.stability_compare import parse_controllers
 from ..analysis.stability_stats import exact_number, summary_csv
 from ..problem import Problem, ProblemError, load_problem
 from ..results import write_json_atomic, write_text_atomic
@@ -79,12 +80,13 @@ def parse_classes(text: str | None, problem: Problem) -> tuple:
     return tuple(sorted(chosen))
 
 
-def output_stem(out, spec: SweepSpec):
+def output_stem(out, spec: SweepSpec, controller: str | None = None):
     """The outputs' path stem in ``out``: what was run, and a digest of every setting (two sweeps, two names).
 
     ``cli.common.output_stem`` with the classes (a range like ``A-H`` when contiguous), the speed range, the
     seeds and an 8-digit digest of ``spec.describe()`` (exact speeds, seeds, theta0, settle, threshold), e.g.
-    ``transporter_lqr_20s_dt0p001_classes-A-H_speeds-5-40kmh_seeds-0-19_id-1a2b3c4d``.
+    ``transporter_lqr_20s_dt0p001_classes-A-H_speeds-5-40kmh_seeds-0-19_id-1a2b3c4d``; ``controller``
+    replaces the spec's (maps of several controllers: ``lqr-nmpc-nmpc-nopreview``).
     """
     table = sorted(class_table(spec.problem))
     idx = [table.index(c) for c in spec.classes]
@@ -95,7 +97,8 @@ def output_stem(out, spec: SweepSpec):
     s = spec.seeds
     seeds = f"{s[0]}-{s[-1]}" if s == tuple(range(s[0], s[-1] + 1)) else f"{len(s)}of{s[0]}-{s[-1]}"
     what = {k: val for k, val in spec.describe().items() if k != "key"}
-    return cli.output_stem(out, problem=spec.problem.name, controller=spec.controller, duration_s=spec.duration,
+    what["controller"] = controller or spec.controller
+    return cli.output_stem(out, problem=spec.problem.name, controller=controller or spec.controller, duration_s=spec.duration,
                            dt_s=spec.dt, classes=classes, speeds=speeds.replace(".", "p") + "kmh", seeds=seeds,
                            id=digest(json.dumps(what, sort_keys=True))[:8])
 
@@ -106,11 +109,23 @@ def _parser():
                                                   "on Dask.")
     parser.add_argument("--problem", default="transporter",
                         help="problem name under problems/ or a TOML path (default transporter)")
-    parser.add_argument("--controller", default="lqr", choices=CONTROLLERS, help="feedback law (default lqr)")
+    parser.add_argument("--controller", default="lqr",
+                        help=f"feedback law, or several comma-separated (maps side by side, the first the "
+                             f"reference of the differences): {', '.join(CONTROLLERS)} (default lqr)")
+    parser.add_argument("--road", default=None,
+                        help="obstacle map instead of the ISO map: 'curb' or 'bump:L' (L the bump length [m]): "
+                             "the highest obstacle survived per speed, by bisection on the height")
+    parser.add_argument("--resolution", type=float, default=0.005,
+                        help="obstacle height resolution [m] (default 0.005)")
+    parser.add_argument("--h-max", type=float, default=0.3, help="largest obstacle height searched [m] "
+                                                                  "(default 0.3)")
+    parser.add_argument("--after", type=float, default=5.0,
+                        help="obstacle map: simulated time after the wheel reaches the obstacle [s] (default 5)")
     parser.add_argument("--classes", default=None,
                         help="road classes, a range like A-H or a list like A,C,H (default: all of the problem's)")
-    parser.add_argument("--speeds", default="5:40:5",
-                        help="speeds [km/h]: START:STOP:STEP with STOP included, or a list (default 5:40:5)")
+    parser.add_argument("--speeds", default=None,
+                        help="speeds [km/h]: START:STOP:STEP with STOP included, or a list (default 5:40:5; with "
+                             "--road 5:20:5)")
     parser.add_argument("--seeds", type=int, default=20,
                         help="road seeds per cell, 1-200, seeds x duration <= 4000 s (default 20)")
     parser.add_argument("--first-seed", type=int, default=0, help="first road seed, >= 0 (default 0)")
@@ -118,8 +133,8 @@ def _parser():
     parser.add_argument("--dt", type=float, default=1e-3,
                         help="plant RK4 step [s], at most 0.005; with nmpc it must divide the NMPC sample time "
                              "(default 0.001)")
-    parser.add_argument("--theta0", type=float, default=5.0,
-                        help="initial pitch [deg] (default 5; upright runs stay upright on any road)")
+    parser.add_argument("--theta0", type=float, default=None,
+                        help="initial pitch [deg] (default 5 for the ISO maps, 0 with --road)")
     parser.add_argument("--settle", type=float, default=3.0,
                         help="start of each run left out of the comfort measures [s] (default 3)")
     parser.add_argument("--threshold", type=float, default=0.05,
@@ -165,19 +180,19 @@ def _spec_from_args(args) -> SweepSpec:
     except ProblemError as exc:
         raise cli.UsageError(f"--problem: {exc}") from None
     classes = parse_classes(args.classes, problem)
-    speeds = parse_speeds(args.speeds)
+    speeds = parse_speeds(args.speeds or "5:40:5")
     _check_counts(args)
     try:
-        return SweepSpec(problem=problem, controller=args.controller, classes=classes, speeds_kmh=speeds,
+        return SweepSpec(problem=problem, controller=args.controllers[0], classes=classes, speeds_kmh=speeds,
                          seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
-                         duration=args.duration, dt=args.dt, theta0_deg=args.theta0, settle_s=args.settle,
+                         duration=args.duration, dt=args.dt, theta0_deg=5.0 if args.theta0 is None else args.theta0, settle_s=args.settle,
                          threshold=args.threshold)
     except ValueError as exc:
         msg = str(exc)
         for field, flag in _SPEC_FLAGS.items():
             if msg.startswith(field + " ="):
                 msg = flag + msg[len(field) + 2:]
-        raise cli.UsageError(msg.replace("controller 'nmpc'", "--controller nmpc")) from None
+        raise cli.UsageError(msg.replace("controller 'nmpc", "--controller 'nmpc")) from None
 
 
 def _client(args):
@@ -280,9 +295,15 @@ def main(argv=None) -> int:
     cells: list = []
     where = None
     try:
+        args.controllers = _controllers(args.controller)
+        if args.road is not None:
+            return _obstacle_main(args)
         spec = _spec_from_args(args)
         out = cli.check_out(args, "stability")
-        where = out / "checkpoints" / spec.key()
+        where = out / "checkpoints"
+        if len(args.controllers) > 1:
+            return _compare_main(spec, args, out, cells)
+        where = where / spec.key()
         res, rec = _run(spec, args, out, cells)
     except cli.UsageError as exc:
         return cli.fail(parser, exc)
@@ -299,3 +320,193 @@ def main(argv=None) -> int:
         print(f"cells computed {rec['cells_computed']}, resumed {rec['cells_resumed']}; wall {rec['wall_s']:.1f} s")
         print("files: " + ", ".join(rec["files"]))
     return 0
+
+
+def _controllers(text: str) -> tuple:
+    try:
+        return parse_controllers(text)
+    except ValueError as exc:
+        raise cli.UsageError("--" + str(exc).replace(" =", "", 1)) from None
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# maps of several controllers
+
+
+def _compare_record(cmp, spec: SweepSpec, files, scheduler) -> dict:
+    ds = cmp.dataset
+    per = {}
+    for c in ds["controller"].values:
+        d = ds.sel(controller=c)
+        r = cmp.results[c]
+        per[str(c)] = {"critical_speed_kmh": {str(k): (float(v) if math.isfinite(v) else None)
+                                              for k, v in zip(d["class"].values, d["critical_speed_kmh"].values)},
+                       "critical_speed_minus_ref_kmh": _nested([d["critical_speed_minus_ref_kmh"].values])[0],
+                       "p_fall": _nested(d["p_fall"].values), "p_fall_minus_ref": _nested(d["p_fall_minus_ref"].values),
+                       "a_v_mean": _nested(d["a_v_mean"].values), "aw_z_mean": _nested(d["aw_z_mean"].values),
+                       "aw_x_mean": _nested(d["aw_x_mean"].values), "lift_offs_mean": _nested(d["lift_offs_mean"].values),
+                       "cells_computed": len(r.computed), "cells_resumed": len(r.resumed), "wall_s": r.wall_s,
+                       "messages": list(r.messages), "key": json.loads(r.dataset.attrs["spec"])["key"]}
+    what = {k: v for k, v in spec.describe().items() if k not in ("key", "controller")}
+    return {**what, "controllers": list(ds["controller"].values), "reference": str(ds["controller"].values[0]),
+            "runs": spec.n_runs * len(per), "scheduler": scheduler or "in-process", "maps": per,
+            "wall_s": cmp.wall_s, "files": [str(f) for f in files]}
+
+
+def _write_compare(cmp, spec: SweepSpec, out, scheduler) -> dict:
+    from ..plots.stability import plot_compare
+
+    ds = cmp.dataset
+    label = "-".join(str(c) for c in ds["controller"].values)
+    stem = output_stem(out, spec, controller=label)
+    nc, csv, png, js = (stem.parent / f"{stem.name}{end}" for end in (".nc", "_summary.csv", ".png", ".json"))
+    checkpoints.write_netcdf_atomic(ds, nc)
+    rows = []
+    for c in ds["controller"].values:
+        lines = summary_csv(ds.sel(controller=c)).splitlines()
+        rows += (["controller," + lines[0]] if not rows else []) + [f"{c}," + x for x in lines[1:]]
+    write_text_atomic(csv, "\n".join(rows) + "\n")
+    plot_compare(ds, png, title=_title(spec).replace(f", {spec.controller},", f", {label},"))
+    rec = _compare_record(cmp, spec, [nc, csv, png], scheduler)
+    write_json_atomic(js, rec)
+    return rec
+
+
+def _print_compare(ds, spec: SweepSpec) -> None:
+    ref = str(ds["controller"].values[0])
+    for c in ds["controller"].values:
+        print(f"== controller {c}")
+        _print_tables(ds.sel(controller=c), spec)
+    speeds = ds["speed"].values
+    print(f"critical speed [km/h] per class ('>{exact_number(speeds[-1])}': none in the sweep), and minus {ref}:")
+    print("  class " + "".join(f"{str(c):>16}" for c in ds["controller"].values))
+    for i, k in enumerate(ds["class"].values):
+        cells = []
+        for c in ds["controller"].values:
+            v = float(ds["critical_speed_kmh"].sel(controller=c).values[i])
+            d = float(ds["critical_speed_minus_ref_kmh"].sel(controller=c).values[i])
+            txt = exact_number(v) if math.isfinite(v) else f">{exact_number(speeds[-1])}"
+            cells.append(txt + (f" ({d:+g})" if math.isfinite(d) and str(c) != ref else ""))
+        print(f"  {k:<5} " + "".join(f"{x:>16}" for x in cells))
+
+
+def _compare_main(spec: SweepSpec, args, out, cells: list) -> int:
+    from ..analysis.stability_compare import run_maps
+
+    for f in checkpoints.clean_stale_temporaries(out):
+        print(f"{PROG}: removed {f}, a temporary file left by an interrupted write", file=sys.stderr)
+    client = _client(args)
+    try:
+        with cli.Progress(spec.n_runs * spec.duration * len(args.controllers), enabled=not args.json) as bar:
+            cmp = run_maps(spec, args.controllers, client=client, checkpoint=out / "checkpoints",
+                           resume=not args.fresh, progress=bar.update, on_cell=lambda *cell: cells.append(cell),
+                           on_message=lambda msg: print(f"{PROG}: {msg}", file=sys.stderr))
+    finally:
+        _close(client, args)
+    rec = _write_compare(cmp, spec, out, args.scheduler)
+    if args.json:
+        cli.print_json(rec)
+        return 0
+    _print_compare(cmp.dataset, spec)
+    print(f"wall {rec['wall_s']:.1f} s; files: " + ", ".join(rec["files"]))
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# obstacle maps
+
+
+def _obstacle_specs(args) -> list:
+    from ..analysis.obstacles import ObstacleSpec
+
+    text = str(args.road).strip().lower()
+    kind, length = text, None
+    if text.startswith("bump:"):
+        kind = "bump"
+        try:
+            length = float(text.split(":", 1)[1])
+        except ValueError:
+            length = math.nan
+    if kind not in ("curb", "bump") or (length is not None and not (math.isfinite(length) and 0.05 <= length <= 50)):
+        raise cli.UsageError(f"--road {args.road!r} is not allowed; expected 'curb' or 'bump:L' with L in "
+                             "[0.05, 50] m (the heights are swept)")
+    try:
+        problem = load_problem(args.problem)
+    except ProblemError as exc:
+        raise cli.UsageError(f"--problem: {exc}") from None
+    speeds = parse_speeds(args.speeds or "5:20:5")
+    try:
+        return [ObstacleSpec(problem=problem, controller=c, kind=kind, length=length, speeds_kmh=speeds,
+                             after_s=args.after, dt=args.dt, theta0_deg=0.0 if args.theta0 is None else args.theta0,
+                             resolution=args.resolution, h_max=args.h_max) for c in args.controllers]
+    except ValueError as exc:
+        msg = str(exc)
+        for field, flag in {"after_s": "--after", "h_max": "--h-max", "speeds_kmh": "--speeds",
+                            "controller": "--controller", "resolution": "--resolution"}.items():
+            if msg.startswith(field + " ="):
+                msg = flag + msg[len(field) + 2:]
+        raise cli.UsageError(msg) from None
+
+
+def _obstacle_main(args) -> int:
+    """``--road curb|bump:L``: the highest obstacle survived per speed and controller (a table, CSV, JSON, PNG)."""
+    import time
+
+    from ..analysis.obstacles import obstacle_limits
+
+    specs = _obstacle_specs(args)
+    out = cli.check_out(args, "stability")
+    t0 = time.perf_counter()
+    limits = {}
+    for sp in specs:
+        limits[sp.controller] = obstacle_limits(sp, progress=None if args.json else (
+            lambda v, b, c=sp.controller: print(f"{PROG}: {c} {exact_number(v)} km/h: {b.highest:g} m "
+                                                f"({b.status.message})", file=sys.stderr)))
+    rec = _write_obstacles(specs, limits, out, time.perf_counter() - t0)
+    if args.json:
+        cli.print_json(rec)
+        return 0
+    sp = specs[0]
+    print(f"highest {sp.kind}{'' if sp.length is None else f' ({sp.length:g} m long)'} survived [m], "
+          f"{sp.problem.name} ({sp.problem.contact.road_force} law), theta0 {sp.theta0_deg:g} deg, "
+          f"{sp.after_s:g} s after the obstacle, resolution {sp.resolution:g} m:")
+    print("  km/h " + "".join(f"{s.controller:>16}" for s in specs))
+    for v in sp.speeds_kmh:
+        print(f"  {exact_number(v):<4} " + "".join(f"{_limit_text(limits[s.controller][v]):>16}" for s in specs))
+    print(f"wall {rec['wall_s']:.1f} s; files: " + ", ".join(rec["files"]))
+    return 0
+
+
+def _limit_text(b) -> str:
+    return f">={b.highest:g}" if b.status.name == "ABOVE_RANGE" else f"{b.highest:g}"
+
+
+def _write_obstacles(specs, limits, out, wall) -> dict:
+    from ..plots.stability import plot_obstacle_limits
+
+    sp = specs[0]
+    label = "-".join(s.controller for s in specs)
+    road = sp.kind if sp.length is None else f"bump-L{sp.length:g}"
+    stem = cli.output_stem(out, problem=sp.problem.name, road=road, controller=label, dt_s=sp.dt,
+                           after=f"{sp.after_s:g}s", res=sp.resolution,
+                           id=digest(json.dumps([s.describe() for s in specs], sort_keys=True))[:8])
+    csv, png, js = (stem.parent / f"{stem.name}{end}" for end in (".csv", ".png", ".json"))
+    lines = ["controller,speed_kmh,highest_survived_m,lowest_failed_m,status,runs"]
+    table = {}
+    for s in specs:
+        table[s.controller] = {}
+        for v, b in limits[s.controller].items():
+            lines.append(f"{s.controller},{exact_number(v)},{b.highest:g},"
+                         f"{'' if not math.isfinite(b.lowest_failing) else f'{b.lowest_failing:g}'},"
+                         f"{b.status.name.lower()},{len(b.evaluations)}")
+            table[s.controller][exact_number(v)] = {
+                "highest_survived_m": b.highest, "status": b.status.name.lower(),
+                "lowest_failed_m": b.lowest_failing if math.isfinite(b.lowest_failing) else None,
+                "evaluations": {f"{h:g}": ok for h, ok in sorted(b.evaluations.items())}}
+    write_text_atomic(csv, "\n".join(lines) + "\n")
+    plot_obstacle_limits(limits, png, title=f"highest {road} survived: {sp.problem.name} "
+                                            f"({sp.problem.contact.road_force} law), theta0 {sp.theta0_deg:g} deg")
+    rec = {"specs": [s.describe() for s in specs], "limits": table, "wall_s": wall,
+           "files": [str(csv), str(png)]}
+    write_json_atomic(js, rec)
+    return rec

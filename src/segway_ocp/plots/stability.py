@@ -1,4 +1,5 @@
-"""Figure of a stability map: P(fall), critical speed per class, and comfort over speed x class."""
+"""Figures of the stability maps: one map (P(fall), critical speed per class, comfort over speed x class), maps
+of several controllers with their differences, and the obstacle limits against speed."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from matplotlib.colors import LogNorm
 from ..analysis.comfort import COMFORT_LIMITS
 from .common import STYLE, plt, save_figure
 
-__all__ = ["plot_map"]
+__all__ = ["plot_map", "plot_compare", "plot_obstacle_limits"]
 
 
 def _p_fall_panel(ax, fig, ds, speeds, thr) -> None:
@@ -100,5 +101,115 @@ def plot_map(ds, path, *, title: str = "") -> Path:
             axis.grid(False)
         if title:
             fig.suptitle(title)
+        fig.tight_layout()
+        return save_figure(fig, path)
+
+
+def _diff_panel(ax, fig, d, name, ref) -> None:
+    im = ax.imshow(d, origin="lower", cmap="RdBu_r", vmin=-1, vmax=1, aspect="auto")
+    for i in range(d.shape[0]):
+        for j in range(d.shape[1]):
+            ax.text(j, i, f"{100 * d[i, j]:+.0f}", ha="center", va="center", fontsize=7,
+                    color="white" if abs(d[i, j]) > 0.6 else "black")
+    fig.colorbar(im, ax=ax, label="difference in P(fall)")
+    ax.set_title(f"P(fall) of {name} minus {ref} [points]")
+
+
+def _critical_compare_panel(ax, ds, classes, speeds) -> None:
+    y = np.arange(len(classes))
+    n = len(ds["controller"].values)
+    for k, c in enumerate(ds["controller"].values):
+        crit = ds["critical_speed_kmh"].sel(controller=c).values
+        off = (k - (n - 1) / 2) * 0.12
+        shown = np.where(np.isfinite(crit), crit, speeds[-1] * 1.04)
+        ax.plot(shown, y + off, "o-", color=f"C{k}", label=str(c))
+        if (~np.isfinite(crit)).any():
+            ax.plot(shown[~np.isfinite(crit)], (y + off)[~np.isfinite(crit)], ">", color=f"C{k}", ms=8)
+    ax.set_yticks(y, classes)
+    ax.set_xlim(0, speeds[-1] * 1.1 if speeds[-1] > 0 else 1)
+    ax.set_xlabel(f"critical speed [km/h] (>: none up to {speeds[-1]:g})")
+    ax.set_ylabel("road class")
+    ax.legend(loc="lower left")
+    ax.set_title("critical speed per class")
+
+
+def plot_compare(ds, path, *, title: str = "") -> Path:
+    """Maps of several controllers side by side (P(fall), box at the critical speed), the P(fall) difference
+    of each to the first, and the critical speed per class of all, in one PNG.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        ``analysis.stability_compare.run_maps(...).dataset`` (dims controller, class, speed, seed).
+    path : path
+        The PNG to write.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    names = [str(c) for c in ds["controller"].values]
+    classes = [str(c) for c in ds["class"].values]
+    speeds = ds["speed"].values
+    thr = ds.attrs.get("threshold", 0.05)
+    n = len(names)
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(2, n, figsize=(5.2 * n, 8.5), squeeze=False)
+        for k, c in enumerate(names):
+            _p_fall_panel(ax[0, k], fig, ds.sel(controller=c), speeds, thr)
+            ax[0, k].set_title(f"{c}: P(fall) [%] (box: critical speed)")
+        for k, c in enumerate(names[1:]):
+            _diff_panel(ax[1, k], fig, ds["p_fall_minus_ref"].sel(controller=c).values, c, names[0])
+        _critical_compare_panel(ax[1, n - 1], ds, classes, speeds)
+        for axis in list(ax[0]) + list(ax[1, :n - 1]):
+            axis.set_xticks(range(len(speeds)), [f"{v:g}" for v in speeds])
+            axis.set_yticks(range(len(classes)), classes)
+            axis.set_xlabel("speed [km/h]")
+            axis.set_ylabel("road class")
+            axis.grid(False)
+        if title:
+            fig.suptitle(title)
+        fig.tight_layout()
+        return save_figure(fig, path)
+
+
+def plot_obstacle_limits(limits: dict, path, *, title: str = "") -> Path:
+    """The highest obstacle survived against speed, one line per controller (open marker: above the range).
+
+    Parameters
+    ----------
+    limits : dict
+        controller -> {speed_kmh: ``analysis.obstacles.Bisection``}.
+    path : path
+        The PNG to write.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        for k, (name, per) in enumerate(limits.items()):
+            v = np.array(list(per), dtype=float)
+            h = np.array([b.highest for b in per.values()])
+            lo = np.array([b.lowest_failing for b in per.values()])
+            ax.plot(v, 100 * h, "o-", color=f"C{k}", label=f"{name}: highest survived")
+            ok = np.isfinite(lo)
+            ax.plot(v[ok], 100 * lo[ok], "x", color=f"C{k}", alpha=0.6)
+            above = np.array([b.status.name == "ABOVE_RANGE" for b in per.values()])
+            if above.any():
+                ax.plot(v[above], 100 * h[above], "^", color=f"C{k}", ms=9, mfc="none")
+        ax.set_xlabel("speed [km/h]")
+        ax.set_ylabel("height [cm] (x: lowest that fails)")
+        ax.set_ylim(bottom=0)
+        ax.legend()
+        if title:
+            ax.set_title(title)
         fig.tight_layout()
         return save_figure(fig, path)
