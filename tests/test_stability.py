@@ -709,3 +709,62 @@ def test_cli_table_output(capsys, tmp_path):
     out = capsys.readouterr().out
     assert "P(fall) [%]" in out and "critical speed" in out
     assert re.search(r"^  A +100$", out, re.M)  # open loop: the inverted pendulum falls
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# maps of several controllers, the NMPC without preview
+
+
+def test_maps_of_several_controllers_equal_their_own_sweeps(tmp_path):
+    """``run_maps``: each controller's slice is its own sweep (same roads, seeds), the differences are the
+    differences, and a rerun resumes every (controller, class, speed) cell."""
+    from segway_ocp.analysis.stability_compare import run_maps
+
+    spec = tiny_spec(classes=("H",), speeds_kmh=(25.0, 40.0), jit=False)
+    cmp = run_maps(spec, ["pd", "open"], checkpoint=tmp_path)
+    ds = cmp.dataset
+    assert list(ds["controller"].values) == ["pd", "open"] and ds["fell"].dims == ("controller", "class", "speed",
+                                                                                     "seed")
+    for c in ("pd", "open"):
+        own = st.run_sweep(replace(spec, controller=c)).dataset
+        np.testing.assert_array_equal(ds["max_abs_theta_deg"].sel(controller=c).values, own["max_abs_theta_deg"].values)
+        np.testing.assert_array_equal(ds["p_fall"].sel(controller=c).values, own["p_fall"].values)
+    assert ds["p_fall"].sel(controller="open").values.min() == 1.0  # no input: the tilt falls
+    np.testing.assert_array_equal(ds["p_fall_minus_ref"].sel(controller="open").values,
+                                  ds["p_fall"].sel(controller="open").values - ds["p_fall"].sel(controller="pd").values)
+    again = run_maps(spec, ["pd", "open"], checkpoint=tmp_path)
+    assert all(len(r.computed) == 0 and len(r.resumed) == 2 for r in again.results.values())
+    path = tmp_path / "m.nc"
+    ck.write_netcdf_atomic(ds, path)
+    back = ck.load_map(path)
+    assert list(back["controller"].values) == ["pd", "open"]
+
+
+def test_flat_ahead_preview_is_the_height_under_the_wheel_and_no_slope():
+    road = Road.sine(0.05, 3.0, 60.0)
+    flat = st.FlatAhead(road)
+    s = 7.3 + np.linspace(0.0, 2.0, 9)
+    np.testing.assert_array_equal(flat.height(s), np.full(9, road.height(s[:1])[0]))
+    np.testing.assert_array_equal(flat.slope(s), np.zeros(9))
+
+
+def test_nmpc_without_preview_rides_the_real_road():
+    """``nmpc-nopreview``: the record's road and tyre force are the plant's road's; the preview differs (the
+    run differs from ``nmpc``'s)."""
+    spec = tiny_spec(problem=_fast_nmpc_problem(), controller="nmpc-nopreview", classes=("F",),
+                     speeds_kmh=(20.0,), seeds=(0,), duration=1.5, settle_s=0.5, theta0_deg=5.0, jit=False)
+    road = scaled_road(spec, "F", 0)
+    res = st.nmpc_run(spec, road, 20 / 3.6)
+    np.testing.assert_array_equal(res.road[0], road.height(res.x[0]))
+    np.testing.assert_array_equal(res.road[1], road.slope(res.x[0]))
+    with_preview = st.nmpc_run(replace(spec, controller="nmpc"), road, 20 / 3.6)
+    assert np.max(np.abs(res.x - with_preview.x)) > 1e-6
+    assert np.all(res.F_c >= 0) and (res.F_c > 0).mean() > 0.5
+    rec = st.nmpc_record(spec, road, 20 / 3.6)
+    assert rec["comfort_status"] == st.ComfortStatus.COMPUTED and rec["aw_z"] > 0
+
+
+def test_cli_controller_list_is_checked(capsys, tmp_path):
+    assert cli_st.main(["--controller", "lqr,mpc", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--controller 'lqr,mpc' is not allowed" in err

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 
 import numpy as np
@@ -192,7 +193,7 @@ def _spec_from_args(args) -> SweepSpec:
         for field, flag in _SPEC_FLAGS.items():
             if msg.startswith(field + " ="):
                 msg = flag + msg[len(field) + 2:]
-        raise cli.UsageError(msg.replace("controller 'nmpc", "--controller 'nmpc")) from None
+        raise cli.UsageError(re.sub(r"with controller '([a-z-]+)'", r"with --controller \1", msg)) from None
 
 
 def _client(args):
