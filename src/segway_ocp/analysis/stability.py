@@ -275,15 +275,11 @@ class SweepResult:
 
 
 def plan_tasks(spec: SweepSpec) -> list[Task]:
-    """The sweep's tasks: one per cell for the batched controllers, one per run for NMPC."""
-    tasks = []
-    for c in spec.classes:
-        for v in spec.speeds_kmh:
-            if spec.controller in _BATCHED:
-                tasks.append(Task(c, v, spec.seeds))
-            else:
-                tasks.extend(Task(c, v, (s,)) for s in spec.seeds)
-    return tasks
+    """The sweep's tasks: one per cell for the batched controllers (class by class), one per run for NMPC
+    (speed by speed: the NMPC is built once per speed and kept while the speed's runs go by)."""
+    if spec.controller in _BATCHED:
+        return [Task(c, v, spec.seeds) for c in spec.classes for v in spec.speeds_kmh]
+    return [Task(c, v, (s,)) for v in spec.speeds_kmh for c in spec.classes for s in spec.seeds]
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -481,14 +477,28 @@ def _run_in_process(spec, todo, col: _Collector) -> None:
         col.finish(task, run_task(spec, task, cb))
 
 
+def _affinity(spec, todo, client):
+    """task -> [preferred worker]: the tasks that share compiled code go to one worker (a class's enveloped
+    road bank for the batched controllers, a speed's NMPC), so each worker compiles only its share; a busy
+    or lost worker's tasks may still run elsewhere (``allow_other_workers``)."""
+    workers = sorted(client.scheduler_info().get("workers", {}))
+    if not workers:
+        return lambda task: None
+    groups = sorted({(t.road_class if spec.controller in _BATCHED else t.speed_kmh) for t in todo}, key=str)
+    where = {g: workers[i % len(workers)] for i, g in enumerate(groups)}
+    return lambda task: [where[task.road_class if spec.controller in _BATCHED else task.speed_kmh]]
+
+
 def _run_on_dask(spec, todo, col: _Collector, client, retries: int) -> None:
     from distributed import as_completed
 
     futures = {}
     call = uuid.uuid4().hex[:8]  # new keys per call: never a stale result of an earlier sweep's task
+    home = _affinity(spec, todo, client)
     for k, task in enumerate(todo):
         fut = client.submit(run_task, spec, task, key=f"stability-{spec.key()}-{call}-{k}-{task.road_class}-"
-                            f"{task.speed_kmh!r}-{task.seeds[0]}", retries=retries, pure=False)
+                            f"{task.speed_kmh!r}-{task.seeds[0]}", retries=retries, pure=False,
+                            workers=home(task), allow_other_workers=True)
         futures[fut] = task
     try:
         for fut in as_completed(list(futures)):
