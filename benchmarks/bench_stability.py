@@ -180,6 +180,32 @@ def bench_full() -> dict:
     return {"exit": code, "wall_s": wall, "runs": 8 * 8 * 20, "sim_s_per_s": 8 * 8 * 20 * 20.0 / wall}
 
 
+def scaling(dk: dict) -> dict:
+    """Ratios of the Dask sweep: wall(1 worker) / wall(2 workers) cold and warm, and a per-cell model
+    T(N) = start-up + cells x per-cell / N fitted on the single worker (start-up = cold - warm: the worker's
+    start and its compiles, once per worker), extrapolated to the default map (64 cells of 20 seeds x 20 s)."""
+    cells = dk["cells"]
+    per_cell = dk["dask1_warm_s"] / cells
+    startup = max(dk["dask1_cold_s"] - dk["dask1_warm_s"], 0.0)
+    scale = (20 * 20.0) / (dk["seeds"] * dk["duration_s"])  # a default cell's closed-loop time over this one's
+    model = {n: startup + 64 * per_cell * scale / n for n in (1, 2, 8, 32, 128)}
+    return {"speedup_2_over_1_cold": dk["dask1_cold_s"] / dk["dask2_cold_s"],
+            "speedup_2_over_1_warm": dk["dask1_warm_s"] / dk["dask2_warm_s"],
+            "per_cell_s": per_cell, "startup_s": startup,
+            "predicted_2_workers_s": startup + cells * per_cell / 2, "default_map_s": model}
+
+
+def _print_scaling(dk: dict) -> None:
+    sc = scaling(dk)
+    print(f"  1 -> 2 workers: wall falls by {sc['speedup_2_over_1_cold']:.2f}x cold, "
+          f"{sc['speedup_2_over_1_warm']:.2f}x warm (ideal 2); model start-up {sc['startup_s']:.1f} s + "
+          f"{sc['per_cell_s']:.2f} s per cell per worker predicts {sc['predicted_2_workers_s']:.1f} s on 2 "
+          f"(measured {dk['dask2_cold_s']:.1f} s cold)")
+    print("  extrapolated, the default LQR map (64 cells x 20 seeds x 20 s) on N such workers: " + ", ".join(
+        f"N={n}: {t:.0f} s" for n, t in sc["default_map_s"].items()) + " (per-cell cost times cells / N, "
+        "plus each worker's start-up and compiles once; no scheduler limits modelled)")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20, help="runs in the batched figure (default 20)")
@@ -194,6 +220,7 @@ def main(argv=None) -> int:
     rec = {"cores": len(os.sched_getaffinity(0)), "load_before": _load()}
     rec["paths"] = bench_paths(args.runs, args.duration, args.loop_runs, args.ivp_duration)
     rec["dask"] = bench_dask(args.dask_seeds, args.dask_duration)
+    rec["scaling"] = scaling(rec["dask"])
     if args.full:
         rec["full_map"] = bench_full()
     rec["load_after"] = _load()
@@ -224,6 +251,7 @@ def main(argv=None) -> int:
                        f"[{dk[f'dask{w}_{kind}_cpu_s']:6.1f} s ({100 * dk[f'dask{w}_{kind}_cpu_s_overhead']:+.0f} %)]")
         same = dk[f"dask{w}_cold_identical"] and dk[f"dask{w}_warm_identical"]
         print(f"  LocalCluster {w} wkr  " + "   ".join(row) + f"   identical: {same}")
+    _print_scaling(dk)
     if "full_map" in rec:
         fm = rec["full_map"]
         print(f"default map (8 classes x 8 speeds x 20 seeds x 20 s, in-process, CLI end to end): "
