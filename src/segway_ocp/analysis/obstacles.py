@@ -50,6 +50,7 @@ class BoundStatus(enum.IntEnum):
 
     @property
     def message(self) -> str:
+        """One line saying how the bisection ended."""
         return {0: "bracketed: the next grid height fails", 1: "every height up to the upper bound passes",
                 2: "the lowest grid height already fails"}[int(self)]
 
@@ -83,9 +84,10 @@ def highest_passing(passes: Callable[[float], bool], resolution: float, upper: f
     passes : callable
         height -> bool, assumed monotone (True up to a threshold, False above); 0 is taken to pass.
     resolution : float
-        Grid step of the heights (> 0).
+        Grid step of the heights (> 0) [m, or the unit of the heights].
     upper : float
-        Largest height searched (>= resolution); the grid ends at floor(upper / resolution) steps.
+        Largest height searched (>= resolution) [m, as resolution]; the grid ends at floor(upper / resolution)
+        steps.
 
     Returns
     -------
@@ -231,7 +233,7 @@ def obstacle_run(spec: ObstacleSpec, height: float, speed_kmh: float) -> Obstacl
 
 
 def obstacle_limit(spec: ObstacleSpec, speed_kmh: float) -> tuple[Bisection, dict]:
-    """The highest obstacle survived at ``speed_kmh``: (``Bisection``, height -> ``ObstacleRun``)."""
+    """The highest obstacle survived at ``speed_kmh`` [km/h]: (``Bisection`` in m, height [m] -> ``ObstacleRun``)."""
     runs: dict = {}
 
     def passes(h: float) -> bool:

@@ -39,10 +39,12 @@ class FlatAhead:
         self.label = f"{road.label}, previewed as flat ahead"
 
     def height(self, s) -> np.ndarray:
+        """The height under the wheel, ``road.height(s[0])`` [m], at every s [m]."""
         s = np.atleast_1d(np.asarray(s, dtype=float))
         return np.full(s.shape, float(self.road.height(s[:1])[0]))
 
     def slope(self, s) -> np.ndarray:
+        """Zero slope [-] at every s [m]."""
         return np.zeros(np.atleast_1d(np.asarray(s, dtype=float)).shape)
 
 
@@ -73,7 +75,7 @@ def nmpc_run(spec, road: Road, speed: float):
 
 
 def nmpc_record(spec, road: Road, speed: float) -> dict:
-    """The ``RUN_VARIABLES`` of ``nmpc_run`` (comfort from the plant replayed at ``spec.dt``)."""
+    """The ``RUN_VARIABLES`` of ``nmpc_run`` at ``speed`` [m/s] (comfort from the plant replayed at ``spec.dt``)."""
     res = nmpc_run(spec, road, speed)
     if res.fell:
         return run_record(spec, res)
