@@ -71,7 +71,7 @@ def test_spec_rejects_bad_obstacles():
         ob.ObstacleSpec(problem=transporter(), controller="open")
 
 
-@pytest.mark.parametrize("road", ["kerb", "bump:x", "bump:0.01", "curb:0.1"])
+@pytest.mark.parametrize("road", ["kerb", "bump", "bump:x", "bump:0.01", "curb:0.1"])
 def test_cli_rejects_bad_road_in_one_line(capsys, tmp_path, road):
     assert cli_st.main(["--road", road, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err

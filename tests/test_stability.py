@@ -768,3 +768,6 @@ def test_cli_controller_list_is_checked(capsys, tmp_path):
     assert cli_st.main(["--controller", "lqr,mpc", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--controller 'lqr,mpc' is not allowed" in err
+    assert cli_st.main(["--controller", "lqr,nmpc", "--dt", "0.003", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--dt 0.003 is not allowed with --controller nmpc" in err

@@ -27,7 +27,7 @@ import numpy as np
 from .._casadi import digest, usable_cores
 from ..analysis import checkpoints
 from ..analysis.stability import CONTROLLERS, SweepSpec, connect, local_client, run_sweep
-from ..analysis.stability_compare import parse_controllers
+from ..analysis.stability_compare import compare_specs, parse_controllers
 from ..analysis.stability_stats import exact_number, summary_csv
 from ..problem import Problem, ProblemError, load_problem
 from ..results import write_json_atomic, write_text_atomic
@@ -192,10 +192,12 @@ def _spec_from_args(args) -> SweepSpec:
     speeds = parse_speeds(args.speeds or "5:40:5")
     _check_counts(args)
     try:
-        return SweepSpec(problem=problem, controller=args.controllers[0], classes=classes, speeds_kmh=speeds,
+        spec = SweepSpec(problem=problem, controller=args.controllers[0], classes=classes, speeds_kmh=speeds,
                          seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
                          duration=args.duration, dt=args.dt, theta0_deg=5.0 if args.theta0 is None else args.theta0, settle_s=args.settle,
                          threshold=args.threshold)
+        compare_specs(spec, args.controllers)  # every controller's spec is valid before any work
+        return spec
     except ValueError as exc:
         msg = str(exc)
         for field, flag in _SPEC_FLAGS.items():
@@ -429,14 +431,14 @@ def _obstacle_specs(args) -> list:
     from ..analysis.obstacles import ObstacleSpec
 
     text = str(args.road).strip().lower()
-    kind, length = text, None
+    kind, length = (text if text == "curb" else None), None
     if text.startswith("bump:"):
         kind = "bump"
         try:
             length = float(text.split(":", 1)[1])
         except ValueError:
             length = math.nan
-    if kind not in ("curb", "bump") or (length is not None and not (math.isfinite(length) and 0.05 <= length <= 50)):
+    if kind is None or (length is not None and not (math.isfinite(length) and 0.05 <= length <= 50)):
         raise cli.UsageError(f"--road {args.road!r} is not allowed; expected 'curb' or 'bump:L' with L in "
                              "[0.05, 50] m (the heights are swept)")
     try:
