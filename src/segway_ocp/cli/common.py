@@ -99,6 +99,28 @@ def fail(parser: argparse.ArgumentParser, exc) -> int:
     return EXIT_USAGE
 
 
+def parse_checked(parser: argparse.ArgumentParser, argv, check):
+    """Parse ``argv`` and run ``check(args)`` (the flags' checks, before any work).
+
+    Returns ``(args, check(args))``, or ``(None, 2)`` after printing the one-line error of a bad flag.
+    """
+    args = parse(parser, argv)
+    if args is None:
+        return None, EXIT_USAGE
+    try:
+        return args, check(args)
+    except UsageError as exc:
+        return None, fail(parser, exc)
+
+
+def check_run_flags(args, job: str):
+    """The checks of a closed-loop job with an RK4 step --dt [s]: ``(problem, road, out folder)``."""
+    problem, road = resolve_problem_and_road(args)
+    check_dt(args)
+    check_run_length(args, args.dt)
+    return problem, road, check_out(args, job)
+
+
 def job_main(prog: str):
     """Decorator for a job's ``main``: Ctrl-C prints one line and returns 130 (no traceback).
 
@@ -125,6 +147,14 @@ def _parse_road(problem, text: str) -> str:
     return choice.road_class if choice.kind == "iso" else str(text).strip().lower()
 
 
+def problem_from_args(args):
+    """The problem ``--problem`` names (a bundled name or a TOML path); raises UsageError naming the flag."""
+    try:
+        return load_problem(args.problem)
+    except ProblemError as exc:
+        raise UsageError(f"--problem: {exc}") from None
+
+
 def resolve_problem_and_road(args):
     """Load the problem and check the common flags; raises UsageError with a one-line message.
 
@@ -133,10 +163,7 @@ def resolve_problem_and_road(args):
     (Problem, str)
         The problem and the canonical ``--road`` text (class letter or obstacle spec).
     """
-    try:
-        problem = load_problem(args.problem)
-    except ProblemError as exc:
-        raise UsageError(f"--problem: {exc}") from None
+    problem = problem_from_args(args)
     cls = _parse_road(problem, args.road)
     if not (math.isfinite(args.speed) and 0 <= args.speed <= 200):
         raise UsageError(f"--speed {args.speed:g} is not allowed; expected a speed in [0, 200] km/h")

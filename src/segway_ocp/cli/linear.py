@@ -8,7 +8,6 @@ from ..linear import linearize, markdown, report
 from ..lqr import design_lqr
 from ..model import CONTACT_MODES
 from ..plots.linear import plot_poles
-from ..problem import ProblemError, load_problem
 from ..results import write_text_atomic
 from . import common as cli
 
@@ -32,10 +31,7 @@ def _parser() -> cli.ArgParser:
 
 
 def _check(args):
-    try:
-        problem = load_problem(args.problem)
-    except ProblemError as exc:
-        raise cli.UsageError(f"--problem: {exc}") from None
+    problem = cli.problem_from_args(args)
     if not (math.isfinite(args.speed) and 0 <= args.speed <= 200):
         raise cli.UsageError(f"--speed {args.speed:g} is not allowed; expected a speed in [0, 200] km/h")
     return problem, cli.check_out(args, "linear")
@@ -44,14 +40,10 @@ def _check(args):
 @cli.job_main(PROG)
 def main(argv=None) -> int:
     """Parse ``argv``, linearise, write the tables and the pole map, print them (or the JSON record)."""
-    parser = _parser()
-    args = cli.parse(parser, argv)
+    args, checked = cli.parse_checked(_parser(), argv, _check)
     if args is None:
-        return 2
-    try:
-        problem, out = _check(args)
-    except cli.UsageError as exc:
-        return cli.fail(parser, exc)
+        return checked
+    problem, out = checked
     v = args.speed / 3.6
     lin = linearize(problem, v, contact=args.contact)
     design = None if args.no_lqr else design_lqr(problem, v, contact=args.contact)

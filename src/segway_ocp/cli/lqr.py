@@ -46,22 +46,15 @@ def _parser() -> cli.ArgParser:
 @cli.job_main(PROG)
 def main(argv=None) -> int:
     """Parse ``argv``, design, simulate, save and print the design and the run's summary; exit status."""
-    parser = _parser()
-    args = cli.parse(parser, argv)
+    args, checked = cli.parse_checked(_parser(), argv, lambda a: cli.check_run_flags(a, "lqr"))
     if args is None:
-        return 2
-    try:
-        problem, road_cls = cli.resolve_problem_and_road(args)
-        cli.check_dt(args)
-        cli.check_run_length(args, args.dt)
-        out = cli.check_out(args, "lqr")
-    except cli.UsageError as exc:
-        return cli.fail(parser, exc)
+        return checked
+    problem, road_cls, out = checked
     v = args.speed / 3.6
     d = design_lqr(problem, v) if args.design == "continuous" else design_dlqr(problem, args.dt, v)
     rho = d.sampled_spectral_radius(args.dt)
     if rho >= 1:
-        print(f"{parser.prog}: warning: the continuous design sampled every {args.dt:g} s is unstable (spectral "
+        print(f"{PROG}: warning: the continuous design sampled every {args.dt:g} s is unstable (spectral "
               f"radius {rho:.3g}); use --design discrete or a shorter --dt", file=sys.stderr)
     road = cli.make_road(problem, road_cls, args)
     with cli.Progress(args.duration, enabled=not args.json) as bar:

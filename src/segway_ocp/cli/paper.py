@@ -20,7 +20,7 @@ from tqdm import tqdm
 from ..analysis.closed_loop import default_controller_factory
 from ..paper import claims, compute, report
 from ..plots import paper as figures
-from ..problem import Problem, ProblemError, load_problem
+from ..problem import Problem
 from ..results import json_safe, write_json_atomic, write_text_atomic
 from . import common as cli
 
@@ -158,23 +158,21 @@ def build_parser() -> cli.ArgParser:
     return parser
 
 
+def _check(args):
+    """The flags' checks: ``(problem, out folder)``; raises UsageError naming the flag."""
+    problem = cli.problem_from_args(args)
+    if args.seed < 0:
+        raise cli.UsageError(f"--seed {args.seed} is not allowed; expected an integer >= 0")
+    return problem, cli.check_out(args, "paper")
+
+
 @cli.job_main(PROG)
 def main(argv=None) -> int:
     """``python -m segway_ocp.paper [--problem paper] [--out results/paper] [--quick] [--seed 0] [--json]``."""
-    parser = build_parser()
-    args = cli.parse(parser, argv)
+    args, checked = cli.parse_checked(build_parser(), argv, _check)
     if args is None:
-        return 2
-    try:
-        try:
-            problem = load_problem(args.problem)
-        except ProblemError as exc:
-            raise cli.UsageError(f"--problem: {exc}") from None
-        if args.seed < 0:
-            raise cli.UsageError(f"--seed {args.seed} is not allowed; expected an integer >= 0")
-        out = cli.check_out(args, "paper")
-    except cli.UsageError as exc:
-        return cli.fail(parser, exc)
+        return checked
+    problem, out = checked
     t0 = time.perf_counter()
     summary = run(problem, out, settings=compute.QUICK if args.quick else compute.FULL, seed=args.seed,
                   progress=not args.json)

@@ -25,17 +25,10 @@ def _parser() -> cli.ArgParser:
 @cli.job_main(PROG)
 def main(argv=None) -> int:
     """Parse ``argv``, run one simulation, save it and print the summary (or the JSON record); exit status."""
-    parser = _parser()
-    args = cli.parse(parser, argv)
+    args, checked = cli.parse_checked(_parser(), argv, lambda a: cli.check_run_flags(a, "simulate"))
     if args is None:
-        return 2
-    try:
-        problem, road_cls = cli.resolve_problem_and_road(args)
-        cli.check_dt(args)
-        cli.check_run_length(args, args.dt)
-        out = cli.check_out(args, "simulate")
-    except cli.UsageError as exc:
-        return cli.fail(parser, exc)
+        return checked
+    problem, road_cls, out = checked
     v = args.speed / 3.6
     road = cli.make_road(problem, road_cls, args)
     ctrl = cli.make_controller(args.controller, problem, v, dt=args.dt)
