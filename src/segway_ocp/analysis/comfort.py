@@ -383,12 +383,8 @@ def weighted_rms(a, fs: float, weighting: str, *, discard_s: float = 0.0, method
 
     Parameters
     ----------
-    a : array_like (time,) or (signals, time)
-        Acceleration [m/s^2] sampled at ``fs``, finite.
-    fs : float
-        Sampling rate [Hz], > 0.
-    weighting : {"Wk", "Wd"}
-        The weighting.
+    a, fs, weighting
+        As for ``weighted_signal``: acceleration [m/s^2], sampling rate [Hz], "Wk" or "Wd".
     discard_s : float, optional
         Length [s] of the start of the weighted record left out of the evaluation (the filter's start-up
         transient; 5 s leaves less than 1e-3 of it). Default 0: the whole record, as the standard evaluates it.
@@ -412,10 +408,7 @@ def weighted_rms(a, fs: float, weighting: str, *, discard_s: float = 0.0, method
 def vdv(a, fs: float, weighting: str, *, discard_s: float = 0.0, method: str = "matched"):
     """Fourth-power vibration dose value (ISO 2631-1 6.3.2).
 
-    Parameters
-    ----------
-    a, fs, weighting, discard_s, method
-        As for ``weighted_rms``.
+    ``a``, ``fs`` [Hz], ``weighting``, ``discard_s`` [s] and ``method`` as for ``weighted_rms``.
 
     Returns
     -------
@@ -428,6 +421,17 @@ def vdv(a, fs: float, weighting: str, *, discard_s: float = 0.0, method: str = "
     """
     aw, fs = _evaluated(a, fs, weighting, discard_s, method)
     return _scalar_or_array((np.sum(aw**4, axis=-1) / fs) ** 0.25)
+
+
+def _windowed(a, fs, weighting, window_s, discard_s, method):
+    """The evaluated weighted record, its rate [Hz] and the running window in samples (checked)."""
+    window = _check_positive("window_s", window_s)
+    aw, fs = _evaluated(a, fs, weighting, discard_s, method)
+    n_win = max(1, round(window * fs))
+    n = aw.shape[-1]
+    if n_win > n:
+        raise ValueError(f"window_s must not exceed the evaluated record ({n / fs:g} s); got {window_s!r}")
+    return aw, fs, n_win
 
 
 def mtvv(a, fs: float, weighting: str, window_s: float = 1.0, *, discard_s: float = 0.0,
@@ -455,12 +459,7 @@ def mtvv(a, fs: float, weighting: str, window_s: float = 1.0, *, discard_s: floa
     ValueError
         As for ``weighted_rms``, and ``window_s`` not finite and > 0 or longer than the evaluated record.
     """
-    window = _check_positive("window_s", window_s)
-    aw, fs = _evaluated(a, fs, weighting, discard_s, method)
-    n_win = max(1, round(window * fs))
-    n = aw.shape[-1]
-    if n_win > n:
-        raise ValueError(f"window_s must not exceed the evaluated record ({n / fs:g} s); got {window_s!r}")
+    aw, fs, n_win = _windowed(a, fs, weighting, window_s, discard_s, method)
     zeros = np.zeros(aw.shape[:-1] + (1,))
     energy = np.concatenate([zeros, np.cumsum(aw**2, axis=-1)], axis=-1)  # energy[k] = sum of the first k
     running_ms = (energy[..., n_win:] - energy[..., :-n_win]) / n_win
@@ -471,10 +470,7 @@ def mtvv(a, fs: float, weighting: str, window_s: float = 1.0, *, discard_s: floa
 def crest_factor(a, fs: float, weighting: str, *, discard_s: float = 0.0, method: str = "matched"):
     """Crest factor of the weighted acceleration (ISO 2631-1 6.2.1).
 
-    Parameters
-    ----------
-    a, fs, weighting, discard_s, method
-        As for ``weighted_rms``.
+    ``a``, ``fs`` [Hz], ``weighting``, ``discard_s`` [s] and ``method`` as for ``weighted_rms``.
 
     Returns
     -------
@@ -512,12 +508,7 @@ def weighted_measures(a, fs: float, weighting: str, window_s: float = 1.0, *, di
     ValueError
         As for ``mtvv``.
     """
-    window = _check_positive("window_s", window_s)
-    aw, fs = _evaluated(a, fs, weighting, discard_s, method)
-    n_win = max(1, round(window * fs))
-    n = aw.shape[-1]
-    if n_win > n:
-        raise ValueError(f"window_s must not exceed the evaluated record ({n / fs:g} s); got {window_s!r}")
+    aw, fs, n_win = _windowed(a, fs, weighting, window_s, discard_s, method)
     sq = aw**2
     rms = np.sqrt(np.mean(sq, axis=-1))
     zeros = np.zeros(aw.shape[:-1] + (1,))

@@ -137,19 +137,8 @@ def plot_compare(ds, path, *, title: str = "") -> Path:
     """Maps of several controllers side by side (P(fall), box at the critical speed), the P(fall) difference
     of each to the first, and the critical speed per class of all, in one PNG.
 
-    Parameters
-    ----------
-    ds : xarray.Dataset
-        ``analysis.stability_compare.run_maps(...).dataset`` (dims controller, class, speed, seed).
-    path : path
-        The PNG to write.
-    title : str
-        Figure title.
-
-    Returns
-    -------
-    Path
-        ``path``.
+    ``ds`` is ``analysis.stability_compare.run_maps(...).dataset`` (dims controller, class, speed [km/h], seed);
+    ``path`` and ``title`` as for ``plot_map``. Returns ``path``.
     """
     names = [str(c) for c in ds["controller"].values]
     classes = [str(c) for c in ds["class"].values]
@@ -179,19 +168,8 @@ def plot_compare(ds, path, *, title: str = "") -> Path:
 def plot_obstacle_limits(limits: dict, path, *, title: str = "") -> Path:
     """The highest obstacle survived against speed, one line per controller (open marker: above the range).
 
-    Parameters
-    ----------
-    limits : dict
-        controller -> {speed_kmh: ``analysis.obstacles.Bisection``}.
-    path : path
-        The PNG to write.
-    title : str
-        Figure title.
-
-    Returns
-    -------
-    Path
-        ``path``.
+    ``limits`` maps controller -> {speed [km/h]: ``analysis.obstacles.Bisection``}; ``path`` and ``title`` as
+    for ``plot_map``. Returns ``path``.
     """
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(figsize=(7, 4.5))
