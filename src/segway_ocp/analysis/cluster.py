@@ -34,7 +34,7 @@ def local_client(n_workers: int | None = None):
     with dask.config.set({"distributed.nanny.pre-spawn-environ": dict(WORKER_ENVIRON),
                           "distributed.worker.preload": [_WORKER_PRELOAD]}):
         cluster = LocalCluster(n_workers=n_workers or usable_cores(), threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+                               dashboard_address=":0", silence_logs=logging.ERROR)
     return Client(cluster)
 
 
