@@ -309,19 +309,11 @@ def output_stem(out: Path, *, problem: str, road: str | None = None, speed_kmh: 
     their keyword order. Every part is reduced to [A-Za-z0-9+-] (numbers write their point as 'p'), so no
     name (``../x``) leaves ``out`` and no part looks like a file suffix.
     """
+    # (value, prefix, suffix, as a number): the fixed parts in their order
+    fixed = ((road, "", "", False), (speed_kmh, "", "kmh", True), (seed, "seed", "", False),
+             (controller, "", "", False), (duration_s, "", "s", True), (dt_s, "dt", "", True))
     parts = [_token(problem)]
-    if road is not None:
-        parts.append(_token(road))
-    if speed_kmh is not None:
-        parts.append(f"{_token(float(speed_kmh))}kmh")
-    if seed is not None:
-        parts.append(f"seed{_token(seed)}")
-    if controller is not None:
-        parts.append(_token(controller))
-    if duration_s is not None:
-        parts.append(f"{_token(float(duration_s))}s")
-    if dt_s is not None:
-        parts.append(f"dt{_token(float(dt_s))}")
+    parts += [f"{pre}{_token(float(v) if num else v)}{suf}" for v, pre, suf, num in fixed if v is not None]
     parts += [f"{_token(k)}-{_token(v)}" for k, v in settings.items() if v is not None]
     stem = Path(out) / "_".join(parts)
     if stem.resolve().parent != Path(out).resolve():  # pragma: no cover - the tokens cannot hold separators
