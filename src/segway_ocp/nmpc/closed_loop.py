@@ -93,7 +93,9 @@ def _fallback(lp: _Loop, x, ref, guess) -> tuple[np.ndarray, Fallback]:
 def _controller_step(lp: _Loop, k: int, x, ref, road: Road, v: float, deadline, injected: bool) -> np.ndarray:
     """Preview, shift, solve, check: the input of sample k (records into ``lp``)."""
     nm, rec = lp.nm, lp.rec
-    pv = nm.preview(road, x[0], v) if lp.preview else np.zeros((2, nm.n_preview))
+    pv = nm.preview(road, x[0], v)
+    if not lp.preview:  # the road ahead flat at the height under the wheel now
+        pv = np.vstack([np.full(nm.n_preview, pv[0, 0]), np.zeros(nm.n_preview)])
     guess = np.asarray((lp.initial(x, ref, pv) if lp.plan is None else lp.shift(lp.plan, ref, pv))[0]).ravel()
     out, status, elapsed = _solve(nm.first if k == 0 else nm.solve, x, ref, pv, guess, lp.u_prev, injected)
     overrun = deadline is not None and k > 0 and elapsed > deadline
@@ -144,7 +146,8 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     plant : callable, optional
         ``plant(x, u) -> x_next`` over one sample instead of ``simulate.plant_step`` (tests).
     preview : bool
-        False: the road ahead is assumed flat (the preview is zeros; controller ``nmpc-nopreview``).
+        False: the road ahead is assumed flat at the height under the wheel now (zero slope; controller
+        ``nmpc-nopreview``).
 
     Returns
     -------

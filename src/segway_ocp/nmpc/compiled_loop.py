@@ -52,13 +52,16 @@ _LOOPS = BoundedCache(6)
 
 
 def _preview(nm: NMPC, cap: int) -> ca.Function:
-    """``preview(x_pos, run, table, grid) -> (2, n_preview)``: ``NMPC.preview`` on the table, zeros if flag = 0."""
+    """``preview(x_pos, run, table, grid) -> (2, n_preview)``: ``NMPC.preview`` on the table; with the flag 0
+    the road ahead flat at the height under the wheel now (zero slope), as ``run_nmpc(preview=False)``."""
     xp, run, grid = ca.SX.sym("x_pos"), ca.SX.sym("run", 4), ca.SX.sym("grid", 2)
     s = xp + run[0] * ca.DM(nm.preview_times()).T
     idx, t = locate(s, grid, run[2])
     loc = ca.Function("preview_locate", [xp, run, grid], [idx, t])
     c, tt = ca.SX.sym("c", 4, nm.n_preview), ca.SX.sym("t", 1, nm.n_preview)
-    pv = ca.if_else(run[3] > 0.5, spline(c, tt, grid[1], run[1]), ca.SX.zeros(2, nm.n_preview))
+    full = spline(c, tt, grid[1], run[1])
+    flat = ca.vertcat(ca.repmat(full[0, 0], 1, nm.n_preview), ca.SX.zeros(1, nm.n_preview))
+    pv = ca.if_else(run[3] > 0.5, full, flat)
     spl = ca.Function("preview_spline", [c, tt, run, grid], [pv])
     Xp, R, T, G = ca.MX.sym("x_pos"), ca.MX.sym("run", 4), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
     idx, t = loc(Xp, R, G)
