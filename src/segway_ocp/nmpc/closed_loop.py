@@ -49,6 +49,9 @@ def _check_run(nm: NMPC, duration, speed, x0, plant_dt):
     return n, n_plant, x
 
 
+_PLAN_RECORD_MAX = 1_000_000  # plan entries recorded per run at most (8 MB); longer runs record none
+
+
 class _Loop:
     """The controller's memory between samples and the per-sample records."""
 
@@ -60,6 +63,8 @@ class _Loop:
         self.rec = {"solve_ms": np.zeros(n), "step_ms": np.zeros(n), "status": np.zeros(n, np.int8),
                     "fallback": np.zeros(n, np.int8), "objective": np.full(n, np.nan),
                     "sqp_iterations": np.zeros(n), "qp_iterations": np.zeros(n), "kkt": np.full(n, np.nan)}
+        if n * nm.n_plan <= _PLAN_RECORD_MAX:  # the plan in use per sample (animations draw its body path)
+            self.rec["plan"] = np.full((n, nm.n_plan), np.nan)
 
 
 def _solve(solver, x, ref, pv, guess, u_prev, injected: bool) -> tuple[dict, SolveStatus, float]:
@@ -106,6 +111,8 @@ def _controller_step(lp: _Loop, k: int, x, ref, road: Road, v: float, deadline, 
     lp.counts["status_" + status.name.lower()] += 1
     if status.ok and not overrun:
         lp.plan, lp.streak = out["plan_out"], 0
+        if "plan" in rec:
+            rec["plan"][k] = np.asarray(lp.plan).ravel()
         return np.clip(out["u0"], -nm.limits, nm.limits)
     lp.counts["solver_failures"] += int(not status.ok)
     u, fb = _fallback(lp, x, ref, guess)
