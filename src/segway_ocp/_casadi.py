@@ -14,6 +14,7 @@ import shutil
 import signal
 import subprocess
 import tempfile
+import threading
 from pathlib import Path
 from typing import Callable, Hashable
 
@@ -21,7 +22,7 @@ import casadi as ca
 import numpy as np
 
 __all__ = ["jit_options", "compiled_function", "rk4", "usable_cores", "dense_call", "digest", "BoundedCache",
-           "cache_dir", "compile_library", "LIBRARY_CFLAGS"]
+           "cache_dir", "compile_library", "LIBRARY_CFLAGS", "noted_interrupts", "check_interrupt"]
 
 LIBRARY_CFLAGS = ("-O2", "-march=native", "-shared", "-fPIC")
 
@@ -223,3 +224,37 @@ def compile_library(fns: list, *, jit: bool = True, prefix: str = "lib", on_comp
             shutil.copyfile(so, part)
             os.replace(part, lib)  # atomic: a concurrent build never sees half a library
     return [ca.external(f.name(), str(lib)) for f in fns], True
+
+
+# Ctrl-C while compiled CasADi code runs: CasADi may turn the KeyboardInterrupt into an error of its own that
+# a caller handles as a failed evaluation, so the interrupt is also remembered here and re-raised at the next
+# check (the job's loop over cells, the end of a job).
+_INTERRUPT = {"seen": False}
+
+
+def _note_interrupt(signum, frame):
+    _INTERRUPT["seen"] = True
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def noted_interrupts():
+    """Within the block Ctrl-C raises KeyboardInterrupt as usual and is remembered for ``check_interrupt``.
+
+    Only the main thread can install the handler; elsewhere the block changes nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    _INTERRUPT["seen"] = False
+    old = signal.signal(signal.SIGINT, _note_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def check_interrupt() -> None:
+    """Raise KeyboardInterrupt if Ctrl-C came inside ``noted_interrupts`` (even if something swallowed it)."""
+    if _INTERRUPT["seen"]:
+        raise KeyboardInterrupt

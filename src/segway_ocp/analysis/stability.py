@@ -68,7 +68,7 @@ from typing import Callable
 
 import numpy as np
 
-from .._casadi import BoundedCache, digest
+from .._casadi import BoundedCache, check_interrupt, digest
 from ..controllers import batch_runs, linear_feedback, pd_balance
 from ..lqr import design_lqr
 from ..model import ode
@@ -475,6 +475,7 @@ def _run_in_process(spec, todo, col: _Collector) -> None:
         base = col.done_s
         cb = None if col.progress is None else (lambda t, b=base, n=len(task.seeds): col.progress(b + n * t))
         col.finish(task, run_task(spec, task, cb))
+        check_interrupt()  # a Ctrl-C that CasADi turned into an error of its own still stops the sweep
 
 
 def _affinity(spec, todo, client):

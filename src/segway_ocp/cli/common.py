@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._casadi import check_interrupt, noted_interrupts
 from ..controllers import pd_balance, start_state
 from ..lqr import lqr_controller
 from ..plots import plot_run
@@ -130,7 +131,10 @@ def job_main(prog: str):
         @functools.wraps(main)
         def run(argv=None) -> int:
             try:
-                return main(argv)
+                with noted_interrupts():
+                    code = main(argv)
+                    check_interrupt()
+                return code
             except KeyboardInterrupt:
                 print(f"{prog}: interrupted", file=sys.stderr)
                 return EXIT_INTERRUPTED

@@ -24,7 +24,7 @@ import sys
 
 import numpy as np
 
-from .._casadi import digest, usable_cores
+from .._casadi import digest, noted_interrupts, usable_cores
 from ..analysis import checkpoints
 from ..analysis.stability import CONTROLLERS, SweepSpec, connect, local_client, run_sweep
 from ..analysis.stability_compare import compare_specs, parse_controllers
@@ -293,6 +293,16 @@ def _run(spec: SweepSpec, args, out, cells: list):
 
 def main(argv=None) -> int:
     """``python -m segway_ocp.stability``: a stability map (see the module notes and ``--help``).
+
+    Exit status: 0 done, 2 bad arguments (one line on stderr), 130 interrupted (Ctrl-C; finished cells stay
+    checkpointed).
+    """
+    with noted_interrupts():
+        return _main(argv)
+
+
+def _main(argv) -> int:
+    """``main`` inside ``noted_interrupts`` (a Ctrl-C swallowed by CasADi still stops the sweep).
 
     Returns
     -------

@@ -153,8 +153,7 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     plant : callable, optional
         ``plant(x, u) -> x_next`` over one sample instead of ``simulate.plant_step`` (tests).
     preview : bool
-        False: the road ahead is assumed flat at the height under the wheel now (zero slope; controller
-        ``nmpc-nopreview``).
+        False: the road ahead flat at the height under the wheel now (``nmpc-nopreview``).
 
     Returns
     -------
