@@ -13,6 +13,7 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 import threading
 from pathlib import Path
@@ -247,11 +248,20 @@ def noted_interrupts():
         yield
         return
     _INTERRUPT["seen"] = False
-    old = signal.signal(signal.SIGINT, _note_interrupt)
+    old, old_hook = signal.signal(signal.SIGINT, _note_interrupt), sys.unraisablehook
+    sys.unraisablehook = _unraisable
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, old)
+        sys.unraisablehook = old_hook
+
+
+def _unraisable(unraisable) -> None:
+    # a Ctrl-C that lands in a finalizer or weakref callback cannot propagate: it is noted, not printed
+    if isinstance(unraisable.exc_value, KeyboardInterrupt) and _INTERRUPT["seen"]:
+        return
+    sys.__unraisablehook__(unraisable)
 
 
 def check_interrupt() -> None:

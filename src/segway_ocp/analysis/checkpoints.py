@@ -117,6 +117,18 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def remove_own_temporaries(folder) -> list[Path]:
+    """Remove this process's temporary files under ``folder`` (after an interrupt cut a write short)."""
+    folder = Path(folder)
+    mine = f".{socket.gethostname()}.{os.getpid()}."
+    removed = []
+    for f in (folder.rglob(".*.tmp") if folder.is_dir() else ()):
+        if mine in f.name and f.is_file():
+            f.unlink(missing_ok=True)
+            removed.append(f)
+    return removed
+
+
 def clean_stale_temporaries(folder) -> list[Path]:
     """Remove the temporary files of ``write_netcdf_atomic`` left in ``folder`` by killed processes.
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import gc
 import math
 import os
 import re
@@ -122,6 +123,13 @@ def check_run_flags(args, job: str):
     return problem, road, check_out(args, job)
 
 
+def quiet_finalizers() -> None:
+    """After an interrupt: finalizers of objects it left half-built (e.g. an h5netcdf file) may fail at exit;
+    their "Exception ignored" tracebacks would break the one-line message, so they are not printed."""
+    sys.unraisablehook = lambda unraisable: None
+    gc.collect()
+
+
 def job_main(prog: str):
     """Decorator for a job's ``main``: Ctrl-C prints one line and returns 130 (no traceback).
 
@@ -136,6 +144,7 @@ def job_main(prog: str):
                     check_interrupt()
                 return code
             except KeyboardInterrupt:
+                quiet_finalizers()
                 print(f"{prog}: interrupted", file=sys.stderr)
                 return EXIT_INTERRUPTED
         return run

@@ -329,6 +329,9 @@ def _main(argv) -> int:
     except cli.UsageError as exc:
         return cli.fail(parser, exc)
     except KeyboardInterrupt:
+        cli.quiet_finalizers()
+        if where is not None:  # a checkpoint write the interrupt cut short inside h5netcdf
+            checkpoints.remove_own_temporaries(where)
         kept = f"; finished cells are checkpointed in {where} (run the same command to resume)" if where else ""
         n = len(cells)
         print(f"{PROG}: interrupted after {n} cell{'' if n == 1 else 's'} of this run{kept}", file=sys.stderr)
