@@ -67,6 +67,20 @@ def _comfort_panel(ax, fig, values, label) -> None:
     ax.set_title(f"mean {label.split(' [')[0]} of upright runs (lines: ISO 2631-1 Annex C limits)")
 
 
+def _finish_grid(fig, axes, speeds, classes, title, path) -> Path:
+    """Speed [km/h] x class ticks and labels on the map panels, the title, and the PNG written."""
+    for axis in axes:
+        axis.set_xticks(range(len(speeds)), [f"{v:g}" for v in speeds])
+        axis.set_yticks(range(len(classes)), classes)
+        axis.set_xlabel("speed [km/h]")
+        axis.set_ylabel("road class")
+        axis.grid(False)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
 def plot_map(ds, path, *, title: str = "") -> Path:
     """P(fall), critical speed and comfort (a_w vertical and fore-aft) over speed x class, in one PNG.
 
@@ -93,16 +107,7 @@ def plot_map(ds, path, *, title: str = "") -> Path:
         _critical_panel(ax[0, 1], ds, classes, speeds, thr)
         _comfort_panel(ax[1, 0], fig, ds["aw_z_mean"].values, "a_w vertical (Wk) [m/s^2]")
         _comfort_panel(ax[1, 1], fig, ds["aw_x_mean"].values, "a_w fore-aft (Wd) [m/s^2]")
-        for axis in (ax[0, 0], ax[1, 0], ax[1, 1]):
-            axis.set_xticks(range(len(speeds)), [f"{v:g}" for v in speeds])
-            axis.set_yticks(range(len(classes)), classes)
-            axis.set_xlabel("speed [km/h]")
-            axis.set_ylabel("road class")
-            axis.grid(False)
-        if title:
-            fig.suptitle(title)
-        fig.tight_layout()
-        return save_figure(fig, path)
+        return _finish_grid(fig, (ax[0, 0], ax[1, 0], ax[1, 1]), speeds, classes, title, path)
 
 
 def _diff_panel(ax, fig, d, name, ref) -> None:
@@ -153,16 +158,7 @@ def plot_compare(ds, path, *, title: str = "") -> Path:
         for k, c in enumerate(names[1:]):
             _diff_panel(ax[1, k], fig, ds["p_fall_minus_ref"].sel(controller=c).values, c, names[0])
         _critical_compare_panel(ax[1, n - 1], ds, classes, speeds)
-        for axis in list(ax[0]) + list(ax[1, :n - 1]):
-            axis.set_xticks(range(len(speeds)), [f"{v:g}" for v in speeds])
-            axis.set_yticks(range(len(classes)), classes)
-            axis.set_xlabel("speed [km/h]")
-            axis.set_ylabel("road class")
-            axis.grid(False)
-        if title:
-            fig.suptitle(title)
-        fig.tight_layout()
-        return save_figure(fig, path)
+        return _finish_grid(fig, list(ax[0]) + list(ax[1, :n - 1]), speeds, classes, title, path)
 
 
 def plot_obstacle_limits(limits: dict, path, *, title: str = "") -> Path:
