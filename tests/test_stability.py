@@ -188,7 +188,8 @@ def test_nmpc_cell_has_comfort_from_the_plant_at_its_own_step():
 
     spec = tiny_spec(problem=_fast_nmpc_problem(), controller="nmpc", classes=("C",), speeds_kmh=(20.0,),
                      seeds=(0,), duration=1.5, settle_s=0.5, theta0_deg=5.0, jit=False)
-    assert [t.seeds for t in st.plan_tasks(tiny_spec(controller="nmpc", jit=False))][:2] == [(0,), (1,)]
+    tasks = st.plan_tasks(tiny_spec(controller="nmpc", jit=False))  # a cell per task, speed by speed
+    assert [t.seeds for t in tasks] == [(0, 1, 2)] * 6 and [t.speed_kmh for t in tasks][:3] == [10.0, 10.0, 25.0]
     got = st.run_task(spec, st.Task("C", 20.0, (0,)))
     v = 20.0 / 3.6
     road = scaled_road(spec, "C", 0)

@@ -12,9 +12,9 @@ Conventions
 - Roads: one profile per (class, seed), ``Road.iso8608(class, length, seed)``, faded in over the road's lead-in
   (SPEC section 3a), ``length = v_max duration + 10 m`` for the fastest speed of the sweep (the profile is
   periodic beyond it); every class sees the same realisation per seed. Where the roads are linear in their
-  height (no wheel envelope) one bank of the smoothest class's roads, scaled by sqrt(Gd_c / Gd_ref) inside the
-  batch, serves every class (one compile per sweep); enveloped roads (``gradient`` problems) are embedded per
-  class (``sweep_roads``).
+  height (no wheel envelope) the smoothest class's roads, scaled by sqrt(Gd_c / Gd_ref) inside the loop, serve
+  every class; enveloped roads (``gradient`` problems) are each class's own roads, unscaled, in their own table
+  columns (``sweep_roads``, ``sweep_table``): a table is data, so neither needs a compile of its own.
 
 Per-run record (``RUN_VARIABLES``)
 ----------------------------------
@@ -30,17 +30,20 @@ record is sampled at 200 Hz or more, as the weightings (to 80-100 Hz) need.
 
 Tasks and scale
 ---------------
-A task is pure: ``run_task(spec, task) -> records``. For the fixed-gain controllers (``lqr``, ``pd``,
-``open``) a task is one cell: all seeds of one (class, speed) in one ``simulate.simulate_batch`` call (one
-compiled CasADi map over the runs, on threads). A cell is the unit of checkpointing
-(``analysis.checkpoints``), so an interrupted sweep loses at most the cells in flight. NMPC runs are one task
-per run (``analysis.stability_nmpc.nmpc_record``: ``nmpc.run_nmpc``, real-time iteration, no solve deadline so
-that the records do not depend on the load; the NMPC compiled once per speed, the plant of each road on
-CasADi's virtual machine, no compile per road). ``nmpc-nopreview`` is the same NMPC whose preview is the road
-flat ahead at the height under the wheel now (``FlatAhead``); the plant rides the real road. The NMPC's record
-holds its samples (50 Hz), too slow for the comfort weightings: comfort and DLC come from the plant's own
-trajectory at ``dt``, replayed from the NMPC's held inputs by ``simulate.plant_step`` and checked against the
-NMPC's record at every sample.
+A task is pure: ``run_task(spec, task) -> records``, one cell: all seeds of one (class, speed) as one batch of
+runs on the compiled closed loop (``analysis.stability_loop``, ``nmpc.compiled_loop``; the runs mapped on
+threads), for every controller. The roads are data: the cell's roads are columns of a ``loop.RoadTable`` and
+every table of one capacity runs on the same compiled code, so the fixed-gain laws (``lqr``, ``pd``, ``open``:
+one ``linear_feedback`` structure, the gains per run) compile once per sweep, the NMPC once per speed (its
+DLQR terminal cost and fallback are designed at the speed), never per road or class, and cached on disk
+between processes. A cell is the unit of checkpointing (``analysis.checkpoints``), so an interrupted sweep loses
+at most the cells in flight. The NMPC runs real-time iteration without a deadline (the compiled loop cannot time
+a solve), so the records do not depend on the load. ``nmpc-nopreview`` is the same compiled NMPC with its
+preview flag off: the road ahead flat at the height under the wheel now (``FlatAhead`` in the Python loop); the
+plant rides the real road. The NMPC's record holds its samples (50 Hz), too slow for the comfort weightings:
+comfort and DLC come from the plant's own trajectory at ``dt``, replayed from the recorded samples and held
+inputs by the loop's own plant on the same road table (``stability_loop.replay``) and checked against the
+record at every sample. ``nmpc_record`` (``nmpc.run_nmpc``, the Python loop) stays as the reference.
 
 Execution: in-process (tasks in order, each batch's map on threads), or on Dask: a ``distributed.Client``
 (``local_client``: a LocalCluster with one single-threaded worker process per core, or an existing cluster by
@@ -70,12 +73,13 @@ import numpy as np
 
 from .._casadi import BoundedCache, check_interrupt, digest
 from ..controllers import batch_runs, linear_feedback, pd_balance
+from ..loop import RoadTable, road_table
 from ..lqr import design_lqr
 from ..model import ode
 from ..problem import Problem
 from ..road import Road, class_table
-from ..simulate import simulate_batch
 from . import checkpoints, comfort
+from . import stability_loop as _sl
 from .stability_nmpc import FlatAhead, nmpc_record, nmpc_run
 from .cluster import WORKER_ENVIRON, connect, local_client
 from .run_records import (RUN_VARIABLES, ComfortStatus, body_acceleration, dtype_of, plant_trajectory, run_record,
@@ -83,11 +87,11 @@ from .run_records import (RUN_VARIABLES, ComfortStatus, body_acceleration, dtype
 from .stability_stats import CELL_VARIABLES, critical_speeds, summarize, summary_csv, wilson_interval
 
 __all__ = ["CONTROLLERS", "RUN_VARIABLES", "CELL_VARIABLES", "ComfortStatus", "SweepSpec", "Task", "SweepResult",
-           "plan_tasks", "sweep_roads", "FlatAhead", "nmpc_run", "nmpc_record", "run_task", "run_sweep", "body_acceleration", "plant_trajectory",
-           "run_record", "static_load", "summarize", "summary_csv", "wilson_interval", "critical_speeds", "connect",
-           "local_client", "WORKER_ENVIRON"]
+           "plan_tasks", "sweep_roads", "sweep_table", "prepare_loops", "FlatAhead", "nmpc_run", "nmpc_record",
+           "run_task", "run_sweep", "body_acceleration", "plant_trajectory", "run_record", "static_load", "summarize",
+           "summary_csv", "wilson_interval", "critical_speeds", "connect", "local_client", "WORKER_ENVIRON"]
 
-#: controller names: fixed-gain feedback through the batched simulator, NMPC as independent runs
+#: controller names: fixed-gain feedback and the NMPC, all on the compiled closed loop
 #: (``nmpc-nopreview``: the same NMPC told that the road ahead is flat at the height under the wheel now)
 CONTROLLERS = ("lqr", "pd", "nmpc", "nmpc-nopreview", "open")
 _BATCHED = ("lqr", "pd", "open")
@@ -275,11 +279,11 @@ class SweepResult:
 
 
 def plan_tasks(spec: SweepSpec) -> list[Task]:
-    """The sweep's tasks: one per cell for the batched controllers (class by class), one per run for NMPC
-    (speed by speed: the NMPC is built once per speed and kept while the speed's runs go by)."""
+    """The sweep's tasks: one per cell (all seeds in one batch), class by class for the fixed-gain laws, speed by
+    speed for the NMPC (its compiled loop is built per speed and kept while the speed's cells go by)."""
     if spec.controller in _BATCHED:
         return [Task(c, v, spec.seeds) for c in spec.classes for v in spec.speeds_kmh]
-    return [Task(c, v, (s,)) for v in spec.speeds_kmh for c in spec.classes for s in spec.seeds]
+    return [Task(c, v, spec.seeds) for v in spec.speeds_kmh for c in spec.classes]
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -287,13 +291,14 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
 
 _GAINS = BoundedCache(64)  # LQR gains per (problem, speed)
 _ROADS = BoundedCache(2)  # the sweep's reference roads and one class's (enveloped) roads
+_TABLES = BoundedCache(2)  # their road tables
 
 
 def _controller_setup(spec: SweepSpec) -> str:
     """Digest of the controller's structure (the compiled law; its gains follow from the problem and code)."""
     if spec.controller in _BATCHED:
-        return digest(spec.controller, linear_feedback(np.zeros((2, 6)), 0.0).fn.serialize())
-    return digest(spec.controller, "rti", "deadline None")
+        return digest(spec.controller, "compiled loop", linear_feedback(np.zeros((2, 6)), 0.0).fn.serialize())
+    return digest(spec.controller, "compiled loop", "rti", "deadline None")
 
 
 def _feedback(spec: SweepSpec, speed: float):
@@ -332,32 +337,68 @@ def sweep_roads(spec: SweepSpec, road_class: str) -> tuple[list[Road], float]:
     return _bank(spec, road_class), 1.0
 
 
-def _scaled(road: Road, scale: float) -> Road:
-    return Road(s=road.s, heights=scale * road.heights, slopes=scale * road.slopes, label=road.label,
-                meta=road.meta)
+def sweep_table(spec: SweepSpec, classes) -> tuple[RoadTable, dict]:
+    """One road table for ``classes``: a column per (class, seed), and (class, seed) -> (column, scale).
+
+    Linear roads: the reference class's column per seed serves every class with its factor
+    ``spec.scale(class)``; enveloped roads: each class's own roads, scale 1 (``sweep_roads``). Every table of a
+    sweep has the same capacity (one road length and grid), so one compiled loop serves all of them.
+    """
+    classes = tuple(classes)
+
+    def build():
+        roads, where = [], {}
+        for c in classes:
+            bank, scale = sweep_roads(spec, c)
+            if scale == 1.0 or not roads:
+                base = len(roads)
+                roads.extend(bank)
+            for j, s in enumerate(spec.seeds):
+                where[(c, s)] = (base + j, float(scale))
+        return road_table(roads), where
+
+    return _TABLES.get(digest(repr(spec.problem), classes, round(spec.road_length, 9), spec.seeds), build)
 
 
-def _batch_runs(spec: SweepSpec, task: Task, ctrl) -> list:
-    """The run list of one cell for ``simulate_batch`` (``controllers.batch_runs``: the one start state)."""
-    index = {s: j for j, s in enumerate(spec.seeds)}
+def _capacity(spec: SweepSpec) -> int:
+    """The road tables' capacity of a sweep (one road of its length on its grid)."""
+    road = Road.iso8608(spec.ref_class, spec.road_length, seed=spec.seeds[0], problem=spec.problem)
+    return road_table([road]).capacity
+
+
+def prepare_loops(spec: SweepSpec) -> float:
+    """Build (compile, or load from the disk cache) every compiled loop the sweep uses; returns the wall time [s].
+
+    Called by the client before a Dask sweep: the workers then load the libraries from the disk cache instead of
+    each compiling its own (a worker on another machine without that cache still compiles its own once).
+    """
+    t0 = time.perf_counter()
+    cap = _capacity(spec)
+    if spec.controller in _BATCHED:
+        _sl.loop_for(spec, cap, 0.0, _feedback(spec, spec.speeds_kmh[0] / 3.6))
+    else:
+        for v in spec.speeds_kmh:
+            _sl.loop_for(spec, cap, v / 3.6)
+    return time.perf_counter() - t0
+
+
+def _task_runs(spec: SweepSpec, task: Task, where: dict, ctrl) -> list:
+    """The runs of one cell (``controllers.batch_runs``: the one start state), each on its (class, seed) column."""
     cfg = {"road": task.road_class, "problem": spec.problem.name, "controller": spec.controller}
+    cols = [where[(task.road_class, s)] for s in task.seeds]
     return batch_runs([task.speed_kmh / 3.6] * len(task.seeds), theta0=math.radians(spec.theta0_deg),
-                      controllers=[ctrl] * len(task.seeds), road=[index[s] for s in task.seeds],
-                      scale=sweep_roads(spec, task.road_class)[1], config=[dict(cfg, seed=s) for s in task.seeds])
+                      controllers=None if ctrl is None else [ctrl] * len(task.seeds), road=[c[0] for c in cols],
+                      scale=[c[1] for c in cols], config=[dict(cfg, seed=s) for s in task.seeds])
 
 
-def _batch_records(spec: SweepSpec, task: Task, progress) -> list[dict]:
-    ctrl = _feedback(spec, task.speed_kmh / 3.6)
-    results = simulate_batch(spec.problem, sweep_roads(spec, task.road_class)[0], duration=spec.duration,
-                             runs=_batch_runs(spec, task, ctrl), dt=spec.dt, controller=ctrl, jit=spec.jit,
-                             progress=progress)
-    return [run_record(spec, r) for r in results]
-
-
-def _nmpc_record(spec: SweepSpec, task: Task, seed: int) -> dict:
-    """One NMPC run of a sweep's task and its record."""
-    roads, scale = sweep_roads(spec, task.road_class)
-    return nmpc_record(spec, _scaled(roads[spec.seeds.index(seed)], scale), task.speed_kmh / 3.6)
+def _cell_records(spec: SweepSpec, task: Task, progress) -> list[dict]:
+    """The records of one cell: its seeds as one batch on the compiled loop."""
+    v = task.speed_kmh / 3.6
+    tab, where = sweep_table(spec, (task.road_class,))
+    ctrl = _feedback(spec, v) if spec.controller in _BATCHED else None
+    loop = _sl.loop_for(spec, tab.capacity, v, ctrl)
+    recs, _ = _sl.batch_records(spec, loop, tab, _task_runs(spec, task, where, ctrl), spec.duration, progress)
+    return recs
 
 
 def run_task(spec: SweepSpec, task: Task, progress: Callable[[float], None] | None = None) -> dict:
@@ -375,10 +416,7 @@ def run_task(spec: SweepSpec, task: Task, progress: Callable[[float], None] | No
     dict
         ``RUN_VARIABLES`` name -> ndarray (len(task.seeds),), in the order of ``task.seeds``.
     """
-    if spec.controller in _BATCHED:
-        recs = _batch_records(spec, task, progress)
-    else:
-        recs = [_nmpc_record(spec, task, s) for s in task.seeds]
+    recs = _cell_records(spec, task, progress)
     return {k: np.array([r[k] for r in recs], dtype=dtype_of(k)) for k in RUN_VARIABLES}
 
 
