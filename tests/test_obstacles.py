@@ -62,6 +62,13 @@ def test_a_survived_curb_is_survived_and_the_next_is_not():
     assert up.survived and not up.result.fell and up.max_abs_theta_deg < spec.problem.limits.fall_angle_deg
     assert not down.survived and down.result.fell
     assert up.max_abs_theta_deg == pytest.approx(runs[b.highest].max_abs_theta_deg, rel=1e-12)
+    # the compiled loop's runs (one road length for every speed) against plain simulate() on each run's own road
+    for h, run in ((b.highest, up), (b.lowest_failing, down)):
+        ref = ob.reference_run(spec, h, 10.0)
+        assert ref.survived == run.survived and ref.result.fell == run.result.fell
+        assert ref.result.t_end == pytest.approx(run.result.t_end, abs=1e-12)
+        n = min(ref.result.x.shape[1], run.result.x.shape[1])
+        np.testing.assert_allclose(run.result.x[:, :n], ref.result.x[:, :n], rtol=0, atol=1e-9)
 
 
 def test_spec_rejects_bad_obstacles():
@@ -87,3 +94,25 @@ def test_cli_prints_and_writes_the_curb_table(capsys, tmp_path):
         ev = row["evaluations"]
         assert ev[f"{row['highest_survived_m']:g}"] is True and ev[f"{row['lowest_failed_m']:g}"] is False
     assert all((tmp_path / f).name.startswith("transporter_curb_lqr-pd") for f in rec["files"])
+
+
+@pytest.mark.parametrize("width", [1, 3, 8])
+@pytest.mark.parametrize("threshold", [0.0, 0.004, 0.1234, 0.005, 0.2999, 0.3])
+def test_batched_search_finds_the_bisection_bracket_in_fewer_rounds(threshold, width):
+    rounds = []
+
+    def passes(hs):
+        rounds.append(list(hs))
+        return [h <= threshold for h in hs]
+
+    b = ob.highest_passing_batched(passes, 0.005, 0.3, width)
+    ref = ob.highest_passing(lambda h: h <= threshold, 0.005, 0.3)
+    assert b.status == ref.status and b.highest == ref.highest
+    assert b.lowest_failing == ref.lowest_failing or (math.isnan(b.lowest_failing) and math.isnan(ref.lowest_failing))
+    assert all(len(r) <= width for r in rounds)
+    heights = [h for r in rounds for h in r]
+    assert len(heights) == len(set(heights))  # each height run once
+    # 60 grid heights: the bracket shrinks by about width + 1 per round
+    assert len(rounds) <= math.ceil(math.log(61) / math.log(width + 1)) + 1
+    if ref.status == ob.BoundStatus.BRACKETED:
+        assert b.evaluations[ref.highest] is True and b.evaluations[ref.lowest_failing] is False

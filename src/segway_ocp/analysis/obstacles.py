@@ -8,14 +8,20 @@ flat road with one obstacle (``Road.obstacle``: ``curb:H`` or ``bump:H:L``, afte
 if it does not fall (|theta| <= the fall angle) and does not diverge.
 
 The boundary is found on the grid of heights k ``resolution`` (k = 1, 2, ...), up to ``h_max``: with
-survival assumed monotone in the height (lower obstacles are survived if higher ones are), integer bisection
-between a survived k_lo (k = 0: the flat road) and a failed k_hi gives the highest survived grid height
-k_lo ``resolution`` and the lowest failed (k_lo + 1) ``resolution`` after about log2(h_max / resolution)
-runs. Both neighbours are run, so the answer is checked at its edge (not assumed from the bisection's path).
+survival assumed monotone in the height (lower obstacles are survived if higher ones are), a search between a
+survived k_lo (k = 0: the flat road) and a failed k_hi gives the highest survived grid height k_lo
+``resolution`` and the lowest failed (k_lo + 1) ``resolution``. ``highest_passing`` bisects (one height per
+step, about log2(h_max / resolution) runs); ``highest_passing_batched`` tests ``width`` heights spread over the
+bracket per round, one batch of runs per round (about log_(width + 1)(h_max / resolution) rounds), and finds
+the same bracket for a monotone survival. Both neighbours are run, so the answer is checked at its edge (not
+assumed from the search's path).
 
-The controllers are those of the sweeps: ``lqr`` and ``pd`` through ``simulate.simulate`` (CasADi's virtual
-machine: every height is a new road, and no compile per road), ``nmpc`` and ``nmpc-nopreview`` through
-``analysis.stability_nmpc.nmpc_run`` (the NMPC compiled once per speed, the plant on the virtual machine).
+The runs are those of the sweeps, on the compiled closed loop (``analysis.stability_loop``): the heights of a
+round are columns of one road table (roads as data: no compile per height), every speed's roads of one length
+(that of the fastest speed; the run ends long before the road does), so one compile serves every height and
+speed of a law (``lqr``, ``pd``), and one per speed the NMPC (``nmpc``, ``nmpc-nopreview``: the preview flag).
+``reference_run`` is the same run through the Python loops (``simulate.simulate``, ``nmpc.run_nmpc``) on the
+run's own road, for checks.
 """
 
 from __future__ import annotations
@@ -27,15 +33,17 @@ from typing import Callable
 
 import numpy as np
 
-from ..controllers import start_state
+from ..controllers import Run, start_state
+from ..loop import road_table
 from ..problem import Problem
 from ..road import OBSTACLE_HEIGHT_RANGE, Road
 from ..simulate import simulate
+from . import stability_loop as _sl
 from .stability import _feedback
 from .stability_nmpc import nmpc_run
 
-__all__ = ["BoundStatus", "Bisection", "ObstacleSpec", "ObstacleRun", "highest_passing", "obstacle_road",
-           "obstacle_run", "obstacle_limit", "obstacle_limits", "OBSTACLE_CONTROLLERS"]
+__all__ = ["BoundStatus", "Bisection", "ObstacleSpec", "ObstacleRun", "highest_passing", "highest_passing_batched",
+           "obstacle_road", "obstacle_run", "obstacle_runs", "reference_run", "obstacle_limit", "obstacle_limits", "OBSTACLE_CONTROLLERS"]
 
 #: controllers of the obstacle maps
 OBSTACLE_CONTROLLERS = ("lqr", "pd", "nmpc", "nmpc-nopreview")
@@ -115,6 +123,54 @@ def highest_passing(passes: Callable[[float], bool], resolution: float, upper: f
             lo = mid
         else:
             hi = mid
+    status = BoundStatus.NONE_PASS if lo == 0 else BoundStatus.BRACKETED
+    return Bisection(round(lo * resolution, 12), round(hi * resolution, 12), status, seen)
+
+
+def _spread(lo: int, hi: int, width: int) -> list[int]:
+    """Up to ``width`` grid indices spread evenly strictly between lo and hi (all of them if fewer)."""
+    if hi - lo - 1 <= width:
+        return list(range(lo + 1, hi))
+    return sorted({lo + max(1, min(hi - lo - 1, round(j * (hi - lo) / (width + 1)))) for j in range(1, width + 1)})
+
+
+def highest_passing_batched(passes: Callable[[list], list], resolution: float, upper: float,
+                            width: int = 8) -> Bisection:
+    """``highest_passing`` with ``width`` heights evaluated per call of ``passes`` (a batch of runs per round).
+
+    Parameters
+    ----------
+    passes : callable
+        list of heights -> list of bool (each assumed monotone in the height, as for ``highest_passing``).
+    resolution, upper : float
+        As ``highest_passing`` [m].
+    width : int
+        Heights per round (>= 1); the first round holds the top of the range and ``width - 1`` heights below.
+
+    Returns
+    -------
+    Bisection
+        The bracket ``highest_passing`` finds for a monotone predicate.
+    """
+    highest_passing(lambda h: True, resolution, upper)  # the same checks of resolution and upper
+    if not (isinstance(width, int) and width >= 1):
+        raise ValueError(f"width = {width!r} is not allowed; expected an integer >= 1")
+    seen: dict = {}
+    k_top = int(math.floor(upper / resolution + 1e-9))
+    lo, hi = 0, k_top + 1  # hi = k_top + 1: no failing height known yet
+    ks = sorted({k_top, *_spread(0, k_top, width - 1)}) if width > 1 else [k_top]
+    while True:
+        todo = [round(k * resolution, 12) for k in ks if round(k * resolution, 12) not in seen]
+        for h, ok in zip(todo, passes(todo)):
+            seen[h] = bool(ok)
+        ok_k = {k: seen[round(k * resolution, 12)] for k in ks}
+        hi = min([k for k, ok in ok_k.items() if not ok and k > lo] + [hi])
+        lo = max([k for k, ok in ok_k.items() if ok and k < hi] + [lo])
+        if hi - lo <= 1:
+            break
+        ks = _spread(lo, hi, width)
+    if hi > k_top:
+        return Bisection(round(k_top * resolution, 12), math.nan, BoundStatus.ABOVE_RANGE, seen)
     status = BoundStatus.NONE_PASS if lo == 0 else BoundStatus.BRACKETED
     return Bisection(round(lo * resolution, 12), round(hi * resolution, 12), status, seen)
 
@@ -209,38 +265,84 @@ class ObstacleRun:
     result: object
 
 
+def _probe(spec: ObstacleSpec, height: float) -> Road:
+    return Road.obstacle(spec.road_text(height), problem=spec.problem, length=20.0, envelope=False)
+
+
 def obstacle_road(spec: ObstacleSpec, height: float, speed_kmh: float) -> tuple[Road, float]:
-    """The obstacle road of ``height`` [m] and the run's duration [s] at ``speed_kmh``."""
+    """The obstacle road of ``height`` [m] and the run's duration [s] at ``speed_kmh``: the road as long as the
+    run needs plus 10 m (``reference_run``)."""
     v = speed_kmh / 3.6
-    probe = Road.obstacle(spec.road_text(height), problem=spec.problem, length=20.0, envelope=False)
+    probe = _probe(spec, height)
     duration = probe.meta["start_m"] / v + spec.after_s
     length = v * duration + probe.meta["start_m"] + 10.0
     return Road.obstacle(spec.road_text(height), problem=spec.problem, length=length), duration
 
 
+def _common_length(spec: ObstacleSpec) -> float:
+    """The length [m] of every road of the spec: the fastest speed's (``obstacle_road``)."""
+    probe = _probe(spec, spec.resolution)
+    return max(v / 3.6 * spec.after_s for v in spec.speeds_kmh) + 2 * probe.meta["start_m"] + 10.0
+
+
+def _run_spec(spec: ObstacleSpec, duration: float) -> _RunSpec:
+    return _RunSpec(spec.problem, spec.controller, duration, spec.dt, spec.theta0_deg, spec.jit)
+
+
+def _outcome(height, speed_kmh, res) -> ObstacleRun:
+    ok = bool(not res.fell and np.all(np.isfinite(res.x)))
+    return ObstacleRun(float(height), float(speed_kmh), ok, float(np.degrees(np.max(np.abs(res.x[2])))), res)
+
+
+def obstacle_runs(spec: ObstacleSpec, heights, speed_kmh: float) -> list[ObstacleRun]:
+    """Run ``spec.controller`` at ``speed_kmh`` over the obstacles of ``heights`` [m]: one batch on the compiled
+    loop (module notes), in the order of ``heights``."""
+    heights = [float(h) for h in heights]
+    v = speed_kmh / 3.6
+    duration = _probe(spec, spec.resolution).meta["start_m"] / v + spec.after_s
+    length = _common_length(spec)
+    tab = road_table([Road.obstacle(spec.road_text(h), problem=spec.problem, length=length) for h in heights])
+    run = _run_spec(spec, duration)
+    ctrl = None if spec.controller.startswith("nmpc") else _feedback(run, v)
+    loop = _sl.loop_for(run, tab.capacity, v, ctrl)
+    theta0 = math.radians(spec.theta0_deg)
+    runs = [Run(speed=v, theta0=theta0, road=j, c=None if ctrl is None else ctrl.c,
+                config={"road": spec.road_text(h)}) for j, h in enumerate(heights)]
+    b = loop.run(tab, runs, duration=duration, preview=(spec.controller == "nmpc") if ctrl is None else None)
+    result = _sl.nmpc_result if ctrl is None else _sl.law_result
+    return [_outcome(h, speed_kmh, result(loop, tab, b, j, duration)) for j, h in enumerate(heights)]
+
+
 def obstacle_run(spec: ObstacleSpec, height: float, speed_kmh: float) -> ObstacleRun:
-    """Run ``spec.controller`` at ``speed_kmh`` over the obstacle of ``height`` [m] (module notes)."""
+    """Run ``spec.controller`` at ``speed_kmh`` over the obstacle of ``height`` [m] (``obstacle_runs``)."""
+    return obstacle_runs(spec, [height], speed_kmh)[0]
+
+
+def reference_run(spec: ObstacleSpec, height: float, speed_kmh: float) -> ObstacleRun:
+    """``obstacle_run`` through the Python loops on the run's own road (``obstacle_road``): ``simulate.simulate``
+    on CasADi's virtual machine for a law, ``stability_nmpc.nmpc_run`` (``nmpc.run_nmpc``) for the NMPC."""
     road, duration = obstacle_road(spec, height, speed_kmh)
     v = speed_kmh / 3.6
-    run = _RunSpec(spec.problem, spec.controller, duration, spec.dt, spec.theta0_deg, spec.jit)
+    run = _run_spec(spec, duration)
     if spec.controller.startswith("nmpc"):
         res = nmpc_run(run, road, v)
     else:  # the sweeps' fixed-gain law (its LQR gains cached per speed)
         res = simulate(spec.problem, road, duration=duration, speed=v, dt=spec.dt,
                        x0=start_state(v, math.radians(spec.theta0_deg)), controller=_feedback(run, v), jit=False)
-    ok = bool(not res.fell and np.all(np.isfinite(res.x)))
-    return ObstacleRun(float(height), float(speed_kmh), ok, float(np.degrees(np.max(np.abs(res.x[2])))), res)
+    return _outcome(height, speed_kmh, res)
 
 
-def obstacle_limit(spec: ObstacleSpec, speed_kmh: float) -> tuple[Bisection, dict]:
-    """The highest obstacle survived at ``speed_kmh`` [km/h]: (``Bisection`` in m, height [m] -> ``ObstacleRun``)."""
+def obstacle_limit(spec: ObstacleSpec, speed_kmh: float, width: int = 8) -> tuple[Bisection, dict]:
+    """The highest obstacle survived at ``speed_kmh`` [km/h]: (``Bisection`` in m, height [m] -> ``ObstacleRun``),
+    ``width`` heights per batch (``highest_passing_batched``)."""
     runs: dict = {}
 
-    def passes(h: float) -> bool:
-        runs[h] = obstacle_run(spec, h, speed_kmh)
-        return runs[h].survived
+    def passes(hs: list) -> list:
+        out = obstacle_runs(spec, hs, speed_kmh)
+        runs.update({h: r for h, r in zip(hs, out)})
+        return [r.survived for r in out]
 
-    return highest_passing(passes, spec.resolution, spec.h_max), runs
+    return highest_passing_batched(passes, spec.resolution, spec.h_max, width), runs
 
 
 def obstacle_limits(spec: ObstacleSpec, progress: Callable[[float, Bisection], None] | None = None) -> dict:
