@@ -1,20 +1,26 @@
-"""Benchmark of the stability sweep's simulation paths and of Dask's overhead, in one run.
+"""Benchmark of the stability sweep per controller (the compiled closed loop against today's paths) and of Dask.
 
-    python benchmarks/bench_stability.py            # about 2-4 minutes on 2 cores
-    python benchmarks/bench_stability.py --full     # also the default LQR map (8 x 8 x 20 x 20 s) in-process
+    python benchmarks/bench_stability.py                  # about 3-5 minutes on 2 cores (LQR Dask sweep)
+    python benchmarks/bench_stability.py --dask-controller nmpc   # the Dask sweep with the NMPC (compiles per speed)
+    python benchmarks/bench_stability.py --full lqr,nmpc  # also time the default 8 x 8 x 20 x 20 s maps (CLI)
 
-Figures (closed-loop simulated seconds per wall second, transporter, LQR, class D road,
-20 km/h, 5 deg initial tilt, RK4 at 1 ms, switching contact):
+Figures (closed-loop simulated seconds per wall second, transporter, one cell: class D, 20 km/h, 5 deg initial
+tilt, plant RK4 at 1 ms, switching contact), records included (fall, pitch, torques, saturation, flight,
+DLC, ISO 2631-1 comfort):
 
-1. batched: ``simulate.simulate_batch``, all seeds of a cell in one compiled CasADi map (compile reported apart);
-2. loop: ``simulate.simulate`` once per run in a Python loop (each run's road is a new profile, so each call
-   compiles its own loop: reported with and without that compile);
-3. solve_ivp: scipy's RK45 on the same CasADi ``ode`` (called per right-hand side), the road read with numpy,
-   the same feedback evaluated continuously (no zero-order hold), rtol 1e-6, atol 1e-8;
-4. Dask overhead: the same small sweep in-process and on a LocalCluster of 1 and 2 worker processes (one thread
-   each; every batch's map runs on threads), cold (cluster start-up and the workers' compiles included) and
-   warm (a second sweep on the running cluster); wall time and CPU time of all processes (client, scheduler,
-   workers and their gcc children).
+1. per controller, the sweep's cell (``analysis.stability.run_task``: all seeds as one batch of runs on the
+   compiled closed loop, ``nmpc.compiled_loop``; the compile reported apart), the loop alone, against today's
+   path of that controller: ``simulate.simulate_batch`` (LQR: the cell's roads embedded in one compiled map)
+   and ``nmpc.run_nmpc`` per run (NMPC: the Python loop, the plant on CasADi's virtual machine, comfort from
+   ``run_records.plant_trajectory``), goals marked (LQR >= 10,000, NMPC >= 200 s/s, issue 12);
+2. the default map (8 classes x 8 speeds x 20 seeds x 20 s) per controller, extrapolated from the measured cell
+   (every cell assumed to cost what this one does; plus the compiles: LQR one, NMPC one per speed), and with
+   ``--full`` timed end to end through the CLI;
+3. Dask: the same small sweep in-process and on a LocalCluster of 1 and 2 worker processes, cold (an empty disk
+   cache, ``SEGWAY_OCP_CACHE`` set to a fresh folder, and fresh in-memory caches: every compile included, the
+   cluster's start-up too) and warm (a second sweep on the running cluster), side by side; the goal (2 workers
+   <= 10 % slower than in-process, cold) marked. The client compiles once before submitting
+   (``stability.prepare_loops``); the workers load the libraries.
 
 The machine may be shared: the load average before and after is printed with the figures.
 """
@@ -32,132 +38,180 @@ import sys
 import tempfile
 import time
 
-import numpy as np
+GOALS = {"lqr": 10_000.0, "nmpc": 200.0}  #: simulated s per wall s (issue 12)
+MAP_RUNS, MAP_DURATION = 8 * 8 * 20, 20.0
 
 
 def _load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def _controller(problem, speed):
-    from segway_ocp.controllers import linear_feedback
-    from segway_ocp.lqr import design_lqr
-
-    return linear_feedback(design_lqr(problem, speed).K, speed, name="LQR"), "lqr"
+def _mark(value: float, goal: float, higher: bool = True) -> str:
+    ok = value >= goal if higher else value <= goal
+    return "met" if ok else "NOT met"
 
 
-def bench_paths(n_runs: int, duration: float, n_loop: int, ivp_duration: float) -> dict:
-    from scipy.integrate import solve_ivp
+def _forget() -> None:
+    """Empty the in-memory caches of compiled code, roads and designs (a cold start in this process)."""
+    import importlib
 
-    from segway_ocp import load_problem, ode
+    for mod, names in (("segway_ocp.nmpc.compiled_loop", ("_LOOPS",)), ("segway_ocp.loop", ("_CHUNKS",)),
+                       ("segway_ocp.nmpc.build", ("_BUILT",)), ("segway_ocp.simulate", ("_CHUNKS",)),
+                       ("segway_ocp.analysis.stability", ("_ROADS", "_TABLES", "_GAINS")),
+                       ("segway_ocp.analysis.stability_loop", ("_REPLAYS", "_CONTACT")),
+                       ("segway_ocp.analysis.stability_nmpc", ("_NMPCS",))):
+        m = importlib.import_module(mod)
+        for n in names:
+            cache = getattr(m, n, None)
+            if cache is not None and hasattr(cache, "clear"):
+                cache.clear()
+
+
+@contextlib.contextmanager
+def _cold_cache():
+    """A fresh, empty disk cache (``SEGWAY_OCP_CACHE``) and empty in-memory caches for the block."""
+    old = os.environ.get("SEGWAY_OCP_CACHE")
+    folder = tempfile.mkdtemp(prefix="bench_stability_cache_")
+    os.environ["SEGWAY_OCP_CACHE"] = folder
+    _forget()
+    try:
+        yield folder
+    finally:
+        if old is None:
+            os.environ.pop("SEGWAY_OCP_CACHE", None)
+        else:
+            os.environ["SEGWAY_OCP_CACHE"] = old
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _spec(controller: str, seeds: int, duration: float, **kw):
+    from segway_ocp import load_problem
+    from segway_ocp.analysis import stability as st
+
+    return st.SweepSpec(problem=load_problem("transporter"), controller=controller, classes=kw.get("classes", ("D",)),
+                        speeds_kmh=kw.get("speeds", (20.0,)), seeds=tuple(range(seeds)), duration=duration,
+                        settle_s=min(3.0, duration - 1.0))
+
+
+def bench_new(controller: str, seeds: int, duration: float, repeat: int) -> dict:
+    """The sweep's cell on the compiled loop: first call (compile or disk load), then the best of ``repeat``."""
+    from segway_ocp.analysis import stability as st
+    from segway_ocp.analysis import stability_loop as sl
+
+    spec = _spec(controller, seeds, duration)
+    task = st.Task("D", 20.0, spec.seeds)
+    t0 = time.perf_counter()
+    st.run_task(spec, task)
+    first = time.perf_counter() - t0
+    walls, loop_walls = [], []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        rec = st.run_task(spec, task)
+        walls.append(time.perf_counter() - t0)
+        tab, where = st.sweep_table(spec, ("D",))
+        ctrl = st._feedback(spec, 20 / 3.6) if controller in ("lqr", "pd") else None
+        loop = sl.loop_for(spec, tab.capacity, 20 / 3.6, ctrl)
+        b = loop.run(tab, st._task_runs(spec, task, where, ctrl), duration=duration,
+                     preview=(controller == "nmpc") if ctrl is None else None)
+        loop_walls.append(b.wall_s)
+    sim = seeds * duration
+    return {"first_call_s": first, "sim_s_per_s": sim / min(walls), "loop_only_sim_s_per_s": sim / min(loop_walls),
+            "fell": int(rec["fell"].sum()), "comfort_computed": int((rec["comfort_status"] == 0).sum()),
+            "build_s": loop.build_s}
+
+
+def bench_old_lqr(seeds: int, duration: float, repeat: int) -> dict:
+    """Today's LQR path: ``simulate_batch`` over the cell's roads (embedded), then the records."""
     from segway_ocp import simulate as sim
     from segway_ocp.analysis import stability as st
     from segway_ocp.controllers import batch_runs
-    from segway_ocp.road import Road
 
-    p = load_problem("transporter")
-    v = 20.0 / 3.6
-    ctrl, name = _controller(p, v)
-    spec = st.SweepSpec(problem=p, controller=name, classes=("D",), speeds_kmh=(20.0,),
-                        seeds=tuple(range(n_runs)), duration=duration, settle_s=min(3.0, duration - 1.0))
+    spec = _spec("lqr", seeds, duration)
     roads, a = st.sweep_roads(spec, "D")
-    runs = batch_runs([v] * n_runs, theta0=math.radians(spec.theta0_deg), controllers=[ctrl] * n_runs,
-                      road=list(range(n_runs)), scale=a)
-    out = {"controller": name, "runs": n_runs, "duration_s": duration}
-
-    # 1. batched (first call compiles; the second is timed)
+    v = 20.0 / 3.6
+    ctrl = st._feedback(spec, v)
+    runs = batch_runs([v] * seeds, theta0=math.radians(spec.theta0_deg), controllers=[ctrl] * seeds,
+                      road=list(range(seeds)), scale=a)
     t0 = time.perf_counter()
-    res = sim.simulate_batch(p, roads, duration=duration, runs=runs, controller=ctrl)
-    out["batched_first_call_s"] = time.perf_counter() - t0
-    out["batched_compile_s"] = res[0].stats["build_s"]
-    t0 = time.perf_counter()
-    res = sim.simulate_batch(p, roads, duration=duration, runs=runs, controller=ctrl)
-    wall = time.perf_counter() - t0
-    out["batched_sim_s_per_s"] = n_runs * duration / wall
-    out["batched_fell"] = int(sum(r.fell for r in res))
-    t0 = time.perf_counter()
-    [st.run_record(spec, r) for r in res]
-    out["records_s_per_run"] = (time.perf_counter() - t0) / n_runs
-
-    # 2. plain loop over runs with simulate()
-    walls, builds, gap = [], [], 0.0
-    for j in range(n_loop):
-        scaled = Road(s=roads[j].s, heights=a * roads[j].heights, slopes=a * roads[j].slopes)
+    res = sim.simulate_batch(spec.problem, roads, duration=duration, runs=runs, controller=ctrl)
+    first = time.perf_counter() - t0
+    walls = []
+    for _ in range(repeat):
         t0 = time.perf_counter()
-        r = sim.simulate(p, scaled, duration=duration, speed=v, controller=ctrl, x0=runs[j].x0)
+        res = sim.simulate_batch(spec.problem, roads, duration=duration, runs=runs, controller=ctrl)
+        [st.run_record(spec, r) for r in res]
         walls.append(time.perf_counter() - t0)
-        builds.append(r.stats.get("build_s", 0.0))
-        n = min(r.x.shape[1], res[j].x.shape[1])
-        gap = max(gap, float(np.max(np.abs(np.degrees(r.x[2, :n] - res[j].x[2, :n])))))
-    out["loop_runs"] = n_loop
-    out["loop_sim_s_per_s"] = n_loop * duration / sum(walls)
-    out["loop_sim_s_per_s_without_compile"] = n_loop * duration / (sum(walls) - sum(builds))
-    # the batch scales the road inside the compiled loop, the loop's road is scaled beforehand: equal to rounding
-    out["loop_max_theta_gap_deg"] = gap
+    return {"first_call_s": first, "sim_s_per_s": seeds * duration / min(walls)}
 
-    # 3. scipy solve_ivp on the same model
-    f = ode(p)
-    lim = p.limits.u_max
-    K = np.reshape(ctrl.c[:12], (2, 6), order="F")
-    rd = Road(s=roads[0].s, heights=a * roads[0].heights, slopes=a * roads[0].slopes)
 
-    def rhs(t, x):
-        xref = np.array([v * t, 0, 0, v, 0, 0])
-        u = np.clip(-K @ (x - xref), -lim, lim)
-        return np.asarray(f(x, u, np.array([rd.height(x[0]), rd.slope(x[0])]))).ravel()
+def bench_old_nmpc(runs: int, duration: float) -> dict:
+    """Today's NMPC path: ``stability_nmpc.nmpc_record`` per run (``run_nmpc``, plant on the virtual machine)."""
+    from segway_ocp.analysis import stability as st
+    from segway_ocp.analysis.stability_nmpc import nmpc_record
 
+    spec = _spec("nmpc", runs, duration)
+    roads, a = st.sweep_roads(spec, "D")
+    nmpc_record(spec, roads[0], 20 / 3.6)  # the NMPC's compile (or disk load) apart
     t0 = time.perf_counter()
-    sol = solve_ivp(rhs, (0.0, ivp_duration), runs[0].x0, method="RK45", rtol=1e-6, atol=1e-8)
-    wall = time.perf_counter() - t0
-    out["ivp_duration_s"] = ivp_duration
-    out["ivp_sim_s_per_s"] = ivp_duration / wall
-    out["ivp_rhs_evaluations"] = int(sol.nfev)
-    out["ivp_success"] = bool(sol.success)
-    return out
+    for j in range(runs):
+        nmpc_record(spec, roads[j], 20 / 3.6)
+    return {"runs": runs, "sim_s_per_s": runs * duration / (time.perf_counter() - t0)}
+
+
+def extrapolate(rate: float, compile_s: float, compiles: int) -> float:
+    """Wall time [s] of the default map at ``rate`` simulated s per s, plus ``compiles`` compiles."""
+    return MAP_RUNS * MAP_DURATION / rate + compiles * compile_s
+
+
+def bench_full(controller: str) -> dict:
+    """The default map of one controller through the CLI (in-process), end to end, checkpoints in a temp folder."""
+    from segway_ocp.cli.stability import main as stability_main
+
+    folder = tempfile.mkdtemp(prefix="bench_stability_")
+    try:
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()):
+            code = stability_main(["--controller", controller, "--out", folder, "--json"])
+        wall = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return {"exit": code, "wall_s": wall, "sim_s_per_s": MAP_RUNS * MAP_DURATION / wall}
 
 
 def _cpu() -> float:
-    """CPU seconds of this process and its finished children (gcc of the JIT compiles) [s]."""
+    """CPU seconds of this process and its finished children (gcc) [s]."""
     return sum(os.times()[:4])
 
 
-def bench_dask(n_seeds: int, duration: float) -> dict:
-    """The same sweep in-process and on LocalClusters: wall time and CPU time (all processes) of each.
-
-    CPU time is the fairer figure on a shared machine: other jobs stretch the wall time, not the work done.
-    """
-    from segway_ocp import load_problem
-    from segway_ocp import simulate as sim
+def bench_dask(controller: str, n_seeds: int, duration: float) -> dict:
+    """The same sweep in-process and on LocalClusters of 1 and 2 workers, cold (empty caches) and warm."""
     from segway_ocp.analysis import stability as st
 
-    p = load_problem("transporter")
-    name = "lqr"
-    spec = st.SweepSpec(problem=p, controller=name, classes=("A", "D", "G", "H"),
-                        speeds_kmh=(10.0, 20.0, 30.0, 40.0), seeds=tuple(range(n_seeds)), duration=duration,
-                        settle_s=min(3.0, duration - 1.0))
-    out = {"cells": len(spec.classes) * len(spec.speeds_kmh), "seeds": n_seeds, "duration_s": duration}
-    sim._CHUNKS.clear()  # cold: this process compiles the batch loop again, as a worker must
-    st._ROADS.clear()  # and builds the road bank again
-    for kind in ("cold", "warm"):
-        c0, t0 = _cpu(), time.perf_counter()
-        ref = st.run_sweep(spec)
-        out[f"inprocess_{kind}_s"] = time.perf_counter() - t0
-        out[f"inprocess_{kind}_cpu_s"] = _cpu() - c0
+    speeds = (10.0, 20.0, 30.0, 40.0) if controller in ("lqr", "pd") else (10.0, 20.0)
+    spec = _spec(controller, n_seeds, duration, classes=("A", "D", "G", "H"), speeds=speeds)
+    out = {"controller": controller, "cells": len(spec.classes) * len(speeds), "seeds": n_seeds,
+           "duration_s": duration}
+    with _cold_cache():
+        for kind in ("cold", "warm"):
+            c0, t0 = _cpu(), time.perf_counter()
+            ref = st.run_sweep(spec)
+            out[f"inprocess_{kind}_s"], out[f"inprocess_{kind}_cpu_s"] = time.perf_counter() - t0, _cpu() - c0
     for workers in (1, 2):
-        c0, t0 = _cpu(), time.perf_counter()
-        client = st.local_client(workers)
-        try:
-            for kind in ("cold", "warm"):
-                if kind == "warm":
-                    c0, t0 = _cpu(), time.perf_counter()
-                w0 = sum(client.run(_cpu).values())
-                res = st.run_sweep(spec, client=client)
-                out[f"dask{workers}_{kind}_s"] = time.perf_counter() - t0
-                out[f"dask{workers}_{kind}_cpu_s"] = _cpu() - c0 + sum(client.run(_cpu).values()) - w0
-                out[f"dask{workers}_{kind}_identical"] = bool(res.dataset.identical(ref.dataset))
-        finally:
-            client.close()
-            client.cluster.close()
+        with _cold_cache():  # the workers inherit the fresh SEGWAY_OCP_CACHE
+            c0, t0 = _cpu(), time.perf_counter()
+            client = st.local_client(workers)
+            try:
+                for kind in ("cold", "warm"):
+                    if kind == "warm":
+                        c0, t0 = _cpu(), time.perf_counter()
+                    w0 = sum(client.run(_cpu).values())
+                    res = st.run_sweep(spec, client=client)
+                    out[f"dask{workers}_{kind}_s"] = time.perf_counter() - t0
+                    out[f"dask{workers}_{kind}_cpu_s"] = _cpu() - c0 + sum(client.run(_cpu).values()) - w0
+                    out[f"dask{workers}_{kind}_identical"] = bool(res.dataset.identical(ref.dataset))
+            finally:
+                client.close()
+                client.cluster.close()
         for kind in ("cold", "warm"):
             for what in ("s", "cpu_s"):
                 out[f"dask{workers}_{kind}_{what}_overhead"] = (out[f"dask{workers}_{kind}_{what}"]
@@ -165,97 +219,87 @@ def bench_dask(n_seeds: int, duration: float) -> dict:
     return out
 
 
-def bench_full() -> dict:
-    """The default map through the CLI path (in-process), timed end to end (checkpoints in a temp folder)."""
-    from segway_ocp.cli.stability import main as stability_main
-
-    folder = tempfile.mkdtemp(prefix="bench_stability_")
-    try:
-        t0 = time.perf_counter()
-        with contextlib.redirect_stdout(io.StringIO()):
-            code = stability_main(["--out", folder, "--json"])
-        wall = time.perf_counter() - t0
-    finally:
-        shutil.rmtree(folder, ignore_errors=True)
-    return {"exit": code, "wall_s": wall, "runs": 8 * 8 * 20, "sim_s_per_s": 8 * 8 * 20 * 20.0 / wall}
-
-
-def scaling(dk: dict) -> dict:
-    """Ratios of the Dask sweep: wall(1 worker) / wall(2 workers) cold and warm, and a per-cell model
-    T(N) = start-up + cells x per-cell / N fitted on the single worker (start-up = cold - warm: the worker's
-    start and its compiles, once per worker), extrapolated to the default map (64 cells of 20 seeds x 20 s)."""
-    cells = dk["cells"]
-    per_cell = dk["dask1_warm_s"] / cells
-    startup = max(dk["dask1_cold_s"] - dk["dask1_warm_s"], 0.0)
-    scale = (20 * 20.0) / (dk["seeds"] * dk["duration_s"])  # a default cell's closed-loop time over this one's
-    model = {n: startup + 64 * per_cell * scale / n for n in (1, 2, 8, 32, 128)}
-    return {"speedup_2_over_1_cold": dk["dask1_cold_s"] / dk["dask2_cold_s"],
-            "speedup_2_over_1_warm": dk["dask1_warm_s"] / dk["dask2_warm_s"],
-            "per_cell_s": per_cell, "startup_s": startup,
-            "predicted_2_workers_s": startup + cells * per_cell / 2, "default_map_s": model}
-
-
-def _print_scaling(dk: dict) -> None:
-    sc = scaling(dk)
-    print(f"  1 -> 2 workers: wall falls by {sc['speedup_2_over_1_cold']:.2f}x cold, "
-          f"{sc['speedup_2_over_1_warm']:.2f}x warm (ideal 2); model start-up {sc['startup_s']:.1f} s + "
-          f"{sc['per_cell_s']:.2f} s per cell per worker predicts {sc['predicted_2_workers_s']:.1f} s on 2 "
-          f"(measured {dk['dask2_cold_s']:.1f} s cold)")
-    print("  extrapolated, the default LQR map (64 cells x 20 seeds x 20 s) on N such workers: " + ", ".join(
-        f"N={n}: {t:.0f} s" for n, t in sc["default_map_s"].items()) + " (per-cell cost times cells / N, "
-        "plus each worker's start-up and compiles once; no scheduler limits modelled)")
+def _print(rec: dict) -> None:
+    print(f"stability benchmark: {rec['cores']} cores, load average before {rec['load_before']}, "
+          f"after {rec['load_after']}")
+    print("1. the sweep's cell (transporter, class D, 20 km/h, RK4 1 ms, records included), simulated s per "
+          "wall s, best of the repeats:")
+    for c, row in rec["paths"].items():
+        new, old = row["new"], row["old"]
+        goal = GOALS["lqr" if c in ("lqr", "pd") else "nmpc"]
+        print(f"  {c:15s} compiled loop {new['sim_s_per_s']:9.1f}  (loop alone {new['loop_only_sim_s_per_s']:9.1f};"
+              f" first call {new['first_call_s']:.1f} s)   today {old['sim_s_per_s']:8.1f} ({old['path']})   "
+              f"x{new['sim_s_per_s'] / old['sim_s_per_s']:.1f}   goal >= {goal:,.0f}: "
+              f"{_mark(new['sim_s_per_s'], goal)}")
+        if "comfort_computed" in new:
+            print(f"  {'':15s} {row['runs']} runs x {row['duration_s']:g} s: {new['fell']} fell, comfort "
+                  f"computed for {new['comfort_computed']}")
+    print("2. the default map (8 classes x 8 speeds x 20 seeds x 20 s):")
+    for c, m in rec["maps"].items():
+        goal = 60.0 if c in ("lqr", "pd") else 180.0
+        txt = (f"  {c:15s} EXTRAPOLATED from the cell above: {m['extrapolated_s']:.0f} s "
+               f"(+ {m['compiles']} compile(s) of {m['compile_s']:.1f} s each if cold)")
+        if c not in ("lqr", "pd"):
+            txt += f"; goal <= 180 s: {_mark(m['extrapolated_s'], goal, higher=False)}"
+        print(txt)
+    for c, m in rec.get("full_maps", {}).items():
+        print(f"  {c:15s} MEASURED end to end (CLI, in-process): {m['wall_s']:.1f} s ({m['sim_s_per_s']:.0f} "
+              f"simulated s per s), exit {m['exit']}")
+    dk = rec.get("dask")
+    if not dk:
+        return
+    print(f"3. Dask, {dk['controller']} sweep of {dk['cells']} cells x {dk['seeds']} seeds x {dk['duration_s']:g} s "
+          "(wall time; CPU time of all processes in brackets):")
+    print(f"  in-process          cold {dk['inprocess_cold_s']:6.1f} s [{dk['inprocess_cold_cpu_s']:6.1f} s]"
+          f"   warm {dk['inprocess_warm_s']:6.1f} s [{dk['inprocess_warm_cpu_s']:6.1f} s]")
+    for w in (1, 2):
+        row = [f"{kind} {dk[f'dask{w}_{kind}_s']:6.1f} s ({100 * dk[f'dask{w}_{kind}_s_overhead']:+.0f} %) "
+               f"[{dk[f'dask{w}_{kind}_cpu_s']:6.1f} s]" for kind in ("cold", "warm")]
+        same = dk[f"dask{w}_cold_identical"] and dk[f"dask{w}_warm_identical"]
+        print(f"  LocalCluster {w} wkr  " + "   ".join(row) + f"   identical to in-process: {same}")
+    ov = dk["dask2_cold_s_overhead"]
+    print(f"  goal: 2 workers cold <= 10 % slower than in-process cold: {100 * ov:+.0f} %, "
+          f"{_mark(-ov, -0.10)}; 1 -> 2 workers: {dk['dask1_cold_s'] / dk['dask2_cold_s']:.2f}x cold, "
+          f"{dk['dask1_warm_s'] / dk['dask2_warm_s']:.2f}x warm")
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=20, help="runs in the batched figure (default 20)")
+    parser.add_argument("--seeds", type=int, default=20, help="runs of the measured cell (default 20)")
     parser.add_argument("--duration", type=float, default=20.0, help="simulated time per run [s] (default 20)")
-    parser.add_argument("--loop-runs", type=int, default=3, help="runs in the plain loop (default 3)")
-    parser.add_argument("--ivp-duration", type=float, default=1.0, help="solve_ivp simulated time [s] (default 1)")
+    parser.add_argument("--repeat", type=int, default=3, help="timed repeats, the best kept (default 3)")
+    parser.add_argument("--old-nmpc-runs", type=int, default=2, help="runs of today's NMPC path (default 2)")
+    parser.add_argument("--controllers", default="lqr,nmpc,nmpc-nopreview", help="controllers of figure 1")
+    parser.add_argument("--dask-controller", default="lqr", help="controller of the Dask sweep (default lqr)")
     parser.add_argument("--dask-seeds", type=int, default=20, help="seeds of the Dask sweep (default 20)")
     parser.add_argument("--dask-duration", type=float, default=5.0, help="run length of the Dask sweep [s]")
-    parser.add_argument("--full", action="store_true", help="also time the default 8 x 8 x 20 x 20 s LQR map")
+    parser.add_argument("--no-dask", action="store_true", help="skip the Dask figures")
+    parser.add_argument("--full", default="", help="also time the default maps of these controllers (comma list)")
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     args = parser.parse_args(argv)
-    rec = {"cores": len(os.sched_getaffinity(0)), "load_before": _load()}
-    rec["paths"] = bench_paths(args.runs, args.duration, args.loop_runs, args.ivp_duration)
-    rec["dask"] = bench_dask(args.dask_seeds, args.dask_duration)
-    rec["scaling"] = scaling(rec["dask"])
-    if args.full:
-        rec["full_map"] = bench_full()
+    rec = {"cores": len(os.sched_getaffinity(0)), "load_before": _load(), "paths": {}, "maps": {}}
+    old_nmpc = None
+    for c in [x for x in args.controllers.split(",") if x]:
+        new = bench_new(c, args.seeds, args.duration, args.repeat)
+        if c in ("lqr", "pd"):
+            old = dict(bench_old_lqr(args.seeds, args.duration, args.repeat) if c == "lqr" else
+                       {"sim_s_per_s": math.nan}, path="simulate_batch")
+            compiles = 1
+        else:
+            old_nmpc = old_nmpc or dict(bench_old_nmpc(args.old_nmpc_runs, args.duration), path="run_nmpc per run")
+            old, compiles = old_nmpc, 8
+        rec["paths"][c] = {"new": new, "old": old, "runs": args.seeds, "duration_s": args.duration}
+        rec["maps"][c] = {"extrapolated_s": extrapolate(new["sim_s_per_s"], 0.0, 0), "compiles": compiles,
+                          "compile_s": new["first_call_s"]}
+    for c in [x for x in args.full.split(",") if x]:
+        rec.setdefault("full_maps", {})[c] = bench_full(c)
+    if not args.no_dask:
+        rec["dask"] = bench_dask(args.dask_controller, args.dask_seeds, args.dask_duration)
     rec["load_after"] = _load()
     if args.json:
         print(json.dumps(rec))
         return 0
-    pth, dk = rec["paths"], rec["dask"]
-    print(f"stability benchmark: {rec['cores']} cores, load average before {rec['load_before']}, "
-          f"after {rec['load_after']}")
-    print(f"closed loop ({pth['controller']}, transporter, class D, 20 km/h, RK4 1 ms), simulated s per wall s:")
-    print(f"  batched map ({pth['runs']} runs x {pth['duration_s']:g} s)    {pth['batched_sim_s_per_s']:10.1f}"
-          f"   (compile {pth['batched_compile_s']:.1f} s once; records {1e3 * pth['records_s_per_run']:.1f} ms/run)")
-    print(f"  Python loop of simulate() ({pth['loop_runs']} runs)     {pth['loop_sim_s_per_s']:10.1f}"
-          f"   ({pth['loop_sim_s_per_s_without_compile']:.1f} without the per-road compile; "
-          f"max |theta| gap to batched {pth['loop_max_theta_gap_deg']:.1e} deg)")
-    print(f"  scipy solve_ivp RK45 ({pth['ivp_duration_s']:g} s)            {pth['ivp_sim_s_per_s']:10.3f}"
-          f"   ({pth['ivp_rhs_evaluations']} right-hand sides)")
-    print(f"  batched / loop = {pth['batched_sim_s_per_s'] / pth['loop_sim_s_per_s']:.1f}x, "
-          f"batched / solve_ivp = {pth['batched_sim_s_per_s'] / pth['ivp_sim_s_per_s']:.0f}x")
-    print(f"Dask overhead, sweep of {dk['cells']} cells x {dk['seeds']} seeds x {dk['duration_s']:g} s:")
-    print("  (wall time; CPU time of all processes in brackets, the fairer figure on a shared machine)")
-    print(f"  in-process          cold {dk['inprocess_cold_s']:6.1f} s [{dk['inprocess_cold_cpu_s']:6.1f} s]"
-          f"   warm {dk['inprocess_warm_s']:6.1f} s [{dk['inprocess_warm_cpu_s']:6.1f} s]")
-    for w in (1, 2):
-        row = []
-        for kind in ("cold", "warm"):
-            row.append(f"{kind} {dk[f'dask{w}_{kind}_s']:6.1f} s ({100 * dk[f'dask{w}_{kind}_s_overhead']:+.0f} %) "
-                       f"[{dk[f'dask{w}_{kind}_cpu_s']:6.1f} s ({100 * dk[f'dask{w}_{kind}_cpu_s_overhead']:+.0f} %)]")
-        same = dk[f"dask{w}_cold_identical"] and dk[f"dask{w}_warm_identical"]
-        print(f"  LocalCluster {w} wkr  " + "   ".join(row) + f"   identical: {same}")
-    _print_scaling(dk)
-    if "full_map" in rec:
-        fm = rec["full_map"]
-        print(f"default map (8 classes x 8 speeds x 20 seeds x 20 s, in-process, CLI end to end): "
-              f"{fm['wall_s']:.1f} s ({fm['sim_s_per_s']:.0f} simulated s per s; goal <= 60 s)")
+    _print(rec)
     return 0
 
 

@@ -531,6 +531,8 @@ def _affinity(spec, todo, client):
 def _run_on_dask(spec, todo, col: _Collector, client, retries: int) -> None:
     from distributed import as_completed
 
+    if todo:
+        prepare_loops(spec)  # compiled here once (disk cache): the workers load the libraries, none compiles
     futures = {}
     call = uuid.uuid4().hex[:8]  # new keys per call: never a stale result of an earlier sweep's task
     home = _affinity(spec, todo, client)

@@ -37,7 +37,7 @@ __all__ = ["NMPC_CONTROLLERS", "loop_for", "law_result", "nmpc_result", "replay"
            "scaled_road", "REPLAY_BLOCK"]
 
 NMPC_CONTROLLERS = ("nmpc", "nmpc-nopreview")
-REPLAY_BLOCK = 250  #: NMPC samples per call of the compiled replay
+REPLAY_BLOCK = 50  #: NMPC samples per call of the compiled replay
 _REPLAYS = BoundedCache(4)
 _CONTACT = BoundedCache(8)
 
@@ -150,7 +150,12 @@ def _replay_function(problem, dt: float, n_plant: int, cap: int, jit: bool):
             x = step(x, U, T, G, R)
         one = ca.Function("replay_sample", [X, U, T, G, R], [ca.horzcat(*xs), ca.horzcat(*rds), ca.horzcat(*fcs), x],
                           ["x", "u", "table", "grid", "rd"], ["x_steps", "road", "F_c", "x_end"])
-        block = one.map("replay_block", "serial", REPLAY_BLOCK, [2, 3, 4], [])
+        # the samples called one by one in one graph: each call gets the table by pointer (a map would copy a
+        # shared input once per sample; see ``loop.unroll``)
+        Xb, Ub = ca.MX.sym("x", NX, REPLAY_BLOCK), ca.MX.sym("u", 2, REPLAY_BLOCK)
+        outs = [one(Xb[:, j], Ub[:, j], T, G, R) for j in range(REPLAY_BLOCK)]
+        block = ca.Function("replay_block", [Xb, Ub, T, G, R], [ca.horzcat(*[o[i] for o in outs]) for i in range(4)],
+                            ["x", "u", "table", "grid", "rd"], ["x_steps", "road", "F_c", "x_end"])
         (fn,), _ = compile_library([block], jit=jit, prefix="replay")
         return dense_call(fn)
 
