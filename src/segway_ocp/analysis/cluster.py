@@ -3,9 +3,11 @@ address. The sweep itself (``analysis.stability.run_sweep``) takes the Client.""
 
 from __future__ import annotations
 
+import uuid
+
 from .._casadi import usable_cores
 
-__all__ = ["WORKER_ENVIRON", "local_client", "connect"]
+__all__ = ["WORKER_ENVIRON", "local_client", "connect", "submit_tasks"]
 
 
 #: environment of the worker processes: Dask's defaults less MALLOC_TRIM_THRESHOLD_. Setting that variable (Dask
@@ -56,3 +58,31 @@ def connect(address: str, timeout: float = 5.0):
         msg = " ".join(str(exc).split()) or type(exc).__name__
         raise ConnectionError(f"cannot connect to the Dask scheduler at {address!r} within {timeout:g} s "
                               f"({msg[:160]})") from None
+
+
+def submit_tasks(client, fn, spec, tasks, finish, *, retries: int, group, name) -> None:
+    """Run ``fn(spec, task)`` for every task on the cluster; ``finish(task, result)`` as each one completes.
+
+    Tasks of one ``group(task)`` prefer one worker (round robin over the groups), so each worker builds only its
+    share of what they share; a busy or lost worker's tasks may still run elsewhere (``allow_other_workers``),
+    and a failed one is retried ``retries`` times. ``name(k, task)`` is the task's key, ``{call}`` in it
+    replaced by a fresh id per call (never a stale result of an earlier sweep). Ctrl-C (or any error) cancels
+    the cluster's remaining work before it propagates.
+    """
+    from distributed import as_completed
+
+    workers = sorted(client.scheduler_info().get("workers", {}))
+    groups = sorted({group(t) for t in tasks}, key=str)
+    where = {g: [workers[i % len(workers)]] for i, g in enumerate(groups)} if workers else {}
+    call = uuid.uuid4().hex[:8]
+    futures = {}
+    for k, task in enumerate(tasks):
+        fut = client.submit(fn, spec, task, key=name(k, task).replace("{call}", call), retries=retries,
+                            pure=False, workers=where.get(group(task)), allow_other_workers=True)
+        futures[fut] = task
+    try:
+        for fut in as_completed(list(futures)):
+            finish(futures[fut], fut.result())
+    except BaseException:  # KeyboardInterrupt included: stop the cluster's work before leaving
+        client.cancel(list(futures))
+        raise

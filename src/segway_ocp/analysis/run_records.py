@@ -135,9 +135,13 @@ def body_acceleration(problem: Problem, res: SimResult, *, contact: str = "switc
     return out
 
 
+_STATIC = BoundedCache(8)
+
+
 def static_load(problem: Problem) -> float:
     """The tyre force at the flat-road equilibrium [N] (``model.contact_force`` at ``start_state()``)."""
-    return float(contact_force(problem, "switching")(start_state(0.0, 0.0), np.zeros(2)))
+    return _STATIC.get(repr(problem), lambda: float(contact_force(problem, "switching")(start_state(0.0, 0.0),
+                                                                                     np.zeros(2))))
 
 
 def _num(value) -> float:

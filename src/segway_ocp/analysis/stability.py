@@ -64,7 +64,6 @@ import functools
 import json
 import math
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -81,7 +80,7 @@ from ..road import Road, class_table
 from . import checkpoints, comfort
 from . import stability_loop as _sl
 from .stability_nmpc import FlatAhead, nmpc_record, nmpc_run
-from .cluster import WORKER_ENVIRON, connect, local_client
+from .cluster import WORKER_ENVIRON, connect, local_client, submit_tasks
 from .run_records import (RUN_VARIABLES, ComfortStatus, body_acceleration, dtype_of, plant_trajectory, run_record,
                           static_load)
 from .stability_stats import CELL_VARIABLES, critical_speeds, summarize, summary_csv, wilson_interval
@@ -320,16 +319,16 @@ def _bank(spec: SweepSpec, road_class: str) -> list[Road]:
 
 
 def sweep_roads(spec: SweepSpec, road_class: str) -> tuple[list[Road], float]:
-    """The roads of ``road_class`` for every seed of the sweep, as a batch embeds them, and their height factor.
+    """The roads of ``road_class`` for every seed of the sweep, as the loop's table holds them, and their factor.
 
     Returns
     -------
     (roads, scale)
-        ISO 8608 roads (``Road.iso8608``, ``spec.road_length`` long, one per seed) and the factor [-] the batch
+        ISO 8608 roads (``Road.iso8608``, ``spec.road_length`` long, one per seed) and the factor [-] the loop
         multiplies their heights with. Where the problem's roads are linear in their height (faded, not
-        enveloped) the reference class's roads serve every class: ``scale = spec.scale(road_class)``, and one
-        bank (one compile) serves the whole sweep. A wheel envelope (``gradient`` problems, SPEC section 3a) is
-        not linear in the height: each class then has its own enveloped roads and ``scale = 1``.
+        enveloped) the reference class's roads serve every class: ``scale = spec.scale(road_class)``. A wheel
+        envelope (``gradient`` problems, SPEC section 3a) is not linear in the height: each class then has its
+        own enveloped roads and ``scale = 1`` (a table's columns: no compile of their own).
     """
     ref = _bank(spec, spec.ref_class)
     if "envelope_radius_m" not in ref[0].meta:
@@ -516,37 +515,13 @@ def _run_in_process(spec, todo, col: _Collector) -> None:
         check_interrupt()  # a Ctrl-C that CasADi turned into an error of its own still stops the sweep
 
 
-def _affinity(spec, todo, client):
-    """task -> [preferred worker]: the tasks that share compiled code go to one worker (a class's enveloped
-    road bank for the batched controllers, a speed's NMPC), so each worker compiles only its share; a busy
-    or lost worker's tasks may still run elsewhere (``allow_other_workers``)."""
-    workers = sorted(client.scheduler_info().get("workers", {}))
-    if not workers:
-        return lambda task: None
-    groups = sorted({(t.road_class if spec.controller in _BATCHED else t.speed_kmh) for t in todo}, key=str)
-    where = {g: workers[i % len(workers)] for i, g in enumerate(groups)}
-    return lambda task: [where[task.road_class if spec.controller in _BATCHED else task.speed_kmh]]
-
-
 def _run_on_dask(spec, todo, col: _Collector, client, retries: int) -> None:
-    from distributed import as_completed
-
     if todo:
         prepare_loops(spec)  # compiled here once (disk cache): the workers load the libraries, none compiles
-    futures = {}
-    call = uuid.uuid4().hex[:8]  # new keys per call: never a stale result of an earlier sweep's task
-    home = _affinity(spec, todo, client)
-    for k, task in enumerate(todo):
-        fut = client.submit(run_task, spec, task, key=f"stability-{spec.key()}-{call}-{k}-{task.road_class}-"
-                            f"{task.speed_kmh!r}-{task.seeds[0]}", retries=retries, pure=False,
-                            workers=home(task), allow_other_workers=True)
-        futures[fut] = task
-    try:
-        for fut in as_completed(list(futures)):
-            col.finish(futures[fut], fut.result())
-    except BaseException:  # KeyboardInterrupt included: stop the cluster's work before leaving
-        client.cancel(list(futures))
-        raise
+    # tasks sharing work (a class's road bank for the laws, a speed's NMPC loop) prefer one worker
+    group = (lambda t: t.road_class) if spec.controller in _BATCHED else (lambda t: t.speed_kmh)
+    submit_tasks(client, run_task, spec, todo, col.finish, retries=retries, group=group,
+                 name=lambda k, t: f"stability-{spec.key()}-{{call}}-{k}-{t.road_class}-{t.speed_kmh!r}-{t.seeds[0]}")
 
 
 def run_sweep(spec: SweepSpec, *, client=None, checkpoint: str | Path | None = None, resume: bool = True,

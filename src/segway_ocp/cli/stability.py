@@ -37,7 +37,7 @@ from . import common as cli
 __all__ = ["parse_speeds", "parse_classes", "output_stem", "main", "MAX_SEEDS", "MAX_RUN_SECONDS_PER_CELL"]
 
 PROG = "python -m segway_ocp.stability"
-MAX_SEEDS = 200  # road seeds per cell (all are compiled into one road bank)
+MAX_SEEDS = 200  # road seeds per cell (one batch of runs on the compiled loop, a road table column each)
 MAX_RUN_SECONDS_PER_CELL = 4000.0  # seeds x duration [s]: a cell's trajectories are held in memory at once
 
 
