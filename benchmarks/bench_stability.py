@@ -18,8 +18,9 @@ DLC, ISO 2631-1 comfort):
    ``--full`` timed end to end through the CLI;
 3. Dask: the same small sweep in-process and on a LocalCluster of 1 and 2 worker processes, cold (an empty disk
    cache, ``SEGWAY_OCP_CACHE`` set to a fresh folder, and fresh in-memory caches: every compile included, the
-   cluster's start-up too) and warm (a second sweep on the running cluster), side by side; the goal (2 workers
-   <= 10 % slower than in-process, cold) marked. The client compiles once before submitting
+   workers' start) and warm (a second sweep on the running cluster), side by side, the cluster's start-up
+   (``local_client``) timed apart and also added; the goal (2 workers <= 10 % slower than in-process, cold)
+   marked. The client compiles once before submitting
    (``stability.prepare_loops``); the workers load the libraries.
 
 The machine may be shared: the load average before and after is printed with the figures.
@@ -198,12 +199,12 @@ def bench_dask(controller: str, n_seeds: int, duration: float) -> dict:
             out[f"inprocess_{kind}_s"], out[f"inprocess_{kind}_cpu_s"] = time.perf_counter() - t0, _cpu() - c0
     for workers in (1, 2):
         with _cold_cache():  # the workers inherit the fresh SEGWAY_OCP_CACHE
-            c0, t0 = _cpu(), time.perf_counter()
+            t_start = time.perf_counter()
             client = st.local_client(workers)
+            out[f"dask{workers}_startup_s"] = time.perf_counter() - t_start
             try:
                 for kind in ("cold", "warm"):
-                    if kind == "warm":
-                        c0, t0 = _cpu(), time.perf_counter()
+                    c0, t0 = _cpu(), time.perf_counter()
                     w0 = sum(client.run(_cpu).values())
                     res = st.run_sweep(spec, client=client)
                     out[f"dask{workers}_{kind}_s"] = time.perf_counter() - t0
@@ -212,6 +213,9 @@ def bench_dask(controller: str, n_seeds: int, duration: float) -> dict:
             finally:
                 client.close()
                 client.cluster.close()
+        out[f"dask{workers}_cold_with_startup_s"] = out[f"dask{workers}_cold_s"] + out[f"dask{workers}_startup_s"]
+        out[f"dask{workers}_cold_with_startup_s_overhead"] = (out[f"dask{workers}_cold_with_startup_s"]
+                                                              / out["inprocess_cold_s"] - 1.0)
         for kind in ("cold", "warm"):
             for what in ("s", "cpu_s"):
                 out[f"dask{workers}_{kind}_{what}_overhead"] = (out[f"dask{workers}_{kind}_{what}"]
@@ -256,11 +260,13 @@ def _print(rec: dict) -> None:
         row = [f"{kind} {dk[f'dask{w}_{kind}_s']:6.1f} s ({100 * dk[f'dask{w}_{kind}_s_overhead']:+.0f} %) "
                f"[{dk[f'dask{w}_{kind}_cpu_s']:6.1f} s]" for kind in ("cold", "warm")]
         same = dk[f"dask{w}_cold_identical"] and dk[f"dask{w}_warm_identical"]
-        print(f"  LocalCluster {w} wkr  " + "   ".join(row) + f"   identical to in-process: {same}")
-    ov = dk["dask2_cold_s_overhead"]
-    print(f"  goal: 2 workers cold <= 10 % slower than in-process cold: {100 * ov:+.0f} %, "
-          f"{_mark(-ov, -0.10)}; 1 -> 2 workers: {dk['dask1_cold_s'] / dk['dask2_cold_s']:.2f}x cold, "
-          f"{dk['dask1_warm_s'] / dk['dask2_warm_s']:.2f}x warm")
+        print(f"  LocalCluster {w} wkr  " + "   ".join(row) + f"   identical to in-process: {same}; cluster "
+              f"start-up {dk[f'dask{w}_startup_s']:.1f} s apart (cold with it "
+              f"{dk[f'dask{w}_cold_with_startup_s']:.1f} s, {100 * dk[f'dask{w}_cold_with_startup_s_overhead']:+.0f} %)")
+    ov, ovs = dk["dask2_cold_s_overhead"], dk["dask2_cold_with_startup_s_overhead"]
+    print(f"  goal: 2 workers cold <= 10 % slower than in-process cold: {100 * ov:+.0f} %, {_mark(-ov, -0.10)} "
+          f"(the cluster started; with its start-up {100 * ovs:+.0f} %, {_mark(-ovs, -0.10)}); 1 -> 2 workers: "
+          f"{dk['dask1_cold_s'] / dk['dask2_cold_s']:.2f}x cold, {dk['dask1_warm_s'] / dk['dask2_warm_s']:.2f}x warm")
 
 
 def main(argv=None) -> int:
@@ -272,7 +278,8 @@ def main(argv=None) -> int:
     parser.add_argument("--controllers", default="lqr,nmpc,nmpc-nopreview", help="controllers of figure 1")
     parser.add_argument("--dask-controller", default="lqr", help="controller of the Dask sweep (default lqr)")
     parser.add_argument("--dask-seeds", type=int, default=20, help="seeds of the Dask sweep (default 20)")
-    parser.add_argument("--dask-duration", type=float, default=5.0, help="run length of the Dask sweep [s]")
+    parser.add_argument("--dask-duration", type=float, default=20.0,
+                        help="run length of the Dask sweep [s] (default 20)")
     parser.add_argument("--no-dask", action="store_true", help="skip the Dask figures")
     parser.add_argument("--full", default="", help="also time the default maps of these controllers (comma list)")
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON line")
