@@ -1,4 +1,4 @@
-"""The highest curb each controller survives at 5, 10, 15, 20 km/h (bisection on the height, 0.005 m).
+"""The highest curb each controller survives at 5, 10, 15, 20 km/h (search on the height, 0.005 m grid).
 
     python benchmarks/curb_limits.py                         # transporter, gradient law, lqr, nmpc, nmpc-nopreview
     python benchmarks/curb_limits.py --road bump:0.5         # a bump 0.5 m long instead
@@ -6,7 +6,7 @@
 
 Each run starts upright (theta0 = 0, SPEC section 3a's start state) on a flat road with the obstacle at 10 m and
 lasts until 5 s after the wheel reaches it (``analysis.obstacles``); the survived height and the next grid
-height (which falls) are both run. The same as ``python -m segway_ocp.stability --road curb --controller ...``;
+height (which falls) are both run; 8 heights per batch on the compiled loop. The same as ``python -m segway_ocp.stability --road curb --controller ...``;
 this script adds the run count and wall time per controller.
 """
 

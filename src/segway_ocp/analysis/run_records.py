@@ -14,7 +14,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from .._casadi import BoundedCache, compiled_function, dense_call, digest
+from .._casadi import BoundedCache, compile_library, dense_call, digest
 from ..controllers import start_state
 from ..model import body_acceleration as model_body_acceleration
 from ..model import contact_force
@@ -90,13 +90,16 @@ _ACC_BLOCK = 4096  # samples per evaluation of the compiled, mapped acceleration
 
 
 def _acceleration_function(problem: Problem, contact: str) -> ca.Function:
-    """``model.body_acceleration`` mapped over ``_ACC_BLOCK`` samples, JIT-compiled when possible."""
+    """``model.body_acceleration`` mapped over ``_ACC_BLOCK`` samples, compiled when possible into a library
+    cached on disk (``_casadi.compile_library``: a second process, a Dask worker, loads it without gcc)."""
 
     def build():
         f = model_body_acceleration(problem, contact)
         x, u, rd = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("road", 2)
-        fn, _ = compiled_function("body_acceleration", [x, u, rd], [f(x, u, rd)], ["x", "u", "road"], ["a_body"])
-        return fn.map(_ACC_BLOCK)
+        one = ca.Function("body_acceleration", [x, u, rd], [f(x, u, rd)], ["x", "u", "road"], ["a_body"])
+        (fn,), _ = compile_library([one.map("body_acceleration_block", "serial", _ACC_BLOCK, [], [])],
+                                   prefix="body_acceleration")
+        return fn
 
     return _ACCELERATION.get(digest(repr(problem), contact), build)
 

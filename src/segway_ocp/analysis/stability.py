@@ -81,6 +81,7 @@ from . import checkpoints, comfort
 from . import stability_loop as _sl
 from .stability_nmpc import FlatAhead, nmpc_record, nmpc_run
 from .cluster import WORKER_ENVIRON, connect, local_client, submit_tasks
+from .run_records import _acceleration_function as body_acceleration_function
 from .run_records import (RUN_VARIABLES, ComfortStatus, body_acceleration, dtype_of, plant_trajectory, run_record,
                           static_load)
 from .stability_stats import CELL_VARIABLES, critical_speeds, summarize, summary_csv, wilson_interval
@@ -377,7 +378,9 @@ def prepare_loops(spec: SweepSpec) -> float:
         _sl.loop_for(spec, cap, 0.0, _feedback(spec, spec.speeds_kmh[0] / 3.6))
     else:
         for v in spec.speeds_kmh:
-            _sl.loop_for(spec, cap, v / 3.6)
+            loop = _sl.loop_for(spec, cap, v / 3.6)
+        _sl.prepare_replay(spec, loop, cap)
+    body_acceleration_function(spec.problem, "switching")  # the records' compiled library
     return time.perf_counter() - t0
 
 

@@ -34,7 +34,7 @@ from ..road import Road
 from .run_records import _REPLAY_RTOL, ComfortStatus, run_record, undefined_comfort
 
 __all__ = ["NMPC_CONTROLLERS", "loop_for", "law_result", "nmpc_result", "replay", "batch_records",
-           "scaled_road", "REPLAY_BLOCK"]
+           "scaled_road", "prepare_replay", "REPLAY_BLOCK"]
 
 NMPC_CONTROLLERS = ("nmpc", "nmpc-nopreview")
 REPLAY_BLOCK = 50  #: NMPC samples per call of the compiled replay
@@ -160,6 +160,11 @@ def _replay_function(problem, dt: float, n_plant: int, cap: int, jit: bool):
         return dense_call(fn)
 
     return _REPLAYS.get(digest("replay", params(problem), dt, n_plant, cap, jit), build)
+
+
+def prepare_replay(spec, loop: CompiledLoop, capacity: int) -> None:
+    """Build (compile or load) the replay of ``loop``'s runs on road tables of ``capacity``."""
+    _replay_function(loop.problem, loop.plant_dt, int(round(loop.sample_time / loop.plant_dt)), capacity, spec.jit)
 
 
 def replay(spec, loop: CompiledLoop, tab: RoadTable, res: SimResult, run: Run) -> SimResult | None:
