@@ -319,8 +319,9 @@ def obstacle_run(spec: ObstacleSpec, height: float, speed_kmh: float) -> Obstacl
 
 
 def reference_run(spec: ObstacleSpec, height: float, speed_kmh: float) -> ObstacleRun:
-    """``obstacle_run`` through the Python loops on the run's own road (``obstacle_road``): ``simulate.simulate``
-    on CasADi's virtual machine for a law, ``stability_nmpc.nmpc_run`` (``nmpc.run_nmpc``) for the NMPC."""
+    """``obstacle_run`` (``height`` [m], ``speed_kmh`` [km/h]) through the Python loops on the run's own road
+    (``obstacle_road``): ``simulate.simulate`` on CasADi's virtual machine for a law, ``stability_nmpc.nmpc_run``
+    (``nmpc.run_nmpc``) for the NMPC."""
     road, duration = obstacle_road(spec, height, speed_kmh)
     v = speed_kmh / 3.6
     run = _run_spec(spec, duration)

@@ -104,7 +104,7 @@ def _finish(loop, b, i, x, u, road, F_c, sat, duration, cfg) -> SimResult:
 
 
 def law_result(loop: CompiledLoop, tab: RoadTable, b: LoopBatch, i: int, duration: float) -> SimResult:
-    """Run ``i`` of a law's batch as ``simulate`` gives it: every plant step, the road and tyre force at each
+    """Run ``i`` of a law's batch (``duration`` [s] asked) as ``simulate`` gives it: every plant step, the road and tyre force at each
     state (the final one's evaluated here), the last input held over the final sample."""
     run, m = b.runs[i], int(b.samples[i])
     o = b.outputs
@@ -120,7 +120,7 @@ def law_result(loop: CompiledLoop, tab: RoadTable, b: LoopBatch, i: int, duratio
 
 
 def nmpc_result(loop: CompiledLoop, tab: RoadTable, b: LoopBatch, i: int, duration: float) -> SimResult:
-    """Run ``i`` of an NMPC batch as ``run_nmpc`` gives it: the samples (the state that fell included), the road
+    """Run ``i`` of an NMPC batch (``duration`` [s] asked) as ``run_nmpc`` gives it: the samples (the state that fell included), the road
     and tyre force at each, the last input held."""
     run, m = b.runs[i], int(b.samples[i])
     x, U = b.x[i, :, :m + 1], b.u[i, :, :m]
@@ -209,7 +209,7 @@ def replay(spec, loop: CompiledLoop, tab: RoadTable, res: SimResult, run: Run) -
 
 def batch_records(spec, loop: CompiledLoop, tab: RoadTable, runs: list, duration: float,
                   progress=None) -> tuple[list[dict], LoopBatch]:
-    """Run a batch on ``loop`` and return every run's ``RUN_VARIABLES`` record (and the batch).
+    """Run a batch of ``duration`` [s] on ``loop``; every run's ``RUN_VARIABLES`` record (and the batch).
 
     NMPC runs that did not fall get their comfort and DLC from ``replay`` (``ComfortStatus.REPLAY_MISMATCH``
     if the replay is not the run); the laws' from their own steps.

@@ -10,9 +10,9 @@ line, exit status 130, finished cells kept, temporary files removed.
 (``analysis.stability_compare``; checkpoints per controller, class and speed) and writes them as one NetCDF with
 a ``controller`` dimension, one CSV, one JSON and one figure (the maps side by side, the P(fall) difference to
 the first controller, the critical speed per class of each). ``--road curb`` or ``--road bump:L`` computes the
-obstacle map instead (``analysis.obstacles``): the highest obstacle each controller survives per speed, by
-bisection on the height (``--resolution``, default 0.005 m), from theta0 = 0 unless ``--theta0`` is given; it
-runs in this process (``--scheduler`` is not used for it).
+obstacle map instead (``analysis.obstacles``): the highest obstacle each controller survives per speed, by a
+search on the height grid (``--resolution``, default 0.005 m; 8 heights per batch on the compiled loop), from
+theta0 = 0 unless ``--theta0`` is given; it runs in this process (``--scheduler`` is not used for it).
 """
 
 from __future__ import annotations
