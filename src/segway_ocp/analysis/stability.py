@@ -290,8 +290,10 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
 # controllers, roads
 
 _GAINS = BoundedCache(64)  # LQR gains per (problem, speed)
-_ROADS = BoundedCache(2)  # the sweep's reference roads and one class's (enveloped) roads
-_TABLES = BoundedCache(2)  # their road tables
+# the reference roads and every class's (enveloped) roads, and their tables: the NMPC's tasks go speed by speed,
+# each speed through every class (the default map: 8 classes x 20 roads, about 200 MB of tables)
+_ROADS = BoundedCache(9)
+_TABLES = BoundedCache(8)
 
 
 def _controller_setup(spec: SweepSpec) -> str:
