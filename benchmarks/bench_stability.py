@@ -262,7 +262,8 @@ def _print(rec: dict) -> None:
         same = dk[f"dask{w}_cold_identical"] and dk[f"dask{w}_warm_identical"]
         print(f"  LocalCluster {w} wkr  " + "   ".join(row) + f"   identical to in-process: {same}; cluster "
               f"start-up {dk[f'dask{w}_startup_s']:.1f} s apart (cold with it "
-              f"{dk[f'dask{w}_cold_with_startup_s']:.1f} s, {100 * dk[f'dask{w}_cold_with_startup_s_overhead']:+.0f} %)")
+              f"{dk[f'dask{w}_cold_with_startup_s']:.1f} s, "
+              f"{100 * dk[f'dask{w}_cold_with_startup_s_overhead']:+.0f} %)")
     ov, ovs = dk["dask2_cold_s_overhead"], dk["dask2_cold_with_startup_s_overhead"]
     print(f"  goal: 2 workers cold <= 10 % slower than in-process cold: {100 * ov:+.0f} %, {_mark(-ov, -0.10)} "
           f"(the cluster started; with its start-up {100 * ovs:+.0f} %, {_mark(-ovs, -0.10)}); 1 -> 2 workers: "

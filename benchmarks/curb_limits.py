@@ -6,8 +6,9 @@
 
 Each run starts upright (theta0 = 0, SPEC section 3a's start state) on a flat road with the obstacle at 10 m and
 lasts until 5 s after the wheel reaches it (``analysis.obstacles``); the survived height and the next grid
-height (which falls) are both run; 8 heights per batch on the compiled loop. The same as ``python -m segway_ocp.stability --road curb --controller ...``;
-this script adds the run count and wall time per controller.
+height (which falls) are both run; 8 heights per batch on the compiled loop. The same as
+``python -m segway_ocp.stability --road curb --controller ...``; this script adds the run count and wall time per
+controller.
 """
 
 from __future__ import annotations

@@ -43,7 +43,8 @@ from .stability import _feedback
 from .stability_nmpc import nmpc_run
 
 __all__ = ["BoundStatus", "Bisection", "ObstacleSpec", "ObstacleRun", "highest_passing", "highest_passing_batched",
-           "obstacle_road", "obstacle_run", "obstacle_runs", "reference_run", "obstacle_limit", "obstacle_limits", "OBSTACLE_CONTROLLERS"]
+           "obstacle_road", "obstacle_run", "obstacle_runs", "reference_run", "obstacle_limit", "obstacle_limits",
+           "OBSTACLE_CONTROLLERS"]
 
 #: controllers of the obstacle maps
 OBSTACLE_CONTROLLERS = ("lqr", "pd", "nmpc", "nmpc-nopreview")

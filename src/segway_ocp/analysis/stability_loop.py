@@ -104,8 +104,8 @@ def _finish(loop, b, i, x, u, road, F_c, sat, duration, cfg) -> SimResult:
 
 
 def law_result(loop: CompiledLoop, tab: RoadTable, b: LoopBatch, i: int, duration: float) -> SimResult:
-    """Run ``i`` of a law's batch (``duration`` [s] asked) as ``simulate`` gives it: every plant step, the road and tyre force at each
-    state (the final one's evaluated here), the last input held over the final sample."""
+    """Run ``i`` of a law's batch (``duration`` [s] asked) as ``simulate`` gives it: every plant step, the road
+    and tyre force at each state (the final one's evaluated here), the last input held over the final sample."""
     run, m = b.runs[i], int(b.samples[i])
     o = b.outputs
     x = b.x[i, :, :m + 1]
@@ -120,8 +120,8 @@ def law_result(loop: CompiledLoop, tab: RoadTable, b: LoopBatch, i: int, duratio
 
 
 def nmpc_result(loop: CompiledLoop, tab: RoadTable, b: LoopBatch, i: int, duration: float) -> SimResult:
-    """Run ``i`` of an NMPC batch (``duration`` [s] asked) as ``run_nmpc`` gives it: the samples (the state that fell included), the road
-    and tyre force at each, the last input held."""
+    """Run ``i`` of an NMPC batch (``duration`` [s] asked) as ``run_nmpc`` gives it: the samples (the state that
+    fell included), the road and tyre force at each, the last input held."""
     run, m = b.runs[i], int(b.samples[i])
     x, U = b.x[i, :, :m + 1], b.u[i, :, :m]
     road = scaled_road(tab, run)
