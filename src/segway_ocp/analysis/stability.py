@@ -294,6 +294,7 @@ _GAINS = BoundedCache(64)  # LQR gains per (problem, speed)
 # each speed through every class (the default map: 8 classes x 20 roads, about 200 MB of tables)
 _ROADS = BoundedCache(9)
 _TABLES = BoundedCache(8)
+_ENVELOPED = BoundedCache(8)
 
 
 def _controller_setup(spec: SweepSpec) -> str:
@@ -333,10 +334,19 @@ def sweep_roads(spec: SweepSpec, road_class: str) -> tuple[list[Road], float]:
         envelope (``gradient`` problems, SPEC section 3a) is not linear in the height: each class then has its
         own enveloped roads and ``scale = 1`` (a table's columns: no compile of their own).
     """
-    ref = _bank(spec, spec.ref_class)
-    if "envelope_radius_m" not in ref[0].meta:
-        return ref, spec.scale(road_class)
+    if not _enveloped(spec.problem):
+        return _bank(spec, spec.ref_class), spec.scale(road_class)
     return _bank(spec, road_class), 1.0
+
+
+def _enveloped(problem: Problem) -> bool:
+    """Whether the problem's ISO roads carry a wheel envelope (a short probe road of the smoothest class)."""
+    def probe():
+        table = class_table(problem)
+        ref = min(table, key=lambda c: (table[c], c))
+        return "envelope_radius_m" in Road.iso8608(ref, 20.0, seed=0, problem=problem).meta
+
+    return _ENVELOPED.get(repr(problem), probe)
 
 
 def sweep_table(spec: SweepSpec, classes) -> tuple[RoadTable, dict]:
