@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import ctypes
 import hashlib
 import os
 import shutil
@@ -23,7 +24,8 @@ import casadi as ca
 import numpy as np
 
 __all__ = ["jit_options", "compiled_function", "rk4", "usable_cores", "dense_call", "digest", "BoundedCache",
-           "cache_dir", "compile_library", "LIBRARY_CFLAGS", "noted_interrupts", "check_interrupt"]
+           "cache_dir", "compile_library", "compile_entries", "CEntry", "LIBRARY_CFLAGS", "noted_interrupts",
+           "check_interrupt"]
 
 LIBRARY_CFLAGS = ("-O2", "-march=native", "-shared", "-fPIC")
 
@@ -198,33 +200,119 @@ def compile_library(fns: list, *, jit: bool = True, prefix: str = "lib", on_comp
     (list of casadi.Function, bool)
         The loaded Functions (same order) and whether they are compiled; a failed gcc gives ``(fns, False)``.
     """
-    if not jit or shutil.which("gcc") is None:
+    lib = _library(fns, jit, prefix, on_compile, cflags)
+    if lib is None:
         return list(fns), False
+    return [ca.external(f.name(), str(lib)) for f in fns], True
+
+
+def compile_entries(fns: list, *, jit: bool = True, prefix: str = "lib", on_compile=None,
+                    cflags: tuple = LIBRARY_CFLAGS) -> tuple[list, bool, list]:
+    """``compile_library`` plus each Function's C entry point (``CEntry``; None when not compiled)."""
+    lib = _library(fns, jit, prefix, on_compile, cflags)
+    if lib is None:
+        return list(fns), False, [None] * len(fns)
+    return [ca.external(f.name(), str(lib)) for f in fns], True, [CEntry(lib, f) for f in fns]
+
+
+def _library(fns, jit, prefix, on_compile, cflags) -> Path | None:
+    """The cached library of ``fns`` (built when missing), or None (no jit, no gcc, or gcc failed)."""
+    if not jit or shutil.which("gcc") is None:
+        return None
     key = digest(ca.__version__, tuple(cflags), *[f.serialize() for f in fns])[:20]
     lib = cache_dir() / f"{prefix}_{key}.so"
-    if not lib.exists():
-        if on_compile is not None:
-            on_compile()
-        lib.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(prefix="segway_ocp_lib_") as tmp:
-            gen = ca.CodeGenerator("segway_lib.c", {"with_header": False})
-            for f in fns:
-                gen.add(f)
-            gen.generate(tmp + os.sep)
-            so = Path(tmp) / "segway_lib.so"
-            try:
-                run = subprocess.run(["gcc", *cflags, "-o", str(so), str(Path(tmp) / "segway_lib.c"), "-lm"],
-                                     capture_output=True)
-            except OSError:
-                return list(fns), False
-            if run.returncode == -signal.SIGINT:  # Ctrl-C reached gcc first: stop, never fall back to the VM
-                raise KeyboardInterrupt
-            if run.returncode != 0:
-                return list(fns), False  # the caller reports compiled = False
-            part = lib.with_name(f".{lib.name}.{os.getpid()}.tmp")
-            shutil.copyfile(so, part)
-            os.replace(part, lib)  # atomic: a concurrent build never sees half a library
-    return [ca.external(f.name(), str(lib)) for f in fns], True
+    if lib.exists():
+        return lib
+    if on_compile is not None:
+        on_compile()
+    lib.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="segway_ocp_lib_") as tmp:
+        gen = ca.CodeGenerator("segway_lib.c", {"with_header": False})
+        for f in fns:
+            gen.add(f)
+        gen.generate(tmp + os.sep)
+        so = Path(tmp) / "segway_lib.so"
+        try:
+            run = subprocess.run(["gcc", *cflags, "-o", str(so), str(Path(tmp) / "segway_lib.c"), "-lm"],
+                                 capture_output=True)
+        except OSError:
+            return None
+        if run.returncode == -signal.SIGINT:  # Ctrl-C reached gcc first: stop, never fall back to the VM
+            raise KeyboardInterrupt
+        if run.returncode != 0:
+            return None  # the caller reports compiled = False
+        part = lib.with_name(f".{lib.name}.{os.getpid()}.tmp")
+        shutil.copyfile(so, part)
+        os.replace(part, lib)  # atomic: a concurrent build never sees half a library
+    return lib
+
+
+class CEntry:
+    """The C entry point of a Function in a library of ``compile_entries``, called through ctypes.
+
+    Inputs and outputs are dense float64 buffers passed by address (nothing is copied), and ctypes releases
+    the GIL during the call, so threads evaluate in parallel, each with its own ``workspace()``.
+    """
+
+    def __init__(self, lib: Path, fn: ca.Function):
+        dll = ctypes.CDLL(str(lib))
+        name = fn.name()
+        self.name, self.n_in, self.n_out = name, fn.n_in(), fn.n_out()
+        for i in range(fn.n_in()):
+            if not fn.sparsity_in(i).is_dense():
+                raise ValueError(f"input {fn.name_in(i)} of {name} is sparse; CEntry needs dense inputs")
+        for j in range(fn.n_out()):
+            if not fn.sparsity_out(j).is_dense():
+                raise ValueError(f"output {fn.name_out(j)} of {name} is sparse; CEntry needs dense outputs")
+        self.nnz_in = [fn.nnz_in(i) for i in range(fn.n_in())]
+        self.nnz_out = [fn.nnz_out(j) for j in range(fn.n_out())]
+        int_size = getattr(dll, "segway_lib_casadi_int_size", None)
+        if int_size is not None and int_size() != ctypes.sizeof(ctypes.c_longlong):
+            raise ValueError(f"{lib.name}: casadi_int is not 64-bit; CEntry cannot call it")
+        sz = [ctypes.c_longlong() for _ in range(4)]
+        getattr(dll, f"{name}_work")(*[ctypes.byref(v) for v in sz])
+        self.sizes = tuple(int(v.value) for v in sz)  # arg, res, iw, w
+        self._eval = getattr(dll, name)
+        self._eval.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
+        self._eval.restype = ctypes.c_int
+        self._checkout = getattr(dll, f"{name}_checkout", None)
+        self._release = getattr(dll, f"{name}_release", None)
+        getattr(dll, f"{name}_incref", lambda: None)()
+        self._dll = dll  # keeps the library loaded
+
+    def workspace(self) -> "CWorkspace":
+        """Argument/result pointer arrays and work vectors for one thread (not shared between threads)."""
+        return CWorkspace(self)
+
+
+class CWorkspace:
+    """One thread's buffers for a ``CEntry``: ``ws(ins, outs)`` evaluates with buffer addresses (ints)."""
+
+    def __init__(self, entry: CEntry):
+        n_arg, n_res, n_iw, n_w = entry.sizes
+        self.entry = entry
+        self.arg = (ctypes.c_void_p * max(1, n_arg, entry.n_in))()
+        self.res = (ctypes.c_void_p * max(1, n_res, entry.n_out))()
+        self.iw = np.zeros(max(1, n_iw), dtype=np.int64)
+        self.w = np.zeros(max(1, n_w))
+        self.mem = entry._checkout() if entry._checkout is not None else 0
+        self._ptrs = (ctypes.addressof(self.arg), ctypes.addressof(self.res), self.iw.ctypes.data,
+                      self.w.ctypes.data)
+
+    def __call__(self, ins, outs) -> None:
+        """Evaluate: ``ins``/``outs`` are addresses of dense float64 buffers of the Function's sizes."""
+        arg, res = self.arg, self.res
+        for i, a in enumerate(ins):
+            arg[i] = a
+        for j, r in enumerate(outs):
+            res[j] = r
+        if self.entry._eval(*self._ptrs, self.mem):
+            raise RuntimeError(f"the compiled {self.entry.name} returned an error")
+
+    def __del__(self):
+        rel = getattr(self.entry, "_release", None)
+        if rel is not None:
+            rel(self.mem)
 
 
 # Ctrl-C while compiled CasADi code runs: CasADi may turn the KeyboardInterrupt into an error of its own that

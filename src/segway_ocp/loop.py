@@ -20,12 +20,13 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-from ._casadi import BoundedCache, compile_library, digest
+from ._casadi import BoundedCache, compile_entries, dense_call, digest
 from .controllers import Controller
 from .model import contact_force, ode, params
 from .problem import Problem
@@ -33,13 +34,15 @@ from .results import RunStatus
 from .road import Road, RoadError
 
 __all__ = ["RoadTable", "road_table", "locate", "spline", "plant_sample", "guards", "law_sample", "unroll",
-           "road_at", "law_chunk", "LAW_OUTPUTS", "LAW_BLOCK", "STOPPED", "NX", "NU"]
+           "road_at", "law_chunk", "LAW_OUTPUTS", "LAW_BLOCK", "STOPPED", "NX", "NU", "ChunkBatch", "run_chunks",
+           "STATE", "STOP"]
 
 NX, NU = 6, 2
 LAW_OUTPUTS = ("x", "u", "road", "F_c", "run_status", "saturated", "bad_u")
 STOPPED = -1.0  #: run status of a sample after the run has stopped (not a RunStatus)
 LAW_BLOCK = (25, 40)  #: a law's chunk: 25 samples unrolled, 40 times (1000 samples per call)
 _CHUNKS = BoundedCache(6)
+LOOP_CFLAGS = ("-O3", "-march=native", "-shared", "-fPIC")  #: gcc flags of the loops' libraries (no fast-math)
 _FINITE_BOUND = 1e8  # a state entry beyond this counts as divergence [SI] (as in simulate and run_nmpc)
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -198,33 +201,36 @@ def road_at(T, G, R):
 
 
 def law_chunk(problem: Problem, ctrl: Controller, dt: float, n_steps: int, cap: int, fall: float, jit: bool,
-              on_compile=None, compiler=None, cache: BoundedCache | None = None):
+              on_compile=None, compiler=None, cache: BoundedCache | None = None, cflags: tuple | None = None):
     """The compiled chunk of ``LAW_BLOCK`` samples of a law (cached in memory and on disk).
 
     ``dt`` [s] the plant step, ``n_steps`` steps per sample, ``fall`` the fall angle [rad]. ``compiler(fn,
-    jit) -> (fn, compiled)`` replaces the disk-cached library (``_casadi.compile_library``) and ``cache`` the
-    module's in-memory cache (``simulate`` JIT-compiles in its own cache).
+    jit) -> (fn, compiled)`` replaces the disk-cached library (``_casadi.compile_entries`` with ``cflags``,
+    default ``LOOP_CFLAGS``) and ``cache`` the module's in-memory cache.
 
     Returns
     -------
-    (casadi.Function, bool, float)
-        The chunk ``(z, k, fault, run, c, table, grid) -> (z_next, *LAW_OUTPUTS)``, whether it is compiled, and
-        its build time [s] (of the first build, when cached).
+    (casadi.Function, bool, float, CEntry or None)
+        The chunk ``(z, k, fault, run, c, table, grid) -> (z_next, *LAW_OUTPUTS)``, whether it is compiled, its
+        build time [s] (of the first build, when cached) and its C entry point (for ``run_chunks``).
     """
-    key = digest("law", params(problem), problem.limits, ctrl.fn.serialize(), cap, dt, n_steps, fall, jit)
+    flags = LOOP_CFLAGS if cflags is None else tuple(cflags)
+    key = digest("law", params(problem), problem.limits, ctrl.fn.serialize(), cap, dt, n_steps, fall, jit,
+                 compiler is None, flags)
 
     def build():
         t0 = time.perf_counter()
         sample = law_sample(problem, ctrl, dt * n_steps, n_steps, cap, fall)
         chunk = unroll(unroll(sample, LAW_BLOCK[0], "law_block"), LAW_BLOCK[1], "law_chunk")
+        entry = None
         if compiler is not None:
             fn, compiled = compiler(chunk, jit)
         else:
-            (fn,), compiled = compile_library([chunk], jit=jit, prefix="loop_law", on_compile=on_compile)
-        return fn, compiled, time.perf_counter() - t0
+            (fn,), compiled, (entry,) = compile_entries([chunk], jit=jit, prefix="loop_law", on_compile=on_compile,
+                                                        cflags=flags)
+        return fn, compiled, time.perf_counter() - t0, entry
 
     return (_CHUNKS if cache is None else cache).get(key, build)
-
 
 
 def unroll(fn: ca.Function, m: int, name: str) -> ca.Function:
@@ -239,3 +245,125 @@ def unroll(fn: ca.Function, m: int, name: str) -> ca.Function:
         for r, o in zip(rows, out[1:]):
             r.append(o)
     return ca.Function(name, ins, [z] + [ca.horzcat(*r) for r in rows], fn.name_in(), fn.name_out())
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the driver: chunks of every run, runs on threads, outputs written in place
+
+STATE, STOP = "state", "stop"  #: fills of a chunk never evaluated (its run had stopped): frozen state / STOPPED
+
+
+@dataclass
+class ChunkBatch:
+    """The inputs of a batch of runs for ``run_chunks`` (every array dense float64, C order).
+
+    Attributes
+    ----------
+    z : ndarray (runs, nz)
+        Start of the loop state of each run (its row ``alive`` is the alive flag).
+    run : ndarray (runs, 4)
+        [v, a, j, flag] of each run (j the road index within the run's table column: 0).
+    c : ndarray (runs, nc)
+        Controller parameters of each run.
+    faults : ndarray (runs, chunks * m)
+        Per-sample fault flags.
+    columns : list of ndarray
+        Each run's road column (capacity doubles; a view into the road table, not a copy).
+    grid : ndarray (2,)
+        [n, ds] of the table.
+    """
+
+    z: np.ndarray
+    run: np.ndarray
+    c: np.ndarray
+    faults: np.ndarray
+    columns: list
+    grid: np.ndarray
+
+
+def run_chunks(fn: ca.Function, entry, batch: ChunkBatch, n_chunks: int, fills: tuple, *, alive: int = NX,
+               threads: int = 1, progress=None):
+    """Evaluate ``n_chunks`` chunks of ``fn`` (``(z, k, fault, run, c, table, grid) -> (z_next, *outputs)``)
+    for every run: runs split over ``threads`` threads, each output written in place.
+
+    ``entry`` is ``fn``'s ``_casadi.CEntry`` (called through ctypes with the buffers' addresses: no copies, the
+    GIL released) or None (``fn`` called through ``dense_call``, serially). A run whose alive flag is 0 after
+    a chunk is not evaluated again; its later samples are filled per output (``fills``: ``STATE`` the frozen
+    loop state's rows, ``STOP`` ``STOPPED``, else 0). ``progress(q)`` is called after chunk q (0-based).
+
+    Returns
+    -------
+    (ndarray (runs, nz), list of ndarray (runs, 1 + chunks * m, rows), int)
+        The loop states after the last chunk, the outputs (sample-major: a CasADi (rows, m) block per chunk,
+        written from sample 1 on; sample 0 holds the start state's first rows), and the chunks evaluated.
+    """
+    nr, nz = batch.z.shape
+    m = fn.size2_in(1)
+    for a in (batch.run, batch.c, batch.faults, batch.grid, *batch.columns):
+        if not (a.dtype == np.float64 and a.flags.c_contiguous):
+            raise ValueError("run_chunks needs dense float64 C-order arrays (their addresses are passed)")
+    rows = [fn.size1_out(j) for j in range(1, fn.n_out())]
+    outs = [np.empty((nr, 1 + n_chunks * m, r)) for r in rows]
+    zbuf = [np.array(batch.z, dtype=float, order="C"), np.empty((nr, nz))]  # batch.z is left as given
+    for o in outs:
+        o[:, 0] = zbuf[0][:, :o.shape[2]]
+    ks = np.arange(n_chunks * m, dtype=float)
+    live = np.ones(nr, bool)
+    groups = [g for g in np.array_split(np.arange(nr), max(1, min(threads, nr))) if g.size]
+    workers = [_Worker(fn, entry, batch, outs, zbuf, ks, m) for _ in groups]
+    pool = ThreadPoolExecutor(len(groups)) if len(groups) > 1 else None
+    q = 0
+    try:
+        for q in range(n_chunks):
+            jobs = [(w, g[live[g]]) for w, g in zip(workers, groups)]
+            if pool is None:
+                jobs[0][0].step(jobs[0][1], q)
+            else:
+                for f in [pool.submit(w.step, g, q) for w, g in jobs]:
+                    f.result()
+            src = zbuf[(q + 1) % 2]
+            stopped = live & (src[:, alive] < 0.5)
+            for i in np.flatnonzero(stopped):
+                _fill(outs, fills, src[i], i, 1 + (q + 1) * m)
+            live &= ~stopped
+            if progress is not None:
+                progress(q)
+            if not live.any():
+                break
+            zbuf[q % 2][~live] = src[~live]  # stopped runs keep their state in both buffers
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    return zbuf[(q + 1) % 2], outs, q + 1
+
+
+def _fill(outs, fills, z, i, start):
+    """Samples from ``start`` on of run ``i`` (never evaluated: it stopped) as ``fills`` says."""
+    for o, how in zip(outs, fills):
+        o[i, start:] = z[:o.shape[2]] if how == STATE else (STOPPED if how == STOP else 0.0)
+
+
+class _Worker:
+    """One thread's calls: a ``CWorkspace`` with the buffers' addresses, or ``dense_call``."""
+
+    def __init__(self, fn, entry, batch, outs, zbuf, ks, m):
+        self.fn, self.batch, self.outs, self.zbuf, self.ks, self.m = fn, batch, outs, zbuf, ks, m
+        self.ws = entry.workspace() if entry is not None else None
+        self.call = dense_call(fn) if entry is None else None
+
+    def step(self, runs, q):
+        b, m, zin, zout = self.batch, self.m, self.zbuf[q % 2], self.zbuf[(q + 1) % 2]
+        if self.ws is not None:
+            f8 = 8  # bytes per double
+            kp = self.ks.ctypes.data + f8 * q * m
+            for i in runs:
+                ins = (zin[i].ctypes.data, kp, b.faults[i].ctypes.data + f8 * q * m, b.run[i].ctypes.data,
+                       b.c[i].ctypes.data, b.columns[i].ctypes.data, b.grid.ctypes.data)
+                self.ws(ins, [zout[i].ctypes.data] + [o[i, 1 + q * m].ctypes.data for o in self.outs])
+            return
+        for i in runs:
+            res = self.call(zin[i], self.ks[q * m:(q + 1) * m][None, :], b.faults[i, q * m:(q + 1) * m][None, :],
+                            b.run[i], b.c[i], b.columns[i], b.grid)
+            zout[i] = np.ravel(res[0])
+            for o, r in zip(self.outs, res[1:]):
+                o[i, 1 + q * m:1 + (q + 1) * m] = np.asarray(r).T

@@ -46,7 +46,7 @@ from ._casadi import BoundedCache, compiled_function, dense_call, digest, jit_op
 from ._cvodes import EVENT_CAP, CvodesSampler
 from .controllers import Controller, Run, as_controller, as_run, batch_runs, linear_feedback, pd_balance, \
     start_state
-from .loop import law_chunk, road_table
+from .loop import LAW_OUTPUTS, STATE, STOP, ChunkBatch, law_chunk, road_table, run_chunks
 from .model import contact_force, ode, params
 from .problem import Problem
 from .results import RunStatus, SimResult
@@ -312,31 +312,28 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
 
 
 def _run_table(problem, road, n, h, how, ctrl, x0, progress):
-    """A compiled law, switching contact: ``loop.law_chunk``, the road a table input (no compile per road)."""
+    """A compiled law, switching contact: ``loop.law_chunk``, the road a table input (no compile per road),
+    evaluated by ``loop.run_chunks`` (the road column read in place)."""
     dt, n_sub, _, _, fall, jit, _ = how
     tab = road_table([road])
-    fn, compiled, build_s = law_chunk(problem, ctrl, dt, n_sub, tab.capacity, fall, jit, compiler=lambda f, j: \
-        compiled_function(f.name(), f.mx_in(), f.call(f.mx_in()), f.name_in(), f.name_out(), j), cache=_CHUNKS)
-    call = dense_call(fn)
+    fn, compiled, build_s, entry = law_chunk(problem, ctrl, dt, n_sub, tab.capacity, fall, jit)
     m = fn.size2_in(1)
-    z = np.append(x0, 1.0)
+    n_chunks = -(-n // m)
     c = ctrl.c if ctrl.c.size else np.zeros(1)
-    run = np.array([0.0, 1.0, 0.0, 0.0])
-    Xs, Ys, k = [z[:, None]], [], 0
-    while k < n:
-        outs = call(z, np.arange(k, k + m, dtype=float)[None, :], np.zeros((1, m)), run, c, tab.table[:, 0], tab.grid)
-        take = min(m, n - k)
-        z = outs[0].ravel()
-        Xs.append(outs[1][:, :take])
-        Ys.append([outs[j][:, :take] for j in (2, 3, 4, 6, 5, 7)])  # the order of SAMPLE_OUTPUTS[1:]
-        k += take
-        if progress is not None:
-            progress(k * h)
-        if z[NX_ALIVE] < 0.5:
-            break
+    batch = ChunkBatch(z=np.append(x0, 1.0)[None, :], run=np.array([[0.0, 1.0, 0.0, 0.0]]), c=c[None, :].copy(),
+                       faults=np.zeros((1, n_chunks * m)), columns=[np.ascontiguousarray(tab.table[:, 0])],
+                       grid=tab.grid)
+    tick = None if progress is None else (lambda q: progress(min(n, (q + 1) * m) * h))
+    fills = tuple(STATE if k == "x" else STOP if k == "run_status" else 0.0 for k in LAW_OUTPUTS)
+    _, raw, done = run_chunks(fn, entry, batch, n_chunks, fills, progress=tick)
+    k = min(n, done * m)
+    out = dict(zip(LAW_OUTPUTS, (o[0, 1:k + 1].T for o in raw)))
+    X = raw[0][0, :k + 1].T  # sample 0: the start
+    Y = {"u": out["u"], "road": out["road"], "F_c": out["F_c"], "saturated": out["saturated"],
+         "status": out["run_status"], "bad_u": out["bad_u"]}
     stats = {"steps": k * n_sub, "compiled": compiled, "jit_requested": bool(jit and jit_options()),
              "build_s": build_s, "road_as_data": True}
-    return np.hstack(Xs), _stack_outputs(Ys), stats
+    return X, Y, stats
 
 
 def _run_rk4(problem, road, n, h, how, ctrl, u_ff, x0, progress):

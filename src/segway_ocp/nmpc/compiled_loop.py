@@ -30,10 +30,10 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .._casadi import BoundedCache, compile_library, dense_call, digest
+from .._casadi import BoundedCache, compile_entries, digest, usable_cores
 from ..controllers import Controller, Run, as_run
-from ..loop import LAW_BLOCK, LAW_OUTPUTS, STOPPED, RoadTable, guards, law_chunk, locate, plant_sample, road_table, \
-    spline, unroll
+from ..loop import LAW_BLOCK, LAW_OUTPUTS, LOOP_CFLAGS, STATE, STOP, STOPPED, ChunkBatch, RoadTable, guards, \
+    law_chunk, locate, plant_sample, road_table, run_chunks, spline, unroll
 from ..model import contact_force, params
 from ..problem import Problem
 from ..results import RunStatus, SimResult
@@ -218,27 +218,23 @@ class CompiledLoop:
     nmpc: NMPC | None = None
     controller: Controller | None = None
     preview: bool = True
-    _maps: BoundedCache = field(default_factory=lambda: BoundedCache(4))
-
-    def _mapped(self, n_runs: int):
-        if n_runs == 1:
-            return dense_call(self.chunk)
-        return self._maps.get(n_runs, lambda: dense_call(self.chunk.map("runs", "thread", n_runs, [6], [])))
+    entry: object = None  #: the chunk's ``_casadi.CEntry`` (None: not compiled, called through CasADi)
 
     def _start(self, runs: list[Run], preview: bool):
+        """Per-run rows (runs, .): loop state, [v, a, j, flag] and controller parameters."""
         nr = len(runs)
         nz = self.chunk.size1_in(0)
-        Z, R = np.zeros((nz, nr)), np.zeros((4, nr))
-        C = np.zeros((self.chunk.size1_in(4), nr))
+        Z, R = np.zeros((nr, nz)), np.zeros((nr, 4))
+        C = np.zeros((nr, self.chunk.size1_in(4)))
         for i, r in enumerate(runs):
-            Z[:NX, i], Z[NX, i] = r.x0, 1.0
-            R[:, i] = [r.speed, r.scale, 0.0, float(preview)]  # the run's own table column: index 0
+            Z[i, :NX], Z[i, NX] = r.x0, 1.0
+            R[i] = [r.speed, r.scale, 0.0, float(preview)]  # the run's own table column: index 0
             if self.controller is not None and self.controller.c.size:
-                C[:, i] = self.controller.c if r.c is None else r.c
+                C[i] = self.controller.c if r.c is None else r.c
         return Z, R, C
 
     def run(self, roads, runs, *, duration: float, preview: bool | None = None, faults=None,
-            progress=None, group: int = 64) -> LoopBatch:
+            progress=None, group: int = 64, threads: int | None = None) -> LoopBatch:
         """Run a batch: every run on its road (``Run.road`` index into ``roads``, scaled by ``Run.scale``).
 
         Parameters
@@ -256,19 +252,16 @@ class CompiledLoop:
         progress : callable, optional
             Called with the simulated time [s] after each chunk.
         group : int
-            Runs per mapped call (each holds its road's column, ``capacity`` doubles): larger batches run group
-            after group (results in order).
+            Unused (kept for old callers): runs are no longer grouped, nothing per run is copied.
+        threads : int, optional
+            Threads the runs are split over (default: the usable cores); each run reads its road's table
+            column in place (no copies).
 
         Returns
         -------
         LoopBatch
         """
         runs = list(runs)
-        if len(runs) > group >= 1:
-            parts = [self.run(roads, runs[i:i + group], duration=duration, preview=preview, progress=progress,
-                              faults=None if faults is None else np.asarray(faults)[i:i + group])
-                     for i in range(0, len(runs), group)]
-            return _merge(parts)
         tab = roads if isinstance(roads, RoadTable) else road_table(roads)
         if tab.capacity != self.capacity:
             raise ValueError(f"the road table has capacity {tab.capacity}; this loop was built for "
@@ -289,39 +282,24 @@ class CompiledLoop:
             F[:, :min(n, fa.shape[1])] = fa[:, :n]
         preview = self.preview if preview is None else bool(preview)
         Z, R, C = self._start(runs, preview)
-        call = self._mapped(nr)
-        cols = tab.columns([r.road for r in runs])
-        X0 = Z[:NX].copy()
-        pieces = []
-        wall0 = time.perf_counter()
-        for q in range(n_chunks):
-            K = np.tile(np.arange(q * m, (q + 1) * m, dtype=float), nr)[None, :]
-            outs = call(Z, K, F[:, q * m:(q + 1) * m].reshape(1, -1), R, C, cols, tab.grid)
-            Z = outs[0]
-            pieces.append([o.reshape(o.shape[0], nr, m) for o in outs[1:]])
-            if progress is not None:
-                progress(min(n, (q + 1) * m) * self.sample_time)
-            if np.all(Z[NX] < 0.5):
-                break
-        wall = time.perf_counter() - wall0
         names = NMPC_OUTPUTS if self.kind == "nmpc" else LAW_OUTPUTS
-        outs = {nm_: np.concatenate([p[j] for p in pieces], axis=2)[:, :, :n].transpose(1, 0, 2)
-                for j, nm_ in enumerate(names)}
-        outs = self._pad(outs, n)
-        b = self._batch(outs, X0, n, wall, tuple(runs))
+        fills = tuple(STATE if k == "x" else STOP if k in ("run_status", "solve_status", "fallback") else 0.0
+                      for k in names)
+        # each run reads its road's column of the table in place (F order: a column is contiguous)
+        cols = [np.ascontiguousarray(tab.table[:, r.road], dtype=float) for r in runs]
+        batch = ChunkBatch(z=Z, run=R, c=C, faults=F, columns=cols, grid=tab.grid)
+        tick = None if progress is None else (lambda q: progress(min(n, (q + 1) * m) * self.sample_time))
+        wall0 = time.perf_counter()
+        _, raw, _ = run_chunks(self.chunk, self.entry, batch, n_chunks, fills,
+                               threads=usable_cores() if threads is None else threads, progress=tick)
+        wall = time.perf_counter() - wall0
+        x = raw[0].transpose(0, 2, 1)[:, :NX, :n + 1]  # sample 0: the start state
+        outs = {k: o.transpose(0, 2, 1)[:, :, 1:n + 1] for k, o in zip(names, raw)}
+        b = self._batch(outs, x, n, wall, tuple(runs))
         b.meta["preview"] = preview if self.kind == "nmpc" else None
         return b
 
-    @staticmethod
-    def _pad(outs: dict, n: int) -> dict:
-        """Samples never computed (every run stopped before) are stopped samples."""
-        for k, a in outs.items():
-            if a.shape[2] < n:
-                fill = STOPPED if k in ("run_status", "solve_status", "fallback") else 0.0
-                outs[k] = np.concatenate([a, np.full(a.shape[:2] + (n - a.shape[2],), fill)], axis=2)
-        return outs
-
-    def _batch(self, outs: dict, X0, n: int, wall: float, runs: tuple) -> LoopBatch:
+    def _batch(self, outs: dict, x, n: int, wall: float, runs: tuple) -> LoopBatch:
         st = outs["run_status"][:, 0, :]
         samples, status = np.zeros(len(runs), int), []
         for i in range(len(runs)):
@@ -330,7 +308,6 @@ class CompiledLoop:
             # run_nmpc keeps the state that fell (not one that diverged); simulate keeps neither
             keep = self.kind == "nmpc" and status[-1] is RunStatus.FELL
             samples[i] = bad[0] + int(keep) if bad.size else n
-        x = np.concatenate([X0.T[:, :, None], outs["x"][:, :NX, :]], axis=2)
         return LoopBatch(x=x, u=outs["u"], outputs=outs, samples=samples, status=status, wall_s=wall,
                          sample_time=self.sample_time, runs=runs,
                          meta={"controller": self.name, "compiled": self.compiled, "build_s": self.build_s})
@@ -340,16 +317,6 @@ class CompiledLoop:
         tab = roads if isinstance(roads, RoadTable) else road_table(roads)
         b = self.run(tab, runs, duration=duration, **kw)
         return [_result(self, tab, b, i, duration) for i in range(len(b.runs))]
-
-
-def _merge(parts: list[LoopBatch]) -> LoopBatch:
-    """Batches of the same loop and duration, one after the other, as one."""
-    cat = lambda name: np.concatenate([getattr(b, name) for b in parts], axis=0)  # noqa: E731
-    outs = {k: np.concatenate([b.outputs[k] for b in parts], axis=0) for k in parts[0].outputs}
-    return LoopBatch(x=cat("x"), u=cat("u"), outputs=outs, samples=cat("samples"),
-                     status=[s for b in parts for s in b.status], wall_s=sum(b.wall_s for b in parts),
-                     sample_time=parts[0].sample_time, runs=tuple(r for b in parts for r in b.runs),
-                     meta=dict(parts[0].meta))
 
 
 def _result(loop: CompiledLoop, tab: RoadTable, b: LoopBatch, i: int, duration: float) -> SimResult:
@@ -458,9 +425,10 @@ def _replaced(loop: CompiledLoop, **changes) -> CompiledLoop:
 def _finish(problem, name, kind, sample: ca.Function, m1: int, m2: int, h, plant_dt, cap, jit, on_compile,
             t0, **kw) -> CompiledLoop:
     chunk = unroll(unroll(sample, m1, f"{kind}_block"), m2, f"{kind}_chunk")
-    (fn,), compiled = compile_library([chunk], jit=jit, prefix=f"loop_{kind}", on_compile=on_compile)
+    (fn,), compiled, (entry,) = compile_entries([chunk], jit=jit, prefix=f"loop_{kind}", on_compile=on_compile)
     return CompiledLoop(problem=problem, name=name, kind=kind, chunk=fn, chunk_samples=m1 * m2, sample_time=h,
-                        plant_dt=plant_dt, capacity=cap, compiled=compiled, build_s=time.perf_counter() - t0, **kw)
+                        plant_dt=plant_dt, capacity=cap, compiled=compiled, build_s=time.perf_counter() - t0,
+                        entry=entry, **kw)
 
 
 def _build_nmpc_loop(problem, opts, design_speed, plant_dt, cap, jit, on_compile) -> CompiledLoop:
@@ -471,8 +439,8 @@ def _build_nmpc_loop(problem, opts, design_speed, plant_dt, cap, jit, on_compile
 
 
 def _build_law_loop(problem, ctrl, plant_dt, n_steps, cap, fall, jit, on_compile) -> CompiledLoop:
-    fn, compiled, build_s = law_chunk(problem, ctrl, plant_dt, n_steps, cap, fall, jit, on_compile)
+    fn, compiled, build_s, entry = law_chunk(problem, ctrl, plant_dt, n_steps, cap, fall, jit, on_compile)
     return CompiledLoop(problem=problem, name=ctrl.name, kind="law", chunk=fn,
                         chunk_samples=LAW_BLOCK[0] * LAW_BLOCK[1],
                         sample_time=plant_dt * n_steps, plant_dt=plant_dt, capacity=cap, compiled=compiled,
-                        build_s=build_s, controller=ctrl)
+                        build_s=build_s, controller=ctrl, entry=entry)
