@@ -120,8 +120,10 @@ def spline(c, t, ds, a):
 # ----------------------------------------------------------------------------------------------------------------
 # plant: RK4 steps on the switching contact, the road read from the table
 
-def plant_sample(problem: Problem, dt: float, n_steps: int, cap: int) -> ca.Function:
-    """``plant(x, u, table, grid, road=[j, a]) -> x_next``: ``n_steps`` RK4 steps of ``dt`` [s] (``_casadi.rk4``)."""
+def _stages(problem: Problem, dt: float) -> tuple:
+    """The four RK4 stages of a ``dt`` [s] step as SX Functions ``(x0, xs, acc, u, c, t, grid, rd) -> (xn, acc,
+    idx, t)``: each evaluates ``model.ode`` at its state with the road from the coefficients c at t, and locates
+    the next stage's state in the table (the last stage: the next step's start)."""
     f = ode(problem, "switching")
     grid, rd = ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
     x0, xs, acc, u = ca.SX.sym("x0", NX), ca.SX.sym("xs", NX), ca.SX.sym("acc", NX), ca.SX.sym("u", NU)
@@ -133,17 +135,28 @@ def plant_sample(problem: Problem, dt: float, n_steps: int, cap: int) -> ca.Func
         xn = x0 + h * k if h is not None else x0 + (dt / 6.0) * accn
         idx, tn = locate(xn[0], grid, rd[0])
         stages.append(ca.Function(f"rk4_stage{st}", [x0, xs, acc, u, c, t, grid, rd], [xn, accn, idx, tn]))
-    idx0, t0 = locate(x0[0], grid, rd[0])
-    loc = ca.Function("road_locate", [x0, grid, rd], [idx0, t0])
-    X, U, T = ca.MX.sym("x", NX), ca.MX.sym("u", NU), ca.MX.sym("table", cap)
-    G, R = ca.MX.sym("grid", 2), ca.MX.sym("rd", 2)
-    x = X
+    return tuple(stages)
+
+
+def rk4_steps(stages: tuple, x, u, T, G, R, n_steps: int, idx, t):
+    """``n_steps`` RK4 steps (MX) from x, the road at x given by its table indices ``idx`` and ``t``; each stage
+    reads its 4 coefficients from T (a gather through the input's pointer): 4 calls and 4 reads per step."""
     for _ in range(n_steps):
-        idx, tl = loc(x, G, R)
         xs, acc = x, ca.MX.zeros(NX)
         for st in stages:
-            xs, acc, idx, tl = st(x, xs, acc, U, T[idx], tl, G, R)
+            xs, acc, idx, t = st(x, xs, acc, u, T[idx], t, G, R)
         x = xs
+    return x
+
+
+def plant_sample(problem: Problem, dt: float, n_steps: int, cap: int) -> ca.Function:
+    """``plant(x, u, table, grid, road=[j, a]) -> x_next``: ``n_steps`` RK4 steps of ``dt`` [s] (``_casadi.rk4``)."""
+    x0, grid, rd = ca.SX.sym("x0", NX), ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
+    loc = ca.Function("road_locate", [x0, grid, rd], list(locate(x0[0], grid, rd[0])))
+    X, U, T = ca.MX.sym("x", NX), ca.MX.sym("u", NU), ca.MX.sym("table", cap)
+    G, R = ca.MX.sym("grid", 2), ca.MX.sym("rd", 2)
+    idx, t = loc(X, G, R)
+    x = rk4_steps(_stages(problem, dt), X, U, T, G, R, n_steps, idx, t)
     return ca.Function("plant_sample", [X, U, T, G, R], [x], ["x", "u", "table", "grid", "rd"], ["x_next"])
 
 
@@ -163,24 +176,44 @@ def guards(xn, alive, fall):
 # one sample of each controller kind: inputs (z, k, fault, run, c, table, grid)
 
 def law_sample(problem: Problem, ctrl: Controller, h: float, n_steps: int, cap: int, fall: float):
-    """A ``Controller`` law (``simulate``'s semantics): z = [x, alive]; run = [v, a, j, flag] (v, flag unused)."""
-    plant = plant_sample(problem, h / n_steps, n_steps, cap)
+    """A ``Controller`` law (``simulate``'s semantics): z = [x, alive]; run = [v, a, j, flag] (v, flag unused).
+
+    Three SX Functions around the RK4 stages: the law (saturation, non-finite inputs zeroed and flagged, the
+    road located at the sample's start), the stages, and the guards with the recorded road and tyre force at
+    the sample's start (from the coefficients the first stage read).
+    """
     nc = max(1, ctrl.fn.size1_in(2))
-    z, k, fault, run = ca.MX.sym("z", NX + 1), ca.MX.sym("k"), ca.MX.sym("fault"), ca.MX.sym("run", 4)
-    c, T, G = ca.MX.sym("c", nc), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
-    x, alive = z[:NX], z[NX]
     lim = np.asarray(problem.limits.u_max, float)
-    u_raw = ctrl.fn(k * h, x, c[:ctrl.fn.size1_in(2)])
+    zs, ks, cs = ca.SX.sym("z", NX + 1), ca.SX.sym("k"), ca.SX.sym("c", nc)
+    gs, rs, urs = ca.SX.sym("grid", 2), ca.SX.sym("run", 4), ca.SX.sym("u_raw", NU)
+    inline = ctrl.fn.is_a("SXFunction")
+    u_raw = ctrl.fn(ks * h, zs[:NX], cs[:ctrl.fn.size1_in(2)]) if inline else urs
     fin = ca.fabs(u_raw) < ca.inf
     bad = ca.logic_or(ca.logic_not(fin[0]), ca.logic_not(fin[1]))
     u_raw = ca.if_else(fin, u_raw, 0)
     u = ca.fmin(ca.fmax(u_raw, -lim), lim)
-    xn = plant(x, u, T, G, ca.vertcat(run[2], run[1]))
-    finite, upright, status = guards(xn, alive, fall)
-    ok = ca.logic_and(ca.logic_and(alive > 0.5, finite), upright)
-    zn = ca.vertcat(ca.if_else(ok, xn, x), ok)
-    rd = road_at(T, G, ca.vertcat(run[2], run[1]))(x[0])  # the road and tyre force at the sample's start
-    outs = [zn, zn, u, rd, contact_force(problem, "switching")(x, rd), status, ca.fabs(u_raw) >= lim, bad]
+    idx0, t0 = locate(zs[0], gs, rs[2])
+    pre = ca.Function("law_input", [zs, ks, cs, gs, rs, urs], [u, ca.fabs(u_raw) >= lim, bad, idx0, t0])
+    xn, c0, t0s = ca.SX.sym("xn", NX), ca.SX.sym("c0", 4), ca.SX.sym("t0")
+    finite, upright, status = guards(xn, zs[NX], fall)
+    ok = ca.logic_and(ca.logic_and(zs[NX] > 0.5, finite), upright)
+    zn = ca.vertcat(ca.if_else(ok, xn, zs[:NX]), ok)
+    rd = spline(c0, t0s, gs[1], rs[1])  # the road and tyre force at the sample's start
+    post = ca.Function("law_guard", [zs, xn, c0, t0s, gs, rs],
+                       [zn, rd, contact_force(problem, "switching")(zs[:NX], rd), status])
+    z, k, fault, run = ca.MX.sym("z", NX + 1), ca.MX.sym("k"), ca.MX.sym("fault"), ca.MX.sym("run", 4)
+    c, T, G = ca.MX.sym("c", nc), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
+    ur = ca.MX.zeros(NU) if inline else ctrl.fn(k * h, z[:NX], c[:ctrl.fn.size1_in(2)])
+    u, sat, bad, idx0, t0 = pre(z, k, c, G, run, ur)
+    c0 = T[idx0]
+    R = ca.vertcat(run[2], run[1])
+    stages = _stages(problem, h / n_steps)
+    xs, acc, idx, t = stages[0](z[:NX], z[:NX], ca.MX.zeros(NX), u, c0, t0, G, R)
+    for st in stages[1:]:
+        xs, acc, idx, t = st(z[:NX], xs, acc, u, T[idx], t, G, R)
+    x = rk4_steps(stages, xs, u, T, G, R, n_steps - 1, idx, t)
+    zn, rd, fc, status = post(z, x, c0, t0, G, run)
+    outs = [zn, zn, u, rd, fc, status, sat, bad]
     return ca.Function("law_sample", [z, k, fault, run, c, T, G], outs,
                        ["z", "k", "fault", "run", "c", "table", "grid"], ["z_next", *LAW_OUTPUTS])
 
