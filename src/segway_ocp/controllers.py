@@ -26,7 +26,7 @@ import numpy as np
 from .problem import Problem
 
 __all__ = ["Controller", "Run", "batch_runs", "as_run", "linear_feedback", "pd_balance", "as_controller",
-           "start_state"]
+           "start_state", "run_arrays"]
 
 
 def start_state(speed: float = 0.0, theta0: float = 0.0) -> np.ndarray:
@@ -234,3 +234,21 @@ def as_controller(controller) -> tuple[Controller | None, Callable | None]:
         return None, controller
     raise ValueError(f"controller = {controller!r} is not allowed; expected None, a Controller, a CasADi "
                      "Function (t, x) -> u, or a Python callable (t, x) -> u")
+
+
+def run_arrays(runs: list, raw: list, controller):
+    """Initial augmented states [x; 1] (7, nr) [SI], controller parameters (nc, nr) and [road, scale] (2, nr) of
+    the ``Run`` s (``raw``: what the caller gave, an old-style dict may still carry its own x0)."""
+    nr = len(runs)
+    nc = 0 if controller is None else controller.c.size
+    XA = np.zeros((7, nr))
+    C = np.zeros((max(1, nc), nr))
+    P = np.zeros((2, nr))
+    for i, (r, orig) in enumerate(zip(runs, raw)):
+        # an old-style dict may still give its own x0: kept for the transition, SPEC 3a's start otherwise
+        XA[:6, i] = orig["x0"] if isinstance(orig, dict) and "x0" in orig else r.x0
+        XA[6, i] = 1.0
+        if nc:
+            C[:, i] = controller.c if r.c is None else r.c
+        P[:, i] = [r.road, r.scale]
+    return XA, C, P

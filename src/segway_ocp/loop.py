@@ -35,7 +35,7 @@ from .road import Road, RoadError
 
 __all__ = ["RoadTable", "road_table", "locate", "spline", "plant_sample", "guards", "law_sample", "unroll",
            "road_at", "law_chunk", "LAW_OUTPUTS", "LAW_BLOCK", "STOPPED", "NX", "NU", "ChunkBatch", "run_chunks",
-           "STATE", "STOP"]
+           "STATE", "STOP", "law_runs", "law_run_arrays"]
 
 NX, NU = 6, 2
 LAW_OUTPUTS = ("x", "u", "road", "F_c", "run_status", "saturated", "bad_u")
@@ -400,3 +400,40 @@ class _Worker:
             zout[i] = np.ravel(res[0])
             for o, r in zip(self.outs, res[1:]):
                 o[i, 1 + q * m:1 + (q + 1) * m] = np.asarray(r).T
+
+
+def law_runs(problem: Problem, ctrl: Controller, tab: RoadTable, runs, n: int, dt: float, n_steps: int,
+             fall: float, jit: bool, *, threads: int = 1, progress=None):
+    """Runs of a compiled law on the table's roads for ``n`` samples (``law_chunk`` + ``run_chunks``).
+
+    ``runs``: (x0 (6,) [SI], c (controller parameters), road index, height scale) per run; ``dt`` [s] the
+    plant step, ``n_steps`` per sample, ``fall`` [rad]. ``progress(samples)`` after each chunk.
+
+    Returns
+    -------
+    (dict, int, bool, float)
+        ``LAW_OUTPUTS`` name -> (runs, 1 + samples, rows) sample-major arrays (sample 0: the start; samples
+        computed: the int), whether the chunk is compiled, and its build time [s].
+    """
+    fn, compiled, build_s, entry = law_chunk(problem, ctrl, dt, n_steps, tab.capacity, fall, jit)
+    m = fn.size2_in(1)
+    n_chunks = -(-n // m)
+    nc = max(1, ctrl.c.size)
+    z, rr, cc = np.zeros((len(runs), NX + 1)), np.zeros((len(runs), 4)), np.zeros((len(runs), nc))
+    for i, (x0, c, _, a) in enumerate(runs):
+        z[i, :NX], z[i, NX], rr[i, 1] = x0, 1.0, a
+        cc[i, :np.size(c)] = c
+    batch = ChunkBatch(z=z, run=rr, c=cc, faults=np.zeros((len(runs), n_chunks * m)), grid=tab.grid,
+                       columns=[np.ascontiguousarray(tab.table[:, j], dtype=float) for _, _, j, _ in runs])
+    tick = None if progress is None else (lambda q: progress(min(n, (q + 1) * m)))
+    fills = tuple(STATE if k == "x" else STOP if k == "run_status" else 0.0 for k in LAW_OUTPUTS)
+    _, raw, done = run_chunks(fn, entry, batch, n_chunks, fills, threads=threads, progress=tick)
+    return dict(zip(LAW_OUTPUTS, raw)), min(n, done * m), compiled, build_s
+
+
+def law_run_arrays(raw: dict, i: int, k: int):
+    """Run i of ``law_runs``: states [x; alive] (7, 1 + k) and ``simulate``'s named sample outputs (., k)."""
+    out = {name: o[i, 1:k + 1].T for name, o in raw.items()}
+    Y = {"u": out["u"], "road": out["road"], "F_c": out["F_c"], "saturated": out["saturated"],
+         "status": out["run_status"], "bad_u": out["bad_u"]}
+    return raw["x"][i, :k + 1].T, Y  # sample 0: the start

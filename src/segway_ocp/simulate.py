@@ -45,8 +45,8 @@ import numpy as np
 from ._casadi import BoundedCache, compiled_function, dense_call, digest, jit_options, rk4, usable_cores
 from ._cvodes import EVENT_CAP, CvodesSampler
 from .controllers import Controller, Run, as_controller, as_run, batch_runs, linear_feedback, pd_balance, \
-    start_state
-from .loop import LAW_OUTPUTS, STATE, STOP, ChunkBatch, law_chunk, road_table, run_chunks
+    run_arrays, start_state
+from .loop import law_run_arrays, law_runs, road_table
 from .model import contact_force, ode, params
 from .problem import Problem
 from .results import RunStatus, SimResult
@@ -312,25 +312,12 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
 
 
 def _run_table(problem, road, n, h, how, ctrl, x0, progress):
-    """A compiled law, switching contact: ``loop.law_chunk``, the road a table input (no compile per road),
-    evaluated by ``loop.run_chunks`` (the road column read in place)."""
+    """A compiled law, switching contact: ``loop.law_runs``, the road a table input (no compile per road)."""
     dt, n_sub, _, _, fall, jit, _ = how
-    tab = road_table([road])
-    fn, compiled, build_s, entry = law_chunk(problem, ctrl, dt, n_sub, tab.capacity, fall, jit)
-    m = fn.size2_in(1)
-    n_chunks = -(-n // m)
-    c = ctrl.c if ctrl.c.size else np.zeros(1)
-    batch = ChunkBatch(z=np.append(x0, 1.0)[None, :], run=np.array([[0.0, 1.0, 0.0, 0.0]]), c=c[None, :].copy(),
-                       faults=np.zeros((1, n_chunks * m)), columns=[np.ascontiguousarray(tab.table[:, 0])],
-                       grid=tab.grid)
-    tick = None if progress is None else (lambda q: progress(min(n, (q + 1) * m) * h))
-    fills = tuple(STATE if k == "x" else STOP if k == "run_status" else 0.0 for k in LAW_OUTPUTS)
-    _, raw, done = run_chunks(fn, entry, batch, n_chunks, fills, progress=tick)
-    k = min(n, done * m)
-    out = dict(zip(LAW_OUTPUTS, (o[0, 1:k + 1].T for o in raw)))
-    X = raw[0][0, :k + 1].T  # sample 0: the start
-    Y = {"u": out["u"], "road": out["road"], "F_c": out["F_c"], "saturated": out["saturated"],
-         "status": out["run_status"], "bad_u": out["bad_u"]}
+    tick = None if progress is None else (lambda k: progress(k * h))
+    raw, k, compiled, build_s = law_runs(problem, ctrl, road_table([road]), [(x0, ctrl.c, 0, 1.0)], n, dt, n_sub,
+                                         fall, jit, progress=tick)
+    X, Y = law_run_arrays(raw, 0, k)
     stats = {"steps": k * n_sub, "compiled": compiled, "jit_requested": bool(jit and jit_options()),
              "build_s": build_s, "road_as_data": True}
     return X, Y, stats
@@ -497,27 +484,10 @@ def _run_cvodes(problem, road, n, h, ctrl, pyctrl, u_ff, x0, fall, rtol, atol, p
 # ---------------------------------------------------------------------------------------------------------------
 # batches
 
-def _batch_inputs(runs: list[Run], raw: list, controller):
-    """Initial augmented states (7, nr), parameters (nc, nr) and road selectors (2, nr) of the runs."""
-    nr = len(runs)
-    nc = 0 if controller is None else controller.c.size
-    XA = np.zeros((7, nr))
-    C = np.zeros((max(1, nc), nr))
-    P = np.zeros((2, nr))
-    for i, (r, orig) in enumerate(zip(runs, raw)):
-        # an old-style dict may still give its own x0: kept for the transition, SPEC 3a's start otherwise
-        XA[:6, i] = orig["x0"] if isinstance(orig, dict) and "x0" in orig else r.x0
-        XA[6, i] = 1.0
-        if nc:
-            C[:, i] = controller.c if r.c is None else r.c
-        P[:, i] = [r.road, r.scale]
-    return XA, C, P
-
-
 def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, runs: Sequence,
                    dt: float = 1e-3, n_sub: int = 1, controller: Controller | None = None,
                    contact: str = "switching", stop_on_fall: bool = True, jit: bool = True, chunk: int = 1000,
-                   progress: Callable[[float], None] | None = None) -> list[SimResult]:
+                   progress: Callable[[float], None] | None = None, road_as_data: bool = True) -> list[SimResult]:
     """Many RK4 runs as one CasADi ``map`` over runs (threads on the machine's cores).
 
     Parameters
@@ -532,8 +502,8 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
         RK4 step [s] and steps per sample.
     controller : Controller, optional
         One compiled controller structure; runs differ by their ``c``.
-    contact, stop_on_fall, jit, chunk, progress
-        As for ``simulate``.
+    contact, stop_on_fall, jit, chunk, progress, road_as_data
+        As for ``simulate`` (road as data: the runs on ``usable_cores`` threads, ``loop.law_runs``).
 
     Returns
     -------
@@ -550,9 +520,12 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
     h, nr = dt * n_sub, len(rlist)
     fall = problem.limits.fall_angle if stop_on_fall else math.inf
     chunk = max(1, min(chunk, n))
+    XA, C, P = run_arrays(rlist, raw, controller)
+    if road_as_data and jit and controller is not None and contact == "switching":
+        return _batch_table(problem, roads, rlist, (XA, C, P), n, (duration, dt, n_sub, h, fall, jit), controller,
+                            progress)
     fn, compiled, build_s = _chunk_function(problem, list(roads), dt, n_sub, contact, controller, fall, chunk,
                                             jit, n_runs=nr)
-    XA, C, P = _batch_inputs(rlist, raw, controller)
     Xs, Ys, k = [XA.copy()], [], 0
     call = dense_call(fn)
     u0 = np.zeros((2, chunk * nr))
@@ -569,18 +542,37 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
             break
     stats = {"compiled": compiled, "jit_requested": bool(jit and jit_options()), "build_s": build_s,
              "batch_wall_s": time.perf_counter() - wall0, "batch_runs": nr}
-    return [_batch_result(problem, roads, r, i, (Xs, Ys, chunk, n), (duration, dt, h, contact, controller),
+    return [_batch_result(problem, roads, r, _batch_columns(Xs, Ys, chunk, n, i), (duration, dt, h, contact,
+                                                                                 controller), dict(stats))
+            for i, r in enumerate(rlist)]
+
+
+def _batch_table(problem, roads, rlist, inputs, n, how, controller, progress) -> list[SimResult]:
+    """``simulate_batch`` of a compiled law on the roads as a table (``loop.law_runs``, threads over runs)."""
+    XA, C, P = inputs
+    duration, dt, n_sub, h, fall, jit = how
+    wall0 = time.perf_counter()
+    tick = None if progress is None else (lambda k: progress(k * h))
+    runs = [(XA[:6, i], C[:, i], int(P[0, i]), float(P[1, i])) for i in range(len(rlist))]
+    raw, k, compiled, build_s = law_runs(problem, controller, road_table(roads), runs, n, dt, n_sub, fall, jit,
+                                         threads=usable_cores(), progress=tick)
+    stats = {"compiled": compiled, "jit_requested": bool(jit and jit_options()), "build_s": build_s,
+             "batch_wall_s": time.perf_counter() - wall0, "batch_runs": len(rlist), "road_as_data": True}
+    return [_batch_result(problem, roads, r, law_run_arrays(raw, i, k), (duration, dt, h, "switching", controller),
                           dict(stats)) for i, r in enumerate(rlist)]
 
 
-def _batch_result(problem, roads, r: Run, i, raw, how, stats) -> SimResult:
-    """Run ``i``'s columns of the batch's chunks as a SimResult."""
-    Xs, Ys, chunk, n = raw
-    duration, dt, h, contact, controller = how
+def _batch_columns(Xs, Ys, chunk, n, i):
+    """Run ``i``'s states and named outputs from the columns of the batch's chunks."""
     cols = slice(i * chunk, (i + 1) * chunk)
     X = np.hstack([Xs[0][:, i:i + 1]] + [Xc[:, cols] for Xc in Xs[1:]])[:, :n + 1]
     Y = _stack_outputs([[o[:, cols] for o in Yc] for Yc in Ys])
-    Y = {name: a[:, :n] for name, a in Y.items()}
+    return X, {name: a[:, :n] for name, a in Y.items()}
+
+
+def _batch_result(problem, roads, r: Run, XY, how, stats) -> SimResult:
+    """A run of a batch, states and named outputs ``XY``, as a SimResult."""
+    (X, Y), (duration, dt, h, contact, controller) = XY, how
     rd = roads[r.road]
     scaled = Road(s=rd.s, heights=r.scale * rd.heights, slopes=r.scale * rd.slopes, label=rd.label, meta=rd.meta)
     cfg = {"integrator": "rk4", "dt_s": dt, "sample_s": h, "duration_s": duration, "speed_m_s": r.speed,
