@@ -376,6 +376,10 @@ def _fill(outs, fills, z, i, start):
         o[i, start:] = z[:o.shape[2]] if how == STATE else (STOPPED if how == STOP else 0.0)
 
 
+def _address(a: np.ndarray) -> int:
+    return int(a.__array_interface__["data"][0])
+
+
 class _Worker:
     """One thread's calls: a ``CWorkspace`` with the buffers' addresses, or ``dense_call``."""
 
@@ -383,16 +387,24 @@ class _Worker:
         self.fn, self.batch, self.outs, self.zbuf, self.ks, self.m = fn, batch, outs, zbuf, ks, m
         self.ws = entry.workspace() if entry is not None else None
         self.call = dense_call(fn) if entry is None else None
+        f8 = 8  # bytes per double; every buffer is C order: addresses by arithmetic, computed once
+        nz = zbuf[0].shape[1]
+        self.z = [(_address(zb), f8 * nz) for zb in zbuf]
+        self.k, self.f = _address(ks), (_address(batch.faults), f8 * batch.faults.shape[1])
+        self.rc = [(_address(a), f8 * a.shape[1]) for a in (batch.run, batch.c)]
+        self.cols = [_address(col) for col in batch.columns]
+        self.grid = _address(batch.grid)
+        self.o = [(_address(o), f8 * o.shape[1] * o.shape[2], f8 * o.shape[2]) for o in outs]
 
     def step(self, runs, q):
         b, m, zin, zout = self.batch, self.m, self.zbuf[q % 2], self.zbuf[(q + 1) % 2]
         if self.ws is not None:
-            f8 = 8  # bytes per double
-            kp = self.ks.ctypes.data + f8 * q * m
-            for i in runs:
-                ins = (zin[i].ctypes.data, kp, b.faults[i].ctypes.data + f8 * q * m, b.run[i].ctypes.data,
-                       b.c[i].ctypes.data, b.columns[i].ctypes.data, b.grid.ctypes.data)
-                self.ws(ins, [zout[i].ctypes.data] + [o[i, 1 + q * m].ctypes.data for o in self.outs])
+            f8 = 8
+            kp, (zi, zs), (zo, _) = self.k + f8 * q * m, self.z[q % 2], self.z[(q + 1) % 2]
+            (fb, fs), ((rb, rs), (cb, cs)) = self.f, self.rc
+            for i in map(int, runs):
+                ins = (zi + zs * i, kp, fb + fs * i + f8 * q * m, rb + rs * i, cb + cs * i, self.cols[i], self.grid)
+                self.ws(ins, [zo + zs * i] + [ob + os_ * i + orow * (1 + q * m) for ob, os_, orow in self.o])
             return
         for i in runs:
             res = self.call(zin[i], self.ks[q * m:(q + 1) * m][None, :], b.faults[i, q * m:(q + 1) * m][None, :],
