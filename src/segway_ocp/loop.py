@@ -139,8 +139,9 @@ def _stages(problem: Problem, dt: float) -> tuple:
 
 
 def rk4_steps(stages: tuple, x, u, T, G, R, n_steps: int, idx, t):
-    """``n_steps`` RK4 steps (MX) from x, the road at x given by its table indices ``idx`` and ``t``; each stage
-    reads its 4 coefficients from T (a gather through the input's pointer): 4 calls and 4 reads per step."""
+    """``n_steps`` RK4 steps (MX) from the state x [SI] under the input u [N m], the road at x given by its table
+    indices ``idx`` and its position ``t`` in the interval [-]; each stage reads its 4 coefficients from T (a
+    gather through the input's pointer): 4 calls and 4 reads per step."""
     for _ in range(n_steps):
         xs, acc = x, ca.MX.zeros(NX)
         for st in stages:

@@ -234,7 +234,7 @@ class CompiledLoop:
         return Z, R, C
 
     def run(self, roads, runs, *, duration: float, preview: bool | None = None, faults=None,
-            progress=None, group: int = 64, threads: int | None = None) -> LoopBatch:
+            progress=None, group: int | None = None, threads: int | None = None) -> LoopBatch:
         """Run a batch: every run on its road (``Run.road`` index into ``roads``, scaled by ``Run.scale``).
 
         Parameters
@@ -251,8 +251,9 @@ class CompiledLoop:
             NMPC only: samples whose solve is declared failed (``SolveStatus.INJECTED``).
         progress : callable, optional
             Called with the simulated time [s] after each chunk.
-        group : int
-            Unused (kept for old callers): runs are no longer grouped, nothing per run is copied.
+        group : int, optional
+            Runs per evaluation (default: all at once; nothing per run is copied, so grouping saves nothing
+            but is kept for old callers): the groups' outputs are joined in order.
         threads : int, optional
             Threads the runs are split over (default: the usable cores); each run reads its road's table
             column in place (no copies).
@@ -289,9 +290,14 @@ class CompiledLoop:
         cols = [np.ascontiguousarray(tab.table[:, r.road], dtype=float) for r in runs]
         batch = ChunkBatch(z=Z, run=R, c=C, faults=F, columns=cols, grid=tab.grid)
         tick = None if progress is None else (lambda q: progress(min(n, (q + 1) * m) * self.sample_time))
+        if group is not None and not (isinstance(group, int) and group >= 1):
+            raise ValueError(f"group = {group!r} is not allowed; expected an integer >= 1 (runs per evaluation)")
+        size = nr if group is None else group
         wall0 = time.perf_counter()
-        _, raw, _ = run_chunks(self.chunk, self.entry, batch, n_chunks, fills,
-                               threads=usable_cores() if threads is None else threads, progress=tick)
+        parts = [run_chunks(self.chunk, self.entry, _rows(batch, g), n_chunks, fills, progress=tick,
+                            threads=usable_cores() if threads is None else threads)[1]
+                 for g in (slice(i, i + size) for i in range(0, nr, size))]
+        raw = parts[0] if len(parts) == 1 else [np.concatenate(o, axis=0) for o in zip(*parts)]
         wall = time.perf_counter() - wall0
         x = raw[0].transpose(0, 2, 1)[:, :NX, :n + 1]  # sample 0: the start state
         outs = {k: o.transpose(0, 2, 1)[:, :, 1:n + 1] for k, o in zip(names, raw)}
@@ -317,6 +323,11 @@ class CompiledLoop:
         tab = roads if isinstance(roads, RoadTable) else road_table(roads)
         b = self.run(tab, runs, duration=duration, **kw)
         return [_result(self, tab, b, i, duration) for i in range(len(b.runs))]
+
+
+def _rows(b: ChunkBatch, g: slice) -> ChunkBatch:
+    """The runs ``g`` of a batch (views: no copies)."""
+    return ChunkBatch(z=b.z[g], run=b.run[g], c=b.c[g], faults=b.faults[g], columns=b.columns[g], grid=b.grid)
 
 
 def _result(loop: CompiledLoop, tab: RoadTable, b: LoopBatch, i: int, duration: float) -> SimResult:
