@@ -140,6 +140,7 @@ def plant_step(problem: Problem, road: Road, dt: float, n_sub: int = 1, *, conta
 
 # compiled chunk functions are kept for reuse (same problem, road bank, dt, controller structure)
 _CHUNKS = BoundedCache(6)
+_FORCES = BoundedCache(4)  # model.contact_force per problem and law (built once, not per run)
 
 
 def _chunk_function(problem, roads, dt, n_sub, contact, ctrl, fall, chunk, jit, n_runs=1, smoothing=None):
@@ -422,7 +423,8 @@ def _assemble(problem, road, X, Y, h, cfg, stats, contact, smoothing=None):
     x = X[:6]
     # outputs at the final state: its road and tyre force; the input is the last applied one
     rd = np.array([float(road.height(x[0, -1])), float(road.slope(x[0, -1]))])
-    F_end = float(contact_force(problem, contact, smoothing=smoothing)(x[:, -1], rd))
+    F_end = float(_FORCES.get(digest(params(problem), problem.contact, contact, smoothing),
+                              lambda: contact_force(problem, contact, smoothing=smoothing))(x[:, -1], rd))
     last = (lambda a: a[:, -1:]) if Y["u"].shape[1] else (lambda a: np.zeros((a.shape[0], 1)))
     u = np.hstack([Y["u"], last(Y["u"])])
     sat = np.hstack([Y["saturated"], last(Y["saturated"])]) > 0.5
