@@ -1,4 +1,4 @@
-"""CasADi plumbing shared by every job: JIT compilation, buffered calls, one bounded cache, one RK4.
+"""CasADi plumbing shared by every job: JIT compilation, buffered calls, C entry points, one bounded cache, one RK4.
 
 Nothing here knows the vehicle. ``compiled_function`` JIT-compiles with gcc when it can and says whether it did
 (``compiled``); callers report that flag (SPEC section 6 key ``compiled``), never hide it.

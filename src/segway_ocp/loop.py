@@ -1,17 +1,22 @@
 """Roads as data and the compiled closed loop's plant: the pieces every controller's loop is built from.
 
 - ``road_table``: the Hermite coefficients c0..c3 of roads on one grid (``Road.coefficients``), one column
-  per road of a fixed capacity (a power of two, zero padded), plus the grid [n, ds]. Each run of a batch gets
-  its road's column as a mapped input (a ``map`` over runs offsets a pointer into a mapped input; an input
-  shared by all runs would be repeated, i.e. copied, once per run and call) and a height scale ``a``. A loop is
-  compiled per capacity, never per road.
-- ``plant_sample``: RK4 steps of the switching-contact ``model.ode`` with the road read from the table by index
-  arithmetic (``Road._locate``'s formula; the generated C reads the table through the input's pointer, no
-  copy), the same arithmetic as ``road.road_bank`` and ``_casadi.rk4``.
+  per road of a fixed capacity (a power of two, zero padded), plus the grid [n, ds]. Each run of a batch reads
+  its road's column in place (the column's address is passed to the compiled chunk, nothing is copied) with a
+  height scale ``a``. A loop is compiled per capacity, never per road.
+- ``plant_sample`` / ``rk4_steps``: RK4 steps of the switching-contact ``model.ode`` with the road read from
+  the table by index arithmetic (``Road._locate``'s formula; the generated C reads the table through the
+  input's pointer, no copy), the same arithmetic as ``road.road_bank`` and ``_casadi.rk4``: four SX stage
+  Functions per step, each reading its 4 coefficients, the last one locating the next step.
 - ``law_sample``: one closed-loop sample of a ``controllers.Controller`` law with ``simulate``'s semantics
-  (non-finite inputs zeroed and flagged, saturation, fall and divergence guards).
+  (non-finite inputs zeroed and flagged, saturation, fall and divergence guards) as three SX Functions around
+  the stages.
 - ``unroll``: a sample chained m times as one Function (what ``mapaccum`` does, but a non-accumulated input
   such as the road table is passed by pointer instead of being repeated once per sample).
+- ``run_chunks``: the driver: a chunk per run and call through its C entry point (``_casadi.CEntry``, ctypes
+  releases the GIL), the runs split over threads, every output written in place into one array per output;
+  a run that stopped is not evaluated again. ``law_runs`` is that for a law on a table (``simulate``,
+  ``simulate_batch``).
 
 The NMPC's sample and the driver over runs are in ``nmpc.compiled_loop``.
 """

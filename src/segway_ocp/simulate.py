@@ -490,7 +490,7 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
                    dt: float = 1e-3, n_sub: int = 1, controller: Controller | None = None,
                    contact: str = "switching", stop_on_fall: bool = True, jit: bool = True, chunk: int = 1000,
                    progress: Callable[[float], None] | None = None, road_as_data: bool = True) -> list[SimResult]:
-    """Many RK4 runs as one CasADi ``map`` over runs (threads on the machine's cores).
+    """Many RK4 runs on the cores (a compiled law: ``loop.law_runs`` on the road table; else a CasADi ``map``).
 
     Parameters
     ----------

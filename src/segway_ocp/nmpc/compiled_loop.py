@@ -4,9 +4,10 @@ One *sample* Function holds the controller (the NMPC's RTI step with its road pr
 table, or a ``controllers.Controller`` law such as the LQR or PD) and the plant's RK4 steps (switching contact,
 the road read from the same table). Samples are chained into a *chunk* (calls unrolled in two levels, so the
 road table is passed by pointer, never copied per sample: a ``mapaccum`` would repeat a non-accumulated input
-once per sample), the chunk is generated into one C library with the NMPC's solver (``_casadi.compile_library``,
-cached on disk between processes) and mapped over runs on threads (``Function.map``; each run's road column is
-a mapped input, so nothing is copied). The Python loop runs over chunks only.
+once per sample), the chunk is generated into one C library with the NMPC's solver (``_casadi.compile_entries``,
+cached on disk between processes) and called per run through its C entry point on threads (``loop.run_chunks``:
+each run reads its road's table column in place, outputs are written in place, nothing is copied per call).
+The Python loop runs over chunks only.
 
 Roads as data: the Hermite coefficients c0..c3 of every road (``Road.coefficients``) stacked into one table of
 a fixed capacity (a power of two, zero padded; each run gets its road's column) plus the grid [n, ds]; a run
@@ -32,8 +33,8 @@ import numpy as np
 
 from .._casadi import BoundedCache, compile_entries, digest, usable_cores
 from ..controllers import Controller, Run, as_run
-from ..loop import LAW_BLOCK, LAW_OUTPUTS, LOOP_CFLAGS, STATE, STOP, STOPPED, ChunkBatch, RoadTable, guards, \
-    law_chunk, locate, plant_sample, road_table, run_chunks, spline, unroll
+from ..loop import LAW_BLOCK, LAW_OUTPUTS, STATE, STOP, ChunkBatch, RoadTable, guards, law_chunk, locate, \
+    plant_sample, road_table, run_chunks, spline, unroll
 from ..model import contact_force, params
 from ..problem import Problem
 from ..results import RunStatus, SimResult
