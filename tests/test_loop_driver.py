@@ -81,3 +81,12 @@ def test_compiled_loop_threads_option(setup):
     np.testing.assert_array_equal(a.x, b.x)
     for k in a.outputs:
         np.testing.assert_array_equal(a.outputs[k], b.outputs[k])
+
+
+@pytest.mark.parametrize("kw,msg", [(dict(threads=0), "threads = 0 is not allowed"),
+                                    (dict(group=0), "group = 0 is not allowed")])
+def test_bad_driver_options_are_clear_errors(setup, kw, msg):
+    p, _, tab = setup
+    loop = compiled_loop(p, pd_balance(p, 5.0), roads=tab)
+    with pytest.raises(ValueError, match=msg):
+        loop.run(tab, [Run(speed=5.0)], duration=0.1, **kw)

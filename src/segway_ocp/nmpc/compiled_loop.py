@@ -291,6 +291,8 @@ class CompiledLoop:
         cols = [np.ascontiguousarray(tab.table[:, r.road], dtype=float) for r in runs]
         batch = ChunkBatch(z=Z, run=R, c=C, faults=F, columns=cols, grid=tab.grid)
         tick = None if progress is None else (lambda q: progress(min(n, (q + 1) * m) * self.sample_time))
+        if threads is not None and not (isinstance(threads, int) and threads >= 1):
+            raise ValueError(f"threads = {threads!r} is not allowed; expected an integer >= 1")
         if group is not None and not (isinstance(group, int) and group >= 1):
             raise ValueError(f"group = {group!r} is not allowed; expected an integer >= 1 (runs per evaluation)")
         size = nr if group is None else group
