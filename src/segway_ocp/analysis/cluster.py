@@ -16,10 +16,8 @@ __all__ = ["WORKER_ENVIRON", "local_client", "connect", "submit_tasks"]
 WORKER_ENVIRON = {"OMP_NUM_THREADS": 1, "MKL_NUM_THREADS": 1, "OPENBLAS_NUM_THREADS": 1}
 #: run in every local worker process at its start (a Dask preload given as script text): a terminal's Ctrl-C
 #: reaches the whole process group; the client alone handles it (cancels, closes the cluster), so the workers
-#: ignore SIGINT instead of each printing a KeyboardInterrupt traceback; the sweep's code (CasADi, numpy, scipy) is
-#: imported while the worker starts, in parallel with the client's compiles, not in its first task
-_WORKER_PRELOAD = ("import signal\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n"
-                   "import segway_ocp.analysis.stability\n")
+#: ignore SIGINT instead of each printing a KeyboardInterrupt traceback
+_WORKER_PRELOAD = "import signal\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n"
 
 
 def local_client(n_workers: int | None = None):
