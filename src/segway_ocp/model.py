@@ -69,6 +69,8 @@ __all__ = [
     "compression",
     "body_acceleration",
     "mechanics",
+    "ode_jacobian",
+    "spd_solve",
     "equilibrium_state",
 ]
 
@@ -90,8 +92,72 @@ def params(problem: Problem) -> np.ndarray:
 
 
 def _softplus(z, e):
-    # e log(1 + exp(z/e)), written to be overflow-free for |z| >> e
-    return ca.fmax(z, 0) + e * ca.log1p(ca.exp(-ca.fabs(z) / e))
+    """e log(1 + exp(z/e)) written overflow-free for |z| >> e, and w = exp(-|z|/e) (for the logistic)."""
+    w = ca.exp(ca.fabs(z) * (-1 / e))  # a product with the folded constant -1/e, no division at run time
+    return ca.fmax(z, 0) + e * ca.log1p(w), w
+
+
+def _ldl(M):
+    """LDL^T factors of a symmetric positive definite SX matrix, no pivoting: (L rows, reciprocals of D).
+
+    Written over the entries so that CasADi's simplification drops the structural zeros of M (e.g. the zero
+    x-y coupling of the mass matrix) from the factor.
+    """
+    n = M.shape[0]
+    L = [[None] * n for _ in range(n)]
+    D, dinv = [None] * n, [None] * n
+    for j in range(n):
+        d = M[j, j]
+        for k in range(j):
+            d = d - L[j][k] * L[j][k] * D[k]
+        D[j], dinv[j] = d, 1 / d
+        for i in range(j + 1, n):
+            s = M[i, j]
+            for k in range(j):
+                s = s - L[i][k] * L[j][k] * D[k]
+            L[i][j] = s * dinv[j]
+    return L, dinv
+
+
+def _ldl_solve(factors, B):
+    """X with M X = B from ``_ldl`` factors of M (B: SX, n x m)."""
+    L, dinv = factors
+    n = len(dinv)
+    cols = []
+    for c in range(B.shape[1]):
+        y = [None] * n
+        for i in range(n):
+            s = B[i, c]
+            for k in range(i):
+                s = s - L[i][k] * y[k]
+            y[i] = s
+        xs = [None] * n
+        for i in reversed(range(n)):
+            s = y[i] * dinv[i]
+            for k in range(i + 1, n):
+                s = s - L[k][i] * xs[k]
+            xs[i] = s
+        cols.append(ca.vertcat(*xs))
+    return ca.horzcat(*cols)
+
+
+def spd_solve(M, B):
+    """X with M X = B for a symmetric positive definite M (SX, n x n) by LDL^T without pivoting.
+
+    Parameters
+    ----------
+    M : casadi.SX
+        Symmetric positive definite (n, n) matrix (e.g. the mass matrix; only its lower triangle is read).
+    B : casadi.SX
+        Right-hand sides (n, m).
+
+    Returns
+    -------
+    casadi.SX
+        X (n, m). Fewer instructions than ``casadi.solve`` (one factorisation shared by all columns, structural
+        zeros of M skipped); no pivoting is needed for an SPD matrix.
+    """
+    return _ldl_solve(_ldl(M), B)
 
 
 def _symbols():
@@ -158,8 +224,10 @@ def _tyre_force(x, road, P, contact: str, smoothing: float | None):
         return ca.if_else(delta > 0, ca.fmax(0, k * delta + c * delta_dot), 0)
     if contact == "smooth":
         e = (DEFAULT_SMOOTHING if smoothing is None else smoothing) * d0
-        gate = 0.5 * (1 + ca.tanh(delta / (2 * e)))  # logistic sig(delta / e)
-        return _softplus(k * _softplus(delta, e) + c * delta_dot * gate, k * e)
+        sp, w = _softplus(delta, e)
+        # the logistic sig(delta / e) = 1 / (1 + exp(-delta / e)) from the softplus' own exponential
+        gate = ca.if_else(delta >= 0, 1, w) / (1 + w)
+        return _softplus(k * sp + c * delta_dot * gate, k * e)[0]
     if contact == "linear":
         return k * delta + c * delta_dot
     raise ValueError(f"contact = {contact!r} is not allowed; expected one of {', '.join(FORCE_MODES)}")
@@ -207,9 +275,9 @@ def mechanics(x, u, road, p, *, contact: str = "switching", smoothing: float | N
         ddelta_dq = ca.vertcat(0, ddelta_dq[1], 0)
     Q_tyre = -F_c * ddelta_dq
     tau, tau_w = u[0], u[1]
-    Q = ca.vertcat(tau_w / P["r"], 0, tau - tau_w) + Q_tyre
+    Q = ca.vertcat(tau_w * (1 / P["r"]), 0, tau - tau_w) + Q_tyre
     rhs = Q + dL_dq - C_qd
-    qdd = ca.solve(M, rhs)
+    qdd = spd_solve(M, rhs)
     delta, delta_dot, _ = _compression(x, road, P)
     E = T + U + 0.5 * P["k"] * ca.fmax(delta, 0) ** 2
     P_in = tau_w * qd[0] / P["r"] + (tau - tau_w) * qd[2]
@@ -221,9 +289,18 @@ def _finish(name, ins, in_names, outs, out_names, problem, parametric):
     if parametric:
         return ca.Function(name, ins, outs, in_names, out_names)
     *ins_np, p = ins
-    pv = params(problem)
-    outs = [ca.substitute(o, p, pv) for o in outs]
-    return ca.Function(name, ins_np, outs, in_names[:-1], out_names)
+    return ca.Function(name, ins_np, _embed(ins_np, p, outs, problem), in_names[:-1], out_names)
+
+
+def _embed(ins, p, outs, problem):
+    """``outs`` with the problem's parameter values for ``p``, constant subexpressions folded.
+
+    The graph is evaluated on the numbers (CasADi's SX arithmetic folds operations on constants as it goes),
+    so no operation on parameters alone (d0, 1 / r, ...) is left for run time.
+    """
+    g = ca.Function("embed", [*ins, p], outs)
+    res = g.call([*ins, ca.SX(ca.DM(params(problem)))])
+    return list(res)
 
 
 def ode(problem: Problem, contact: str = "switching", *, parametric: bool = False,
@@ -256,6 +333,52 @@ def ode(problem: Problem, contact: str = "switching", *, parametric: bool = Fals
     mech = mechanics(x, u, road, p, contact=contact, smoothing=smoothing, road_force=rf)
     return _finish("ode", [x, u, road, p], ["x", "u", "road", "p"], [mech["xdot"]], ["xdot"], problem,
                    parametric)
+
+
+def ode_jacobian(problem: Problem, contact: str = "smooth", *, smoothing: float | None = None,
+                 road_force: str | None = None) -> ca.Function:
+    """The equations of motion and their Jacobians by implicit differentiation of M(q) qdd = rhs(x, u, road).
+
+    With r(x, u, a) = rhs(x, u, road) - M(q) a, the accelerations solve r(x, u, qdd) = 0, so
+    d qdd / d(x, u) = M^-1 dr/d(x, u) at a = qdd (``casadi.jacobian`` of r, one LDL^T factorisation of M for
+    the value and all eight columns). The tyre force enters r through one scalar, so dr/d(x, u) is taken with
+    F_c held fixed plus (dr/dF_c) (dF_c/d(x, u)) (the smooth law is differentiated once, not once per row).
+    The top half of d xdot / dx is [0 I] and of d xdot / du is 0.
+
+    Parameters
+    ----------
+    problem : Problem
+        Parameters (embedded as constants) and ``contact.road_force``.
+    contact : {"switching", "smooth"}
+        Tyre contact law (module notes); ``switching`` gives the Jacobian of the active branch.
+    smoothing : float, optional
+        Smoothing length of the ``smooth`` law as a fraction of d0.
+    road_force : {"gradient", "vertical"}, optional
+        Overrides ``problem.contact.road_force``.
+
+    Returns
+    -------
+    casadi.Function
+        ``ode_jacobian(x[6], u[2], road[2]) -> (xdot[6], A[6x6], B[6x2])``: the state derivative of ``ode``
+        (SI units of SPEC section 1) and A = d xdot / dx, B = d xdot / du.
+    """
+    _check_contact(contact)
+    rf = _road_force_of(problem, road_force)
+    x, u, road, p = _symbols()
+    xu, a, F = ca.vertcat(x, u), ca.SX.sym("a", 3), ca.SX.sym("F_c")
+    mech = mechanics(x, u, road, p, force=F, road_force=rf)
+    F_c = _tyre_force(x, road, _unpack(p), contact, smoothing)
+    # chain rule through the scalar tyre force: r depends on (x, u) directly and through F_c(delta, delta_dot)
+    resid = mech["rhs"] - ca.mtimes(mech["M"], a)
+    G = ca.jacobian(resid, xu) + ca.jacobian(resid, F) @ ca.jacobian(F_c, xu)
+    factors = _ldl(mech["M"])
+    qdd = _ldl_solve(factors, mech["rhs"])
+    Jq = _ldl_solve(factors, ca.substitute(G, a, qdd))
+    A = ca.vertcat(ca.horzcat(ca.SX(3, 3), ca.SX.eye(3)), Jq[:, :6])
+    B = ca.vertcat(ca.SX(3, 2), Jq[:, 6:])
+    outs = [ca.substitute(o, F, F_c) for o in (ca.vertcat(x[3:], qdd), A, B)]
+    outs = _embed([x, u, road], p, outs, problem)
+    return ca.Function("ode_jacobian", [x, u, road], outs, ["x", "u", "road"], ["xdot", "A", "B"], {"cse": True})
 
 
 def ode_force(problem: Problem, *, road_force: str | None = None, parametric: bool = False) -> ca.Function:

@@ -27,7 +27,7 @@ import numpy as np
 
 from .._casadi import rk4
 from ..lqr import dlqr_gain
-from ..model import ode
+from ..model import ode, ode_jacobian
 from ..problem import Problem
 
 __all__ = ["NMPCOptions", "MODES", "OCP", "stage_functions", "stage_cost", "dlqr", "NX", "NU"]
@@ -116,17 +116,15 @@ class NMPCOptions:
         return dataclasses.replace(self, **changes)
 
 
-def _rk4_variational(f: ca.Function, h: float, x, u, roads):
-    """Jacobians d x_n / d x and d x_n / d u of ``roads.shape[1]`` RK4 steps of ``h`` [s] on ``f(x, u, road)``.
+def _rk4_variational(fj: ca.Function, h: float, x, u, roads):
+    """End state and Jacobians d x_n / d x, d x_n / d u of ``roads.shape[1]`` RK4 steps of ``h`` [s].
 
-    The variational equations of the same RK4 stages (the stage Jacobians of ``f`` by ``casadi.jacobian``,
-    propagated through the stage sums): the exact derivative of the discrete map, in half the instructions of
-    ``casadi.jacobian`` of the unrolled steps (whose forward sweeps do not share the stage Jacobians).
+    ``fj(x, u, road) -> (xdot, A, B)`` is the ODE with its Jacobians (``model.ode_jacobian``). The variational
+    equations of the same RK4 stages (the stage Jacobians propagated through the stage sums): the exact
+    derivative of the discrete map, in half the instructions of ``casadi.jacobian`` of the unrolled steps
+    (whose forward sweeps do not share the stage Jacobians).
     """
     nx, nu = x.numel(), u.numel()
-    xs, us, rs = ca.SX.sym("xs", nx), ca.SX.sym("us", nu), ca.SX.sym("rs", roads.shape[0])
-    fx = f(xs, us, rs)
-    fj = ca.Function("ode_jac", [xs, us, rs], [fx, ca.jacobian(fx, xs), ca.jacobian(fx, us)])
     Sx, Su = ca.SX.eye(nx), ca.SX.zeros(nx, nu)
     for i in range(roads.shape[1]):
         k, dkx, dku, sums = None, None, None, []
@@ -139,7 +137,7 @@ def _rk4_variational(f: ca.Function, h: float, x, u, roads):
         x = x + (h / 6.0) * sum(w * kk for w, kk, _, _ in sums)
         Sx = Sx + (h / 6.0) * sum(w * d for w, _, d, _ in sums)
         Su = Su + (h / 6.0) * sum(w * d for w, _, _, d in sums)
-    return Sx, Su
+    return x, Sx, Su
 
 
 def stage_functions(problem: Problem, dt: float, n_sub: int = 4, *, smoothing: float | None = None):
@@ -152,7 +150,7 @@ def stage_functions(problem: Problem, dt: float, n_sub: int = 4, *, smoothing: f
         smooth-contact ``model.ode``, column i of ``road`` ([yr, yr'] at the midpoint of step i) held over step i.
     Fj : casadi.Function
         ``Fj(x, u, road) -> (xn, A[6x6], B[6x2])``, A = dxn/dx and B = dxn/du (the variational equations of
-        the RK4 steps, exact to round-off).
+        the RK4 steps on ``model.ode_jacobian``, exact to round-off; xn equals F's to round-off).
     """
     f = ode(problem, "smooth", smoothing=smoothing)
     step = rk4(f, dt / n_sub, 1)
@@ -161,8 +159,9 @@ def stage_functions(problem: Problem, dt: float, n_sub: int = 4, *, smoothing: f
     for i in range(n_sub):
         xn = step(xn, u, rd[:, i])
     F = ca.Function("shoot", [x, u, rd], [xn], ["x", "u", "road"], ["xn"])
-    A, B = _rk4_variational(f, dt / n_sub, x, u, rd)
-    Fj = ca.Function("shoot_jac", [x, u, rd], [xn, A, B], ["x", "u", "road"], ["xn", "A", "B"], {"cse": True})
+    fj = ode_jacobian(problem, "smooth", smoothing=smoothing)
+    xj, A, B = _rk4_variational(fj, dt / n_sub, x, u, rd)
+    Fj = ca.Function("shoot_jac", [x, u, rd], [xj, A, B], ["x", "u", "road"], ["xn", "A", "B"], {"cse": True})
     return F, Fj
 
 
