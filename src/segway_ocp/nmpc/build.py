@@ -12,6 +12,7 @@ flags, and loaded with ``casadi.external``; a second run with the same model and
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess  # noqa: F401 - the old patch point nmpc.build.subprocess.run (gcc runs in _casadi)
 import time
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ from .sqp import SOLVE_OUTPUTS, sqp_function
 __all__ = ["NMPC", "build_nmpc", "cache_dir", "FunctionSolve"]
 
 _BUILT = BoundedCache(8)
+_DESIGNS = BoundedCache(64)  # DLQR designs (small arrays) by problem, options and design speed
 
 
 class FunctionSolve:
@@ -79,6 +81,12 @@ class NMPC:
         True when the solve runs compiled code (JIT), False on CasADi's virtual machine.
     build_s : float
         Build time [s].
+    design_speed : float
+        Speed [m/s] the DLQR terminal cost was designed at.
+    graph_key : str
+        Digest of everything the solve graphs are built from (parameters, contact law, limits, weights,
+        options, the DLQR's K and P): NMPCs with equal keys share their Functions, e.g. two design speeds
+        whose DLQR designs are equal.
     """
 
     problem: Problem
@@ -94,6 +102,7 @@ class NMPC:
     build_s: float
     design_speed: float = 0.0
     extra: dict = field(default_factory=dict)
+    graph_key: str = ""
 
     mode = property(lambda self: self.options.mode)
     horizon = property(lambda self: self.options.horizon)
@@ -162,7 +171,8 @@ def build_nmpc(problem: Problem, speed: float = 0.0, *, options: NMPCOptions | N
         Weights and soft bound from ``problem.nmpc``, limits from ``problem.limits``.
     speed : float
         Speed [m/s] of the equilibrium the DLQR terminal cost is designed at (the reference speed itself is an
-        input of the solve).
+        input of the solve). Builds are cached in memory by what goes into the graphs (``NMPC.graph_key``):
+        speeds with equal DLQR designs share one build.
     options : NMPCOptions, optional
         How to solve (default ``NMPCOptions.from_problem(problem)``).
     ipopt_options : dict, optional
@@ -179,14 +189,23 @@ def build_nmpc(problem: Problem, speed: float = 0.0, *, options: NMPCOptions | N
     opts = options if options is not None else NMPCOptions.from_problem(problem)
     if changes:
         opts = opts.replace(**{k: (float(v) if k == "dt" else v) for k, v in changes.items() if v is not None})
-    key = digest(params(problem), problem.limits, problem.nmpc, opts, float(speed),
+    lq = _design(problem, float(speed), opts)
+    key = digest(params(problem), problem.contact, problem.limits, problem.nmpc, opts, lq["K"], lq["P"],
                  repr(sorted((ipopt_options or {}).items())))
-    return _BUILT.get(key, lambda: _build(problem, float(speed), opts, ipopt_options, on_compile))
+    nm = _BUILT.get(key, lambda: _build(problem, float(speed), opts, lq, ipopt_options, on_compile, key))
+    if nm.design_speed != float(speed):  # the same graphs (equal DLQR design), another design speed
+        nm = dataclasses.replace(nm, design_speed=float(speed))
+    return nm
 
 
-def _build(problem, speed, opts: NMPCOptions, ipopt_options, on_compile) -> NMPC:
+def _design(problem: Problem, speed: float, opts: NMPCOptions) -> dict:
+    """``ocp.dlqr`` at the design speed [m/s], cached in memory (a sweep over speeds designs each once)."""
+    key = digest(params(problem), problem.contact, problem.nmpc, opts.dt, opts.n_sub, opts.smoothing, speed)
+    return _DESIGNS.get(key, lambda: dlqr(problem, speed, dt=opts.dt, n_sub=opts.n_sub, smoothing=opts.smoothing))
+
+
+def _build(problem, speed, opts: NMPCOptions, lq: dict, ipopt_options, on_compile, key: str) -> NMPC:
     t0 = time.perf_counter()
-    lq = dlqr(problem, speed, dt=opts.dt, n_sub=opts.n_sub, smoothing=opts.smoothing)
     ocp = OCP(problem, opts, lq)
     fns = [ocp.shift_function(), ocp.initial_function()]
     qp = {"qp_iter": opts.qp_iter, "qp_tol": opts.qp_tol}
@@ -207,4 +226,4 @@ def _build(problem, speed, opts: NMPCOptions, ipopt_options, on_compile) -> NMPC
         shift, initial = fns[-2:]
     return NMPC(problem=problem, options=opts, solve=solve, first=first, shift=shift, initial=initial, K=lq["K"],
                 P=lq["P"], limits=ocp.lim.copy(), compiled=compiled, build_s=time.perf_counter() - t0,
-                design_speed=speed, extra={"functions": raw})
+                design_speed=speed, extra={"functions": raw}, graph_key=key)
