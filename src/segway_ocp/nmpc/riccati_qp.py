@@ -93,6 +93,12 @@ def _rev(M, blk: int):
     return M[:, [b * blk + j for b in reversed(range(n)) for j in range(blk)]]
 
 
+def _upper_mirrored(M):
+    """The symmetric matrix with the upper triangle of M (SX): the entries below the diagonal of M, equal to
+    those above in exact arithmetic, are never computed (the Riccati recursion's P is symmetric)."""
+    return ca.triu(M) + ca.triu(M, False).T
+
+
 class _Stages:
     """The SX stage functions of the recursions."""
 
@@ -119,8 +125,7 @@ class _Stages:
         Rux = S + B.T @ Pm @ A
         Ri = ca.inv(Ruu)
         K = -Ri @ Rux
-        Pn = Q + A.T @ Pm @ A + Rux.T @ K
-        Pn = 0.5 * (Pn + Pn.T)
+        Pn = _upper_mirrored(Q + A.T @ Pm @ A + Rux.T @ K)
         self.factor = ca.Function("qp_factor", [P, A, B, Q, S, R, D], [ca.vec(Pn), ca.vec(K), ca.vec(Ri), P])
         # backward solve for the linear terms (q, r) and defects c on the factors (P_{k+1} given)
         p = ca.SX.sym("p", nx)
@@ -147,7 +152,7 @@ class _Stages:
         Pa = Q + A.T @ Pm @ A + Rux.T @ Ka
         pa = q + A.T @ pc + Rux.T @ ka
         self.fixed_sweep = ca.Function("qp_fixed_sweep", [P, p, A, B, c, Q, S, R, q, r, m, b],
-                                       [ca.vec(0.5 * (Pa + Pa.T)), pa, ca.vec(Ka), ka, P, p])
+                                       [ca.vec(_upper_mirrored(Pa)), pa, ca.vec(Ka), ka, P, p])
 
 
 class _IPM:
@@ -275,12 +280,21 @@ class _ActiveSet:
     def __init__(self, ipm: _IPM):
         self.ipm = ipm
 
-    def solve(self, ml, mu):
-        """(ml', mu', X, U, Pi, lam_lb, lam_ub, stationarity, complementarity, feasibility) for working set ml, mu."""
+    def origin(self):
+        """The stage gradients and defects (gq, gr, gN, dfc) at the step's origin (X = [x_0, 0], U = 0): the
+        same for every working set, so computed once per solve and passed to ``solve``."""
+        D, N, nx, nu = self.ipm.data, self.ipm.d.N, self.ipm.d.nx, self.ipm.d.nu
+        return self.ipm.local(ca.horzcat(D["x0"], ca.MX.zeros(nx, N)), ca.MX.zeros(nu, N))[:4]
+
+    def solve(self, ml, mu, origin):
+        """(ml', mu', X, U, Pi, lam_lb, lam_ub, stationarity, complementarity, feasibility) for working set ml, mu.
+
+        ``origin`` are ``origin()``'s values (symbols of the iteration's Function).
+        """
         ipm, D, N, nx, nu = self.ipm, self.ipm.data, self.ipm.d.N, self.ipm.d.nx, self.ipm.d.nu
         st = ipm.st
-        X0, U0 = ca.horzcat(D["x0"], ca.MX.zeros(nx, N)), ca.MX.zeros(nu, N)
-        gq, gr, gN, dfc, _ = ipm.local(X0, U0)
+        X0 = ca.horzcat(D["x0"], ca.MX.zeros(nx, N))
+        gq, gr, gN, dfc = origin
         b = ml * D["lb"] + mu * D["ub"]
         sweep = st.fixed_sweep.mapaccum("qp_fixed_sweep", N, 2)
         _, _, Ks, kff, Ps, ps = sweep(ca.vec(D["QN"]), gN, _rev(D["A"], nx), _rev(D["B"], nu), _rev(dfc, 1),
@@ -401,8 +415,12 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, as_iter: i
     z = [ca.MX.zeros(nx, N + 1), ca.MX.zeros(nu, N), ca.MX.zeros(nx, N), ca.MX.zeros(nu, N), ca.MX.zeros(nu, N)]
     cur = [ui <= lb + 1e-9 * (ub - lb), ui >= ub - 1e-9 * (ub - lb)] + z + [ca.MX(ca.inf)] * 3
     it = [ca.MX.sym(f"a{i}", ca.MX(v).sparsity()) for i, v in enumerate(cur)]
-    as_step = ca.Function(name + "_as", it + inner, list(_ActiveSet(ipm).solve(it[0], it[1])))
-    cur, as_its, as_done = _lazy_loop(name + "_as", as_step, as_iter, cur, outer, lambda c: _certified(c, tol_eff))
+    aset = _ActiveSet(ipm)
+    origin = aset.origin()
+    o_syms = [ca.MX.sym(f"o{i}", v.sparsity()) for i, v in enumerate(origin)]
+    as_step = ca.Function(name + "_as", it + inner + o_syms, list(aset.solve(it[0], it[1], o_syms)))
+    cur, as_its, as_done = _lazy_loop(name + "_as", as_step, as_iter, cur, outer + list(origin),
+                                      lambda c: _certified(c, tol_eff))
     fallback = _ipm_fallback(ipm, u_init, inner, tol_s, max_iter, name)
     X, U, _, ll, lu, *res, ip_its, done = fallback(as_done, u_init, *cur[2:], *outer)
     obj = ipm.local(X, U)[4]
