@@ -160,11 +160,12 @@ def spd_solve(M, B):
     return _ldl_solve(_ldl(M), B)
 
 
-def _symbols():
+def _symbols(problem: Problem | None = None):
+    """Symbols x, u, road and p; with a problem, p holds its numbers (constants fold as the graph is built)."""
     x = ca.SX.sym("x", 6)
     u = ca.SX.sym("u", 2)
     road = ca.SX.sym("road", 2)
-    p = ca.SX.sym("p", len(PARAM_NAMES))
+    p = ca.SX.sym("p", len(PARAM_NAMES)) if problem is None else ca.SX(ca.DM(params(problem)))
     return x, u, road, p
 
 
@@ -289,6 +290,8 @@ def _finish(name, ins, in_names, outs, out_names, problem, parametric):
     if parametric:
         return ca.Function(name, ins, outs, in_names, out_names)
     *ins_np, p = ins
+    if not p.is_symbolic():  # built on the numbers already (``_symbols(problem)``)
+        return ca.Function(name, ins_np, outs, in_names[:-1], out_names)
     return ca.Function(name, ins_np, _embed(ins_np, p, outs, problem), in_names[:-1], out_names)
 
 
@@ -364,7 +367,7 @@ def ode_jacobian(problem: Problem, contact: str = "smooth", *, smoothing: float 
     """
     _check_contact(contact)
     rf = _road_force_of(problem, road_force)
-    x, u, road, p = _symbols()
+    x, u, road, p = _symbols(problem)  # numbers from the start: 1 / e, 1 / r, d0 are folded as they appear
     xu, a, F = ca.vertcat(x, u), ca.SX.sym("a", 3), ca.SX.sym("F_c")
     mech = mechanics(x, u, road, p, force=F, road_force=rf)
     F_c = _tyre_force(x, road, _unpack(p), contact, smoothing)
@@ -377,7 +380,6 @@ def ode_jacobian(problem: Problem, contact: str = "smooth", *, smoothing: float 
     A = ca.vertcat(ca.horzcat(ca.SX(3, 3), ca.SX.eye(3)), Jq[:, :6])
     B = ca.vertcat(ca.SX(3, 2), Jq[:, 6:])
     outs = [ca.substitute(o, F, F_c) for o in (ca.vertcat(x[3:], qdd), A, B)]
-    outs = _embed([x, u, road], p, outs, problem)
     return ca.Function("ode_jacobian", [x, u, road], outs, ["x", "u", "road"], ["xdot", "A", "B"], {"cse": True})
 
 
