@@ -29,7 +29,8 @@ def test_two_design_speeds_with_equal_dlqr_designs_share_one_build():
 
 def test_different_weights_build_different_graphs():
     problem = paper()
-    other = dataclasses.replace(problem, nmpc=dataclasses.replace(problem.nmpc, q=tuple(2 * np.asarray(problem.nmpc.q))))
+    heavier = dataclasses.replace(problem.nmpc, q=tuple(2 * np.asarray(problem.nmpc.q)))
+    other = dataclasses.replace(problem, nmpc=heavier)
     a = nmpc.build_nmpc(problem, 1.0, jit=False, horizon=4)
     b = nmpc.build_nmpc(other, 1.0, jit=False, horizon=4)
     assert a.graph_key != b.graph_key and a.solve is not b.solve
