@@ -13,7 +13,8 @@ The kinetic and potential energies are (SPEC section 2)::
 
 with the input's generalised forces Q_u = [tau_w / r, 0, tau - tau_w] and the tyre's Q_tyre (below). With L = T - U the Euler-Lagrange equations
 d/dt(dL/dqd) - dL/dq = Q are written M(q) qdd = Q + dL/dq - (d^2 L / dqd dq) qd, where M = d^2 L / dqd^2; every
-term is obtained with ``casadi.jacobian`` and M is solved for qdd. Nothing here types an equation of motion.
+term is obtained with ``casadi.jacobian`` and M (SPD) is solved for qdd by LDL^T (``spd_solve``). Nothing here
+types an equation of motion. ``ode_jacobian`` differentiates M qdd = rhs implicitly (one factorisation of M).
 
 The tyre force F_c (Kelvin-Voigt, the seed's Eqs. 5-6) acts on the compression ``delta = yr - y + d0``
 (d0 = (m + mw) g / k so that y = 0 is the static equilibrium on a flat road), ``delta_dot = yr' xd - yd``:

@@ -114,6 +114,7 @@ class _Stages:
         gr = S @ x + R @ u + r
         val = 0.5 * ca.bilin(Q, x, x) + ca.dot(u, S @ x) + 0.5 * ca.bilin(R, u, u) + ca.dot(q, x) + ca.dot(r, u)
         self.grad = ca.Function("qp_grad", [x, u, xn, A, B, c, Q, S, R, q, r], [gq, gr, A @ x + B @ u + c - xn, val])
+        self.value = ca.Function("qp_value", [x, u, Q, S, R, q, r], [val])
         # stationarity of a stage: d/du and d/dx of the Lagrangian with costates pi_k, pi_{k+1}
         pi, pin = ca.SX.sym("pi", nx), ca.SX.sym("pin", nx)
         self.stat = ca.Function("qp_stat", [A, B, q, r, pi, pin], [r + B.T @ pin, q + A.T @ pin - pi])
@@ -179,6 +180,13 @@ class _IPM:
         gN = D["QN"] @ xN + D["qN"]
         obj = ca.sum2(val) + 0.5 * ca.bilin(D["QN"], xN, xN) + ca.dot(D["qN"], xN)
         return gq, gr, gN, dfc, obj
+
+    def objective(self, X, U):
+        """The QP's objective at (X, U) (the stage values alone, no gradients)."""
+        D, N = self.data, self.d.N
+        val = self.st.value.map(N)(X[:, :N], U, D["Q"], D["S"], D["R"], D["q"], D["r"])
+        xN = X[:, N]
+        return ca.sum2(val) + 0.5 * ca.bilin(D["QN"], xN, xN) + ca.dot(D["qN"], xN)
 
     def kkt_parts(self, X, U, Pi):
         """dL/du without the bound multipliers (nu, N), max |dL/dx|, max bound violation and defect, objective."""
@@ -282,9 +290,16 @@ class _ActiveSet:
 
     def origin(self):
         """The stage gradients and defects (gq, gr, gN, dfc) at the step's origin (X = [x_0, 0], U = 0): the
-        same for every working set, so computed once per solve and passed to ``solve``."""
-        D, N, nx, nu = self.ipm.data, self.ipm.d.N, self.ipm.d.nx, self.ipm.d.nu
-        return self.ipm.local(ca.horzcat(D["x0"], ca.MX.zeros(nx, N)), ca.MX.zeros(nu, N))[:4]
+        same for every working set, so computed once per solve and passed to ``solve``. Only stage 0 has a
+        nonzero state there: gq = q + [Q_0 x_0, 0], gr = r + [S_0 x_0, 0], gN = q_N, dfc = c + [A_0 x_0, 0]."""
+        D, N, nx = self.ipm.data, self.ipm.d.N, self.ipm.d.nx
+        x0 = D["x0"]
+
+        def first(M):  # the stage-0 block of a stage matrix times x_0, then zeros
+            m = M[:, :nx] @ x0
+            return ca.horzcat(m, ca.MX.zeros(m.shape[0], N - 1))
+
+        return D["q"] + first(D["Q"]), D["r"] + first(D["S"]), D["qN"], D["c"] + first(D["A"])
 
     def solve(self, ml, mu, origin):
         """(ml', mu', X, U, Pi, lam_lb, lam_ub, stationarity, complementarity, feasibility) for working set ml, mu.
@@ -423,6 +438,6 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, as_iter: i
                                       lambda c: _certified(c, tol_eff))
     fallback = _ipm_fallback(ipm, u_init, inner, tol_s, max_iter, name)
     X, U, _, ll, lu, *res, ip_its, done = fallback(as_done, u_init, *cur[2:], *outer)
-    obj = ipm.local(X, U)[4]
+    obj = ipm.objective(X, U)
     return ca.Function(name, data + [u_init], [U, X, lu - ll, obj, *res, as_its + ip_its, done, as_its, ip_its],
                        list(names) + ["u_init"], list(QP_OUTPUTS))
