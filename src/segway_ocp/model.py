@@ -94,7 +94,7 @@ def params(problem: Problem) -> np.ndarray:
 
 def _softplus(z, e):
     """e log(1 + exp(z/e)) written overflow-free for |z| >> e, and w = exp(-|z|/e) (for the logistic)."""
-    w = ca.exp(ca.fabs(z) * (-1 / e))  # a product with the folded constant -1/e, no division at run time
+    w = ca.exp(ca.fabs(z) * (-1 / e))  # built on the parameter values: a product with the number -1/e
     return ca.fmax(z, 0) + e * ca.log1p(w), w
 
 
@@ -291,8 +291,6 @@ def _finish(name, ins, in_names, outs, out_names, problem, parametric):
     if parametric:
         return ca.Function(name, ins, outs, in_names, out_names)
     *ins_np, p = ins
-    if not p.is_symbolic():  # built on the numbers already (``_symbols(problem)``)
-        return ca.Function(name, ins_np, outs, in_names[:-1], out_names)
     return ca.Function(name, ins_np, _embed(ins_np, p, outs, problem), in_names[:-1], out_names)
 
 
