@@ -14,7 +14,8 @@ The kinetic and potential energies are (SPEC section 2)::
 with the input's generalised forces Q_u = [tau_w / r, 0, tau - tau_w] and the tyre's Q_tyre (below). With L = T - U the Euler-Lagrange equations
 d/dt(dL/dqd) - dL/dq = Q are written M(q) qdd = Q + dL/dq - (d^2 L / dqd dq) qd, where M = d^2 L / dqd^2; every
 term is obtained with ``casadi.jacobian`` and M (SPD) is solved for qdd by LDL^T (``spd_solve``). Nothing here
-types an equation of motion. ``ode_jacobian`` differentiates M qdd = rhs implicitly (one factorisation of M).
+types an equation of motion. ``ode_jacobian`` differentiates M qdd = rhs implicitly (one factorisation of M),
+the velocity terms written with the Christoffel symbols of M (their cancellations then structural).
 
 The tyre force F_c (Kelvin-Voigt, the seed's Eqs. 5-6) acts on the compression ``delta = yr - y + d0``
 (d0 = (m + mw) g / k so that y = 0 is the static equilibrium on a flat road), ``delta_dot = yr' xd - yd``:
@@ -203,6 +204,37 @@ def _compression_gradient(x, road, P):
     return ca.substitute(ca.jacobian(delta_q, qs), qs, x[:3]).T
 
 
+def _input_force(u, P):
+    """The inputs' generalised force Q_u = [tau_w / r, 0, tau - tau_w] (module notes)."""
+    return ca.vertcat(u[1] * (1 / P["r"]), 0, u[0] - u[1])
+
+
+def _christoffel_form(x, P):
+    """M(q), the velocity terms C(q, qd) qd and dU/dq of the Lagrangian, the velocity terms from Christoffel
+    symbols of M (``casadi.jacobian`` of M in q).
+
+    For T = 1/2 qd' M(q) qd, d/dt(dT/dqd) - dT/dq = M qdd + c with c_i = sum_jk G_ijk qd_j qd_k,
+    G_ijk = 1/2 (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i): the same equations as ``mechanics``' form, but terms
+    that cancel there only numerically (e.g. the pitch equation's xd thd terms) cancel here structurally, so
+    their derivatives are not computed. M is made symmetric entry by entry (its upper triangle).
+    """
+    q, qd = x[:3], x[3:]
+    T, U = _lagrangian(q, qd, P)
+    dT = ca.gradient(T, qd)
+    M = ca.jacobian(dT, qd)
+    if ca.depends_on(M, qd) or not ca.simplify(ca.substitute(dT, qd, ca.DM.zeros(3))).is_zero():
+        raise ValueError("the kinetic energy is not a quadratic form in the velocities; use mechanics()")
+    n = q.numel()
+    Ms = ca.SX(n, n)
+    for i in range(n):
+        for j in range(n):
+            Ms[i, j] = M[min(i, j), max(i, j)]
+    dM = [ca.reshape(ca.jacobian(ca.vec(Ms), q[k]), n, n) for k in range(n)]
+    c = [sum(0.5 * (dM[k][i, j] + dM[j][i, k] - dM[i][j, k]) * qd[j] * qd[k] for j in range(n) for k in range(n))
+         for i in range(n)]
+    return Ms, ca.vertcat(*c), ca.gradient(U, q)
+
+
 def _check_contact(contact: str, allowed=CONTACT_MODES) -> None:
     if contact not in allowed:
         raise ValueError(f"contact = {contact!r} is not allowed; expected one of {', '.join(allowed)}")
@@ -277,7 +309,7 @@ def mechanics(x, u, road, p, *, contact: str = "switching", smoothing: float | N
         ddelta_dq = ca.vertcat(0, ddelta_dq[1], 0)
     Q_tyre = -F_c * ddelta_dq
     tau, tau_w = u[0], u[1]
-    Q = ca.vertcat(tau_w * (1 / P["r"]), 0, tau - tau_w) + Q_tyre
+    Q = _input_force(u, P) + Q_tyre
     rhs = Q + dL_dq - C_qd
     qdd = spd_solve(M, rhs)
     delta, delta_dot, _ = _compression(x, road, P)
@@ -369,12 +401,15 @@ def ode_jacobian(problem: Problem, contact: str = "smooth", *, smoothing: float 
     x, u, road, p = _symbols(problem)  # numbers from the start: 1 / e, 1 / r, d0 are folded as they appear
     xu, a, F = ca.vertcat(x, u), ca.SX.sym("a", 3), ca.SX.sym("F_c")
     mech = mechanics(x, u, road, p, force=F, road_force=rf)
-    F_c = _tyre_force(x, road, _unpack(p), contact, smoothing)
+    P = _unpack(p)
+    M, c_qd, dU_dq = _christoffel_form(x, P)
+    rhs = _input_force(u, P) + mech["Q_tyre"] - c_qd - dU_dq  # M qdd = rhs, as mechanics' (module notes)
+    F_c = _tyre_force(x, road, P, contact, smoothing)
     # chain rule through the scalar tyre force: r depends on (x, u) directly and through F_c(delta, delta_dot)
-    resid = mech["rhs"] - ca.mtimes(mech["M"], a)
+    resid = rhs - ca.mtimes(M, a)
     G = ca.jacobian(resid, xu) + ca.jacobian(resid, F) @ ca.jacobian(F_c, xu)
-    factors = _ldl(mech["M"])
-    qdd = _ldl_solve(factors, mech["rhs"])
+    factors = _ldl(M)
+    qdd = _ldl_solve(factors, rhs)
     Jq = _ldl_solve(factors, ca.substitute(G, a, qdd))
     A = ca.vertcat(ca.horzcat(ca.SX(3, 3), ca.SX.eye(3)), Jq[:, :6])
     B = ca.vertcat(ca.SX(3, 2), Jq[:, 6:])
