@@ -13,7 +13,9 @@ The kinetic and potential energies are (SPEC section 2)::
 
 with the input's generalised forces Q_u = [tau_w / r, 0, tau - tau_w] and the tyre's Q_tyre (below). With L = T - U the Euler-Lagrange equations
 d/dt(dL/dqd) - dL/dq = Q are written M(q) qdd = Q + dL/dq - (d^2 L / dqd dq) qd, where M = d^2 L / dqd^2; every
-term is obtained with ``casadi.jacobian`` and M is solved for qdd. Nothing here types an equation of motion.
+term is obtained with ``casadi.jacobian`` and M (SPD) is solved for qdd by LDL^T (``spd_solve``). Nothing here
+types an equation of motion. ``ode_jacobian`` differentiates M qdd = rhs implicitly (one factorisation of M),
+the velocity terms written with the Christoffel symbols of M (their cancellations then structural).
 
 The tyre force F_c (Kelvin-Voigt, the seed's Eqs. 5-6) acts on the compression ``delta = yr - y + d0``
 (d0 = (m + mw) g / k so that y = 0 is the static equilibrium on a flat road), ``delta_dot = yr' xd - yd``:
@@ -69,6 +71,8 @@ __all__ = [
     "compression",
     "body_acceleration",
     "mechanics",
+    "ode_jacobian",
+    "spd_solve",
     "equilibrium_state",
 ]
 
@@ -90,15 +94,80 @@ def params(problem: Problem) -> np.ndarray:
 
 
 def _softplus(z, e):
-    # e log(1 + exp(z/e)), written to be overflow-free for |z| >> e
-    return ca.fmax(z, 0) + e * ca.log1p(ca.exp(-ca.fabs(z) / e))
+    """e log(1 + exp(z/e)) written overflow-free for |z| >> e, and w = exp(-|z|/e) (for the logistic)."""
+    w = ca.exp(ca.fabs(z) * (-1 / e))  # built on the parameter values: a product with the number -1/e
+    return ca.fmax(z, 0) + e * ca.log1p(w), w
 
 
-def _symbols():
+def _ldl(M):
+    """LDL^T factors of a symmetric positive definite SX matrix, no pivoting: (L rows, reciprocals of D).
+
+    Written over the entries so that CasADi's simplification drops the structural zeros of M (e.g. the zero
+    x-y coupling of the mass matrix) from the factor.
+    """
+    n = M.shape[0]
+    L = [[None] * n for _ in range(n)]
+    D, dinv = [None] * n, [None] * n
+    for j in range(n):
+        d = M[j, j]
+        for k in range(j):
+            d = d - L[j][k] * L[j][k] * D[k]
+        D[j], dinv[j] = d, 1 / d
+        for i in range(j + 1, n):
+            s = M[i, j]
+            for k in range(j):
+                s = s - L[i][k] * L[j][k] * D[k]
+            L[i][j] = s * dinv[j]
+    return L, dinv
+
+
+def _ldl_solve(factors, B):
+    """X with M X = B from ``_ldl`` factors of M (B: SX, n x m)."""
+    L, dinv = factors
+    n = len(dinv)
+    cols = []
+    for c in range(B.shape[1]):
+        y = [None] * n
+        for i in range(n):
+            s = B[i, c]
+            for k in range(i):
+                s = s - L[i][k] * y[k]
+            y[i] = s
+        xs = [None] * n
+        for i in reversed(range(n)):
+            s = y[i] * dinv[i]
+            for k in range(i + 1, n):
+                s = s - L[k][i] * xs[k]
+            xs[i] = s
+        cols.append(ca.vertcat(*xs))
+    return ca.horzcat(*cols)
+
+
+def spd_solve(M, B):
+    """X with M X = B for a symmetric positive definite M (SX, n x n) by LDL^T without pivoting.
+
+    Parameters
+    ----------
+    M : casadi.SX
+        Symmetric positive definite (n, n) matrix (e.g. the mass matrix; only its lower triangle is read).
+    B : casadi.SX
+        Right-hand sides (n, m).
+
+    Returns
+    -------
+    casadi.SX
+        X (n, m). Fewer instructions than ``casadi.solve`` (one factorisation shared by all columns, structural
+        zeros of M skipped); no pivoting is needed for an SPD matrix.
+    """
+    return _ldl_solve(_ldl(M), B)
+
+
+def _symbols(problem: Problem | None = None):
+    """Symbols x, u, road and p; with a problem, p holds its numbers (constants fold as the graph is built)."""
     x = ca.SX.sym("x", 6)
     u = ca.SX.sym("u", 2)
     road = ca.SX.sym("road", 2)
-    p = ca.SX.sym("p", len(PARAM_NAMES))
+    p = ca.SX.sym("p", len(PARAM_NAMES)) if problem is None else ca.SX(ca.DM(params(problem)))
     return x, u, road, p
 
 
@@ -135,6 +204,37 @@ def _compression_gradient(x, road, P):
     return ca.substitute(ca.jacobian(delta_q, qs), qs, x[:3]).T
 
 
+def _input_force(u, P):
+    """The inputs' generalised force Q_u = [tau_w / r, 0, tau - tau_w] (module notes)."""
+    return ca.vertcat(u[1] * (1 / P["r"]), 0, u[0] - u[1])
+
+
+def _christoffel_form(x, P):
+    """M(q), the velocity terms C(q, qd) qd and dU/dq of the Lagrangian, the velocity terms from Christoffel
+    symbols of M (``casadi.jacobian`` of M in q).
+
+    For T = 1/2 qd' M(q) qd, d/dt(dT/dqd) - dT/dq = M qdd + c with c_i = sum_jk G_ijk qd_j qd_k,
+    G_ijk = 1/2 (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i): the same equations as ``mechanics``' form, but terms
+    that cancel there only numerically (e.g. the pitch equation's xd thd terms) cancel here structurally, so
+    their derivatives are not computed. M is made symmetric entry by entry (its upper triangle).
+    """
+    q, qd = x[:3], x[3:]
+    T, U = _lagrangian(q, qd, P)
+    dT = ca.gradient(T, qd)
+    M = ca.jacobian(dT, qd)
+    if ca.depends_on(M, qd) or not ca.simplify(ca.substitute(dT, qd, ca.DM.zeros(3))).is_zero():
+        raise ValueError("the kinetic energy is not a quadratic form in the velocities; use mechanics()")
+    n = q.numel()
+    Ms = ca.SX(n, n)
+    for i in range(n):
+        for j in range(n):
+            Ms[i, j] = M[min(i, j), max(i, j)]
+    dM = [ca.reshape(ca.jacobian(ca.vec(Ms), q[k]), n, n) for k in range(n)]
+    c = [sum(0.5 * (dM[k][i, j] + dM[j][i, k] - dM[i][j, k]) * qd[j] * qd[k] for j in range(n) for k in range(n))
+         for i in range(n)]
+    return Ms, ca.vertcat(*c), ca.gradient(U, q)
+
+
 def _check_contact(contact: str, allowed=CONTACT_MODES) -> None:
     if contact not in allowed:
         raise ValueError(f"contact = {contact!r} is not allowed; expected one of {', '.join(allowed)}")
@@ -158,8 +258,10 @@ def _tyre_force(x, road, P, contact: str, smoothing: float | None):
         return ca.if_else(delta > 0, ca.fmax(0, k * delta + c * delta_dot), 0)
     if contact == "smooth":
         e = (DEFAULT_SMOOTHING if smoothing is None else smoothing) * d0
-        gate = 0.5 * (1 + ca.tanh(delta / (2 * e)))  # logistic sig(delta / e)
-        return _softplus(k * _softplus(delta, e) + c * delta_dot * gate, k * e)
+        sp, w = _softplus(delta, e)
+        # the logistic sig(delta / e) = 1 / (1 + exp(-delta / e)) from the softplus' own exponential
+        gate = ca.if_else(delta >= 0, 1, w) / (1 + w)
+        return _softplus(k * sp + c * delta_dot * gate, k * e)[0]
     if contact == "linear":
         return k * delta + c * delta_dot
     raise ValueError(f"contact = {contact!r} is not allowed; expected one of {', '.join(FORCE_MODES)}")
@@ -207,9 +309,9 @@ def mechanics(x, u, road, p, *, contact: str = "switching", smoothing: float | N
         ddelta_dq = ca.vertcat(0, ddelta_dq[1], 0)
     Q_tyre = -F_c * ddelta_dq
     tau, tau_w = u[0], u[1]
-    Q = ca.vertcat(tau_w / P["r"], 0, tau - tau_w) + Q_tyre
+    Q = _input_force(u, P) + Q_tyre
     rhs = Q + dL_dq - C_qd
-    qdd = ca.solve(M, rhs)
+    qdd = spd_solve(M, rhs)
     delta, delta_dot, _ = _compression(x, road, P)
     E = T + U + 0.5 * P["k"] * ca.fmax(delta, 0) ** 2
     P_in = tau_w * qd[0] / P["r"] + (tau - tau_w) * qd[2]
@@ -221,9 +323,18 @@ def _finish(name, ins, in_names, outs, out_names, problem, parametric):
     if parametric:
         return ca.Function(name, ins, outs, in_names, out_names)
     *ins_np, p = ins
-    pv = params(problem)
-    outs = [ca.substitute(o, p, pv) for o in outs]
-    return ca.Function(name, ins_np, outs, in_names[:-1], out_names)
+    return ca.Function(name, ins_np, _embed(ins_np, p, outs, problem), in_names[:-1], out_names)
+
+
+def _embed(ins, p, outs, problem):
+    """``outs`` with the problem's parameter values for ``p``, constant subexpressions folded.
+
+    The graph is evaluated on the numbers (CasADi's SX arithmetic folds operations on constants as it goes),
+    so no operation on parameters alone (d0, 1 / r, ...) is left for run time.
+    """
+    g = ca.Function("embed", [*ins, p], outs)
+    res = g.call([*ins, ca.SX(ca.DM(params(problem)))])
+    return list(res)
 
 
 def ode(problem: Problem, contact: str = "switching", *, parametric: bool = False,
@@ -256,6 +367,54 @@ def ode(problem: Problem, contact: str = "switching", *, parametric: bool = Fals
     mech = mechanics(x, u, road, p, contact=contact, smoothing=smoothing, road_force=rf)
     return _finish("ode", [x, u, road, p], ["x", "u", "road", "p"], [mech["xdot"]], ["xdot"], problem,
                    parametric)
+
+
+def ode_jacobian(problem: Problem, contact: str = "smooth", *, smoothing: float | None = None,
+                 road_force: str | None = None) -> ca.Function:
+    """The equations of motion and their Jacobians by implicit differentiation of M(q) qdd = rhs(x, u, road).
+
+    With r(x, u, a) = rhs(x, u, road) - M(q) a, the accelerations solve r(x, u, qdd) = 0, so
+    d qdd / d(x, u) = M^-1 dr/d(x, u) at a = qdd (``casadi.jacobian`` of r, one LDL^T factorisation of M for
+    the value and all eight columns). The tyre force enters r through one scalar, so dr/d(x, u) is taken with
+    F_c held fixed plus (dr/dF_c) (dF_c/d(x, u)) (the smooth law is differentiated once, not once per row).
+    The top half of d xdot / dx is [0 I] and of d xdot / du is 0.
+
+    Parameters
+    ----------
+    problem : Problem
+        Parameters (embedded as constants) and ``contact.road_force``.
+    contact : {"switching", "smooth"}
+        Tyre contact law (module notes); ``switching`` gives the Jacobian of the active branch.
+    smoothing : float, optional
+        Smoothing length of the ``smooth`` law as a fraction of d0.
+    road_force : {"gradient", "vertical"}, optional
+        Overrides ``problem.contact.road_force``.
+
+    Returns
+    -------
+    casadi.Function
+        ``ode_jacobian(x[6], u[2], road[2]) -> (xdot[6], A[6x6], B[6x2])``: the state derivative of ``ode``
+        (SI units of SPEC section 1) and A = d xdot / dx, B = d xdot / du.
+    """
+    _check_contact(contact)
+    rf = _road_force_of(problem, road_force)
+    x, u, road, p = _symbols(problem)  # numbers from the start: 1 / e, 1 / r, d0 are folded as they appear
+    xu, a, F = ca.vertcat(x, u), ca.SX.sym("a", 3), ca.SX.sym("F_c")
+    mech = mechanics(x, u, road, p, force=F, road_force=rf)
+    P = _unpack(p)
+    M, c_qd, dU_dq = _christoffel_form(x, P)
+    rhs = _input_force(u, P) + mech["Q_tyre"] - c_qd - dU_dq  # M qdd = rhs, as mechanics' (module notes)
+    F_c = _tyre_force(x, road, P, contact, smoothing)
+    # chain rule through the scalar tyre force: r depends on (x, u) directly and through F_c(delta, delta_dot)
+    resid = rhs - ca.mtimes(M, a)
+    G = ca.jacobian(resid, xu) + ca.jacobian(resid, F) @ ca.jacobian(F_c, xu)
+    factors = _ldl(M)
+    qdd = _ldl_solve(factors, rhs)
+    Jq = _ldl_solve(factors, ca.substitute(G, a, qdd))
+    A = ca.vertcat(ca.horzcat(ca.SX(3, 3), ca.SX.eye(3)), Jq[:, :6])
+    B = ca.vertcat(ca.SX(3, 2), Jq[:, 6:])
+    outs = [ca.substitute(o, F, F_c) for o in (ca.vertcat(x[3:], qdd), A, B)]
+    return ca.Function("ode_jacobian", [x, u, road], outs, ["x", "u", "road"], ["xdot", "A", "B"], {"cse": True})
 
 
 def ode_force(problem: Problem, *, road_force: str | None = None, parametric: bool = False) -> ca.Function:

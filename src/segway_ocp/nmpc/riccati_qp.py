@@ -93,6 +93,12 @@ def _rev(M, blk: int):
     return M[:, [b * blk + j for b in reversed(range(n)) for j in range(blk)]]
 
 
+def _upper_mirrored(M):
+    """The symmetric matrix with the upper triangle of M (SX): the entries below the diagonal of M, equal to
+    those above in exact arithmetic, are never computed (the Riccati recursion's P is symmetric)."""
+    return ca.triu(M) + ca.triu(M, False).T
+
+
 class _Stages:
     """The SX stage functions of the recursions."""
 
@@ -108,6 +114,7 @@ class _Stages:
         gr = S @ x + R @ u + r
         val = 0.5 * ca.bilin(Q, x, x) + ca.dot(u, S @ x) + 0.5 * ca.bilin(R, u, u) + ca.dot(q, x) + ca.dot(r, u)
         self.grad = ca.Function("qp_grad", [x, u, xn, A, B, c, Q, S, R, q, r], [gq, gr, A @ x + B @ u + c - xn, val])
+        self.value = ca.Function("qp_value", [x, u, Q, S, R, q, r], [val])
         # stationarity of a stage: d/du and d/dx of the Lagrangian with costates pi_k, pi_{k+1}
         pi, pin = ca.SX.sym("pi", nx), ca.SX.sym("pin", nx)
         self.stat = ca.Function("qp_stat", [A, B, q, r, pi, pin], [r + B.T @ pin, q + A.T @ pin - pi])
@@ -119,8 +126,7 @@ class _Stages:
         Rux = S + B.T @ Pm @ A
         Ri = ca.inv(Ruu)
         K = -Ri @ Rux
-        Pn = Q + A.T @ Pm @ A + Rux.T @ K
-        Pn = 0.5 * (Pn + Pn.T)
+        Pn = _upper_mirrored(Q + A.T @ Pm @ A + Rux.T @ K)
         self.factor = ca.Function("qp_factor", [P, A, B, Q, S, R, D], [ca.vec(Pn), ca.vec(K), ca.vec(Ri), P])
         # backward solve for the linear terms (q, r) and defects c on the factors (P_{k+1} given)
         p = ca.SX.sym("p", nx)
@@ -147,7 +153,7 @@ class _Stages:
         Pa = Q + A.T @ Pm @ A + Rux.T @ Ka
         pa = q + A.T @ pc + Rux.T @ ka
         self.fixed_sweep = ca.Function("qp_fixed_sweep", [P, p, A, B, c, Q, S, R, q, r, m, b],
-                                       [ca.vec(0.5 * (Pa + Pa.T)), pa, ca.vec(Ka), ka, P, p])
+                                       [ca.vec(_upper_mirrored(Pa)), pa, ca.vec(Ka), ka, P, p])
 
 
 class _IPM:
@@ -174,6 +180,13 @@ class _IPM:
         gN = D["QN"] @ xN + D["qN"]
         obj = ca.sum2(val) + 0.5 * ca.bilin(D["QN"], xN, xN) + ca.dot(D["qN"], xN)
         return gq, gr, gN, dfc, obj
+
+    def objective(self, X, U):
+        """The QP's objective at (X, U) (the stage values alone, no gradients)."""
+        D, N = self.data, self.d.N
+        val = self.st.value.map(N)(X[:, :N], U, D["Q"], D["S"], D["R"], D["q"], D["r"])
+        xN = X[:, N]
+        return ca.sum2(val) + 0.5 * ca.bilin(D["QN"], xN, xN) + ca.dot(D["qN"], xN)
 
     def kkt_parts(self, X, U, Pi):
         """dL/du without the bound multipliers (nu, N), max |dL/dx|, max bound violation and defect, objective."""
@@ -275,12 +288,28 @@ class _ActiveSet:
     def __init__(self, ipm: _IPM):
         self.ipm = ipm
 
-    def solve(self, ml, mu):
-        """(ml', mu', X, U, Pi, lam_lb, lam_ub, stationarity, complementarity, feasibility) for working set ml, mu."""
+    def origin(self):
+        """The stage gradients and defects (gq, gr, gN, dfc) at the step's origin (X = [x_0, 0], U = 0): the
+        same for every working set, so computed once per solve and passed to ``solve``. Only stage 0 has a
+        nonzero state there: gq = q + [Q_0 x_0, 0], gr = r + [S_0 x_0, 0], gN = q_N, dfc = c + [A_0 x_0, 0]."""
+        D, N, nx = self.ipm.data, self.ipm.d.N, self.ipm.d.nx
+        x0 = D["x0"]
+
+        def first(M):  # the stage-0 block of a stage matrix times x_0, then zeros
+            m = M[:, :nx] @ x0
+            return ca.horzcat(m, ca.MX.zeros(m.shape[0], N - 1))
+
+        return D["q"] + first(D["Q"]), D["r"] + first(D["S"]), D["qN"], D["c"] + first(D["A"])
+
+    def solve(self, ml, mu, origin):
+        """(ml', mu', X, U, Pi, lam_lb, lam_ub, stationarity, complementarity, feasibility) for working set ml, mu.
+
+        ``origin`` are ``origin()``'s values (symbols of the iteration's Function).
+        """
         ipm, D, N, nx, nu = self.ipm, self.ipm.data, self.ipm.d.N, self.ipm.d.nx, self.ipm.d.nu
         st = ipm.st
-        X0, U0 = ca.horzcat(D["x0"], ca.MX.zeros(nx, N)), ca.MX.zeros(nu, N)
-        gq, gr, gN, dfc, _ = ipm.local(X0, U0)
+        X0 = ca.horzcat(D["x0"], ca.MX.zeros(nx, N))
+        gq, gr, gN, dfc = origin
         b = ml * D["lb"] + mu * D["ub"]
         sweep = st.fixed_sweep.mapaccum("qp_fixed_sweep", N, 2)
         _, _, Ks, kff, Ps, ps = sweep(ca.vec(D["QN"]), gN, _rev(D["A"], nx), _rev(D["B"], nu), _rev(dfc, 1),
@@ -401,10 +430,14 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, as_iter: i
     z = [ca.MX.zeros(nx, N + 1), ca.MX.zeros(nu, N), ca.MX.zeros(nx, N), ca.MX.zeros(nu, N), ca.MX.zeros(nu, N)]
     cur = [ui <= lb + 1e-9 * (ub - lb), ui >= ub - 1e-9 * (ub - lb)] + z + [ca.MX(ca.inf)] * 3
     it = [ca.MX.sym(f"a{i}", ca.MX(v).sparsity()) for i, v in enumerate(cur)]
-    as_step = ca.Function(name + "_as", it + inner, list(_ActiveSet(ipm).solve(it[0], it[1])))
-    cur, as_its, as_done = _lazy_loop(name + "_as", as_step, as_iter, cur, outer, lambda c: _certified(c, tol_eff))
+    aset = _ActiveSet(ipm)
+    origin = aset.origin()
+    o_syms = [ca.MX.sym(f"o{i}", v.sparsity()) for i, v in enumerate(origin)]
+    as_step = ca.Function(name + "_as", it + inner + o_syms, list(aset.solve(it[0], it[1], o_syms)))
+    cur, as_its, as_done = _lazy_loop(name + "_as", as_step, as_iter, cur, outer + list(origin),
+                                      lambda c: _certified(c, tol_eff))
     fallback = _ipm_fallback(ipm, u_init, inner, tol_s, max_iter, name)
     X, U, _, ll, lu, *res, ip_its, done = fallback(as_done, u_init, *cur[2:], *outer)
-    obj = ipm.local(X, U)[4]
+    obj = ipm.objective(X, U)
     return ca.Function(name, data + [u_init], [U, X, lu - ll, obj, *res, as_its + ip_its, done, as_its, ip_its],
                        list(names) + ["u_init"], list(QP_OUTPUTS))
