@@ -102,3 +102,19 @@ def test_lqr_loop_equals_simulate(paper):
         m = int(b.samples[i])
         assert ref.status is b.status[i] and ref.x.shape[1] == m + 1
         np.testing.assert_allclose(b.x[i][:, :m + 1], ref.x, rtol=0, atol=1e-9)
+
+
+def test_nmpc_loops_of_two_design_speeds_share_one_compile():
+    """The upright DLQR does not depend on the speed, so a sweep's speeds share the graph and its compile; each
+    loop still reports its own design speed."""
+    from segway_ocp import load_problem
+    from segway_ocp.nmpc.compiled_loop import compiled_loop
+    from segway_ocp.nmpc.ocp import NMPCOptions
+
+    pb = load_problem("transporter")
+    opts = NMPCOptions.from_problem(pb, horizon=4, jit=False)
+    a = compiled_loop(pb, "nmpc", roads=1024, design_speed=2.0, options=opts, jit=False)
+    b = compiled_loop(pb, "nmpc-nopreview", roads=1024, design_speed=6.0, options=opts, jit=False)
+    assert a.chunk is b.chunk and not b.preview
+    assert (a.nmpc.design_speed, b.nmpc.design_speed) == (2.0, 6.0)
+    assert abs(a.nmpc.K - b.nmpc.K).max() == 0.0

@@ -410,11 +410,12 @@ def compiled_loop(problem: Problem, controller, *, roads, plant_dt: float = 1e-3
         if n_steps < 1 or abs(n_steps * plant_dt - opts.dt) > 1e-9 * opts.dt:
             raise ValueError(f"plant_dt = {plant_dt!r} is not allowed; the sample time {opts.dt:g} s must be a "
                              "whole number of plant steps")
-        key = digest("nmpc", params(problem), problem.limits, problem.nmpc, opts, float(design_speed), cap,
-                     plant_dt, jit)
-        loop = _LOOPS.get(key, lambda: _build_nmpc_loop(problem, opts, design_speed, plant_dt, cap, jit,
-                                                       on_compile))
-        return _replaced(loop, name=controller, preview=controller == "nmpc")
+        # keyed on what goes into the graph (the DLQR's K and P, not the speed they were designed at): a sweep
+        # over speeds compiles once when the design does not depend on the speed (the upright linearisation)
+        nm = build_nmpc(problem, design_speed, options=opts, on_compile=on_compile)
+        key = digest("nmpc", nm.graph_key, cap, plant_dt, jit)
+        loop = _LOOPS.get(key, lambda: _build_nmpc_loop(nm, plant_dt, cap, jit, on_compile))
+        return _replaced(loop, name=controller, preview=controller == "nmpc", nmpc=nm)
     if not isinstance(controller, Controller):
         raise ValueError(f"controller = {controller!r} is not allowed; expected one of "
                          f"{', '.join(LOOP_CONTROLLERS)} or a controllers.Controller")
@@ -445,11 +446,11 @@ def _finish(problem, name, kind, sample: ca.Function, m1: int, m2: int, h, plant
                         entry=entry, **kw)
 
 
-def _build_nmpc_loop(problem, opts, design_speed, plant_dt, cap, jit, on_compile) -> CompiledLoop:
+def _build_nmpc_loop(nm: NMPC, plant_dt, cap, jit, on_compile) -> CompiledLoop:
     t0 = time.perf_counter()
-    nm = build_nmpc(problem, design_speed, options=opts, on_compile=on_compile)
     sample = _nmpc_sample(nm, plant_dt, cap)
-    return _finish(problem, "nmpc", "nmpc", sample, 10, 10, nm.dt, plant_dt, cap, jit, on_compile, t0, nmpc=nm)
+    return _finish(nm.problem, "nmpc", "nmpc", sample, 10, 10, nm.dt, plant_dt, cap, jit, on_compile,
+                   t0 - nm.build_s, nmpc=nm)
 
 
 def _build_law_loop(problem, ctrl, plant_dt, n_steps, cap, fall, jit, on_compile) -> CompiledLoop:
