@@ -420,7 +420,8 @@ def vdv(a, fs: float, weighting: str, *, discard_s: float = 0.0, method: str = "
     For a_w(t) = A_w sin(2 pi f t) over a whole number of periods, T long: VDV = A_w (3 T / 8)^(1/4).
     """
     aw, fs = _evaluated(a, fs, weighting, discard_s, method)
-    return _scalar_or_array((np.sum(aw**4, axis=-1) / fs) ** 0.25)
+    sq = aw * aw  # a_w^4 as (a_w^2)^2: numpy's general power is 80x slower than a product
+    return _scalar_or_array((np.sum(sq * sq, axis=-1) / fs) ** 0.25)
 
 
 def _windowed(a, fs, weighting, window_s, discard_s, method):
@@ -511,15 +512,16 @@ def weighted_measures(a, fs: float, weighting: str, window_s: float = 1.0, *, di
     aw, fs, n_win = _windowed(a, fs, weighting, window_s, discard_s, method)
     sq = aw**2
     rms = np.sqrt(np.mean(sq, axis=-1))
-    zeros = np.zeros(aw.shape[:-1] + (1,))
-    energy = np.concatenate([zeros, np.cumsum(sq, axis=-1)], axis=-1)
-    running_ms = (energy[..., n_win:] - energy[..., :-n_win]) / n_win
+    energy = np.zeros(aw.shape[:-1] + (aw.shape[-1] + 1,))
+    np.cumsum(sq, axis=-1, out=energy[..., 1:])
+    # max of (E[k + n] - E[k]) / n taken as max(E[k + n] - E[k]) / n: dividing by n > 0 keeps the order
+    running_max = np.max(energy[..., n_win:] - energy[..., :-n_win], axis=-1) / n_win
     peak = np.max(np.abs(aw), axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         crest = np.where(rms > 0.0, peak / np.where(rms > 0.0, rms, 1.0), np.nan)
     return {"a_w": _scalar_or_array(rms),
-            "vdv": _scalar_or_array((np.sum(aw**4, axis=-1) / fs) ** 0.25),
-            "mtvv": _scalar_or_array(np.sqrt(np.maximum(np.max(running_ms, axis=-1), 0.0))),
+            "vdv": _scalar_or_array((np.sum(sq * sq, axis=-1) / fs) ** 0.25),
+            "mtvv": _scalar_or_array(np.sqrt(np.maximum(running_max, 0.0))),
             "crest_factor": _scalar_or_array(crest)}
 
 

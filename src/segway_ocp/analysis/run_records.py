@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import enum
 import math
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -25,7 +26,7 @@ from ..simulate import plant_step
 from . import comfort
 
 __all__ = ["RUN_VARIABLES", "ComfortStatus", "body_acceleration", "static_load", "run_record",
-           "plant_trajectory", "dtype_of", "undefined_comfort"]
+           "plant_trajectory", "dtype_of", "undefined_comfort", "Tracks", "batch_run_records"]
 
 #: per-run variables: name -> (unit, description)
 RUN_VARIABLES = {
@@ -126,15 +127,69 @@ def body_acceleration(problem: Problem, res: SimResult, *, contact: str = "switc
     force law) at ``(x_k, u_k, road_k)``: the right-hand limits at t_k (the input is held over [t_k, t_k+1)).
     One compiled per-sample Function mapped over blocks of samples (CasADi ``map``).
     """
+    return _acceleration_columns(problem, res.x, res.u, res.road, contact)
+
+
+def _acceleration_time_major(problem: Problem, contact: str) -> ca.Function:
+    """``_acceleration_function`` on blocks given time-major: x (B, 6), u (B, 2), road (B, 2) -> a_body (B, 2),
+    i.e. numpy's (rows, time) C-ordered arrays as they are. The transposes are MX nodes around a call of the
+    compiled block itself (the same machine code, so the same numbers as ``body_acceleration``)."""
+
+    def build():
+        block = _acceleration_function(problem, contact)
+        X, U, R = ca.MX.sym("x", _ACC_BLOCK, 6), ca.MX.sym("u", _ACC_BLOCK, 2), ca.MX.sym("road", _ACC_BLOCK, 2)
+        fn = ca.Function("body_acceleration_time_major", [X, U, R], [block(X.T, U.T, R.T).T],
+                         ["x", "u", "road"], ["a_body"])
+        return dense_call(fn)
+
+    return _ACCELERATION.get(digest("time-major", repr(problem), contact), build)
+
+
+def _acceleration_of_runs(problem: Problem, x, u, road, n, runs) -> dict:
+    """``model.body_acceleration`` over the first ``n[i]`` columns of x[i] (6, N), u[i], road[i] (2, N) for each
+    run i in ``runs``: {i: (2, n[i])} [m/s^2], in blocks of ``_ACC_BLOCK`` columns, each run's slices as they are."""
+    call = _acceleration_time_major(problem, "switching")
+    out = {}
+    for i in runs:
+        k_n = int(n[i])
+        acc = np.empty((2, k_n))
+        for k in range(0, k_n, _ACC_BLOCK):
+            m = min(_ACC_BLOCK, k_n - k)
+            blocks = [a[i, :, k:k + m] for a in (x, u, road)]
+            if m < _ACC_BLOCK:
+                padded = [np.zeros((b.shape[0], _ACC_BLOCK)) for b in blocks]
+                for dst, b in zip(padded, blocks):
+                    dst[:, :m] = b
+                blocks = padded
+            # dense_call reads a (B, r) argument in Fortran order: pass each C-ordered (r, B) block transposed
+            acc[:, k:k + m] = call(*[np.ascontiguousarray(b, dtype=float).T for b in blocks])[0].T[:, :m]
+        out[i] = acc
+    return out
+
+
+def _acceleration_columns(problem: Problem, x, u, road, contact: str = "switching") -> np.ndarray:
+    """``model.body_acceleration`` at every column of x (6, n), u (2, n), road (2, n): (2, n) [m/s^2]."""
+    cols = [np.ascontiguousarray(np.asarray(a, dtype=float).T) for a in (x, u, road)]
+    return _acceleration_rows(problem, *cols, contact=contact).T
+
+
+def _acceleration_rows(problem: Problem, x, u, road, contact: str = "switching") -> np.ndarray:
+    """``model.body_acceleration`` at every row of x (n, 6), u (n, 2), road (n, 2), C-ordered: (n, 2) [m/s^2].
+
+    Each block of rows is a Fortran-ordered (rows, block) view, CasADi's own layout: no copy on the call."""
     call = dense_call(_acceleration_function(problem, contact))
-    n = res.x.shape[1]
-    out = np.empty((2, n))
+    n = x.shape[0]
+    out = np.empty((n, 2))
     for k in range(0, n, _ACC_BLOCK):
         m = min(_ACC_BLOCK, n - k)
-        blocks = [np.zeros((rows, _ACC_BLOCK)) for rows in (6, 2, 2)]
-        for block, arr in zip(blocks, (res.x, res.u, res.road)):
-            block[:, :m] = np.asarray(arr, dtype=float)[:, k:k + m]
-        out[:, k:k + m] = call(*blocks)[0][:, :m]
+        if m == _ACC_BLOCK:
+            blocks = [a[k:k + m].T for a in (x, u, road)]
+        else:
+            blocks = [np.zeros((_ACC_BLOCK, a.shape[1])) for a in (x, u, road)]
+            for block, a in zip(blocks, (x, u, road)):
+                block[:m] = a[k:k + m]
+            blocks = [b.T for b in blocks]
+        out[k:k + m] = call(*blocks)[0].T[:m]
     return out
 
 
@@ -250,3 +305,164 @@ def dtype_of(name: str):
     return _INT_VARIABLES.get(name, np.float64)
 
 
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the records of a whole batch at once
+
+
+@dataclass(frozen=True)
+class Tracks:
+    """The runs of one batch as padded arrays ``[run, row, column]``: run i's record is its first ``n[i]`` columns.
+
+    Attributes
+    ----------
+    x : ndarray (runs, 6, N)
+        States [SI].
+    u : ndarray (runs, 2, N)
+        Applied inputs [N m] (the last one held over the final column, as ``SimResult.u``).
+    road : ndarray (runs, 2, N)
+        Road height [m] and slope [-] under the wheel.
+    F_c : ndarray (runs, N)
+        Tyre force [N].
+    saturated : ndarray of bool (runs, 2, N)
+        Input at its bound.
+    n : ndarray of int (runs,)
+        Valid columns per run (>= 1).
+    dt : float
+        Time between columns [s].
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    road: np.ndarray
+    F_c: np.ndarray
+    saturated: np.ndarray
+    n: np.ndarray
+    dt: float
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(runs, N) bool: the column belongs to the run's record."""
+        return np.arange(self.x.shape[-1])[None, :] < np.asarray(self.n)[:, None]
+
+
+def _finite_or_nan(v: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(v), v, math.nan)
+
+
+def _track_metrics(t: Tracks, speed: np.ndarray) -> dict:
+    """``SimResult.metrics`` of every run of ``t`` (the entries of a record), arrays (runs,)."""
+    valid, n = t.valid, np.asarray(t.n)
+    full = bool(np.all(valid))  # no run ended early: nothing to mask
+
+    def mean(a):
+        return np.sum(a if full else np.where(valid, a, 0.0), axis=-1) / n
+
+    def peak(a):
+        return np.max(np.abs(a) if full else np.where(valid, np.abs(a), 0.0), axis=-1)
+
+    th = np.degrees(t.x[:, 2])
+    ev = t.x[:, 3] - np.asarray(speed, float)[:, None]
+    contact = t.F_c > 0
+    drops = (np.diff(contact.astype(np.int8), axis=-1) == -1) & valid[:, 1:]
+    out = {"max_abs_theta_deg": peak(th), "rms_theta_deg": np.sqrt(mean(th**2)),
+           "speed_rms_error_kmh": 3.6 * np.sqrt(mean(ev**2)), "rms_tau": np.sqrt(mean(t.u[:, 0] ** 2)),
+           "rms_tau_w": np.sqrt(mean(t.u[:, 1] ** 2)), "max_abs_tau": peak(t.u[:, 0]),
+           "max_abs_tau_w": peak(t.u[:, 1]), "saturated_fraction": mean(np.any(t.saturated, axis=1)),
+           "flight_fraction": mean(~contact)}
+    out = {k: _finite_or_nan(v) for k, v in out.items()}
+    out["lift_offs"] = np.count_nonzero(drops, axis=-1)
+    return out
+
+
+def _track_dlc(problem: Problem, t: Tracks) -> np.ndarray:
+    """std(F_c) / F_static of every run of ``t`` (numpy's std: the mean of the squared deviations)."""
+    valid, n = t.valid, np.asarray(t.n)
+    full = bool(np.all(valid))
+    mu = np.sum(t.F_c if full else np.where(valid, t.F_c, 0.0), axis=-1) / n
+    dev = t.F_c - mu[:, None] if full else np.where(valid, t.F_c - mu[:, None], 0.0)
+    return np.sqrt(np.sum(dev * dev, axis=-1) / n) / static_load(problem)
+
+
+def _track_comfort(spec, t: Tracks, todo: np.ndarray) -> list[dict]:
+    """The comfort entries of the runs ``todo`` (bool (runs,)) of ``t``: one body-acceleration pass over all their
+    columns, one weighting pass per record length (``comfort.weighted_measures`` on a (runs, time) array)."""
+    out = [None] * len(t.n)
+    idx = np.flatnonzero(todo)
+    if idx.size and 1.0 / t.dt < MIN_COMFORT_FS:
+        for i in idx:
+            out[i] = undefined_comfort(ComfortStatus.LOW_RATE)
+        return out
+    cols = [(i, int(t.n[i])) for i in idx]
+    if cols:
+        accs = _acceleration_of_runs(spec.problem, t.x, t.u, t.road, t.n, idx)
+    groups: dict = {}
+    for i, k in cols:
+        if np.all(np.isfinite(accs[i])):
+            groups.setdefault(k, []).append(i)
+        else:
+            out[i] = undefined_comfort(ComfortStatus.NON_FINITE)
+    fs = 1.0 / t.dt
+    for members in groups.values():
+        a = np.stack([accs[i] for i in members])  # (runs, 2, time)
+        z = comfort.weighted_measures(a[:, 1], fs, "Wk", discard_s=spec.settle_s)
+        xm = comfort.weighted_measures(a[:, 0], fs, "Wd", discard_s=spec.settle_s)
+        a_v = [math.hypot(float(xm["a_w"][j]), float(z["a_w"][j])) for j in range(len(members))]
+        bands = [comfort.COMFORT_LABELS.index(b) for b in comfort.comfort_band(np.array(a_v))]
+        for j, i in enumerate(members):
+            out[i] = {"aw_z": float(z["a_w"][j]), "aw_x": float(xm["a_w"][j]), "vdv_z": float(z["vdv"][j]),
+                      "vdv_x": float(xm["vdv"][j]), "mtvv_z": float(z["mtvv"][j]), "mtvv_x": float(xm["mtvv"][j]),
+                      "crest_z": float(z["crest_factor"][j]), "crest_x": float(xm["crest_factor"][j]),
+                      "a_v": a_v[j], "comfort_band": bands[j],
+                      "comfort_status": int(ComfortStatus.COMPUTED)}
+    return out
+
+
+def batch_run_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None = None,
+                      replayed=None) -> list[dict]:
+    """The ``RUN_VARIABLES`` of every run of a batch at once: ``run_record`` of each run, the same numbers.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    res : Tracks
+        The runs as their controller recorded them (pitch, torques, saturation, flight).
+    fell : array_like of bool (runs,)
+        The run fell (or diverged).
+    t_end : array_like (runs,)
+        Simulated time reached [s].
+    speed : array_like (runs,)
+        Reference speed of each run [m/s] (the speed error's).
+    plant : Tracks, optional
+        The plant at its own step ``spec.dt`` (DLC and comfort come from it) for the runs marked in ``replayed``;
+        default ``res`` for every run (the laws' batches record every plant step).
+    replayed : array_like of bool (runs,), optional
+        With ``plant``: the runs whose plant replay matched their record; the other runs that did not fall get
+        ``ComfortStatus.REPLAY_MISMATCH`` (their DLC from ``res``).
+
+    Returns
+    -------
+    list of dict
+        One ``RUN_VARIABLES`` record per run (units there).
+    """
+    fell = np.asarray(fell, bool)
+    t_end = np.asarray(t_end, float)
+    m = _track_metrics(res, speed)
+    dlc = _track_dlc(spec.problem, res)
+    if plant is None:
+        src, ok = res, ~fell
+    else:
+        ok = np.asarray(replayed, bool) & ~fell
+        dlc = np.where(ok, _track_dlc(spec.problem, plant), dlc) if np.any(ok) else dlc
+        src = plant
+    comforts = _track_comfort(spec, src, ok)
+    recs = []
+    for i in range(len(fell)):
+        rec = {k: float(m[k][i]) for k in m if k != "lift_offs"}
+        rec.update(lift_offs=int(m["lift_offs"][i]), fell=bool(fell[i]), t_end_s=float(t_end[i]),
+                   t_fall_s=float(t_end[i]) if fell[i] else math.nan, dlc=float(dlc[i]))
+        rec.update(undefined_comfort(ComfortStatus.FELL) if fell[i] else
+                   comforts[i] if ok[i] else undefined_comfort(ComfortStatus.REPLAY_MISMATCH))
+        recs.append(rec)
+    return recs

@@ -31,15 +31,16 @@ from ..nmpc.compiled_loop import CompiledLoop, LoopBatch, compiled_loop
 from ..nmpc.ocp import NMPCOptions
 from ..results import SimResult
 from ..road import Road
-from .run_records import _REPLAY_RTOL, ComfortStatus, run_record, undefined_comfort
+from .run_records import _REPLAY_RTOL, Tracks, batch_run_records
 
 __all__ = ["NMPC_CONTROLLERS", "loop_for", "law_result", "nmpc_result", "replay", "batch_records",
-           "scaled_road", "prepare_replay", "REPLAY_BLOCK"]
+           "scaled_road", "prepare_replay", "REPLAY_BLOCK", "law_tracks", "nmpc_tracks"]
 
 NMPC_CONTROLLERS = ("nmpc", "nmpc-nopreview")
 REPLAY_BLOCK = 50  #: NMPC samples per call of the compiled replay
 _REPLAYS = BoundedCache(4)
 _CONTACT = BoundedCache(8)
+_CONTACT_BLOCK = 1024  # states per call of the mapped tyre force of a batch's records
 
 
 def loop_for(spec, capacity: int, speed: float, controller: Controller | None = None) -> CompiledLoop:
@@ -167,6 +168,37 @@ def prepare_replay(spec, loop: CompiledLoop, capacity: int) -> None:
     _replay_function(loop.problem, loop.plant_dt, int(round(loop.sample_time / loop.plant_dt)), capacity, spec.jit)
 
 
+def _replay_arrays(spec, loop: CompiledLoop, tab: RoadTable, x: np.ndarray, u: np.ndarray, sat: np.ndarray,
+                   run: Run):
+    """``replay`` on a run's samples ``x`` (6, m + 1), inputs ``u`` (2, >= m), saturation ``sat`` (2, m + 1):
+    (X, U, road, F_c, saturated) at every plant step, or None (see ``replay``)."""
+    n_plant = int(round(loop.sample_time / loop.plant_dt))
+    m = x.shape[1] - 1
+    if m < 1:
+        return None
+    call = _replay_function(loop.problem, loop.plant_dt, n_plant, tab.capacity, spec.jit)
+    col, rdv = tab.table[:, run.road], np.array([0.0, run.scale])
+    parts = []
+    for k in range(0, m, REPLAY_BLOCK):
+        q = min(REPLAY_BLOCK, m - k)
+        Xb, Ub = np.zeros((NX, REPLAY_BLOCK)), np.zeros((2, REPLAY_BLOCK))
+        Xb[:, :q], Ub[:, :q] = x[:, k:k + q], u[:, k:k + q]
+        out = call(Xb, Ub, col, tab.grid, rdv)
+        parts.append([o[:, :q * n] for o, n in zip(out, (n_plant, n_plant, n_plant, 1))])
+    xs, rd, fc, x_end = (np.hstack([p[j] for p in parts]) for j in range(4))
+    tol = _REPLAY_RTOL * (1.0 + np.max(np.abs(x), axis=1, keepdims=True))
+    if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(x_end)) and np.all(np.abs(x_end - x[:, 1:]) <= tol)):
+        return None
+    road = scaled_road(tab, run)
+    xe = x_end[:, -1]
+    rd_end = np.array([float(road.height(xe[0])), float(road.slope(xe[0]))])
+    X = np.hstack([xs, xe[:, None]])
+    F_c = np.append(fc[0], float(_contact(loop.problem)(xe, rd_end)))
+    U = np.repeat(u[:, :m], n_plant, axis=1)
+    S = np.hstack([np.repeat(sat[:, :m], n_plant, axis=1), sat[:, m - 1:m]])
+    return X, np.hstack([U, U[:, -1:]]), np.hstack([rd, rd_end[:, None]]), F_c, S
+
+
 def replay(spec, loop: CompiledLoop, tab: RoadTable, res: SimResult, run: Run) -> SimResult | None:
     """The plant of an NMPC run (``nmpc_result``) at its own step ``spec.dt`` between the samples.
 
@@ -176,35 +208,97 @@ def replay(spec, loop: CompiledLoop, tab: RoadTable, res: SimResult, run: Run) -
         Every plant step (states, held inputs, road, tyre force, saturation held per sample), or None if the
         end of some sample differs from the run's record by more than 1e-6 (1 + max |x|) per state.
     """
-    n_plant = int(round(loop.sample_time / loop.plant_dt))
+    got = _replay_arrays(spec, loop, tab, res.x, res.u, res.saturated, run)
+    if got is None:
+        return None
+    X, U, rd, F_c, sat = got
     m = res.x.shape[1] - 1
-    if m < 1:
-        return None
-    call = _replay_function(loop.problem, loop.plant_dt, n_plant, tab.capacity, spec.jit)
-    col, rdv = tab.table[:, run.road], np.array([0.0, run.scale])
-    parts = []
-    for k in range(0, m, REPLAY_BLOCK):
-        q = min(REPLAY_BLOCK, m - k)
-        Xb, Ub = np.zeros((NX, REPLAY_BLOCK)), np.zeros((2, REPLAY_BLOCK))
-        Xb[:, :q], Ub[:, :q] = res.x[:, k:k + q], res.u[:, k:k + q]
-        out = call(Xb, Ub, col, tab.grid, rdv)
-        parts.append([o[:, :q * n] for o, n in zip(out, (n_plant, n_plant, n_plant, 1))])
-    xs, rd, fc, x_end = (np.hstack([p[j] for p in parts]) for j in range(4))
-    tol = _REPLAY_RTOL * (1.0 + np.max(np.abs(res.x), axis=1, keepdims=True))
-    if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(x_end)) and np.all(np.abs(x_end - res.x[:, 1:]) <= tol)):
-        return None
-    road = scaled_road(tab, run)
-    xe = x_end[:, -1]
-    rd_end = np.array([float(road.height(xe[0])), float(road.slope(xe[0]))])
-    X = np.hstack([xs, xe[:, None]])
-    F_c = np.append(fc[0], float(_contact(loop.problem)(xe, rd_end)))
-    U = np.repeat(res.u[:, :m], n_plant, axis=1)
-    sat = np.hstack([np.repeat(res.saturated[:, :m], n_plant, axis=1), res.saturated[:, m - 1:m]])
-    return SimResult(t=np.arange(X.shape[1]) * loop.plant_dt, x=X, u=np.hstack([U, U[:, -1:]]),
-                     road=np.hstack([rd, rd_end[:, None]]), contact=F_c > 0, F_c=F_c, saturated=sat, fell=False,
-                     t_end=float(m * n_plant * loop.plant_dt), success=True,
+    n_plant = int(round(loop.sample_time / loop.plant_dt))
+    return SimResult(t=np.arange(X.shape[1]) * loop.plant_dt, x=X, u=U, road=rd, contact=F_c > 0, F_c=F_c,
+                     saturated=sat, fell=False, t_end=float(m * n_plant * loop.plant_dt), success=True,
                      message="the plant between the NMPC's samples", config=dict(res.config, sample_s=loop.plant_dt),
                      stats={})
+
+
+def _contact_columns(problem, x: np.ndarray, rd: np.ndarray) -> np.ndarray:
+    """``model.contact_force`` (switching) at every column of x (6, n), rd (2, n): (n,) [N], in blocks of a map
+    built once per problem (``_contact``)."""
+    f = _contact(problem, _CONTACT_BLOCK)
+    n = x.shape[1]
+    out = np.empty(n)
+    for k in range(0, n, _CONTACT_BLOCK):
+        q = min(_CONTACT_BLOCK, n - k)
+        Xb, Rb = np.zeros((NX, _CONTACT_BLOCK)), np.zeros((2, _CONTACT_BLOCK))
+        Xb[:, :q], Rb[:, :q] = x[:, k:k + q], rd[:, k:k + q]
+        out[k:k + q] = np.asarray(f(Xb, Rb)).ravel()[:q]
+    return out
+
+
+def _held(a: np.ndarray, m: np.ndarray, N: int) -> np.ndarray:
+    """(runs, rows, >= N - 1) per-sample values -> (runs, rows, N): run i's column m_i holds its last value (zeros
+    if it applied none), as ``SimResult`` holds the last input over the final state."""
+    R, idx = a.shape[0], np.arange(a.shape[0])
+    out = np.zeros((R, a.shape[1], N), a.dtype)
+    out[:, :, :N - 1] = a[:, :, :N - 1]
+    last = a[idx, :, np.maximum(m - 1, 0)]
+    out[idx, :, m] = np.where((m > 0)[:, None], last, np.zeros_like(last))
+    return out
+
+
+def _end_road(tab: RoadTable, runs, xs: np.ndarray) -> np.ndarray:
+    """(runs, 2) road height and slope of each run's own (scaled) road at positions xs (runs,) [m]."""
+    return np.array([[float(rd.height(s)), float(rd.slope(s))]
+                     for rd, s in ((scaled_road(tab, r), s) for r, s in zip(runs, xs))])
+
+
+def law_tracks(loop: CompiledLoop, tab: RoadTable, b: LoopBatch) -> Tracks:
+    """Every run of a law's batch as ``law_result`` gives it, as padded arrays (``run_records.Tracks``)."""
+    m = np.asarray(b.samples, int)
+    R, N, idx, o = len(b.runs), int(m.max()) + 1, np.arange(len(b.runs)), b.outputs
+    x = b.x[:, :, :N]
+    xe = x[idx, :, m]  # (runs, 6): each run's final state
+    rd_end = _end_road(tab, b.runs, xe[:, 0])
+    road = _held(o["road"], m, N)
+    road[idx, :, m] = rd_end
+    F_c = _held(o["F_c"], m, N)[:, 0]
+    F_c[idx, m] = _contact_columns(loop.problem, xe.T, rd_end.T)
+    return Tracks(x=x, u=_held(o["u"], m, N), road=road, F_c=F_c, saturated=_held(o["saturated"] > 0.5, m, N),
+                  n=m + 1, dt=b.sample_time)
+
+
+def nmpc_tracks(loop: CompiledLoop, tab: RoadTable, b: LoopBatch) -> Tracks:
+    """Every run of an NMPC batch as ``nmpc_result`` gives it, as padded arrays (``run_records.Tracks``)."""
+    m = np.asarray(b.samples, int)
+    N = int(m.max()) + 1
+    x, u = b.x[:, :, :N], _held(b.u, m, N)
+    road = np.zeros((len(b.runs), 2, N))
+    for i, run in enumerate(b.runs):
+        rd = scaled_road(tab, run)
+        road[i, :, :m[i] + 1] = np.vstack([rd.height(x[i, 0, :m[i] + 1]), rd.slope(x[i, 0, :m[i] + 1])])
+    valid = np.arange(N)[None, :] <= m[:, None]
+    F_c = np.zeros((len(b.runs), N))
+    F_c[valid] = _contact_columns(loop.problem, np.moveaxis(x, 1, 0)[:, valid], np.moveaxis(road, 1, 0)[:, valid])
+    lim = np.asarray(loop.problem.limits.u_max, float)
+    sat = np.abs(u) >= lim[None, :, None] * (1 - 1e-9)
+    return Tracks(x=x, u=u, road=road, F_c=F_c, saturated=sat, n=m + 1, dt=b.sample_time)
+
+
+def _nmpc_plant(spec, loop: CompiledLoop, tab: RoadTable, b: LoopBatch, res: Tracks, fell: np.ndarray):
+    """The replayed plant of every NMPC run that did not fall (``Tracks``; one column for the others) and
+    whether its replay matched."""
+    got = [None if fell[i] else _replay_arrays(spec, loop, tab, res.x[i, :, :n], res.u[i, :, :n],
+                                               res.saturated[i, :, :n], run)
+           for i, (run, n) in enumerate(zip(b.runs, res.n))]
+    ok = np.array([g is not None for g in got])
+    n = np.array([g[0].shape[1] if g is not None else 1 for g in got])
+    N, R = int(n.max()), len(got)
+    arrs = [np.zeros((R, 6, N)), np.zeros((R, 2, N)), np.zeros((R, 2, N)), np.zeros((R, N)),
+            np.zeros((R, 2, N), bool)]
+    for i, g in enumerate(got):
+        if g is not None:
+            for dst, src in zip(arrs, g):
+                dst[i, ..., :n[i]] = src
+    return Tracks(*arrs, n=n, dt=loop.plant_dt), ok
 
 
 def batch_records(spec, loop: CompiledLoop, tab: RoadTable, runs: list, duration: float,
@@ -216,16 +310,11 @@ def batch_records(spec, loop: CompiledLoop, tab: RoadTable, runs: list, duration
     """
     preview = spec.controller == "nmpc" if loop.kind == "nmpc" else None
     b = loop.run(tab, runs, duration=duration, preview=preview, progress=progress)
-    recs = []
-    for i in range(len(b.runs)):
-        if loop.kind != "nmpc":
-            recs.append(run_record(spec, law_result(loop, tab, b, i, duration)))
-            continue
-        res = nmpc_result(loop, tab, b, i, duration)
-        if res.fell:
-            recs.append(run_record(spec, res))
-            continue
-        plant = replay(spec, loop, tab, res, b.runs[i])
-        recs.append({**run_record(spec, res), **undefined_comfort(ComfortStatus.REPLAY_MISMATCH)} if plant is None
-                    else run_record(spec, res, plant))
-    return recs, b
+    fell = np.array([st.stopped_early for st in b.status], bool)
+    t_end = np.asarray(b.samples, int) * b.sample_time
+    speed = np.array([r.speed for r in b.runs], float)
+    if loop.kind != "nmpc":
+        return batch_run_records(spec, law_tracks(loop, tab, b), fell, t_end, speed), b
+    res = nmpc_tracks(loop, tab, b)
+    plant, ok = _nmpc_plant(spec, loop, tab, b, res, fell)
+    return batch_run_records(spec, res, fell, t_end, speed, plant, ok), b
