@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import enum
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-from .._casadi import BoundedCache, compile_library, dense_call, digest
+from .._casadi import BoundedCache, compile_entries, dense_call, digest, usable_cores
 from ..controllers import start_state
 from ..model import body_acceleration as model_body_acceleration
 from ..model import contact_force
@@ -93,14 +94,19 @@ _ACC_BLOCK = 4096  # samples per evaluation of the compiled, mapped acceleration
 def _acceleration_function(problem: Problem, contact: str) -> ca.Function:
     """``model.body_acceleration`` mapped over ``_ACC_BLOCK`` samples, compiled when possible into a library
     cached on disk (``_casadi.compile_library``: a second process, a Dask worker, loads it without gcc)."""
+    return _acceleration_library(problem, contact)[0]
+
+
+def _acceleration_library(problem: Problem, contact: str) -> tuple:
+    """(``_acceleration_function``, its ``_casadi.CEntry`` or None when not compiled), built once per problem."""
 
     def build():
         f = model_body_acceleration(problem, contact)
         x, u, rd = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("road", 2)
         one = ca.Function("body_acceleration", [x, u, rd], [f(x, u, rd)], ["x", "u", "road"], ["a_body"])
-        (fn,), _ = compile_library([one.map("body_acceleration_block", "serial", _ACC_BLOCK, [], [])],
-                                   prefix="body_acceleration")
-        return fn
+        (fn,), _, (entry,) = compile_entries([one.map("body_acceleration_block", "serial", _ACC_BLOCK, [], [])],
+                                             prefix="body_acceleration")
+        return fn, entry
 
     return _ACCELERATION.get(digest(repr(problem), contact), build)
 
@@ -130,39 +136,39 @@ def body_acceleration(problem: Problem, res: SimResult, *, contact: str = "switc
     return _acceleration_columns(problem, res.x, res.u, res.road, contact)
 
 
-def _acceleration_time_major(problem: Problem, contact: str) -> ca.Function:
-    """``_acceleration_function`` on blocks given time-major: x (B, 6), u (B, 2), road (B, 2) -> a_body (B, 2),
-    i.e. numpy's (rows, time) C-ordered arrays as they are. The transposes are MX nodes around a call of the
-    compiled block itself (the same machine code, so the same numbers as ``body_acceleration``)."""
-
-    def build():
-        block = _acceleration_function(problem, contact)
-        X, U, R = ca.MX.sym("x", _ACC_BLOCK, 6), ca.MX.sym("u", _ACC_BLOCK, 2), ca.MX.sym("road", _ACC_BLOCK, 2)
-        fn = ca.Function("body_acceleration_time_major", [X, U, R], [block(X.T, U.T, R.T).T],
-                         ["x", "u", "road"], ["a_body"])
-        return dense_call(fn)
-
-    return _ACCELERATION.get(digest("time-major", repr(problem), contact), build)
-
-
 def _acceleration_of_runs(problem: Problem, x, u, road, n, runs) -> dict:
     """``model.body_acceleration`` over the first ``n[i]`` columns of x[i] (6, N), u[i], road[i] (2, N) for each
-    run i in ``runs``: {i: (2, n[i])} [m/s^2], in blocks of ``_ACC_BLOCK`` columns, each run's slices as they are."""
-    call = _acceleration_time_major(problem, "switching")
+    run i in ``runs``: {i: (2, n[i])} [m/s^2], in blocks of ``_ACC_BLOCK`` columns.
+
+    The compiled block is called through its C entry (``_casadi.CEntry``: the GIL released, so threads with
+    their own call of this function run in parallel) on sample-major buffers, CasADi's layout; not compiled, it
+    is called through ``dense_call``."""
+    fn, entry = _acceleration_library(problem, "switching")
+    B = _ACC_BLOCK
+    ins = [np.zeros((B, 6)), np.zeros((B, 2)), np.zeros((B, 2))]
+    res = np.empty((B, 2))
+    if entry is not None:
+        ws = entry.workspace()
+        addresses = [a.ctypes.data for a in ins]
+
+        def call():
+            ws(addresses, [res.ctypes.data])
+            return res
+    else:
+        dense = dense_call(fn)
+
+        def call():
+            return dense(*[a.T for a in ins])[0].T
     out = {}
     for i in runs:
         k_n = int(n[i])
         acc = np.empty((2, k_n))
-        for k in range(0, k_n, _ACC_BLOCK):
-            m = min(_ACC_BLOCK, k_n - k)
-            blocks = [a[i, :, k:k + m] for a in (x, u, road)]
-            if m < _ACC_BLOCK:
-                padded = [np.zeros((b.shape[0], _ACC_BLOCK)) for b in blocks]
-                for dst, b in zip(padded, blocks):
-                    dst[:, :m] = b
-                blocks = padded
-            # dense_call reads a (B, r) argument in Fortran order: pass each C-ordered (r, B) block transposed
-            acc[:, k:k + m] = call(*[np.ascontiguousarray(b, dtype=float).T for b in blocks])[0].T[:, :m]
+        for k in range(0, k_n, B):
+            m = min(B, k_n - k)
+            for dst, a in zip(ins, (x, u, road)):
+                dst[:m] = a[i, :, k:k + m].T
+                dst[m:] = 0.0
+            acc[:, k:k + m] = call()[:m].T
         out[i] = acc
     return out
 
@@ -385,22 +391,14 @@ def _track_dlc(problem: Problem, t: Tracks) -> np.ndarray:
     return np.sqrt(np.sum(dev * dev, axis=-1) / n) / static_load(problem)
 
 
-def _track_comfort(spec, t: Tracks, todo: np.ndarray) -> list[dict]:
-    """The comfort entries of the runs ``todo`` (bool (runs,)) of ``t``: one body-acceleration pass over all their
-    columns, one weighting pass per record length (``comfort.weighted_measures`` on a (runs, time) array)."""
-    out = [None] * len(t.n)
-    idx = np.flatnonzero(todo)
-    if idx.size and 1.0 / t.dt < MIN_COMFORT_FS:
-        for i in idx:
-            out[i] = undefined_comfort(ComfortStatus.LOW_RATE)
-        return out
-    cols = [(i, int(t.n[i])) for i in idx]
-    if cols:
-        accs = _acceleration_of_runs(spec.problem, t.x, t.u, t.road, t.n, idx)
-    groups: dict = {}
-    for i, k in cols:
+def _comfort_of_runs(spec, t: Tracks, runs) -> dict:
+    """{i: comfort entries} of the runs ``runs`` of ``t``: their body accelerations, then one weighting pass per
+    record length (``comfort.weighted_measures`` on a (runs, time) array)."""
+    accs = _acceleration_of_runs(spec.problem, t.x, t.u, t.road, t.n, runs)
+    out, groups = {}, {}
+    for i in runs:
         if np.all(np.isfinite(accs[i])):
-            groups.setdefault(k, []).append(i)
+            groups.setdefault(accs[i].shape[1], []).append(i)
         else:
             out[i] = undefined_comfort(ComfortStatus.NON_FINITE)
     fs = 1.0 / t.dt
@@ -414,8 +412,31 @@ def _track_comfort(spec, t: Tracks, todo: np.ndarray) -> list[dict]:
             out[i] = {"aw_z": float(z["a_w"][j]), "aw_x": float(xm["a_w"][j]), "vdv_z": float(z["vdv"][j]),
                       "vdv_x": float(xm["vdv"][j]), "mtvv_z": float(z["mtvv"][j]), "mtvv_x": float(xm["mtvv"][j]),
                       "crest_z": float(z["crest_factor"][j]), "crest_x": float(xm["crest_factor"][j]),
-                      "a_v": a_v[j], "comfort_band": bands[j],
-                      "comfort_status": int(ComfortStatus.COMPUTED)}
+                      "a_v": a_v[j], "comfort_band": bands[j], "comfort_status": int(ComfortStatus.COMPUTED)}
+    return out
+
+
+def _track_comfort(spec, t: Tracks, todo: np.ndarray) -> list:
+    """The comfort entries of the runs ``todo`` (bool (runs,)) of ``t`` (None for the others), the runs split
+    over the usable cores when the acceleration is compiled (``_comfort_of_runs`` per thread)."""
+    out = [None] * len(t.n)
+    idx = np.flatnonzero(todo)
+    if not idx.size:
+        return out
+    if 1.0 / t.dt < MIN_COMFORT_FS:
+        for i in idx:
+            out[i] = undefined_comfort(ComfortStatus.LOW_RATE)
+        return out
+    threads = usable_cores() if _acceleration_library(spec.problem, "switching")[1] is not None else 1
+    groups = [g for g in np.array_split(idx, max(1, min(threads, idx.size))) if g.size]
+    if len(groups) > 1:
+        with ThreadPoolExecutor(len(groups)) as pool:
+            parts = list(pool.map(lambda g: _comfort_of_runs(spec, t, g), groups))
+    else:
+        parts = [_comfort_of_runs(spec, t, groups[0])]
+    for part in parts:
+        for i, rec in part.items():
+            out[i] = rec
     return out
 
 
