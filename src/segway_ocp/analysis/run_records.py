@@ -4,6 +4,11 @@ A record summarises one closed-loop run (``results.SimResult``) of a sweep (``an
 pitch, speed error, torques, saturation, flight and lift-offs, the dynamic load coefficient and the comfort
 measures at the body mass (see ``run_record``). ``spec`` arguments are ``analysis.stability.SweepSpec``: the
 problem, the plant step ``dt`` [s] and the comfort's ``settle_s`` [s] are read from it.
+
+``batch_run_records`` gives the records of every run of a batch at once from padded arrays (``Tracks``): the
+same numbers as ``run_record`` on each run's ``SimResult`` (the same operations along the time axis; sums over a
+run shorter than the batch's longest differ at most in the last bits), the body accelerations of all runs
+through one compiled block, the weighting filters on (runs, time) arrays, the runs split over the usable cores.
 """
 
 from __future__ import annotations

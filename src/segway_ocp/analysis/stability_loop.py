@@ -16,6 +16,12 @@ samples (50 Hz): its comfort and DLC come from the plant between the samples, ``
 integrated again from the recorded state with its held input by the compiled loop's own plant (``loop.plant_sample``
 reading the same road table), one step of ``dt`` at a time, in one compiled Function mapped over a block of
 samples (``_casadi.compile_library``, cached on disk); the end of every sample is checked against the record.
+
+``batch_records`` does not build those ``SimResult``: ``law_tracks`` and ``nmpc_tracks`` hold every run of the
+batch in padded arrays (``run_records.Tracks``, the same values, each run's valid columns counted), and
+``run_records.batch_run_records`` computes all the records at once (numpy along the time axis, one pass of the
+body acceleration and of the weighting filters over the runs); the NMPC's replay stays per run (its road
+column). ``law_result``, ``nmpc_result`` and ``replay`` stay for the obstacle maps and as the tests' reference.
 """
 
 from __future__ import annotations
@@ -254,7 +260,7 @@ def _end_road(tab: RoadTable, runs, xs: np.ndarray) -> np.ndarray:
 def law_tracks(loop: CompiledLoop, tab: RoadTable, b: LoopBatch) -> Tracks:
     """Every run of a law's batch as ``law_result`` gives it, as padded arrays (``run_records.Tracks``)."""
     m = np.asarray(b.samples, int)
-    R, N, idx, o = len(b.runs), int(m.max()) + 1, np.arange(len(b.runs)), b.outputs
+    N, idx, o = int(m.max()) + 1, np.arange(len(b.runs)), b.outputs
     x = b.x[:, :, :N]
     xe = x[idx, :, m]  # (runs, 6): each run's final state
     rd_end = _end_road(tab, b.runs, xe[:, 0])
