@@ -422,8 +422,7 @@ def _comfort_of_runs(spec, t: Tracks, runs) -> dict:
 
 
 def _track_comfort(spec, t: Tracks, todo: np.ndarray) -> list:
-    """The comfort entries of the runs ``todo`` (bool (runs,)) of ``t`` (None for the others), the runs split
-    over the usable cores when the acceleration is compiled (``_comfort_of_runs`` per thread)."""
+    """The comfort entries of the runs ``todo`` (bool (runs,)) of ``t`` (None for the others)."""
     out = [None] * len(t.n)
     idx = np.flatnonzero(todo)
     if not idx.size:
@@ -432,17 +431,39 @@ def _track_comfort(spec, t: Tracks, todo: np.ndarray) -> list:
         for i in idx:
             out[i] = undefined_comfort(ComfortStatus.LOW_RATE)
         return out
-    threads = usable_cores() if _acceleration_library(spec.problem, "switching")[1] is not None else 1
-    groups = [g for g in np.array_split(idx, max(1, min(threads, idx.size))) if g.size]
-    if len(groups) > 1:
-        with ThreadPoolExecutor(len(groups)) as pool:
-            parts = list(pool.map(lambda g: _comfort_of_runs(spec, t, g), groups))
-    else:
-        parts = [_comfort_of_runs(spec, t, groups[0])]
-    for part in parts:
-        for i, rec in part.items():
-            out[i] = rec
+    for i, rec in _comfort_of_runs(spec, t, idx).items():
+        out[i] = rec
     return out
+
+
+def _rows(t: Tracks | None, part: slice) -> Tracks | None:
+    """The runs ``part`` of ``t`` (views)."""
+    if t is None:
+        return None
+    return Tracks(x=t.x[part], u=t.u[part], road=t.road[part], F_c=t.F_c[part], saturated=t.saturated[part],
+                  n=np.asarray(t.n)[part], dt=t.dt)
+
+
+def _slice_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None, replayed) -> list[dict]:
+    """``batch_run_records`` of some runs, in this thread."""
+    m = _track_metrics(res, speed)
+    dlc = _track_dlc(spec.problem, res)
+    if plant is None:
+        src, ok = res, ~fell
+    else:
+        ok = replayed & ~fell
+        dlc = np.where(ok, _track_dlc(spec.problem, plant), dlc) if np.any(ok) else dlc
+        src = plant
+    comforts = _track_comfort(spec, src, ok)
+    recs = []
+    for i in range(len(fell)):
+        rec = {k: float(m[k][i]) for k in m if k != "lift_offs"}
+        rec.update(lift_offs=int(m["lift_offs"][i]), fell=bool(fell[i]), t_end_s=float(t_end[i]),
+                   t_fall_s=float(t_end[i]) if fell[i] else math.nan, dlc=float(dlc[i]))
+        rec.update(undefined_comfort(ComfortStatus.FELL) if fell[i] else
+                   comforts[i] if ok[i] else undefined_comfort(ComfortStatus.REPLAY_MISMATCH))
+        recs.append(rec)
+    return recs
 
 
 def batch_run_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None = None,
@@ -472,23 +493,20 @@ def batch_run_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | Non
     list of dict
         One ``RUN_VARIABLES`` record per run (units there).
     """
-    fell = np.asarray(fell, bool)
-    t_end = np.asarray(t_end, float)
-    m = _track_metrics(res, speed)
-    dlc = _track_dlc(spec.problem, res)
-    if plant is None:
-        src, ok = res, ~fell
-    else:
-        ok = np.asarray(replayed, bool) & ~fell
-        dlc = np.where(ok, _track_dlc(spec.problem, plant), dlc) if np.any(ok) else dlc
-        src = plant
-    comforts = _track_comfort(spec, src, ok)
-    recs = []
-    for i in range(len(fell)):
-        rec = {k: float(m[k][i]) for k in m if k != "lift_offs"}
-        rec.update(lift_offs=int(m["lift_offs"][i]), fell=bool(fell[i]), t_end_s=float(t_end[i]),
-                   t_fall_s=float(t_end[i]) if fell[i] else math.nan, dlc=float(dlc[i]))
-        rec.update(undefined_comfort(ComfortStatus.FELL) if fell[i] else
-                   comforts[i] if ok[i] else undefined_comfort(ComfortStatus.REPLAY_MISMATCH))
-        recs.append(rec)
-    return recs
+    fell, t_end, speed = np.asarray(fell, bool), np.asarray(t_end, float), np.asarray(speed, float)
+    replayed = None if plant is None else np.asarray(replayed, bool)
+    R = len(fell)
+    # the runs in one contiguous part per usable core (views, no copies): each thread's numpy reductions and
+    # compiled body-acceleration calls release the GIL; every record depends on its own run only
+    threads = usable_cores() if _acceleration_library(spec.problem, "switching")[1] is not None else 1
+    cuts = np.linspace(0, R, max(1, min(threads, R)) + 1).round().astype(int)
+    parts = [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+
+    def one(part):
+        return _slice_records(spec, _rows(res, part), fell[part], t_end[part], speed[part], _rows(plant, part),
+                              None if replayed is None else replayed[part])
+
+    if len(parts) < 2:
+        return [r for part in parts for r in one(part)]
+    with ThreadPoolExecutor(len(parts)) as pool:
+        return [r for recs in pool.map(one, parts) for r in recs]
