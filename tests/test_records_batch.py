@@ -110,3 +110,28 @@ def test_tracks_hold_every_run_as_its_simresult():
         assert res.x.shape[1] == n
         for name in ("x", "u", "road", "F_c", "saturated"):
             np.testing.assert_array_equal(getattr(t, name)[i][..., :n], getattr(res, name), err_msg=name)
+
+
+def test_an_nmpc_run_whose_replay_does_not_match_keeps_its_samples_dlc(monkeypatch):
+    """A replay rejected for one run (as a record that is not its run is, ``replay``): that run's comfort is
+    ``REPLAY_MISMATCH`` and its DLC the samples', the other run's from its plant, in both paths."""
+    real = sl._replay_arrays
+    monkeypatch.setattr(sl, "_replay_arrays", lambda spec, loop, tab, x, u, sat, run:
+                        None if run.road == 1 else real(spec, loop, tab, x, u, sat, run))
+    got, ref = _batch(_nmpc_spec(), "E", 20.0)
+    assert [r["comfort_status"] for r in ref] == [ComfortStatus.COMPUTED, ComfortStatus.REPLAY_MISMATCH]
+    _assert_same(got, ref)
+
+
+def test_the_records_do_not_depend_on_how_the_runs_are_split_over_threads(monkeypatch):
+    from segway_ocp.analysis import run_records as rr
+
+    spec = st.SweepSpec(problem=transporter(), controller="lqr", classes=("H",), speeds_kmh=(20.0,),
+                        seeds=(0, 1, 2, 3, 4), duration=2.0, settle_s=1.0)
+    split, _ = _batch(spec, "H", 20.0)
+    monkeypatch.setattr(rr, "usable_cores", lambda: 1)
+    alone, _ = _batch(spec, "H", 20.0)
+    monkeypatch.setattr(rr, "usable_cores", lambda: 3)
+    three, _ = _batch(spec, "H", 20.0)
+    _assert_same(split, alone, rtol=0.0)
+    _assert_same(three, alone, rtol=0.0)
