@@ -152,7 +152,7 @@ def test_parse_road_spec_rejects_with_one_line_naming_the_forms(text):
 
 def test_parse_road_spec_uses_the_problems_classes():
     assert parse_road_spec("D", paper()).road_class == "D"
-    with pytest.raises(RoadError, match=r"expected a class letter \(A, D, H\)"):
+    with pytest.raises(RoadError, match=r"expected a class letter \(A, D, H\) of problem 'paper'"):
         parse_road_spec("C", paper())
     road = Road.from_spec("curb:0.04", 50.0, problem=transporter())
     assert road.meta["obstacle"] == "curb" and "envelope_radius_m" in road.meta

@@ -119,10 +119,12 @@ class RoadChoice:
         return self.kind in OBSTACLE_KINDS
 
 
-def _road_spec_error(text, letters) -> RoadError:
+def _road_spec_error(text, letters, problem=None) -> RoadError:
     lo, hi = OBSTACLE_LENGTH_RANGE
     cls = f"a class letter {letters[0]}-{letters[-1]}" if letters == "ABCDEFGH"[:len(letters)] and \
         len(letters) > 2 else f"a class letter ({', '.join(letters)})"
+    if problem is not None:
+        cls += f" of problem {problem.name!r}"
     return RoadError(f"road {text!r} is not allowed; expected {cls} or bump:H:L, curb:H, pothole:D:L with "
                      f"H, D in (0, {OBSTACLE_HEIGHT_RANGE[1]:g}] m and L in [{lo:g}, {hi:g}] m")
 
@@ -148,26 +150,26 @@ def parse_road_spec(text: str, problem: Problem | None = None) -> RoadChoice:
     """
     letters = "".join(sorted(class_table(problem)))
     if not isinstance(text, str):
-        raise _road_spec_error(text, letters)
+        raise _road_spec_error(text, letters, problem)
     t = text.strip()
     if len(t) == 1 and t.upper() in letters:
         return RoadChoice("iso", road_class=t.upper(), text=text)
     parts = t.lower().split(":")
     nargs = {"bump": 2, "pothole": 2, "curb": 1}
     if parts[0] not in nargs or len(parts) != 1 + nargs[parts[0]]:
-        raise _road_spec_error(text, letters)
+        raise _road_spec_error(text, letters, problem)
     try:
         vals = [float(v) for v in parts[1:]]
     except ValueError:
-        raise _road_spec_error(text, letters) from None
+        raise _road_spec_error(text, letters, problem) from None
     h = vals[0]
     if not (math.isfinite(h) and OBSTACLE_HEIGHT_RANGE[0] < h <= OBSTACLE_HEIGHT_RANGE[1]):
-        raise _road_spec_error(text, letters)
+        raise _road_spec_error(text, letters, problem)
     length = None
     if len(vals) == 2:
         length = vals[1]
         if not (math.isfinite(length) and OBSTACLE_LENGTH_RANGE[0] <= length <= OBSTACLE_LENGTH_RANGE[1]):
-            raise _road_spec_error(text, letters)
+            raise _road_spec_error(text, letters, problem)
     return RoadChoice(parts[0], height=h, length=length, text=text)
 
 

@@ -39,7 +39,7 @@ from ..problem import Problem
 from ..road import OBSTACLE_HEIGHT_RANGE, Road
 from ..simulate import simulate
 from . import stability_loop as _sl
-from .stability import _feedback
+from .stability import _feedback, check_plant_dt
 from .stability_nmpc import nmpc_run
 
 __all__ = ["BoundStatus", "Bisection", "ObstacleSpec", "ObstacleRun", "highest_passing", "highest_passing_batched",
@@ -228,6 +228,7 @@ class ObstacleSpec:
         if not (math.isfinite(self.h_max) and self.resolution <= self.h_max <= OBSTACLE_HEIGHT_RANGE[1]):
             raise ValueError(f"h_max = {self.h_max!r} is not allowed; expected a height in [resolution, "
                              f"{OBSTACLE_HEIGHT_RANGE[1]:g}] m")
+        check_plant_dt(self.problem, self.controller, self.dt)
         object.__setattr__(self, "speeds_kmh", speeds)
 
     def road_text(self, height: float) -> str:

@@ -124,21 +124,27 @@ def _check_grid(spec) -> tuple:
     return classes, speeds, seeds
 
 
+def check_plant_dt(problem: Problem, controller: str, dt: float) -> None:
+    """The plant RK4 step ``dt`` [s] of a sweep: in (0, 0.005] s, and for the NMPC a whole fraction of its sample
+    time; raises ValueError naming ``dt``."""
+    if not (math.isfinite(dt) and 0 < dt <= 5e-3):
+        raise ValueError(f"dt = {_fmt(dt)} is not allowed; expected a step in (0, 0.005] s (comfort needs "
+                         "a sampling rate of 200 Hz or more)")
+    if controller in _NMPC:
+        h = problem.nmpc.dt
+        n = round(h / dt)
+        if n < 1 or abs(n * dt - h) > 1e-9 * h:
+            largest = h / math.ceil(h / 5e-3)
+            raise ValueError(f"dt = {_fmt(dt)} is not allowed with controller {controller!r}: the NMPC sample time "
+                             f"{h:g} s must be a whole number of plant steps, e.g. dt = {largest:g}")
+
+
 def _check_times(spec) -> None:
     """Validate duration, dt, theta0, settle and threshold; raises ValueError naming the field."""
     if not (math.isfinite(spec.duration) and 1 <= spec.duration <= 3600):
         raise ValueError(f"duration = {_fmt(spec.duration)} is not allowed; expected a time in [1, 3600] s (comfort "
                          "needs a record of 1 s)")
-    if not (math.isfinite(spec.dt) and 0 < spec.dt <= 5e-3):
-        raise ValueError(f"dt = {_fmt(spec.dt)} is not allowed; expected a step in (0, 0.005] s (comfort needs "
-                         "a sampling rate of 200 Hz or more)")
-    if spec.controller in _NMPC:
-        h = spec.problem.nmpc.dt
-        n = round(h / spec.dt)
-        if n < 1 or abs(n * spec.dt - h) > 1e-9 * h:
-            largest = h / math.ceil(h / 5e-3)
-            raise ValueError(f"dt = {_fmt(spec.dt)} is not allowed with controller {spec.controller!r}: the NMPC sample time "
-                             f"{h:g} s must be a whole number of plant steps, e.g. dt = {largest:g}")
+    check_plant_dt(spec.problem, spec.controller, spec.dt)
     fall = spec.problem.limits.fall_angle_deg
     if not (math.isfinite(spec.theta0_deg) and abs(spec.theta0_deg) < fall):
         raise ValueError(f"theta0_deg = {_fmt(spec.theta0_deg)} is not allowed; expected |theta0| below the fall "

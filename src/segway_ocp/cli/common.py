@@ -62,7 +62,17 @@ class ArgParser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are one line (``prog: error: ...``) and raise ``UsageError``."""
 
     def error(self, message):  # noqa: D401 - argparse API
-        """Raise UsageError(message) instead of printing the usage and exiting."""
+        """Raise UsageError(message) instead of printing the usage and exiting.
+
+        A value of the wrong type (argparse's "argument --speed: invalid float value: 'abc'") is said as every
+        other bad value is: the flag, the value and what is allowed (the flag's help).
+        """
+        bad = re.fullmatch(r"argument (\S+): invalid (float|int) value: (.*)", message)
+        if bad:
+            flag, kind, value = bad.groups()
+            what = "a number" if kind == "float" else "an integer"
+            helps = [a.help for a in self._actions if flag in a.option_strings and a.help]
+            raise UsageError(f"{flag} {value} is not allowed; expected {what}" + (f": {helps[0]}" if helps else ""))
         raise UsageError(message)
 
 

@@ -432,6 +432,8 @@ def _compare_main(spec: SweepSpec, args, out, cells: list) -> int:
         cli.print_json(rec)
         return 0
     _print_compare(cmp.dataset, spec)
+    print("cells computed / resumed: " + ", ".join(f"{c} {m['cells_computed']} / {m['cells_resumed']}"
+                                                   for c, m in rec["maps"].items()))
     print(f"wall {rec['wall_s']:.1f} s; files: " + ", ".join(rec["files"]))
     return 0
 
@@ -466,10 +468,10 @@ def _obstacle_specs(args) -> list:
     except ValueError as exc:
         msg = str(exc)
         for field, flag in {"after_s": "--after", "h_max": "--h-max", "speeds_kmh": "--speeds",
-                            "controller": "--controller", "resolution": "--resolution"}.items():
+                            "controller": "--controller", "resolution": "--resolution", "dt": "--dt"}.items():
             if msg.startswith(field + " ="):
                 msg = flag + msg[len(field) + 2:]
-        raise cli.UsageError(msg) from None
+        raise cli.UsageError(re.sub(r"with controller '([a-z-]+)'", r"with --controller \1", msg)) from None
 
 
 def _obstacle_main(args) -> int:
