@@ -171,7 +171,7 @@ def _acceleration_of_runs(problem: Problem, x, u, road, n, runs) -> dict:
         for k in range(0, k_n, B):
             m = min(B, k_n - k)
             for dst, a in zip(ins, (x, u, road)):
-                dst[:m] = a[i, :, k:k + m].T
+                dst[:m] = a[i][:, k:k + m].T
                 dst[m:] = 0.0
             acc[:, k:k + m] = call()[:m].T
         out[i] = acc
@@ -326,6 +326,8 @@ def dtype_of(name: str):
 class Tracks:
     """The runs of one batch as padded arrays ``[run, row, column]``: run i's record is its first ``n[i]`` columns.
 
+    A plant's tracks (``batch_run_records``' ``plant``) may hold lists of per-run arrays (rows, >= n[i]) instead.
+
     Attributes
     ----------
     x : ndarray (runs, 6, N)
@@ -452,7 +454,8 @@ def _slice_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None, 
         src, ok = res, ~fell
     else:
         ok = replayed & ~fell
-        dlc = np.where(ok, _track_dlc(spec.problem, plant), dlc) if np.any(ok) else dlc
+        F0 = static_load(spec.problem)
+        dlc = np.array([float(np.std(plant.F_c[i][:plant.n[i]]) / F0) if ok[i] else d for i, d in enumerate(dlc)])
         src = plant
     comforts = _track_comfort(spec, src, ok)
     recs = []

@@ -290,21 +290,16 @@ def nmpc_tracks(loop: CompiledLoop, tab: RoadTable, b: LoopBatch) -> Tracks:
 
 
 def _nmpc_plant(spec, loop: CompiledLoop, tab: RoadTable, b: LoopBatch, res: Tracks, fell: np.ndarray):
-    """The replayed plant of every NMPC run that did not fall (``Tracks``; one column for the others) and
-    whether its replay matched."""
+    """The replayed plant of every NMPC run that did not fall (``Tracks`` of per-run arrays, not copied into one
+    padded array; one zero column for the other runs) and whether its replay matched."""
     got = [None if fell[i] else _replay_arrays(spec, loop, tab, res.x[i, :, :n], res.u[i, :, :n],
                                                res.saturated[i, :, :n], run)
            for i, (run, n) in enumerate(zip(b.runs, res.n))]
     ok = np.array([g is not None for g in got])
-    n = np.array([g[0].shape[1] if g is not None else 1 for g in got])
-    N, R = int(n.max()), len(got)
-    arrs = [np.zeros((R, 6, N)), np.zeros((R, 2, N)), np.zeros((R, 2, N)), np.zeros((R, N)),
-            np.zeros((R, 2, N), bool)]
-    for i, g in enumerate(got):
-        if g is not None:
-            for dst, src in zip(arrs, g):
-                dst[i, ..., :n[i]] = src
-    return Tracks(*arrs, n=n, dt=loop.plant_dt), ok
+    empty = (np.zeros((NX, 1)), np.zeros((2, 1)), np.zeros((2, 1)), np.zeros(1), np.zeros((2, 1), bool))
+    cols = [[empty[j] if g is None else g[j] for g in got] for j in range(5)]
+    n = np.array([c.shape[-1] for c in cols[3]])
+    return Tracks(*cols, n=n, dt=loop.plant_dt), ok
 
 
 def batch_records(spec, loop: CompiledLoop, tab: RoadTable, runs: list, duration: float,
