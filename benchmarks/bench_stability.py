@@ -295,7 +295,7 @@ def main(argv=None) -> int:
             compiles = 1
         else:
             old_nmpc = old_nmpc or dict(bench_old_nmpc(args.old_nmpc_runs, args.duration), path="run_nmpc per run")
-            old, compiles = old_nmpc, 8
+            old, compiles = old_nmpc, 1  # one graph for every speed (the loop is keyed on K and P, not the speed)
         rec["paths"][c] = {"new": new, "old": old, "runs": args.seeds, "duration_s": args.duration}
         rec["maps"][c] = {"extrapolated_s": extrapolate(new["sim_s_per_s"], 0.0, 0), "compiles": compiles,
                           "compile_s": new["first_call_s"]}
