@@ -161,7 +161,7 @@ def closed_loop_rows(args):
     roads = [Road.iso8608("D", 10 * v * args.loop_duration + 20, seed=s, problem=p) for s in range(nr)]
     tab = road_table(roads)
     runs = [Run(speed=v, road=i) for i in range(nr)]
-    ctrl = pd_balance(p, v)
+    ctrl = pd_balance(p)
     law = compiled_loop(p, ctrl, roads=tab)
     T = args.loop_duration
     t_law, _ = best(lambda: law.run(tab, runs, duration=T), args.repeat)
@@ -198,7 +198,7 @@ def main(argv=None) -> int:
     T = args.duration
     road = Road.iso8608("H", v * T * 1.2 + 20, seed=0, problem=p)
     x0 = start_state(v, np.radians(5))
-    ctrl = pd_balance(p, v)
+    ctrl = pd_balance(p)
     print(f"scenario: paper problem, class H, 30 km/h, {T:g} s, dt = {dt:g} s, JIT "
           f"{'on (gcc)' if jit_options() else 'unavailable'}; {usable_cores()} cores, shared (numbers under load)")
     profile(p, road, ctrl, road_table([road]))

@@ -54,7 +54,7 @@ def main() -> int:
     t = load_problem("transporter")
     v = 20 / 3.6
     road = Road.iso8608("C", 150.0, seed=4, problem=t)
-    kw = dict(duration=5.0, speed=v, controller=pd_balance(t, v), x0=start_state(v, np.radians(3)), jit=False)
+    kw = dict(duration=5.0, speed=v, controller=pd_balance(t), x0=start_state(v, np.radians(3)), jit=False)
     a = simulate(t, road, contact="switching", **kw)
     for e in (0.05, 0.02, 0.01):
         b = simulate(t, road, contact="smooth", smoothing=e, **kw)

@@ -36,7 +36,7 @@ def main(argv=None) -> int:
         length = SPEEDS_KMH[-1] / 3.6 * args.duration + 30.0
         roads = [Road.iso8608(ref, length, seed=s, problem=p) for s in range(args.seeds)]
         K = design_lqr(p, 0.0).K  # A and B do not depend on the speed
-        ctrl = linear_feedback(K, 0.0)
+        ctrl = linear_feedback(K)
         for th0 in args.theta0:
             row = []
             for cls in sorted(table):
@@ -44,7 +44,7 @@ def main(argv=None) -> int:
                 # every run starts at controllers.start_state (SPEC 3a)
                 speeds = [v_kmh / 3.6 for v_kmh in SPEEDS_KMH for _ in roads]
                 runs = batch_runs(speeds, theta0=np.radians(th0), road=list(range(len(roads))) * len(SPEEDS_KMH),
-                                  scale=a, controllers=[linear_feedback(K, v) for v in speeds])
+                                  scale=a, controllers=[linear_feedback(K) for v in speeds])
                 res = simulate_batch(p, roads, duration=args.duration, runs=runs, controller=ctrl)
                 fell = np.array([r.fell for r in res]).reshape(len(SPEEDS_KMH), args.seeds).any(axis=1)
                 ok = SPEEDS_KMH[~fell]

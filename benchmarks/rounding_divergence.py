@@ -29,7 +29,7 @@ def main(argv=None) -> int:
     v = 15 / 3.6
     K = np.array(design_lqr(pb, v).K)
     road = Road.iso8608("F", 25 / 3.6 * 20 + 10, seed=args.seed, problem=pb)  # the default map's road length
-    runs = [simulate(pb, road, duration=args.duration, speed=v, controller=linear_feedback(K, v, name="LQR"),
+    runs = [simulate(pb, road, duration=args.duration, speed=v, controller=linear_feedback(K, name="LQR"),
                      x0=start_state(v, math.radians(5)), road_as_data=flag) for flag in (True, False)]
     a, b = runs
     m = min(a.x.shape[1], b.x.shape[1])

@@ -430,7 +430,7 @@ def test_closed_loop_exponents_on_a_flat_road_are_the_eigenvalue_real_parts():
     p = paper().with_vehicle(c=0.5)
     K = np.zeros((2, 6))
     K[0, 2], K[0, 5], K[1, 0], K[1, 3] = 60.0, 15.0, 0.5, 2.0
-    ctrl = linear_feedback(K, 3.0)
+    ctrl = linear_feedback(K)
     r = closed_loop_lyapunov(p, Road.flat(100.0), 3.0, controller=ctrl, theta0_deg=0.5, t_align=2.0,
                              t_total=8.0, jit=False)
     J = closed_loop_jacobian(closed_loop_field(p, Road.flat(100.0), ctrl), [0, 0, 0, 3.0, 0, 0, 0])

@@ -243,7 +243,7 @@ def test_smooth_contact_close_to_switching_on_class_C():
     v = 20 / 3.6
     road = Road.iso8608("C", 150.0, seed=4, problem=p)
     x0 = [0, 0, np.radians(3), v, 0, 0]
-    kw = dict(duration=5.0, speed=v, controller=pd_balance(p, v), x0=x0, jit=False)
+    kw = dict(duration=5.0, speed=v, controller=pd_balance(p), x0=x0, jit=False)
     a = simulate(p, road, contact="switching", **kw)
     b = simulate(p, road, contact="smooth", **kw)
     assert a.success and b.success

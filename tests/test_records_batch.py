@@ -1,7 +1,8 @@
 """The records of a whole batch at once (``stability_loop.batch_records`` on ``run_records.batch_run_records``)
-against the records of its runs one by one (``law_result`` / ``nmpc_result`` + ``replay`` and ``run_record``:
-a ``SimResult`` per run, ``SimResult.metrics``, ``np.std``, the body acceleration and the ISO 2631-1 measures of
-each run alone), on batches with falls (records of different lengths) and without."""
+against the records of its runs one by one (``sample.assemble``, the NMPC's plant integrated again between its
+samples by ``run_records.plant_trajectory``, and ``run_record``: a ``SimResult`` per run, ``SimResult.metrics``,
+``np.std``, the body acceleration and the ISO 2631-1 measures of each run alone), on batches with falls (records
+of different lengths) and without."""
 
 from __future__ import annotations
 
@@ -13,19 +14,21 @@ import pytest
 
 from segway_ocp.analysis import stability as st
 from segway_ocp.analysis import stability_loop as sl
-from segway_ocp.analysis.run_records import RUN_VARIABLES, ComfortStatus, run_record, undefined_comfort
+from segway_ocp.analysis.run_records import RUN_VARIABLES, ComfortStatus, plant_trajectory, run_record, \
+    undefined_comfort
+from segway_ocp.sample import assemble, scaled_road
 
 from .problems import transporter
 
 
-def _one_by_one(spec, loop, tab, b, duration) -> list[dict]:
+def _one_by_one(spec, loop, tab, b, duration, reject=()) -> list[dict]:
     recs = []
     for i in range(len(b.runs)):
-        if loop.kind != "nmpc":
-            recs.append(run_record(spec, sl.law_result(loop, tab, b, i, duration)))
+        res = assemble(loop, tab, b, i, duration)
+        if loop.n_steps == 1:
+            recs.append(run_record(spec, res))
             continue
-        res = sl.nmpc_result(loop, tab, b, i, duration)
-        plant = None if res.fell else sl.replay(spec, loop, tab, res, b.runs[i])
+        plant = None if res.fell or i in reject else plant_trajectory(spec, scaled_road(tab, b.runs[i]), res)
         if res.fell or plant is not None:
             recs.append(run_record(spec, res, plant))
         else:
@@ -49,9 +52,8 @@ def _assert_same(got: list[dict], ref: list[dict], rtol: float = 1e-12) -> None:
 def _batch(spec, cls: str, kmh: float):
     tab, where = st.sweep_table(spec, (cls,))
     v = kmh / 3.6
-    ctrl = st._feedback(spec, v) if spec.controller in ("lqr", "pd") else None
-    loop = sl.loop_for(spec, tab.capacity, v, ctrl)
-    runs = st._task_runs(spec, st.Task(cls, kmh, spec.seeds), where, ctrl)
+    loop = sl.loop_for(spec, tab.capacity, v)
+    runs = st._task_runs(spec, st.Task(cls, kmh, spec.seeds), where)
     got, b = sl.batch_records(spec, loop, tab, runs, spec.duration)
     return got, _one_by_one(spec, loop, tab, b, spec.duration)
 
@@ -86,7 +88,8 @@ def _nmpc_spec(**kw) -> st.SweepSpec:
 
 @pytest.mark.parametrize("cls, kmh, falls", [("E", 20.0, False), ("H", 20.0, True)])
 def test_the_nmpc_s_batched_records_equal_its_runs_records(cls, kmh, falls):
-    """The samples' records and the replayed plant's DLC and comfort; on class H one run of four falls."""
+    """The samples' records and the plant's DLC and comfort (recorded by the sample, against the plant integrated
+    again between the samples); on class H one run of four falls."""
     spec = _nmpc_spec(classes=(cls,), speeds_kmh=(kmh,), seeds=(0, 1, 2, 3))
     got, ref = _batch(spec, cls, kmh)
     fell = [r["fell"] for r in ref]
@@ -96,31 +99,19 @@ def test_the_nmpc_s_batched_records_equal_its_runs_records(cls, kmh, falls):
 
 
 def test_tracks_hold_every_run_as_its_simresult():
-    """``law_tracks``: run i's first n[i] columns are ``law_result``'s arrays, exactly (a run that fell too)."""
+    """``tracks``: run i's first n[i] columns are ``sample.assemble``'s arrays, exactly (a run that fell too)."""
     spec = st.SweepSpec(problem=transporter(), controller="lqr", classes=("H",), speeds_kmh=(20.0,),
                         seeds=(0, 3), duration=2.0, settle_s=1.0)
     tab, where = st.sweep_table(spec, ("H",))
-    ctrl = st._feedback(spec, 20 / 3.6)
-    loop = sl.loop_for(spec, tab.capacity, 20 / 3.6, ctrl)
-    b = loop.run(tab, st._task_runs(spec, st.Task("H", 20.0, spec.seeds), where, ctrl), duration=spec.duration)
-    t = sl.law_tracks(loop, tab, b)
+    loop = sl.loop_for(spec, tab.capacity, 20 / 3.6)
+    b = loop.run(tab, st._task_runs(spec, st.Task("H", 20.0, spec.seeds), where), duration=spec.duration)
+    t = sl.tracks(loop, tab, b)
     assert len(set(t.n)) == 2  # one fell, one did not
     for i in range(2):
-        res, n = sl.law_result(loop, tab, b, i, spec.duration), t.n[i]
+        res, n = assemble(loop, tab, b, i, spec.duration), t.n[i]
         assert res.x.shape[1] == n
         for name in ("x", "u", "road", "F_c", "saturated"):
             np.testing.assert_array_equal(getattr(t, name)[i][..., :n], getattr(res, name), err_msg=name)
-
-
-def test_an_nmpc_run_whose_replay_does_not_match_keeps_its_samples_dlc(monkeypatch):
-    """A replay rejected for one run (as a record that is not its run is, ``replay``): that run's comfort is
-    ``REPLAY_MISMATCH`` and its DLC the samples', the other run's from its plant, in both paths."""
-    real = sl._replay_arrays
-    monkeypatch.setattr(sl, "_replay_arrays", lambda spec, loop, tab, x, u, sat, run:
-                        None if run.road == 1 else real(spec, loop, tab, x, u, sat, run))
-    got, ref = _batch(_nmpc_spec(), "E", 20.0)
-    assert [r["comfort_status"] for r in ref] == [ComfortStatus.COMPUTED, ComfortStatus.REPLAY_MISMATCH]
-    _assert_same(got, ref)
 
 
 def test_the_records_do_not_depend_on_how_the_runs_are_split_over_threads(monkeypatch):

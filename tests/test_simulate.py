@@ -10,9 +10,12 @@ import scipy.linalg
 
 from segway_ocp import Road, _cvodes
 from segway_ocp import simulate as sim
-from segway_ocp.controllers import Controller, Run, start_state
+from segway_ocp._casadi import rk4
+from segway_ocp.controllers import Run, batch_runs, pd_balance, start_state
+from segway_ocp.loop import road_table
 from segway_ocp.results import RunStatus
-from segway_ocp.simulate import batch_runs, linear_feedback, pd_balance, rk4, simulate, simulate_batch
+from segway_ocp.sample import COMMON_OUTPUTS, build_loop, reference
+from segway_ocp.simulate import simulate, simulate_batch
 
 from .problems import paper, transporter
 
@@ -57,7 +60,7 @@ def test_rk4_and_cvodes_agree(name, cls, speed, y_rtol):
     v = speed / 3.6
     road = Road.iso8608(cls, 80.0, seed=2, problem=p)
     x0 = [0, 0, np.radians(5), v, 0, 0]
-    kw = dict(duration=2.0, speed=v, controller=pd_balance(p, v), x0=x0)
+    kw = dict(duration=2.0, speed=v, controller=pd_balance(p), x0=x0)
     a = simulate(p, road, integrator="rk4", jit=False, dt=5e-4, **kw)
     b = simulate(p, road, integrator="cvodes", dt=5e-4, **kw)
     assert a.success and b.success
@@ -76,7 +79,7 @@ def test_step_down_deeper_than_deflection_gives_flight_with_zero_force(integrato
     p = transporter()
     d0 = p.vehicle.static_deflection
     v = 3.0
-    res = simulate(p, _step_down_road(5 * d0), duration=4.5, speed=v, controller=pd_balance(p, v),
+    res = simulate(p, _step_down_road(5 * d0), duration=4.5, speed=v, controller=pd_balance(p),
                    integrator=integrator, x0=[7.0, 0, 0, v, 0, 0], jit=False)
     assert res.success
     flight = ~res.contact
@@ -100,7 +103,9 @@ def test_open_loop_falls_and_is_reported_without_nan():
     res = simulate(p, Road.flat(100.0), duration=10.0, x0=[0, 0, 0.05, 0, 0, 0], jit=False)
     assert res.fell and not res.success and res.status is RunStatus.FELL
     assert res.t_end < 10.0 and res.message == RunStatus.FELL.describe(res.t_end, p.limits.fall_angle_deg)
-    assert np.all(np.isfinite(res.x)) and np.all(np.abs(res.x[2]) <= p.limits.fall_angle)
+    # the trajectory ends at the state that passed the fall angle (a state, kept), every one before it upright
+    assert np.all(np.isfinite(res.x)) and np.all(np.abs(res.x[2, :-1]) <= p.limits.fall_angle)
+    assert abs(res.x[2, -1]) > p.limits.fall_angle
     assert res.x.shape[1] == res.t.size == res.u.shape[1]
 
 
@@ -108,7 +113,7 @@ def test_pd_balance_keeps_paper_upright_on_class_H_at_30_kmh():
     p = paper()
     v = 30 / 3.6
     road = Road.iso8608("H", 120.0, seed=0, problem=p)
-    res = simulate(p, road, duration=10.0, speed=v, controller=pd_balance(p, v), x0=[0, 0, np.radians(5), v, 0, 0])
+    res = simulate(p, road, duration=10.0, speed=v, controller=pd_balance(p), x0=[0, 0, np.radians(5), v, 0, 0])
     assert res.success and not res.fell and res.status is RunStatus.COMPLETED
     assert abs(np.degrees(res.x[2, -1])) < 0.1  # the 5 deg tilt is rejected
 
@@ -135,11 +140,11 @@ def test_saturation_is_counted_against_a_known_input(integrator):
 
 
 def _nan_between(t0, t1):
-    """A compiled controller that outputs NaN torques for t0 <= t < t1 [s] and zero otherwise."""
-    t, x, c = ca.SX.sym("t"), ca.SX.sym("x", 6), ca.SX.sym("c", 0)
+    """A CasADi controller (t, x) -> u that outputs NaN torques for t0 <= t < t1 [s] and zero otherwise."""
+    t, x = ca.SX.sym("t"), ca.SX.sym("x", 6)
     bad = ca.logic_and(t >= t0, t < t1)
     u = ca.if_else(bad, ca.DM([np.nan, np.nan]), ca.DM([0.0, 0.0]))
-    return Controller(ca.Function("nan_ctrl", [t, x, c], [u], ["t", "x", "c"], ["u"]), np.zeros(0), "nan")
+    return ca.Function("nan_ctrl", [t, x], [u], ["t", "x"], ["u"])
 
 
 @pytest.mark.parametrize("integrator,kind", [("rk4", "compiled"), ("rk4", "python"), ("cvodes", "compiled"),
@@ -149,7 +154,7 @@ def test_non_finite_controller_outputs_are_counted(integrator, kind):
     p = transporter()
     ctrl = _nan_between(0.0195, 0.0345)
     if kind == "python":
-        ctrl = (lambda c: (lambda t, x: c(t, x)))(ctrl)
+        ctrl = (lambda c: (lambda t, x: np.asarray(c(t, x)).ravel()))(ctrl)
     res = simulate(p, Road.flat(20.0), duration=0.06, controller=ctrl, integrator=integrator, jit=False)
     assert res.success and np.all(np.isfinite(res.x))
     assert res.stats["controller_bad_outputs"] == 15
@@ -162,7 +167,7 @@ def test_cvodes_event_cap_is_counted_not_cut(monkeypatch):
     p = transporter()
     d0 = p.vehicle.static_deflection
     v = 3.0
-    kw = dict(duration=4.5, speed=v, controller=pd_balance(p, v), integrator="cvodes", x0=[7.0, 0, 0, v, 0, 0])
+    kw = dict(duration=4.5, speed=v, controller=pd_balance(p), integrator="cvodes", x0=[7.0, 0, 0, v, 0, 0])
     full = simulate(p, _step_down_road(5 * d0), **kw)
     monkeypatch.setattr(_cvodes, "EVENT_CAP", 1)
     capped = simulate(p, _step_down_road(5 * d0), **kw)
@@ -185,21 +190,21 @@ def test_run_length_is_bounded_before_allocating():
         simulate(paper(), Road.flat(10.0), duration=4e-4, dt=1e-3)
 
 
-def test_sample_function_names_its_outputs():
+def test_sample_function_names_its_inputs_and_outputs():
     p = transporter()
-    fn = sim._sample_function(p, sim.road_bank([Road.flat(10.0)]), 1e-3, 1, "switching", None, 1.0)
-    assert tuple(fn.name_out()) == sim.SAMPLE_OUTPUTS
-    assert fn.name_in() == ["xa", "t", "u_ff", "c", "p"]
+    loop = build_loop(p, pd_balance(p).loop_controller(), capacity=road_table([Road.flat(10.0)]).capacity, jit=False)
+    assert loop.sample.name_in() == ["s", "k", "w", "theta", "table", "grid"]
+    assert tuple(loop.sample.name_out()) == ("s_next", *COMMON_OUTPUTS)
 
 
 def test_python_callable_controller_equals_compiled_gain():
     p = paper()
     v = 2.0
-    ctrl = pd_balance(p, v)
+    ctrl = pd_balance(p)
     road = Road.iso8608("D", 60.0, seed=1, problem=p)
     kw = dict(duration=1.0, speed=v, x0=[0, 0, 0.1, v, 0, 0], jit=False)
     a = simulate(p, road, controller=ctrl, **kw)
-    b = simulate(p, road, controller=lambda t, x: ctrl(t, x), **kw)
+    b = simulate(p, road, controller=lambda t, x: ctrl(x, np.asarray(reference(t, v)).ravel()), **kw)
     np.testing.assert_allclose(a.x, b.x, rtol=1e-12, atol=1e-12)
 
 
@@ -207,7 +212,7 @@ def test_jit_and_vm_give_the_same_trajectory():
     p = transporter()
     v = 5.0
     road = Road.iso8608("D", 60.0, seed=3, problem=p)
-    kw = dict(duration=2.0, speed=v, controller=pd_balance(p, v), x0=[0, 0, 0.1, v, 0, 0])
+    kw = dict(duration=2.0, speed=v, controller=pd_balance(p), x0=[0, 0, 0.1, v, 0, 0])
     a = simulate(p, road, jit=True, **kw)
     b = simulate(p, road, jit=False, **kw)
     np.testing.assert_allclose(a.x, b.x, rtol=1e-9, atol=1e-9)
@@ -221,17 +226,14 @@ def test_batch_equals_single_runs():
     for j, road in enumerate(roads):
         for v in speeds:
             big = Road(s=road.s, heights=2.0 * road.heights, slopes=2.0 * road.slopes)
-            singles.append(simulate(p, big, duration=1.5, speed=v, controller=pd_balance(p, v),
+            singles.append(simulate(p, big, duration=1.5, speed=v, controller=pd_balance(p),
                                     x0=start_state(v, 0.1), jit=False))
     all_speeds = speeds * len(roads)
-    runs = batch_runs(all_speeds, theta0=0.1, controllers=[pd_balance(p, v) for v in all_speeds],
+    runs = batch_runs(all_speeds, theta0=0.1, controllers=[pd_balance(p) for v in all_speeds],
                       road=[j for j in range(len(roads)) for _ in speeds], scale=2.0)
     assert all(isinstance(r, Run) for r in runs) and [r.road for r in runs] == [0, 0, 1, 1]
-    batch = simulate_batch(p, roads, duration=1.5, runs=runs, controller=pd_balance(p, 0.0), jit=False, chunk=400)
-    old = simulate_batch(p, roads, duration=1.5, controller=pd_balance(p, 0.0), jit=False, chunk=400, runs=[
-        {"road": r.road, "scale": r.scale, "speed": r.speed, "x0": r.x0, "c": r.c} for r in runs])
-    for a, b, c in zip(batch, singles, old):
-        np.testing.assert_array_equal(a.x, c.x)  # the old dict form is the same run
+    batch = simulate_batch(p, roads, duration=1.5, runs=runs, controller=pd_balance(p), jit=False)
+    for a, b in zip(batch, singles):
         assert a.x.shape == b.x.shape
         np.testing.assert_allclose(a.x, b.x, rtol=1e-12, atol=1e-12)
         np.testing.assert_array_equal(a.contact, b.contact)

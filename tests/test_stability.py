@@ -87,7 +87,7 @@ def test_body_acceleration_is_the_second_derivative_of_the_body_position():
     road = Road.sine(0.002, 3.0, 60.0)  # gentle: the tyre stays in contact, the motion is smooth
     v = 3.0
     x0 = np.array([0.0, road.height(0.0), math.radians(4.0), v, road.slope(0.0) * v, 0.0])
-    res = sim.simulate(p, road, duration=2.0, speed=v, controller=pd_balance(p, v), x0=x0)
+    res = sim.simulate(p, road, duration=2.0, speed=v, controller=pd_balance(p), x0=x0)
     assert res.contact.all()
     a = st.body_acceleration(p, res)
     L = p.vehicle.L
@@ -113,7 +113,7 @@ def test_run_record_fields_match_their_definitions():
     spec = small_spec(classes=("E",), speeds_kmh=(20.0,), seeds=(3,))
     v = 20.0 / 3.6
     res = sim.simulate(spec.problem, scaled_road(spec, "E", 3), duration=spec.duration, speed=v,
-                       controller=pd_balance(spec.problem, v), x0=rest_start(v, 8.0))
+                       controller=pd_balance(spec.problem), x0=rest_start(v, 8.0))
     rec = st.run_record(spec, res)
     assert set(rec) == set(st.RUN_VARIABLES)
     assert rec["dlc"] == pytest.approx(np.std(res.F_c) / static_force(spec.problem), rel=1e-12)
@@ -157,8 +157,8 @@ def test_a_task_equals_plain_runs_of_simulate(controller):
     for v_kmh in spec.speeds_kmh:
         got = st.run_task(spec, st.Task("H", v_kmh, spec.seeds))
         v = v_kmh / 3.6
-        ctrl = (linear_feedback(design_lqr(spec.problem, v).K, v) if controller == "lqr"
-                else pd_balance(spec.problem, v))
+        ctrl = (linear_feedback(design_lqr(spec.problem, v).K) if controller == "lqr"
+                else pd_balance(spec.problem))
         for i, seed in enumerate(spec.seeds):
             res = sim.simulate(spec.problem, scaled_road(spec, "H", seed), duration=spec.duration, speed=v,
                                controller=ctrl, x0=rest_start(v, spec.theta0_deg))
@@ -225,7 +225,7 @@ def test_the_plant_between_samples_of_a_long_sampled_run_matches_its_record():
     v = 20.0 / 3.6
     road = scaled_road(spec, "C", 0)
     res = sim.simulate(spec.problem, road, duration=spec.duration, speed=v, dt=spec.dt, n_sub=20,
-                       controller=pd_balance(spec.problem, v), x0=rest_start(v, 5.0))
+                       controller=pd_balance(spec.problem), x0=rest_start(v, 5.0))
     assert not res.fell and res.t[1] - res.t[0] == pytest.approx(0.02)
     fine = st.plant_trajectory(spec, road, res)
     assert fine is not None and fine.x.shape == (6, 10001) and fine.t[1] == pytest.approx(1e-3)

@@ -1,5 +1,6 @@
-"""The stability sweeps and obstacle maps on the compiled closed loop (segway_ocp.analysis.stability_loop): records
-against the Python loops' runs, the NMPC's replayed plant, one road table for every class's enveloped roads."""
+"""The stability sweeps and obstacle maps on the compiled closed loop (segway_ocp.analysis.stability_loop): the
+NMPC's plant recorded inside its samples against the plant integrated again, one road table for every class's
+enveloped roads, obstacle runs by both drivers."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from segway_ocp import Road
 from segway_ocp.analysis import obstacles as ob
 from segway_ocp.analysis import stability as st
 from segway_ocp.analysis import stability_loop as sl
-from segway_ocp.analysis.stability_nmpc import nmpc_record
+from segway_ocp.analysis.run_records import plant_trajectory
+from segway_ocp.sample import assemble, scaled_road
 
 from .problems import transporter
 
@@ -31,34 +33,22 @@ def _nmpc_spec(controller: str, **kw) -> st.SweepSpec:
 
 
 @pytest.mark.parametrize("controller", ["nmpc", "nmpc-nopreview"])
-def test_nmpc_cell_on_the_compiled_loop_equals_run_nmpc_records(controller):
-    """Every seed of a cell as one compiled batch against ``nmpc_record`` (``run_nmpc``, the Python loop, with
-    ``FlatAhead`` for nopreview, comfort from ``plant_trajectory``) on that seed's road, built here."""
-    spec = _nmpc_spec(controller)
-    got = st.run_task(spec, st.Task("E", 20.0, spec.seeds))
-    for i, seed in enumerate(spec.seeds):
-        road = Road.iso8608("E", spec.road_length, seed=seed, problem=spec.problem)
-        ref = nmpc_record(spec, road, 20.0 / 3.6)
-        assert bool(got["fell"][i]) == ref["fell"] and got["t_end_s"][i] == pytest.approx(ref["t_end_s"], abs=1e-12)
-        assert got["comfort_status"][i] == ref["comfort_status"] == st.ComfortStatus.COMPUTED
-        for k in _COMPARED:
-            assert got[k][i] == pytest.approx(ref[k], rel=1e-6, abs=1e-12), k
-
-
-def test_the_replay_rejects_a_record_that_is_not_its_run():
-    spec = _nmpc_spec("nmpc", seeds=(0,))
+def test_the_nmpc_s_plant_recorded_inside_its_samples_is_the_plant(controller):
+    """The plant at every 1 ms step as the NMPC's 20 ms samples record it (``plant_tracks``) against the plant
+    integrated again from each recorded sample with its held input (``run_records.plant_trajectory``)."""
+    spec = _nmpc_spec(controller, seeds=(0,))
     tab, where = st.sweep_table(spec, ("E",))
     loop = sl.loop_for(spec, tab.capacity, 20.0 / 3.6)
-    runs = st._task_runs(spec, st.Task("E", 20.0, (0,)), where, None)
+    runs = st._task_runs(spec, st.Task("E", 20.0, (0,)), where)
     b = loop.run(tab, runs, duration=spec.duration)
-    res = sl.nmpc_result(loop, tab, b, 0, spec.duration)
-    fine = sl.replay(spec, loop, tab, res, runs[0])
+    res = assemble(loop, tab, b, 0, spec.duration)
+    plant = sl.plant_tracks(loop, sl.tracks(loop, tab, b), b)
+    again = plant_trajectory(spec, scaled_road(tab, runs[0]), res)
     n = round(loop.sample_time / loop.plant_dt)
-    assert fine is not None and fine.x.shape[1] == (res.x.shape[1] - 1) * n + 1
-    np.testing.assert_allclose(fine.x[:, ::n], res.x, rtol=0, atol=1e-9 * (1 + np.abs(res.x).max()))
-    bad = replace(res, x=res.x.copy())
-    bad.x[5, 10] += 1e-3  # one recorded pitch rate off by 1 mrad/s
-    assert sl.replay(spec, loop, tab, bad, runs[0]) is None
+    assert again is not None and plant.x[0].shape == again.x.shape == (6, (res.x.shape[1] - 1) * n + 1)
+    np.testing.assert_allclose(plant.x[0], again.x, rtol=0, atol=1e-9 * (1 + np.abs(res.x).max()))
+    np.testing.assert_allclose(plant.F_c[0], again.F_c, rtol=1e-9, atol=1e-6)
+    np.testing.assert_array_equal(plant.x[0][:, ::n], res.x)
 
 
 def test_one_table_holds_every_class_s_enveloped_roads_unscaled():
@@ -89,15 +79,14 @@ def test_a_cell_s_records_do_not_depend_on_the_other_classes_in_its_table():
                         seeds=(0, 1), duration=2.0, settle_s=1.0)
     alone = st.run_task(spec, st.Task("H", 30.0, spec.seeds))
     tab, where = st.sweep_table(spec, spec.classes)
-    ctrl = st._feedback(spec, 30 / 3.6)
-    loop = sl.loop_for(spec, tab.capacity, 30 / 3.6, ctrl)
-    recs, _ = sl.batch_records(spec, loop, tab, st._task_runs(spec, st.Task("H", 30.0, spec.seeds), where, ctrl),
+    loop = sl.loop_for(spec, tab.capacity, 30 / 3.6)
+    recs, _ = sl.batch_records(spec, loop, tab, st._task_runs(spec, st.Task("H", 30.0, spec.seeds), where),
                                spec.duration)
     for k in ("max_abs_theta_deg", "dlc", "aw_z", "t_end_s"):
         np.testing.assert_array_equal(alone[k], [r[k] for r in recs])
 
 
-def test_nmpc_obstacle_runs_on_the_compiled_loop_equal_the_python_loop():
+def test_nmpc_obstacle_runs_by_both_drivers_are_the_same_runs():
     p = transporter()
     p = p.replace(nmpc=replace(p.nmpc, horizon=10))
     spec = ob.ObstacleSpec(problem=p, controller="nmpc-nopreview", speeds_kmh=(10.0, 15.0), after_s=1.0, jit=False)
@@ -105,6 +94,6 @@ def test_nmpc_obstacle_runs_on_the_compiled_loop_equal_the_python_loop():
         ref = ob.reference_run(spec, h, 10.0)
         assert run.survived == ref.survived and run.result.t_end == pytest.approx(ref.result.t_end, abs=1e-12)
         n = min(run.result.x.shape[1], ref.result.x.shape[1])
-        np.testing.assert_allclose(run.result.x[:, :n], ref.result.x[:, :n], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(run.result.x[:, :n], ref.result.x[:, :n], rtol=0, atol=1e-9)  # other road lengths
         assert run.max_abs_theta_deg == pytest.approx(ref.max_abs_theta_deg, rel=1e-9)
     assert math.isfinite(run.max_abs_theta_deg)

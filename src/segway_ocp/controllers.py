@@ -1,8 +1,10 @@
 """Controllers for the closed loop, and the one start state every run begins from.
 
-- ``Controller``: a CasADi Function ``(t, x, c) -> u`` with its parameter vector ``c``, compiled into the
-  simulation loop; ``linear_feedback`` builds u = u_ref - K (x - x_ref(t)) this way and ``pd_balance`` is the
-  simple PD balance law.
+- ``Controller``: a static law, a CasADi Function ``(x, x_ref, c) -> u`` with its parameter vector ``c``,
+  compiled into the closed loop (``Controller.loop_controller``: a ``sample.LoopController`` without a state);
+  ``linear_feedback`` builds u = u_ref - K (x - x_ref) this way and ``pd_balance`` is the simple PD balance law.
+- ``loop_controller``: any controller argument (None, a law, a CasADi Function or a Python callable of (t, x))
+  as the closed loop's controller.
 - ``start_state``: SPEC section 3a, the flat-road equilibrium plus the tilt, x0 = [0, 0, theta0, v, 0, 0]. Every
   road is faded in over its lead-in, so this state is an equilibrium of the road under the wheel at s = 0; no job
   builds its own start.
@@ -23,10 +25,12 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from ._casadi import digest
 from .problem import Problem
+from .sample import NX, STEP_INPUTS, STEP_OUTPUTS, THETA, LoopController
 
-__all__ = ["Controller", "Run", "batch_runs", "as_run", "linear_feedback", "pd_balance", "as_controller",
-           "start_state", "run_arrays"]
+__all__ = ["Controller", "Run", "batch_runs", "linear_feedback", "pd_balance", "loop_controller", "python_law",
+           "start_state"]
 
 
 def start_state(speed: float = 0.0, theta0: float = 0.0) -> np.ndarray:
@@ -64,9 +68,11 @@ class Run:
     scale : float
         Height factor applied to that road (dimensionless; 0 is a flat road).
     c : ndarray or None
-        Controller parameters (None: the batch controller's own ``c``).
+        Controller parameters (None: the loop controller's own ``c``).
     config : dict
         Extra entries for the run's result ``config`` (seed, tag, ...).
+    start : ndarray or None
+        Another start state (6,) [SI] than ``start_state(speed, theta0)``.
     """
 
     speed: float
@@ -75,6 +81,7 @@ class Run:
     scale: float = 1.0
     c: np.ndarray | None = None
     config: dict = field(default_factory=dict)
+    start: np.ndarray | None = None
 
     def __post_init__(self):
         for name in ("speed", "theta0", "scale"):
@@ -83,11 +90,16 @@ class Run:
                 raise ValueError(f"Run.{name} = {value!r} is not allowed; expected a finite number")
         if not (isinstance(self.road, (int, np.integer)) and self.road >= 0):
             raise ValueError(f"Run.road = {self.road!r} is not allowed; expected an index >= 0")
+        if self.start is not None:
+            x0 = np.asarray(self.start, dtype=float).ravel()
+            if x0.shape != (NX,) or not np.all(np.isfinite(x0)):
+                raise ValueError(f"Run.start = {self.start!r} is not allowed; expected 6 finite numbers")
+            object.__setattr__(self, "start", x0)
 
     @property
     def x0(self) -> np.ndarray:
-        """The start state ``[0, 0, theta0, speed, 0, 0]`` (m, m, rad, m/s, m/s, rad/s)."""
-        return start_state(self.speed, self.theta0)
+        """The start state: ``start``, or ``[0, 0, theta0, speed, 0, 0]`` (m, m, rad, m/s, m/s, rad/s)."""
+        return start_state(self.speed, self.theta0) if self.start is None else self.start.copy()
 
 
 def batch_runs(speeds, *, theta0=0.0, controllers=None, road=0, scale=1.0, config=None) -> list[Run]:
@@ -131,25 +143,17 @@ def batch_runs(speeds, *, theta0=0.0, controllers=None, road=0, scale=1.0, confi
                 config=dict(g)) for v, a, c, j, s, g in zip(speeds, th, ctrls, rd, sc, cfg)]
 
 
-def as_run(r) -> Run:
-    """A ``Run``; old-style dicts (``road``, ``scale``, ``speed``, ``x0``, ``c``, ``config``) still work."""
-    if isinstance(r, Run):
-        return r
-    if not isinstance(r, dict):
-        raise ValueError(f"run = {r!r} is not allowed; expected a controllers.Run (see simulate.batch_runs)")
-    return Run(speed=float(r.get("speed", 0.0)), theta0=float(r["x0"][2]) if "x0" in r else 0.0,
-               road=int(r.get("road", 0)), scale=float(r.get("scale", 1.0)),
-               c=None if r.get("c") is None else np.asarray(r["c"]), config=dict(r.get("config", {})))
-
-
 @dataclass(frozen=True)
 class Controller:
-    """A controller compiled into the simulation loop: ``fn(t, x, c) -> u_raw`` with parameters ``c``.
+    """A static law compiled into the closed loop: ``fn(x, x_ref, c) -> u_raw`` with parameters ``c``.
+
+    The reference x_ref = [s0 + v t, 0, 0, v, 0, 0] is the closed loop's (``sample.reference``: the run's speed),
+    never the law's own; the clip at the torque limits and the check of non-finite outputs are the loop's too.
 
     Attributes
     ----------
     fn : casadi.Function
-        ``fn(t [s], x (6,) SI state, c) -> u (2,) [N m]``.
+        ``fn(x (6,) SI state, x_ref (6,), c) -> u (2,) [N m]``.
     c : ndarray
         Parameter vector (units as ``fn`` defines them).
     name : str
@@ -160,36 +164,87 @@ class Controller:
     c: np.ndarray
     name: str
 
-    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
-        """u = fn(t, x, c) [N m] at time ``t`` [s] and state ``x`` (SI)."""
-        return np.asarray(self.fn(t, x, self.c)).ravel()
+    def __call__(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+        """u = fn(x, x_ref, c) [N m] (before the loop's clip)."""
+        return np.asarray(self.fn(x, x_ref, self.c)).ravel()
+
+    def loop_controller(self) -> LoopController:
+        """This law as the closed loop's controller (no state of its own; ``c`` a run parameter)."""
+        return _law(self.fn, np.asarray(self.c, float).ravel(), self.name)
+
+
+def _step_symbols(nz: int, nc: int, cap: int):
+    """The symbols of a ``LoopController.step``: z, x, x_ref, u_last, k, t, fault, theta, table, grid, active."""
+    return [ca.MX.sym("z", nz), ca.MX.sym("x", NX), ca.MX.sym("x_ref", NX), ca.MX.sym("u_last", 2), ca.MX.sym("k"),
+            ca.MX.sym("t"), ca.MX.sym("fault"), ca.MX.sym("theta", len(THETA) + max(1, nc)), ca.MX.sym("table", cap),
+            ca.MX.sym("grid", 2), ca.MX.sym("active")]
+
+
+def _law(fn: ca.Function, c: np.ndarray, name: str, keep=None, compilable: bool = True) -> LoopController:
+    nc = fn.size1_in(2)
+
+    def make_step(cap: int) -> ca.Function:
+        ins = _step_symbols(0, nc, cap)
+        z, x, xr, th = ins[0], ins[1], ins[2], ins[7]
+        u = fn(x, xr, th[len(THETA):len(THETA) + nc]) if keep is None else fn(x, xr, ins[5])
+        return ca.Function("law_step", ins, [z, u, ca.MX.zeros(0)], STEP_INPUTS, STEP_OUTPUTS)
+
+    return LoopController(name=name, make_step=make_step, z0=np.zeros(0), c=c,
+                          key=digest("law", fn.serialize() if keep is None else id(keep), nc), keep=keep,
+                          compilable=compilable)
+
+
+class _PythonLaw(ca.Callback):
+    """A Python callable ``(t [s], x) -> u [N m]`` as a CasADi Function ``(x, x_ref, t) -> u`` (CasADi's VM only).
+
+    An output that is not two numbers is returned as NaN: the loop counts it as a bad output (zero torque)."""
+
+    def __init__(self, law: Callable):
+        super().__init__()
+        self.law = law
+        self.construct("python_law", {})
+
+    def get_n_in(self):
+        return 3
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense((NX, 1) if i < 2 else (1, 1))
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(2, 1)
+
+    def eval(self, arg):
+        u = np.asarray(self.law(float(arg[2]), np.asarray(arg[0]).ravel()), dtype=float).ravel()
+        return [ca.DM(u if u.shape == (2,) else np.full(2, np.nan))]
+
+
+def python_law(law: Callable, name: str | None = None) -> LoopController:
+    """A Python callable ``(t [s], x) -> u [N m]`` as the closed loop's controller (called once per sample)."""
+    cb = _PythonLaw(law)
+    return _law(cb, np.zeros(0), name or getattr(law, "__name__", "python callable"), keep=cb, compilable=False)
 
 
 @functools.cache
 def _linear_feedback_fn() -> ca.Function:
-    t = ca.SX.sym("t")
-    x = ca.SX.sym("x", 6)
-    c = ca.SX.sym("c", 16)
+    x, xr, c = ca.SX.sym("x", NX), ca.SX.sym("x_ref", NX), ca.SX.sym("c", 14)
     K = ca.reshape(c[:12], 2, 6)
-    v, s0 = c[12], c[13]
-    uref = c[14:16]
-    xref = ca.vertcat(s0 + v * t, 0, 0, v, 0, 0)
-    return ca.Function("linear_feedback", [t, x, c], [uref - K @ (x - xref)], ["t", "x", "c"], ["u"])
+    return ca.Function("linear_feedback", [x, xr, c], [c[12:14] - K @ (x - xr)], ["x", "x_ref", "c"], ["u"])
 
 
-def linear_feedback(K, speed: float = 0.0, *, x0: float = 0.0, u_ref=(0.0, 0.0),
-                    name: str = "linear feedback") -> Controller:
-    """u = u_ref - K (x - x_ref(t)) with x_ref = [x0 + v t, 0, 0, v, 0, 0] (upright, moving at ``speed`` m/s)."""
+def linear_feedback(K, *, u_ref=(0.0, 0.0), name: str = "linear feedback") -> Controller:
+    """u = u_ref - K (x - x_ref) (x_ref: the loop's reference, upright at the run's speed)."""
     K = np.asarray(K, dtype=float)
     if K.shape != (2, 6) or not np.all(np.isfinite(K)):
         raise ValueError(f"K has shape {K.shape}; expected a finite 2x6 gain matrix")
-    c = np.concatenate([K.ravel(order="F"), [speed, x0], np.asarray(u_ref, float)])
-    return Controller(_linear_feedback_fn(), c, name)
+    return Controller(_linear_feedback_fn(), np.concatenate([K.ravel(order="F"), np.asarray(u_ref, float)]), name)
 
 
-def pd_balance(problem: Problem, speed: float = 0.0, *, zeta: float = 1.0, bandwidth: float | None = None,
-               speed_gain: float | None = None) -> Controller:
-    """The simple PD balance law about upright at ``speed`` [m/s] (the default until an LQR is chosen).
+def pd_balance(problem: Problem, *, zeta: float = 1.0, bandwidth: float | None = None,
+               speed_gain: float | None = None, name: str = "PD balance") -> Controller:
+    """The simple PD balance law about upright at the run's speed (the default until an LQR is chosen).
 
     tau = -(Kp theta + Kd thetadot) balances the body directly: with the pitch inertia J = m L^2 and the
     gravity stiffness m g L it places the pitch poles at -zeta*wb +- ... for Kp = m g L + J wb^2 and
@@ -207,48 +262,30 @@ def pd_balance(problem: Problem, speed: float = 0.0, *, zeta: float = 1.0, bandw
     K = np.zeros((2, 6))
     K[0, 2], K[0, 5] = kp, kd
     K[1, 3] = kv * v.r
-    return linear_feedback(K, speed, name="PD balance")
+    return linear_feedback(K, name=name)
 
 
-def as_controller(controller) -> tuple[Controller | None, Callable | None]:
-    """Sort a controller argument into (compiled Controller or None, Python callable or None).
+def loop_controller(controller) -> LoopController:
+    """Any controller argument as the closed loop's controller.
 
-    Accepts None (open loop), a ``Controller``, a CasADi Function ``(t [s], x) -> u [N m]``, or a Python
-    callable ``(t [s], x) -> u [N m]``; anything else is a ValueError naming what is allowed.
+    Accepts None (open loop: zero torques), a ``LoopController``, a ``Controller``, a CasADi Function
+    ``(t [s], x) -> u [N m]``, or a Python callable ``(t [s], x) -> u [N m]`` (run on CasADi's VM, called once per
+    sample); anything else is a ValueError naming what is allowed.
     """
     if controller is None:
-        return None, None
+        return linear_feedback(np.zeros((2, NX)), name="open loop").loop_controller()
+    if isinstance(controller, LoopController):
+        return controller
     if isinstance(controller, Controller):
-        return controller, None
+        return controller.loop_controller()
     if isinstance(controller, ca.Function):
-        if controller.n_in() == 2:
-            t = ca.SX.sym("t")
-            x = ca.SX.sym("x", 6)
-            c = ca.SX.sym("c", 0)
-            fn = ca.Function("ctrl", [t, x, c], [controller(t, x)], ["t", "x", "c"], ["u"])
-            return Controller(fn, np.zeros(0), controller.name()), None
-        if controller.n_in() == 3:
-            raise ValueError("a 3-input CasADi controller needs its parameters: wrap it as Controller(fn, c, name)")
-        raise ValueError(f"controller Function {controller.name()!r} must take (t, x) or (t, x, c)")
+        if controller.n_in() != 2:
+            raise ValueError(f"controller Function {controller.name()!r} must take (t, x); wrap a law with "
+                             "parameters as Controller(fn(x, x_ref, c), c, name)")
+        x, xr, t = ca.SX.sym("x", NX), ca.SX.sym("x_ref", NX), ca.SX.sym("t")
+        fn = ca.Function("ctrl", [x, xr, t], [controller(t, x)], ["x", "x_ref", "t"], ["u"])
+        return _law(fn, np.zeros(0), controller.name(), keep=fn)
     if callable(controller):
-        return None, controller
+        return python_law(controller)
     raise ValueError(f"controller = {controller!r} is not allowed; expected None, a Controller, a CasADi "
                      "Function (t, x) -> u, or a Python callable (t, x) -> u")
-
-
-def run_arrays(runs: list, raw: list, controller):
-    """Initial augmented states [x; 1] (7, nr) [SI], controller parameters (nc, nr) and [road, scale] (2, nr) of
-    the ``Run`` s (``raw``: what the caller gave, an old-style dict may still carry its own x0)."""
-    nr = len(runs)
-    nc = 0 if controller is None else controller.c.size
-    XA = np.zeros((7, nr))
-    C = np.zeros((max(1, nc), nr))
-    P = np.zeros((2, nr))
-    for i, (r, orig) in enumerate(zip(runs, raw)):
-        # an old-style dict may still give its own x0: kept for the transition, SPEC 3a's start otherwise
-        XA[:6, i] = orig["x0"] if isinstance(orig, dict) and "x0" in orig else r.x0
-        XA[6, i] = 1.0
-        if nc:
-            C[:, i] = controller.c if r.c is None else r.c
-        P[:, i] = [r.road, r.scale]
-    return XA, C, P

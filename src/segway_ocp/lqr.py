@@ -180,10 +180,10 @@ class LQRDesign:
         Ad, Bd, _ = self.linearization.discrete(dt)
         return float(np.max(np.abs(np.linalg.eigvals(Ad - Bd @ self.K))))
 
-    def controller(self, *, x0: float = 0.0) -> Controller:
-        """The gain as a compiled ``controllers.Controller``: u = -K (x - x_ref(t)), x_ref(0) at ``x0`` [m]."""
+    def controller(self) -> Controller:
+        """The gain as a compiled ``controllers.Controller``: u = -K (x - x_ref), x_ref the loop's reference."""
         name = "LQR" if self.dt is None else f"DLQR (dt = {self.dt:g} s)"
-        return linear_feedback(self.K, self.speed, x0=x0, name=name)
+        return linear_feedback(self.K, name=name)
 
     def as_dict(self) -> dict:
         """JSON-ready summary (K, eigenvalues as [re, im], margins, closed-loop modes)."""

@@ -48,8 +48,8 @@ STALE_AFTER_S = 3600.0
 
 #: modules whose source a record depends on (the NMPC's only for NMPC sweeps)
 _RECORD_MODULES = ("problem", "model", "road", "_casadi", "controllers", "simulate", "results", "linear", "lqr",
-                   "analysis.comfort", "analysis.run_records", "analysis.stability", "analysis.stability_nmpc",
-                   "analysis.stability_loop", "analysis.checkpoints", "loop", "nmpc")
+                   "analysis.comfort", "analysis.run_records", "analysis.stability", "analysis.stability_loop",
+                   "analysis.checkpoints", "loop", "sample", "registry", "nmpc")
 
 
 def _source_bytes(module: str) -> bytes:
@@ -66,7 +66,7 @@ def _source_bytes(module: str) -> bytes:
 
 def code_digest(controller: str) -> str:
     """A digest of the source of the modules that compute a record of ``controller``'s sweep."""
-    return digest(controller, *[_source_bytes(m) for m in _RECORD_MODULES])  # every controller: nmpc.compiled_loop
+    return digest(controller, *[_source_bytes(m) for m in _RECORD_MODULES])  # every controller: sample, registry
 
 
 def cell_path(folder: Path, road_class: str, speed_kmh: float) -> Path:

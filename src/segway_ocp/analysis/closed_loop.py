@@ -30,6 +30,7 @@ from ..lqr import design_lqr
 from ..model import ode
 from ..problem import Problem
 from ..road import Road
+from ..sample import reference
 from .lyapunov import LyapunovSpectrum, lyapunov_exponents
 
 __all__ = ["default_controller_factory", "speed_controllers", "closed_loop_field", "closed_loop_jacobian",
@@ -41,14 +42,14 @@ def default_controller_factory() -> Callable:
 
     The LQR gain is designed once per distinct linearisation: ``linear.linearize`` gives A and B independent of
     the speed (only the road matrix E depends on it), so one ``design_lqr`` serves a whole sweep, and each speed
-    gets ``linear_feedback(K, speed)``, the controller ``lqr.lqr_controller(problem, speed)`` returns.
+    gets ``linear_feedback(K)``, the controller ``lqr.lqr_controller(problem, speed)`` returns.
     """
     gains = BoundedCache(16)
 
     def lqr(problem: Problem, speed: float):
         lin = linearize(problem, speed)
         key = digest(lin.A, lin.B, repr(problem.lqr))
-        return linear_feedback(gains.get(key, lambda: design_lqr(problem, speed).K), speed, name="LQR")
+        return linear_feedback(gains.get(key, lambda: design_lqr(problem, speed).K), name="LQR")
 
     return lqr
 
@@ -76,8 +77,8 @@ def speed_controllers(problem: Problem, speeds, controller) -> tuple[Controller 
 # ----------------------------------------------------------------------------------------------------------------
 # the closed loop as an autonomous vector field, and its Lyapunov exponents
 
-def closed_loop_field(problem: Problem, road: Road, controller=None, *, contact: str = "switching",
-                      saturate: bool = True, parametric: bool = False) -> ca.Function:
+def closed_loop_field(problem: Problem, road: Road, controller=None, *, speed: float = 0.0,
+                      contact: str = "switching", saturate: bool = True, parametric: bool = False) -> ca.Function:
     """The continuous-time closed loop with the clock as a state: an autonomous field for Lyapunov exponents.
 
     Parameters
@@ -85,8 +86,10 @@ def closed_loop_field(problem: Problem, road: Road, controller=None, *, contact:
     problem : Problem
     road : Road
         Read at the wheel position x (``Road.casadi_function``, periodic).
-    controller : simulate.Controller, optional
-        u = controller.fn(t, x, c), evaluated continuously (no sample-and-hold); None: zero torques.
+    controller : controllers.Controller, optional
+        u = controller.fn(x, x_ref(t), c), evaluated continuously (no sample-and-hold); None: zero torques.
+    speed : float
+        Reference speed [m/s] of x_ref(t) (``sample.reference``).
     contact : {"switching", "smooth"}
         Tyre law.
     saturate : bool, optional
@@ -108,7 +111,7 @@ def closed_loop_field(problem: Problem, road: Road, controller=None, *, contact:
     if controller is None:
         u = ca.SX.zeros(2)
     else:
-        u = controller.fn(t, x, c)
+        u = controller.fn(x, reference(t, speed), c)
     if saturate:
         lim = problem.limits.u_max
         u = ca.fmin(ca.fmax(u, -lim), lim)
@@ -232,10 +235,11 @@ def closed_loop_lyapunov(problem: Problem, road: Road, speed: float, *, controll
     if controller is None:
         controller = default_controller_factory()
     ctrl = controller if isinstance(controller, Controller) else controller(problem, float(speed))
-    f = closed_loop_field(problem, road, ctrl, contact=contact, parametric=True)
+    f = closed_loop_field(problem, road, ctrl, speed=float(speed), contact=contact, parametric=True)
     z0 = np.append(start_state(float(speed), math.radians(theta0_deg)), 0.0)
     # the linearisation at upright on a flat road, for the step and for reference
-    g = closed_loop_field(problem, Road.flat(max(10.0, road.period)), ctrl, contact=contact, saturate=False)
+    g = closed_loop_field(problem, Road.flat(max(10.0, road.period)), ctrl, speed=float(speed), contact=contact,
+                          saturate=False)
     z_up = z0.copy()
     z_up[2] = 0.0
     lam = np.linalg.eigvals(closed_loop_jacobian(g, z_up))

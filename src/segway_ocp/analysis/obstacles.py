@@ -20,8 +20,8 @@ The runs are those of the sweeps, on the compiled closed loop (``analysis.stabil
 round are columns of one road table (roads as data: no compile per height), every speed's roads of one length
 (that of the fastest speed; the run ends long before the road does), so one compile serves every height and
 speed of a law (``lqr``, ``pd``), and one per speed the NMPC (``nmpc``, ``nmpc-nopreview``: the preview flag).
-``reference_run`` is the same run through the Python loops (``simulate.simulate``, ``nmpc.run_nmpc``) on the
-run's own road, for checks.
+``reference_run`` is the same run on the run's own road, one sample at a time from Python (``Loop.run_each``),
+for checks.
 """
 
 from __future__ import annotations
@@ -33,21 +33,17 @@ from typing import Callable
 
 import numpy as np
 
-from ..controllers import Run, start_state
+from .. import registry
+from ..controllers import Run
 from ..loop import road_table
 from ..problem import Problem
 from ..road import OBSTACLE_HEIGHT_RANGE, Road
-from ..simulate import simulate
+from ..sample import assemble
 from . import stability_loop as _sl
-from .stability import _feedback, check_plant_dt
-from .stability_nmpc import nmpc_run
+from .stability import check_plant_dt
 
 __all__ = ["BoundStatus", "Bisection", "ObstacleSpec", "ObstacleRun", "highest_passing", "highest_passing_batched",
-           "obstacle_road", "obstacle_run", "obstacle_runs", "reference_run", "obstacle_limit", "obstacle_limits",
-           "OBSTACLE_CONTROLLERS"]
-
-#: controllers of the obstacle maps
-OBSTACLE_CONTROLLERS = ("lqr", "pd", "nmpc", "nmpc-nopreview")
+           "obstacle_road", "obstacle_run", "obstacle_runs", "reference_run", "obstacle_limit", "obstacle_limits"]
 
 
 class BoundStatus(enum.IntEnum):
@@ -183,7 +179,8 @@ class ObstacleSpec:
     Attributes
     ----------
     problem : Problem
-    controller : {"lqr", "pd", "nmpc", "nmpc-nopreview"}
+    controller : str
+        A ``registry`` name.
     kind : {"curb", "bump"}
     length : float or None
         Bump length L [m] (``bump`` only).
@@ -214,9 +211,9 @@ class ObstacleSpec:
     jit: bool = True
 
     def __post_init__(self):
-        if self.controller not in OBSTACLE_CONTROLLERS:
+        if self.controller not in registry.CONTROLLERS:
             raise ValueError(f"controller = {self.controller!r} is not allowed; expected one of "
-                             f"{', '.join(OBSTACLE_CONTROLLERS)}")
+                             f"{', '.join(registry.names())}")
         if self.kind not in ("curb", "bump") or (self.kind == "bump") != (self.length is not None):
             raise ValueError(f"road = {self.kind!r} (length {self.length!r}) is not allowed; expected curb, or "
                              "bump with a length L [m]")
@@ -241,19 +238,6 @@ class ObstacleSpec:
                 "controller": self.controller, "kind": self.kind, "length_m": self.length,
                 "speeds_kmh": list(self.speeds_kmh), "after_s": self.after_s, "dt_s": self.dt,
                 "theta0_deg": self.theta0_deg, "resolution_m": self.resolution, "h_max_m": self.h_max}
-
-
-@dataclass(frozen=True)
-class _RunSpec:
-    """The fields ``stability_nmpc.nmpc_run`` reads."""
-
-    problem: Problem
-    controller: str
-    duration: float
-    dt: float
-    theta0_deg: float
-    jit: bool
-    settle_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -287,13 +271,14 @@ def _common_length(spec: ObstacleSpec) -> float:
     return max(v / 3.6 * spec.after_s for v in spec.speeds_kmh) + 2 * probe.meta["start_m"] + 10.0
 
 
-def _run_spec(spec: ObstacleSpec, duration: float) -> _RunSpec:
-    return _RunSpec(spec.problem, spec.controller, duration, spec.dt, spec.theta0_deg, spec.jit)
-
-
 def _outcome(height, speed_kmh, res) -> ObstacleRun:
     ok = bool(not res.fell and np.all(np.isfinite(res.x)))
     return ObstacleRun(float(height), float(speed_kmh), ok, float(np.degrees(np.max(np.abs(res.x[2])))), res)
+
+
+def _runs(spec: ObstacleSpec, heights, v: float) -> list[Run]:
+    theta0 = math.radians(spec.theta0_deg)
+    return [Run(speed=v, theta0=theta0, road=j, config={"road": spec.road_text(h)}) for j, h in enumerate(heights)]
 
 
 def obstacle_runs(spec: ObstacleSpec, heights, speed_kmh: float) -> list[ObstacleRun]:
@@ -304,15 +289,9 @@ def obstacle_runs(spec: ObstacleSpec, heights, speed_kmh: float) -> list[Obstacl
     duration = _probe(spec, spec.resolution).meta["start_m"] / v + spec.after_s
     length = _common_length(spec)
     tab = road_table([Road.obstacle(spec.road_text(h), problem=spec.problem, length=length) for h in heights])
-    run = _run_spec(spec, duration)
-    ctrl = None if spec.controller.startswith("nmpc") else _feedback(run, v)
-    loop = _sl.loop_for(run, tab.capacity, v, ctrl)
-    theta0 = math.radians(spec.theta0_deg)
-    runs = [Run(speed=v, theta0=theta0, road=j, c=None if ctrl is None else ctrl.c,
-                config={"road": spec.road_text(h)}) for j, h in enumerate(heights)]
-    b = loop.run(tab, runs, duration=duration, preview=(spec.controller == "nmpc") if ctrl is None else None)
-    result = _sl.nmpc_result if ctrl is None else _sl.law_result
-    return [_outcome(h, speed_kmh, result(loop, tab, b, j, duration)) for j, h in enumerate(heights)]
+    loop = _sl.loop_for(spec, tab.capacity, v)
+    b = loop.run(tab, _runs(spec, heights, v), duration=duration)
+    return [_outcome(h, speed_kmh, assemble(loop, tab, b, j, duration)) for j, h in enumerate(heights)]
 
 
 def obstacle_run(spec: ObstacleSpec, height: float, speed_kmh: float) -> ObstacleRun:
@@ -321,18 +300,14 @@ def obstacle_run(spec: ObstacleSpec, height: float, speed_kmh: float) -> Obstacl
 
 
 def reference_run(spec: ObstacleSpec, height: float, speed_kmh: float) -> ObstacleRun:
-    """``obstacle_run`` (``height`` [m], ``speed_kmh`` [km/h]) through the Python loops on the run's own road
-    (``obstacle_road``): ``simulate.simulate`` on CasADi's virtual machine for a law, ``stability_nmpc.nmpc_run``
-    (``nmpc.run_nmpc``) for the NMPC."""
+    """``obstacle_run`` (``height`` [m], ``speed_kmh`` [km/h]) on the run's own road (``obstacle_road``), one
+    sample at a time from Python (``Loop.run_each``)."""
     road, duration = obstacle_road(spec, height, speed_kmh)
     v = speed_kmh / 3.6
-    run = _run_spec(spec, duration)
-    if spec.controller.startswith("nmpc"):
-        res = nmpc_run(run, road, v)
-    else:  # the sweeps' fixed-gain law (its LQR gains cached per speed)
-        res = simulate(spec.problem, road, duration=duration, speed=v, dt=spec.dt,
-                       x0=start_state(v, math.radians(spec.theta0_deg)), controller=_feedback(run, v), jit=False)
-    return _outcome(height, speed_kmh, res)
+    tab = road_table([road])
+    loop = _sl.loop_for(spec, tab.capacity, v)
+    b = loop.run_each(tab, _runs(spec, [height], v)[0], duration=duration)
+    return _outcome(height, speed_kmh, assemble(loop, tab, b, 0, duration))
 
 
 def obstacle_limit(spec: ObstacleSpec, speed_kmh: float, width: int = 8) -> tuple[Bisection, dict]:

@@ -31,19 +31,16 @@ record is sampled at 200 Hz or more, as the weightings (to 80-100 Hz) need.
 Tasks and scale
 ---------------
 A task is pure: ``run_task(spec, task) -> records``, one cell: all seeds of one (class, speed) as one batch of
-runs on the compiled closed loop (``analysis.stability_loop``, ``nmpc.compiled_loop``; the runs mapped on
-threads), for every controller. The roads are data: the cell's roads are columns of a ``loop.RoadTable`` and
-every table of one capacity runs on the same compiled code, so the fixed-gain laws (``lqr``, ``pd``, ``open``:
-one ``linear_feedback`` structure, the gains per run) compile once per sweep, the NMPC once per speed (its
-DLQR terminal cost and fallback are designed at the speed), never per road or class, and cached on disk
-between processes. A cell is the unit of checkpointing (``analysis.checkpoints``), so an interrupted sweep loses
-at most the cells in flight. The NMPC runs real-time iteration without a deadline (the compiled loop cannot time
-a solve), so the records do not depend on the load. ``nmpc-nopreview`` is the same compiled NMPC with its
-preview flag off: the road ahead flat at the height under the wheel now (``FlatAhead`` in the Python loop); the
-plant rides the real road. The NMPC's record holds its samples (50 Hz), too slow for the comfort weightings:
-comfort and DLC come from the plant's own trajectory at ``dt``, replayed from the recorded samples and held
-inputs by the loop's own plant on the same road table (``stability_loop.replay``) and checked against the
-record at every sample. ``nmpc_record`` (``nmpc.run_nmpc``, the Python loop) stays as the reference.
+runs on the compiled closed loop of a ``registry`` controller (``analysis.stability_loop``, ``sample.Loop``; the
+runs on threads). The roads are data: the cell's roads are columns of a ``loop.RoadTable`` and every table of
+one capacity runs on the same compiled code, so the fixed-gain laws (``lqr``, ``pd``, ``open``: one
+``linear_feedback`` structure, the gains per run) compile once per sweep, the NMPC once per DLQR design (its
+terminal cost and fallback are designed at the speed), never per road or class, and cached on disk between
+processes. A cell is the unit of checkpointing (``analysis.checkpoints``), so an interrupted sweep loses at most
+the cells in flight. No record depends on the machine's load: time is never part of a run. ``nmpc-nopreview`` is
+the same compiled NMPC with its preview flag off: the road ahead flat at the height under the wheel now; the
+plant rides the real road. The NMPC samples at 50 Hz, too slow for the comfort weightings: comfort and DLC come
+from the plant at every step of ``dt``, recorded by the sample itself (``sample.PLANT_OUTPUTS``).
 
 Execution: in-process (tasks in order, each batch's map on threads), or on Dask: a ``distributed.Client``
 (``local_client``: a LocalCluster with one single-threaded worker process per core, or an existing cluster by
@@ -71,15 +68,14 @@ from typing import Callable
 import numpy as np
 
 from .._casadi import BoundedCache, check_interrupt, digest
-from ..controllers import batch_runs, linear_feedback, pd_balance
+from .. import registry
+from ..controllers import batch_runs
 from ..loop import RoadTable, road_table
-from ..lqr import design_lqr
 from ..model import ode
 from ..problem import Problem
 from ..road import Road, class_table
 from . import checkpoints, comfort
 from . import stability_loop as _sl
-from .stability_nmpc import FlatAhead, nmpc_record, nmpc_run
 from .cluster import WORKER_ENVIRON, connect, local_client, submit_tasks
 from .run_records import _acceleration_function as body_acceleration_function
 from .run_records import (RUN_VARIABLES, ComfortStatus, body_acceleration, dtype_of, plant_trajectory, run_record,
@@ -87,15 +83,18 @@ from .run_records import (RUN_VARIABLES, ComfortStatus, body_acceleration, dtype
 from .stability_stats import CELL_VARIABLES, critical_speeds, summarize, summary_csv, wilson_interval
 
 __all__ = ["CONTROLLERS", "RUN_VARIABLES", "CELL_VARIABLES", "ComfortStatus", "SweepSpec", "Task", "SweepResult",
-           "plan_tasks", "sweep_roads", "sweep_table", "prepare_loops", "FlatAhead", "nmpc_run", "nmpc_record",
+           "plan_tasks", "sweep_roads", "sweep_table", "prepare_loops",
            "run_task", "run_sweep", "body_acceleration", "plant_trajectory", "run_record", "static_load", "summarize",
            "summary_csv", "wilson_interval", "critical_speeds", "connect", "local_client", "WORKER_ENVIRON"]
 
 #: controller names: fixed-gain feedback and the NMPC, all on the compiled closed loop
 #: (``nmpc-nopreview``: the same NMPC told that the road ahead is flat at the height under the wheel now)
-CONTROLLERS = ("lqr", "pd", "nmpc", "nmpc-nopreview", "open")
-_BATCHED = ("lqr", "pd", "open")
-_NMPC = ("nmpc", "nmpc-nopreview")
+CONTROLLERS = registry.CONTROLLERS  #: the registry's controllers (names)
+
+
+def _shared(name: str) -> bool:
+    """One compiled loop serves every speed (a law whose gains are run parameters)."""
+    return registry.CONTROLLERS[name].shared
 
 # ----------------------------------------------------------------------------------------------------------------
 # the sweep's definition
@@ -109,7 +108,8 @@ def _check_grid(spec) -> tuple:
     """Validated (classes, speeds, seeds) of a spec; raises ValueError naming the field."""
     table = class_table(spec.problem)
     if spec.controller not in CONTROLLERS:
-        raise ValueError(f"controller = {spec.controller!r} is not allowed; expected one of {', '.join(CONTROLLERS)}")
+        raise ValueError(f"controller = {spec.controller!r} is not allowed; expected one of "
+                         f"{', '.join(registry.names())}")
     classes = tuple(spec.classes)
     if not classes or any(c not in table for c in classes) or len(set(classes)) != len(classes):
         raise ValueError(f"classes = {classes!r} is not allowed; expected distinct classes of problem "
@@ -130,7 +130,7 @@ def check_plant_dt(problem: Problem, controller: str, dt: float) -> None:
     if not (math.isfinite(dt) and 0 < dt <= 5e-3):
         raise ValueError(f"dt = {_fmt(dt)} is not allowed; expected a step in (0, 0.005] s (comfort needs "
                          "a sampling rate of 200 Hz or more)")
-    if controller in _NMPC:
+    if not _shared(controller):  # a controller with a sample time of its own (the NMPC's)
         h = problem.nmpc.dt
         n = round(h / dt)
         if n < 1 or abs(n * dt - h) > 1e-9 * h:
@@ -163,10 +163,10 @@ class SweepSpec:
     Attributes
     ----------
     problem : Problem
-    controller : {"lqr", "pd", "nmpc", "nmpc-nopreview", "open"}
-        ``lqr``: ``lqr.design_lqr(problem, v).K`` per speed; ``pd``: ``controllers.pd_balance``; ``open``: no
-        input; ``nmpc``: ``nmpc.build_nmpc(problem, v, mode="rti")`` per speed; ``nmpc-nopreview``: the same
-        NMPC whose preview is the road flat ahead at the height under the wheel (``FlatAhead``).
+    controller : str
+        A ``registry`` name: ``lqr`` (``lqr.design_lqr(problem, v).K`` per speed), ``pd``
+        (``controllers.pd_balance``), ``open`` (no input), ``nmpc`` (``nmpc.build_nmpc(problem, v, mode="rti")``
+        per speed), ``nmpc-nopreview`` (the same NMPC told the road ahead is flat), or one registered by the user.
     classes : tuple of str
         Road classes of the problem's table.
     speeds_kmh : tuple of float
@@ -287,7 +287,7 @@ class SweepResult:
 def plan_tasks(spec: SweepSpec) -> list[Task]:
     """The sweep's tasks: one per cell (all seeds in one batch), class by class for the fixed-gain laws, speed by
     speed for the NMPC (its compiled loop is built per speed and kept while the speed's cells go by)."""
-    if spec.controller in _BATCHED:
+    if _shared(spec.controller):
         return [Task(c, v, spec.seeds) for c in spec.classes for v in spec.speeds_kmh]
     return [Task(c, v, spec.seeds) for v in spec.speeds_kmh for c in spec.classes]
 
@@ -295,7 +295,6 @@ def plan_tasks(spec: SweepSpec) -> list[Task]:
 # ----------------------------------------------------------------------------------------------------------------
 # controllers, roads
 
-_GAINS = BoundedCache(64)  # LQR gains per (problem, speed)
 # the reference roads and every class's (enveloped) roads, and their tables: the NMPC's tasks go speed by speed,
 # each speed through every class (the default map: 8 classes x 20 roads, about 200 MB of tables)
 _ROADS = BoundedCache(9)
@@ -304,22 +303,9 @@ _ENVELOPED = BoundedCache(8)
 
 
 def _controller_setup(spec: SweepSpec) -> str:
-    """Digest of the controller's structure (the compiled law; its gains follow from the problem and code)."""
-    if spec.controller in _BATCHED:
-        return digest(spec.controller, "compiled loop", linear_feedback(np.zeros((2, 6)), 0.0).fn.serialize())
-    return digest(spec.controller, "compiled loop", "rti", "deadline None")
-
-
-def _feedback(spec: SweepSpec, speed: float):
-    """The batched controllers' Controller at ``speed`` [m/s] (one compiled structure, gains in ``c``)."""
-    if spec.controller == "open":
-        # zero gains: u = 0 exactly, through the same compiled loop as the other fixed-gain laws
-        return linear_feedback(np.zeros((2, 6)), speed, name="open loop")
-    if spec.controller == "pd":
-        return pd_balance(spec.problem, speed)
-    K = _GAINS.get(digest(repr(spec.problem), float(speed)),
-                   lambda: np.array(design_lqr(spec.problem, speed).K, dtype=float))
-    return linear_feedback(K, speed, name="LQR")
+    """Digest of the controller's structure (its graph at the first speed; its gains follow from the problem)."""
+    return digest(spec.controller, "sample loop", registry.make(spec.controller, spec.problem,
+                                                                spec.speeds_kmh[0] / 3.6, jit=spec.jit).key)
 
 
 def _bank(spec: SweepSpec, road_class: str) -> list[Road]:
@@ -392,22 +378,18 @@ def prepare_loops(spec: SweepSpec) -> float:
     """
     t0 = time.perf_counter()
     cap = _capacity(spec)
-    if spec.controller in _BATCHED:
-        _sl.loop_for(spec, cap, 0.0, _feedback(spec, spec.speeds_kmh[0] / 3.6))
-    else:
-        for v in spec.speeds_kmh:
-            loop = _sl.loop_for(spec, cap, v / 3.6)
-        _sl.prepare_replay(spec, loop, cap)
+    for v in spec.speeds_kmh[:1] if _shared(spec.controller) else spec.speeds_kmh:
+        _sl.loop_for(spec, cap, v / 3.6)
     body_acceleration_function(spec.problem, "switching")  # the records' compiled library
     return time.perf_counter() - t0
 
 
-def _task_runs(spec: SweepSpec, task: Task, where: dict, ctrl) -> list:
+def _task_runs(spec: SweepSpec, task: Task, where: dict) -> list:
     """The runs of one cell (``controllers.batch_runs``: the one start state), each on its (class, seed) column."""
     cfg = {"road": task.road_class, "problem": spec.problem.name, "controller": spec.controller}
     cols = [where[(task.road_class, s)] for s in task.seeds]
     return batch_runs([task.speed_kmh / 3.6] * len(task.seeds), theta0=math.radians(spec.theta0_deg),
-                      controllers=None if ctrl is None else [ctrl] * len(task.seeds), road=[c[0] for c in cols],
+                      road=[c[0] for c in cols],
                       scale=[c[1] for c in cols], config=[dict(cfg, seed=s) for s in task.seeds])
 
 
@@ -415,9 +397,8 @@ def _cell_records(spec: SweepSpec, task: Task, progress) -> list[dict]:
     """The records of one cell: its seeds as one batch on the compiled loop."""
     v = task.speed_kmh / 3.6
     tab, where = sweep_table(spec, (task.road_class,))
-    ctrl = _feedback(spec, v) if spec.controller in _BATCHED else None
-    loop = _sl.loop_for(spec, tab.capacity, v, ctrl)
-    recs, _ = _sl.batch_records(spec, loop, tab, _task_runs(spec, task, where, ctrl), spec.duration, progress)
+    loop = _sl.loop_for(spec, tab.capacity, v)
+    recs, _ = _sl.batch_records(spec, loop, tab, _task_runs(spec, task, where), spec.duration, progress)
     return recs
 
 
@@ -540,7 +521,7 @@ def _run_on_dask(spec, todo, col: _Collector, client, retries: int) -> None:
     if todo:
         prepare_loops(spec)  # compiled here once (disk cache): the workers load the libraries, none compiles
     # tasks sharing work (a class's road bank for the laws, a speed's NMPC loop) prefer one worker
-    group = (lambda t: t.road_class) if spec.controller in _BATCHED else (lambda t: t.speed_kmh)
+    group = (lambda t: t.road_class) if _shared(spec.controller) else (lambda t: t.speed_kmh)
     submit_tasks(client, run_task, spec, todo, col.finish, retries=retries, group=group,
                  name=lambda k, t: f"stability-{spec.key()}-{{call}}-{k}-{t.road_class}-{t.speed_kmh!r}-{t.seeds[0]}")
 

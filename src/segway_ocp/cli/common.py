@@ -32,8 +32,9 @@ from pathlib import Path
 import numpy as np
 
 from .._casadi import check_interrupt, noted_interrupts
-from ..controllers import pd_balance, start_state
-from ..lqr import lqr_controller
+from ..controllers import start_state
+from ..registry import CONTROLLERS as _REGISTRY
+from ..registry import make as _make_controller
 from ..plots import plot_run
 from ..problem import ProblemError, load_problem
 from ..results import closed_loop_record, save_result, strict_json
@@ -46,7 +47,8 @@ __all__ = ["UsageError", "ArgParser", "add_common", "parse", "fail", "resolve_pr
            "print_json", "status_line", "CONTROLLERS", "DEFAULT_CONTROLLER", "MAX_ROAD_LENGTH", "EXIT_USAGE",
            "EXIT_INTERRUPTED"]
 
-CONTROLLERS = ("lqr", "pd", "open")  #: names accepted by ``--controller`` of simulate
+#: names accepted by ``--controller`` of simulate: the registry's static laws
+CONTROLLERS = tuple(name for name, entry in _REGISTRY.items() if entry.shared)
 DEFAULT_CONTROLLER = "lqr"  #: simulate's default feedback law
 MAX_ROAD_LENGTH = 2000.0  # [m]: longer runs drive round the periodic profile again (its table is compiled in)
 EXIT_USAGE = 2
@@ -254,14 +256,11 @@ def make_road(problem, cls: str, args) -> Road:
 
 
 def make_controller(name: str, problem, speed: float, dt: float | None = None):
-    """A named controller (``CONTROLLERS``) for ``problem`` at ``speed`` [m/s]; the LQR is discrete at ``dt`` [s]."""
-    if name == "open":
-        return None
-    if name == "pd":
-        return pd_balance(problem, speed)
-    if name == "lqr":
-        return lqr_controller(problem, speed, dt=dt)  # discrete LQR at the sample time when dt is given
-    raise UsageError(f"--controller {name!r} is not allowed; expected one of {', '.join(CONTROLLERS)}")
+    """A registered static law (``CONTROLLERS``) for ``problem`` at ``speed`` [m/s]; the LQR is discrete at
+    ``dt`` [s] when given."""
+    if name not in CONTROLLERS:
+        raise UsageError(f"--controller {name!r} is not allowed; expected one of {', '.join(CONTROLLERS)}")
+    return _make_controller(name, problem, speed, dt=dt)
 
 
 class Progress:

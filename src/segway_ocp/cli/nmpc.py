@@ -68,7 +68,7 @@ def _stem(out, args, problem, opts):
 def _compare(problem, road, nm, v, x0, args):
     """The DLQR of the NMPC (its terminal-cost design, same sample time) on the same road from the same start."""
     res = simulate(problem, road, duration=args.duration, speed=v, dt=_PLANT_DT,
-                   n_sub=int(round(nm.dt / _PLANT_DT)), controller=linear_feedback(nm.K, v, name="DLQR"), x0=x0,
+                   n_sub=int(round(nm.dt / _PLANT_DT)), controller=linear_feedback(nm.K, name="DLQR"), x0=x0,
                    config={"road": args.road, "seed": args.seed, "speed_kmh": args.speed, "controller": "dlqr"})
     rec = closed_loop_record(res)
     rec["closed_loop_cost"] = closed_loop_cost(res, problem, speed=v)
@@ -122,7 +122,7 @@ def _run(args, problem, opts, out) -> int:
     pngs = plot_nmpc(res, road, stem, nmpc=nm)
     st = res.stats
     keys = ("step_ms_median", "step_ms_p99", "fallbacks", "overruns", "closed_loop_cost", "solver_failures",
-            "compiled", "first_solve_ms", "real_time_factor", "fallback_plan", "fallback_lqr", "statuses")
+            "compiled", "first_step_ms", "real_time_factor", "fallback_plan", "fallback_lqr", "statuses")
     rec = closed_loop_record(res, mode=opts.mode, horizon=opts.horizon, nmpc_dt_s=opts.dt,
                              **{k: st[k] for k in keys})
     rec["files"] = [str(stem) + ".npz", str(stem) + ".json"] + [str(p) for p in pngs]

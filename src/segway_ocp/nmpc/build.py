@@ -136,11 +136,6 @@ class NMPC:
         """Planned inputs (2, N) [N m]."""
         return np.asarray(plan, dtype=float).ravel()[NX * (self.horizon + 1):].reshape(self.horizon, NU).T
 
-    def lqr(self, x: np.ndarray, ref) -> np.ndarray:
-        """The DLQR fallback u = clip(-K (x - x_ref)) with x_ref = [s_ref, 0, 0, v, 0, 0] [N m]."""
-        xr = np.array([ref[0], 0.0, 0.0, ref[1], 0.0, 0.0])
-        return np.clip(-self.K @ (np.asarray(x, float) - xr), -self.limits, self.limits)
-
     def first_move(self, x0, *, road: Road | None = None, speed: float = 0.0, u_prev=(0.0, 0.0),
                    converged: bool = True, guess=None) -> dict:
         """Solve once from the state x0 (6, SI: m, rad, m/s, rad/s) at t = 0 (reference position 0 m), speed [m/s].
@@ -214,7 +209,7 @@ def _build(problem, speed, opts: NMPCOptions, lq: dict, ipopt_options, on_compil
                                    opts.max_iter, tol=opts.tol, **qp))
         if opts.mode == "rti":
             fns.insert(1, sqp_function(ocp, "nmpc_first", max_iter=opts.max_iter, tol=opts.tol, **qp))
-    raw = {f.name(): f for f in fns}  # uncompiled, for the compiled closed loop (nmpc.compiled_loop)
+    raw = {f.name(): f for f in fns}  # uncompiled, for the closed loop's own library (nmpc.controller)
     fns, compiled = _compile(fns, opts.jit, on_compile)
     if opts.mode == "ipopt":
         solve = first = IpoptSolve(ocp, ipopt_options)

@@ -1,0 +1,596 @@
+"""The closed-loop sample: one CasADi Function per controller set-up, and every driver that runs it.
+
+SPEC section 9. Every rule of the closed loop is written here once: the reference x_ref, the input checks (a
+non-finite controller output is zeroed and flagged), the clip at the torque limits, the computation delay, the
+plant's RK4 steps (``loop.stages``: the road read from the table), the guards (fall angle, divergence bound,
+non-finite state), what a stopped run does, and the assembly of a run's arrays into a ``SimResult``.
+
+The Function (``Loop.sample``)::
+
+    sample(s, k, w, theta, table, grid) -> (s_next, x, u, road, F_c, run_status, saturated, bad_u, *controller's)
+
+- ``s = [xp (6), alive, u_last (2), u_pending (2), z (nz)]``: the plant's state, whether the run goes on, the
+  input applied last, the input waiting for its sample (``delay``), and the controller's own state z;
+- ``k`` the sample index, ``w = [fault, u_ff (2)]`` what is injected at this sample (a declared solver failure,
+  an open-loop input added to the controller's [N m]);
+- ``theta = [v, s0, scale, road, preview, delay, c (nc)]``: the run's reference speed [m/s] and start position
+  [m], its road's height factor and table column, the preview flag, the delay (0 or 1 samples), the
+  controller's parameters;
+- outputs: the plant state after the sample (the state that fell is kept; one that diverged is not), the input
+  applied, the road [yr, yr'] and tyre force at the sample's start, the ``RunStatus`` of the sample (``STOPPED``
+  once the run has ended), 1 where an input is at its bound, 1 if the controller's output was not finite, then
+  the controller's own records (``LoopController.outputs``) and, with ``record_steps``, the plant at every RK4
+  step inside the sample (``PLANT_OUTPUTS``).
+
+A controller (``LoopController``) is a name, its state's start ``z0``, its default parameters ``c``, its record
+names and its step, a CasADi Function::
+
+    step(z, x, x_ref, u_last, k, t, fault, theta, table, grid, active) -> (z_next, u, rec)
+
+Drivers: ``Loop.run`` (a batch: the compiled chunk through its C entry point on threads, ``loop.run_chunks``),
+``Loop.run_each`` (one call of the compiled sample per sample from Python, each call timed), and the C export
+(``export``). Time is measured, never acted on: a run's trajectory is a function of its inputs alone.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ._casadi import BoundedCache, compile_entries, dense_call, digest, usable_cores
+from .loop import NU, NX, STATE, STOP, STOPPED, ChunkBatch, RoadTable, locate, road_table, run_chunks, spline, \
+    stages, unroll
+from .model import contact_force, params
+from .problem import Problem
+from .results import RunStatus, SimResult
+from .road import Road
+
+__all__ = ["LoopController", "Loop", "LoopBatch", "build_loop", "reference", "THETA", "COMMON_OUTPUTS",
+           "STEP_INPUTS", "STEP_OUTPUTS", "PLANT_OUTPUTS", "DIVERGENCE_BOUND", "STOPPED", "S_BASE", "NX", "NU",
+           "assemble", "run_config", "scaled_road", "samples_of", "input_rule", "guard_rule", "plant_steps",
+           "tyre_force"]
+
+THETA = ("v", "s0", "scale", "road", "preview", "delay")  #: the run's parameters before the controller's c
+STEP_INPUTS = ("z", "x", "x_ref", "u_last", "k", "t", "fault", "theta", "table", "grid", "active")
+STEP_OUTPUTS = ("z_next", "u", "rec")
+COMMON_OUTPUTS = ("x", "u", "road", "F_c", "run_status", "saturated", "bad_u")
+PLANT_OUTPUTS = ("x_steps", "road_steps", "F_c_steps")
+DIVERGENCE_BOUND = 1e8  #: a state entry beyond this [SI] ends the run as diverged
+S_BASE = NX + 1 + 2 * NU  #: rows of the loop state before the controller's state
+BLOCK = (10, 10)  #: a chunk of a controller with its own sample time: 10 samples unrolled, 10 times
+LAW_BLOCK = (25, 40)  #: a static law's chunk (1000 samples per call)
+_LOOPS = BoundedCache(8)
+LOOP_CFLAGS = ("-O3", "-march=native", "-shared", "-fPIC")  #: gcc flags of the loops' libraries (no fast-math)
+
+
+def reference(t, v, s0=0.0):
+    """x_ref(t) = [s0 + v t, 0, 0, v, 0, 0]: upright at the reference speed v [m/s] (CasADi or numbers)."""
+    return ca.vertcat(s0 + v * t, 0, 0, v, 0, 0)
+
+
+@dataclass(frozen=True, eq=False)
+class LoopController:
+    """What the sample needs of a controller (see the module notes for ``step``'s signature).
+
+    Attributes
+    ----------
+    name : str
+        Shown in results.
+    make_step : callable
+        ``make_step(capacity) -> casadi.Function`` ``(z, x, x_ref, u_last, k, t, fault, theta, table, grid,
+        active) -> (z_next, u, rec)`` (``STEP_INPUTS``, ``PLANT_OUTPUTS``).
+    z0 : ndarray
+        Start of the controller's state.
+    c : ndarray
+        Default parameters (a run's ``Run.c`` replaces them).
+    key : str
+        Digest of everything the step's graph is built from: loops of equal keys share their compiled code.
+    outputs : tuple of str
+        Names of the rows of ``rec`` (one row each).
+    sample_time : float or None
+        The controller's own sample time [s] (None: any).
+    meta : dict
+        Settings shown in the results' ``config`` (horizon, mode, ...).
+    counts : callable, optional
+        ``counts(outputs) -> dict``: the run's counts from its records (name -> (rows, samples) arrays).
+    compilable : bool
+        False when the step calls Python (a ``casadi.Callback``): the loop then runs on CasADi's VM.
+    """
+
+    name: str
+    make_step: object
+    z0: np.ndarray
+    c: np.ndarray
+    key: str
+    outputs: tuple = ()
+    sample_time: float | None = None
+    meta: dict = field(default_factory=dict)
+    counts: object = None
+    compilable: bool = True
+    keep: object = None  #: what the step's Function needs kept alive (a ``casadi.Callback``)
+
+    def step(self, capacity: int) -> ca.Function:
+        """The step Function for road tables of ``capacity`` rows."""
+        return self.make_step(capacity)
+
+
+def input_rule(problem: Problem) -> ca.Function:
+    """``(u_raw, u_ff, u_pending, delay) -> (u, u_new, bad, saturated)``: the controller's output checked (a
+    non-finite entry zeroed, ``bad`` 1), plus the open-loop input, clipped at the torque limits (``u_new``);
+    applied now (``u``) or, with ``delay`` 1, the one computed a sample earlier; ``saturated`` 1 where the applied
+    input is at its bound."""
+    lim = ca.DM(np.asarray(problem.limits.u_max, float))
+    u_raw, u_ff, u_pend, delay = ca.SX.sym("u_raw", NU), ca.SX.sym("u_ff", NU), ca.SX.sym("u_pending", NU), \
+        ca.SX.sym("delay")
+    fin = ca.fabs(u_raw) < ca.inf  # false for NaN too
+    bad = ca.logic_or(ca.logic_not(fin[0]), ca.logic_not(fin[1]))
+    u_new = ca.fmin(ca.fmax(ca.if_else(fin, u_raw, 0) + u_ff, -lim), lim)
+    u = ca.if_else(delay > 0.5, u_pend, u_new)
+    return ca.Function("input_rule", [u_raw, u_ff, u_pend, delay], [u, u_new, bad, ca.fabs(u) >= lim],
+                       ["u_raw", "u_ff", "u_pending", "delay"], ["u", "u_new", "bad", "saturated"])
+
+
+def guard_rule(fall: float) -> ca.Function:
+    """``(x, x_next, alive) -> (x_rec, alive_next, live, status)``: the plant's state after a sample judged.
+
+    A state entry beyond ``DIVERGENCE_BOUND`` or not finite: DIVERGED, the state not kept; |theta| beyond the
+    fall angle ``fall`` [rad]: FELL, the state kept (it is one); a stopped run (alive 0) stays as it was, status
+    ``STOPPED``."""
+    x, xn, alive = ca.SX.sym("x", NX), ca.SX.sym("x_next", NX), ca.SX.sym("alive")
+    finite = 1
+    for i in range(NX):
+        finite = ca.logic_and(finite, ca.fabs(xn[i]) < DIVERGENCE_BOUND)  # NaN compares false
+    upright = ca.fabs(xn[2]) <= fall
+    status = ca.if_else(alive < 0.5, STOPPED,
+                        ca.if_else(finite, ca.if_else(upright, int(RunStatus.COMPLETED), int(RunStatus.FELL)),
+                                   int(RunStatus.DIVERGED)))
+    live = ca.logic_and(alive > 0.5, finite)
+    return ca.Function("guard_rule", [x, xn, alive], [ca.if_else(live, xn, x), ca.logic_and(live, upright), live,
+                                                      status], ["x", "x_next", "alive"],
+                       ["x_rec", "alive_next", "live", "status"])
+
+
+def _plant(problem: Problem, dt: float, n_steps: int, cap: int, contact: str, smoothing, record: bool):
+    """``n_steps`` RK4 steps (MX) from x under u: (x_end, road at the start, F_c at the start, per-step records)."""
+    st = stages(problem, dt, contact, smoothing)
+    x0s, grid, rd = ca.SX.sym("x0", NX), ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
+    loc = ca.Function("road_locate", [x0s, grid, rd], list(locate(x0s[0], grid, rd[0])))
+    c0, t0 = ca.SX.sym("c0", 4), ca.SX.sym("t0")
+    rds = spline(c0, t0, grid[1], rd[1])
+    at = ca.Function("road_force_at", [x0s, c0, t0, grid, rd], [rds, contact_force(problem, contact,
+                                                                                    smoothing=smoothing)(x0s, rds)])
+
+    def steps(x, u, T, G, R):
+        idx, t = loc(x, G, R)
+        xs_rec, rd_rec, fc_rec = [], [], []
+        for _ in range(n_steps):
+            c = T[idx]
+            if record or not rd_rec:
+                r, f = at(x, c, t, G, R)
+                rd_rec.append(r)
+                fc_rec.append(f)
+            xs, acc = x, ca.MX.zeros(NX)
+            for j, stage in enumerate(st):
+                xs, acc, idx, t = stage(x, xs, acc, u, c if j == 0 else T[idx], t, G, R)
+            x = xs
+            xs_rec.append(x)
+        return x, rd_rec[0], fc_rec[0], (ca.vertcat(*xs_rec), ca.vertcat(*rd_rec), ca.vertcat(*fc_rec))
+
+    return steps
+
+
+def plant_steps(problem: Problem, dt: float, n_steps: int, cap: int, contact: str = "switching", smoothing=None):
+    """``steps(x, u, table, grid, rd=[j, a]) -> x_end`` (MX): the closed loop's ``n_steps`` RK4 steps of ``dt``."""
+    steps = _plant(problem, dt, n_steps, cap, contact, smoothing, False)
+    return lambda x, u, T, G, R: steps(x, u, T, G, R)[0]
+
+
+def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: int, cap: int, fall: float,
+            contact: str, smoothing, record: bool) -> ca.Function:
+    """The one sample Function (module notes)."""
+    nz, nc = ctrl.z0.size, ctrl.c.size
+    h = plant_dt * n_steps
+    s, k, w = ca.MX.sym("s", S_BASE + nz), ca.MX.sym("k"), ca.MX.sym("w", 3)
+    th, T, G = ca.MX.sym("theta", len(THETA) + max(1, nc)), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
+    x, alive, u_last, u_pend, z = s[:NX], s[NX], s[NX + 1:NX + 3], s[NX + 3:NX + 5], s[S_BASE:]
+    xref = reference(k * h, th[0], th[1])
+    z1, u_raw, rec = ctrl.step(cap)(z, x, xref, u_last, k, k * h, w[0], th, T, G, alive)
+    u, u_new, bad, sat = input_rule(problem)(u_raw, w[1:3], u_pend, th[5])
+    xn, rd, fc, steps = _plant(problem, plant_dt, n_steps, cap, contact, smoothing, record)(
+        x, u, T, G, ca.vertcat(th[3], th[2]))
+    x_rec, alive_next, live, status = guard_rule(fall)(x, xn, alive)
+    s_next = ca.vertcat(x_rec, alive_next, ca.if_else(live, u, u_last), ca.if_else(live, u_new, u_pend),
+                        ca.if_else(live, z1, z))
+    outs = [s_next, x_rec, u, rd, fc, status, sat, ca.if_else(alive > 0.5, bad, 0)]
+    outs += [rec[i] for i in range(len(ctrl.outputs))]
+    names = list(COMMON_OUTPUTS) + list(ctrl.outputs)
+    if record:
+        outs += list(steps)
+        names += list(PLANT_OUTPUTS)
+    return ca.Function("sample", [s, k, w, th, T, G], outs, ["s", "k", "w", "theta", "table", "grid"],
+                       ["s_next", *names])
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# the loop and its drivers
+
+@dataclass(frozen=True, eq=False)
+class LoopBatch:
+    """The raw outputs of one batch of runs (arrays indexed [run, row, sample]).
+
+    Attributes
+    ----------
+    x : ndarray (runs, 6, samples + 1)
+        States after each sample (column 0 the start) [SI]; frozen after a run stopped.
+    u : ndarray (runs, 2, samples)
+        Inputs applied [N m].
+    outputs : dict
+        Every named per-sample output, (runs, rows, samples).
+    samples : ndarray (runs,)
+        Valid samples per run (up to the first that fell, that one included; a diverged one excluded).
+    status : list of RunStatus
+        How each run ended.
+    wall_s : float
+        Wall time of the batch (after the build) [s].
+    step_ms : ndarray (runs, samples) or None
+        Wall time of each sample's call [ms] (``Loop.run_each`` only).
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    outputs: dict
+    samples: np.ndarray
+    status: list
+    wall_s: float
+    sample_time: float
+    runs: tuple = ()
+    meta: dict = field(default_factory=dict)
+    step_ms: np.ndarray | None = None
+
+    @property
+    def simulated_s(self) -> float:
+        """Simulated closed-loop time of all runs, up to each run's end [s]."""
+        return float(np.sum(self.samples) * self.sample_time)
+
+    def counts(self, i: int) -> dict:
+        """Run i's counts: bad controller outputs, and the NMPC's fallbacks and solver failures."""
+        m = int(self.samples[i])
+        o = {k: v[i, :, :m] for k, v in self.outputs.items()}
+        out = {"controller_bad_outputs": int(np.sum(o["bad_u"] > 0.5))}
+        hook = self.meta.get("counts")
+        if hook is not None:
+            out.update(hook(o))
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class Loop:
+    """A closed loop: one controller on the plant, for every road table of one capacity (``build_loop``).
+
+    ``sample`` is the one sample Function; ``chunk`` the samples chained ``BLOCK`` times (compiled when
+    ``compiled``, with ``entry`` its C entry point) and ``single`` the compiled sample itself (``single_entry``).
+    """
+
+    problem: Problem
+    controller: LoopController
+    sample: ca.Function
+    chunk: ca.Function
+    single: ca.Function
+    plant_dt: float
+    n_steps: int
+    capacity: int
+    compiled: bool
+    build_s: float
+    contact: str = "switching"
+    smoothing: float | None = None
+    fall: float = math.inf
+    entry: object = None
+    single_entry: object = None
+
+    name = property(lambda self: self.controller.name)
+    sample_time = property(lambda self: self.plant_dt * self.n_steps)
+    chunk_samples = property(lambda self: self.chunk.size2_in(1))
+    output_names = property(lambda self: tuple(self.sample.name_out())[1:])
+
+    def replaced(self, controller: LoopController) -> "Loop":
+        """This compiled loop with another controller of the same graph (another name, meta or default c)."""
+        if controller.key != self.controller.key:
+            raise ValueError(f"controller {controller.name!r} has another graph than {self.controller.name!r}")
+        return Loop(**{**{f: getattr(self, f) for f in self.__dataclass_fields__}, "controller": controller})
+
+    # -- inputs ------------------------------------------------------------------------------------------------
+    def _inputs(self, tab: RoadTable, runs, n: int, m: int, *, faults=None, u_ff=None, delay=0, preview=None):
+        """(runs, n) checked; the batch's ChunkBatch for chunks of m samples."""
+        if preview is None:
+            preview = self.controller.meta.get("preview", True)
+        runs = list(runs)
+        if not runs:
+            raise ValueError("runs is empty; expected at least one run")
+        if tab.capacity != self.capacity:
+            raise ValueError(f"the road table has capacity {tab.capacity}; this loop was built for {self.capacity}")
+        if max(r.road for r in runs) >= len(tab.roads):
+            raise ValueError(f"a run names road {max(r.road for r in runs)}; only {len(tab.roads)} roads are given")
+        if delay not in (0, 1):
+            raise ValueError(f"delay = {delay!r} is not allowed; expected 0 or 1 samples")
+        ctrl, nr = self.controller, len(runs)
+        n_chunks = -(-n // m)
+        S = np.zeros((nr, S_BASE + ctrl.z0.size))
+        TH = np.zeros((nr, self.sample.size1_in(3)))
+        for i, r in enumerate(runs):
+            S[i, :NX] = r.x0
+            S[i, NX] = 1.0
+            S[i, S_BASE:] = ctrl.z0
+            TH[i, :len(THETA)] = [r.speed, 0.0, r.scale, 0.0, float(preview), float(delay)]
+            c = ctrl.c if r.c is None else np.asarray(r.c, float).ravel()
+            if c.size != ctrl.c.size:
+                raise ValueError(f"Run.c has {c.size} entries; controller {ctrl.name!r} takes {ctrl.c.size}")
+            TH[i, len(THETA):len(THETA) + c.size] = c
+        W = np.zeros((nr, n_chunks * m, 3))
+        if faults is not None:
+            fa = np.asarray(faults, float).reshape(nr, -1)
+            W[:, :min(n, fa.shape[1]), 0] = fa[:, :n]
+        if u_ff is not None:
+            W[:, :n, 1:] = np.asarray(u_ff, float).reshape(nr, 2, -1)[:, :, :n].transpose(0, 2, 1)
+        cols = [np.ascontiguousarray(tab.table[:, r.road], dtype=float) for r in runs]
+        return runs, ChunkBatch(s=S, theta=TH, w=W.reshape(nr, -1), columns=cols, grid=tab.grid), n_chunks
+
+    def _fills(self) -> tuple:
+        return tuple(STATE if k == "x" else STOP if k == "run_status" else
+                     (-1.0 if k in ("solve_status", "fallback") else 0.0) for k in self.output_names)
+
+    # -- drivers -----------------------------------------------------------------------------------------------
+    def run(self, roads, runs, *, duration: float, threads: int | None = None, progress=None,
+            **inputs) -> "LoopBatch":
+        """A batch of runs through the compiled chunk on threads (``loop.run_chunks``).
+
+        Parameters
+        ----------
+        roads : RoadTable or sequence of Road
+            Roads on one grid; each ``Run.road`` indexes them, scaled by ``Run.scale``.
+        runs : sequence of controllers.Run
+        duration : float
+            Simulated time of every run [s].
+        threads : int, optional
+            Threads the runs are split over (default: the usable cores); the results do not depend on it.
+        progress : callable, optional
+            Called with the simulated time [s] after each chunk.
+        **inputs
+            ``faults`` (runs, samples) 0/1 declared solver failures, ``u_ff`` (runs, 2, samples) open-loop inputs
+            [N m], ``delay`` 0 or 1 samples (the input computed at k applied at k + 1), ``preview`` (a flag the
+            NMPC reads: False, the road ahead flat at the height under the wheel).
+
+        Returns
+        -------
+        LoopBatch
+        """
+        tab = roads if isinstance(roads, RoadTable) else road_table(roads)
+        n = samples_of(duration, self.sample_time)
+        if threads is not None and not (isinstance(threads, int) and threads >= 1):
+            raise ValueError(f"threads = {threads!r} is not allowed; expected an integer >= 1")
+        m = self.chunk_samples
+        runs, batch, n_chunks = self._inputs(tab, runs, n, m, **inputs)
+        tick = None if progress is None else (lambda q: progress(min(n, (q + 1) * m) * self.sample_time))
+        wall0 = time.perf_counter()
+        _, raw, _ = run_chunks(self.chunk, self.entry, batch, n_chunks, self._fills(), progress=tick,
+                               threads=usable_cores() if threads is None else threads)
+        return self._batch(raw, n, time.perf_counter() - wall0, runs, inputs)
+
+    def run_each(self, roads, run, *, duration: float, progress=None, keep_state: bool = False,
+                 **inputs) -> "LoopBatch":
+        """One run, one call of the compiled sample per sample from Python, each call timed (``step_ms``).
+
+        The times are measured and reported, never used: the trajectory equals ``run``'s. ``keep_state`` keeps
+        the loop state after every sample (``meta["s"]``, (samples, rows)). Other arguments as ``run``.
+        """
+        tab = roads if isinstance(roads, RoadTable) else road_table(roads)
+        n = samples_of(duration, self.sample_time)
+        runs, b, _ = self._inputs(tab, [run], n, 1, **inputs)
+        fn, names = self.single, self.output_names
+        rows = [fn.size1_out(j) for j in range(1, fn.n_out())]
+        outs = [np.zeros((1, 1 + n, r)) for r in rows]
+        s = b.s[0].copy()
+        for o in outs:
+            o[0, 0, :min(o.shape[2], s.size)] = s[:o.shape[2]]
+        step_ms, states = np.zeros(n), (np.zeros((n, s.size)) if keep_state else None)
+        call = _single_call(self, b, s, rows)
+        wall0, k = time.perf_counter(), 0
+        for k in range(n):
+            t0 = time.perf_counter()
+            s, res = call(k)
+            step_ms[k] = 1e3 * (time.perf_counter() - t0)
+            for o, r in zip(outs, res):
+                o[0, 1 + k] = r
+            if keep_state:
+                states[k] = s
+            if progress is not None and k % 25 == 0:
+                progress(k * self.sample_time)
+            if s[NX] < 0.5:
+                break
+        for o, how in zip(outs[:], self._fills()):
+            o[0, k + 2:] = s[:o.shape[2]] if how == STATE else (STOPPED if how == STOP else how)
+        batch = self._batch(outs, n, time.perf_counter() - wall0, runs, inputs)
+        m = int(batch.samples[0])
+        meta = dict(batch.meta, s=None if states is None else states[:m])
+        return LoopBatch(**{**{f: getattr(batch, f) for f in batch.__dataclass_fields__},
+                            "step_ms": step_ms[None, :m], "meta": meta})
+
+    def _batch(self, raw, n: int, wall: float, runs, inputs) -> "LoopBatch":
+        names = self.output_names
+        x = raw[0].transpose(0, 2, 1)[:, :NX, :n + 1]  # sample 0: the start state
+        outs = {k: o.transpose(0, 2, 1)[:, :, 1:n + 1] for k, o in zip(names, raw)}
+        st = outs["run_status"][:, 0, :]
+        samples, status = np.zeros(len(runs), int), []
+        for i in range(len(runs)):
+            bad = np.flatnonzero(st[i] > 0)
+            status.append(RunStatus(int(st[i, bad[0]])) if bad.size else RunStatus.COMPLETED)
+            # the state that fell is a state (kept); one that diverged is not
+            samples[i] = bad[0] + int(status[-1] is RunStatus.FELL) if bad.size else n
+        meta = {"controller": self.name, "compiled": self.compiled, "build_s": self.build_s,
+                "preview": bool(self.controller.meta.get("preview", True) if inputs.get("preview") is None
+                                else inputs["preview"]), "delay": int(inputs.get("delay", 0)),
+                "counts": self.controller.counts}
+        return LoopBatch(x=x, u=outs["u"], outputs=outs, samples=samples, status=status, wall_s=wall,
+                         sample_time=self.sample_time, runs=tuple(runs), meta=meta)
+
+    def results(self, roads, runs, *, duration: float, config: dict | None = None, **kw) -> list[SimResult]:
+        """``run`` as one ``SimResult`` per run (``assemble``)."""
+        tab = roads if isinstance(roads, RoadTable) else road_table(roads)
+        b = self.run(tab, runs, duration=duration, **kw)
+        return [assemble(self, tab, b, i, duration, config) for i in range(len(b.runs))]
+
+
+def _single_call(loop: Loop, b: ChunkBatch, s: np.ndarray, rows):
+    """``call(k) -> (s_next, outputs)`` of the compiled sample (its C entry) or of the Function (CasADi)."""
+    col, th, grid = b.columns[0], b.theta[0], b.grid
+    w = b.w[0].reshape(-1, 3)
+    if loop.single_entry is None:
+        fn = dense_call(loop.single)
+        state = {"s": s}
+
+        def call_vm(k):
+            out = fn(state["s"], float(k), w[k], th, col, grid)
+            state["s"] = np.asarray(out[0], float).ravel()
+            return state["s"], [np.asarray(o, float).ravel() for o in out[1:]]
+
+        return call_vm
+    ws = loop.single_entry.workspace()
+    bufs = [np.zeros(S_BASE + loop.controller.z0.size), np.zeros(S_BASE + loop.controller.z0.size)]
+    bufs[0][:] = s
+    kbuf = np.zeros(1)
+    outs = [np.zeros(r) for r in rows]
+    a = [x.ctypes.data for x in bufs]
+    fixed = (th.ctypes.data, col.ctypes.data, grid.ctypes.data)
+    optr = [o.ctypes.data for o in outs]
+    state = {"i": 0}
+
+    def call_c(k):
+        i = state["i"]
+        kbuf[0] = k
+        ws((a[i], kbuf.ctypes.data, w[k].ctypes.data, *fixed), [a[1 - i], *optr])
+        state["i"] = 1 - i
+        return bufs[1 - i].copy(), [o.copy() for o in outs]
+
+    return call_c
+
+
+def samples_of(duration: float, sample_time: float) -> int:
+    """round(duration / sample_time), at least 1; ValueError naming ``duration`` otherwise."""
+    if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration = {duration!r} is not allowed; expected a number > 0 [s]")
+    n = int(round(duration / sample_time))
+    if n < 1:
+        raise ValueError(f"duration = {duration!r} is shorter than one sample ({sample_time:g} s)")
+    return n
+
+
+def build_loop(problem: Problem, controller: LoopController, *, capacity: int, plant_dt: float = 1e-3,
+               n_steps: int = 1, fall: float | None = None, contact: str = "switching",
+               smoothing: float | None = None, record_steps: bool = False, jit: bool = True,
+               on_compile=None) -> Loop:
+    """The closed loop of ``controller`` on ``problem``'s plant (built once per graph, cached in memory and on disk).
+
+    Parameters
+    ----------
+    capacity : int
+        Rows of the road tables it runs on (``RoadTable.capacity``).
+    plant_dt : float
+        Plant RK4 step [s]; ``n_steps`` steps per sample (the sample time ``plant_dt * n_steps``).
+    fall : float, optional
+        Fall angle [rad] (default the problem's; ``math.inf`` never stops at a fall).
+    contact, smoothing
+        The plant's tyre law (``model.contact_force``).
+    record_steps : bool
+        Also record the plant at every RK4 step inside a sample (``PLANT_OUTPUTS``).
+    jit : bool
+        Compile with gcc (a failed build runs on CasADi's VM and says so: ``compiled`` False).
+    on_compile : callable, optional
+        Called just before gcc runs.
+    """
+    fall = problem.limits.fall_angle if fall is None else float(fall)
+    key = digest("loop", params(problem), problem.limits, controller.key, capacity, plant_dt, n_steps, fall,
+                 contact, smoothing, record_steps, jit and controller.compilable)
+
+    def build() -> Loop:
+        t0 = time.perf_counter()
+        sample = _sample(problem, controller, plant_dt, n_steps, capacity, fall, contact, smoothing, record_steps)
+        m1, m2 = BLOCK if controller.sample_time else LAW_BLOCK
+        chunk = unroll(unroll(sample, m1, "sample_block"), m2, "sample_chunk")
+        (fn, single), compiled, (entry, single_entry) = compile_entries(
+            [chunk, sample], jit=jit and controller.compilable, prefix="loop", on_compile=on_compile,
+            cflags=LOOP_CFLAGS)
+        return Loop(problem=problem, controller=controller, sample=sample, chunk=fn, single=single,
+                    plant_dt=plant_dt, n_steps=n_steps, capacity=capacity, compiled=compiled,
+                    build_s=time.perf_counter() - t0, contact=contact, smoothing=smoothing, fall=fall, entry=entry,
+                    single_entry=single_entry)
+
+    loop = _LOOPS.get(key, build)
+    return loop if loop.controller is controller else loop.replaced(controller)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# one assembler
+
+_FORCES = BoundedCache(4)
+
+
+def tyre_force(problem: Problem, contact: str = "switching", smoothing=None) -> ca.Function:
+    """``model.contact_force`` of the plant's law (built once per problem and law)."""
+    return _FORCES.get(digest(params(problem), problem.contact, contact, smoothing),
+                       lambda: contact_force(problem, contact, smoothing=smoothing))
+
+
+def scaled_road(tab: RoadTable, run) -> Road:
+    """The road a run rides: its table road with heights and slopes times ``run.scale``."""
+    rd = tab.roads[run.road]
+    if run.scale == 1.0:
+        return rd
+    return Road(s=rd.s, heights=run.scale * rd.heights, slopes=run.scale * rd.slopes, label=rd.label, meta=rd.meta)
+
+
+def run_config(loop: Loop, b: LoopBatch, run, road: Road, duration: float) -> dict:
+    """The ``config`` of a run's result: what was run."""
+    cfg = {"integrator": "rk4", "dt_s": loop.plant_dt, "sample_s": b.sample_time, "duration_s": duration,
+           "speed_m_s": run.speed, "speed_kmh": 3.6 * run.speed, "contact": loop.contact,
+           "smoothing": loop.smoothing, "road_label": road.label, "problem": loop.problem.name,
+           "controller": loop.name, "compute_delay": b.meta.get("delay", 0), **loop.controller.meta, **run.config}
+    if "preview" in loop.controller.meta:
+        cfg["preview"] = b.meta.get("preview")
+    return cfg
+
+
+def assemble(loop: Loop, tab: RoadTable, b: LoopBatch, i: int, duration: float, config: dict | None = None,
+             stats: dict | None = None) -> SimResult:
+    """Run ``i`` of a batch as a ``SimResult``: the states after each sample (the start first), the road and tyre
+    force at each (the final state's evaluated here), the last input held over the final state."""
+    problem, run, m = loop.problem, b.runs[i], int(b.samples[i])
+    o = {k: v[i, :, :m] for k, v in b.outputs.items()}
+    x = b.x[i, :, :m + 1]
+    road = scaled_road(tab, run)
+    rd_end = np.array([float(road.height(x[0, -1])), float(road.slope(x[0, -1]))])
+    F_end = float(tyre_force(problem, loop.contact, loop.smoothing)(x[:, -1], rd_end))
+
+    def held(a):
+        return np.hstack([a, a[:, -1:] if m else np.zeros((a.shape[0], 1), a.dtype)])
+
+    u, sat = held(o["u"]), held(o["saturated"] > 0.5)
+    rd = np.hstack([o["road"], rd_end[:, None]])
+    F_c = np.append(o["F_c"][0], F_end)
+    # the smooth law never reaches exactly zero force: there contact means a compressed tyre
+    contact = F_c > 0 if loop.contact == "switching" else rd[0] - x[1] + problem.vehicle.static_deflection > 0
+    status = b.status[i]
+    t = np.arange(m + 1) * b.sample_time
+    n_planned = int(round(duration / b.sample_time))
+    st = {**b.counts(i), "compiled": loop.compiled, "build_s": loop.build_s, "samples": m,
+          "batch_wall_s": b.wall_s, "batch_runs": len(b.runs), **(stats or {})}
+    extra = {k: v[0] for k, v in o.items() if v.shape[0] == 1 and k not in COMMON_OUTPUTS}
+    if b.step_ms is not None:
+        extra["step_ms"] = b.step_ms[i, :m]
+    cfg = dict(run_config(loop, b, run, road, duration), **(config or {}))
+    return SimResult(t=t, x=x, u=u, road=rd, contact=contact, F_c=F_c, saturated=sat, fell=status.stopped_early,
+                     t_end=float(t[-1]), success=not status.stopped_early and m == n_planned,
+                     message=status.describe(float(t[-1]), problem.limits.fall_angle_deg), config=cfg, stats=st,
+                     status=status, extra=extra)
