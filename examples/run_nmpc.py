@@ -31,8 +31,8 @@ def main(out_dir="results/examples", quick: bool = False, export: bool = True) -
     x0 = start_state(speed, theta0=0.05)
     res = run_nmpc(problem, road, duration=duration, speed=speed, x0=x0, nmpc=nm)
     print(res.message)
-    print(f"  max |theta| = {np.degrees(np.max(np.abs(res.x[2]))):.2f} deg, median solve "
-          f"{res.stats['solve_ms_median']:.3f} ms, fallbacks {res.stats['fallbacks']}")
+    print(f"  max |theta| = {np.degrees(np.max(np.abs(res.x[2]))):.2f} deg, median sample "
+          f"{res.stats['step_ms_median']:.3f} ms, fallbacks {res.stats['fallbacks']}")
     # the previewed road of every sample (and the predicted states, when the run recorded its plans)
     preview, predicted = nmpc_overlays(res, nm, road, speed)
     out = Path(out_dir)

@@ -417,7 +417,7 @@ def test_open_loop_indicator_is_the_unstable_pitch_pole_at_every_speed():
 def test_closed_loop_indicator_is_negative_and_the_criterion_dVdt_fails():
     p = paper()
     road = Road.iso8608("H", 200.0, seed=1, problem=p)
-    si = stability_indicator(p, road, [0.0, 5.0, 10.0], duration=4.0, controller=pd_balance)
+    si = stability_indicator(p, road, [0.0, 5.0, 10.0], duration=4.0, controller=lambda problem, speed: pd_balance(problem))
     assert np.all(si.sigma < 0) and not si.fell.any()
     assert all(c.size == 0 for c in si.crossings)
     # lifting the tilted body back to upright puts energy in: dV/dt > 0 somewhere in every stable run
@@ -450,7 +450,7 @@ def test_speed_sweep_finds_no_sustained_pitch():
     # at theta = 0 the road cannot excite pitch: after the tilt decays no pitch peaks survive at any speed
     p = paper()
     r = speed_sweep_peaks(p, Road.sine(0.05, 10.0, 100.0), [1.0, 5.0, 20.0], duration=6.0, t_transient=4.0,
-                          controller=pd_balance)
+                          controller=lambda problem, speed: pd_balance(problem))
     assert r.speeds.tolist() == [1.0, 5.0, 20.0] and not r.fell.any()
     assert np.all(r.max_abs["theta"] < 1e-3 * np.radians(5.0))
     sx, sy = r.points("y")

@@ -227,30 +227,20 @@ def test_problem_name_cannot_leave_out(tmp_path, capsys):
 def test_failed_jit_build_is_reported(tmp_path, capsys, monkeypatch):
     """A JIT build that falls back to CasADi's VM says so: ``compiled`` false in --json, a warning line and
     "CasADi VM" in the summary."""
-    from segway_ocp import _casadi
+    from segway_ocp import sample
     from segway_ocp import simulate as sim
 
-    def vm_only(name, ins, outs, in_names, out_names, jit=True):
-        return _casadi.compiled_function(name, ins, outs, in_names, out_names, False)[0], False
-
-    from segway_ocp import loop
-
-    monkeypatch.setattr(sim, "compiled_function", vm_only)
-    # the road-table path builds through loop.compile_entries: a failed gcc gives the Functions uncompiled
-    monkeypatch.setattr(loop, "compile_entries", lambda fns, **kw: (list(fns), False, [None] * len(fns)))
+    # a failed gcc gives the Functions uncompiled
+    monkeypatch.setattr(sample, "compile_entries", lambda fns, **kw: (list(fns), False, [None] * len(fns)))
     monkeypatch.setattr(sim, "jit_options", lambda jit=True: {"jit": True})  # as if a compiler were there
-    sim._CHUNKS.clear()
-    loop._CHUNKS.clear()
+    sample._LOOPS.clear()
     argv = FAST["simulate"] + ["--out", str(tmp_path)]
     assert job_main("simulate")(argv + ["--json"]) == 0
     assert _last_json(capsys)["compiled"] is False
-    sim._CHUNKS.clear()
-    loop._CHUNKS.clear()
     assert job_main("simulate")(argv) == 0
     out, err = capsys.readouterr()
-    loop._CHUNKS.clear()
+    sample._LOOPS.clear()
     assert "CasADi VM" in out and "JIT build failed" in err
-    sim._CHUNKS.clear()
 
 
 def test_simulate_over_an_obstacle(tmp_path, capsys):

@@ -104,7 +104,7 @@ def test_lqr_closed_loop_matches_simulate(problem, road, lqr_export):
     out, driver = lqr_export
     n = 3000
     x0 = start_state(SPEED, 0.05)
-    write_records(out / "z0.bin", [(x0,)])
+    write_records(out / "z0.bin", [(np.concatenate([x0, [1.0], np.zeros(4)]),)])  # the loop state of a start
     _driver(driver, "loop", out / "z0.bin", out / "y.bin", n)
     y = np.fromfile(out / "y.bin").reshape(n, 8).T
     res = simulate(problem, road, duration=n * DT, speed=SPEED, dt=DT,

@@ -188,7 +188,7 @@ def test_the_graph_sees_imports_inside_functions():
     """The walker must see an import inside a function (the way cycles used to be hidden)."""
     tree = ast.parse("def f():\n    from .lqr import design_lqr\n")
     nodes = list(_imports(tree, skip_main=True))
-    assert len(nodes) == 1 and _resolve("segway_ocp.simulate", nodes[0]) == {"segway_ocp.lqr"}
+    assert len(nodes) == 1 and _resolve("segway_ocp.model", nodes[0]) == {"segway_ocp.lqr"}
     assert _cycles({"a": {"b"}, "b": {"a"}, "c": set()}) == [["a", "b"]]
 
 

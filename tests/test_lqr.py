@@ -161,7 +161,7 @@ def test_lqr_controller(problem):
     x = np.array([0.3, 0.01, 0.05, v + 0.2, 0.0, -0.1])
     t = 1.5
     x_ref = np.array([v * t, 0, 0, v, 0, 0])
-    np.testing.assert_allclose(c(t, x), -d.K @ (x - x_ref), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(c(x, x_ref), -d.K @ (x - x_ref), rtol=1e-12, atol=1e-12)
     assert "DLQR" in lqr_controller(problem, v, dt=0.01).name
 
 

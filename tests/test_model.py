@@ -237,7 +237,7 @@ def test_rk4_energy_drift_shrinks_16x_when_dt_halves():
 
 def test_smooth_contact_close_to_switching_on_class_C():
     """The smooth law (for optimisation) against the switching law on a class-C road, transporter at 20 km/h."""
-    from segway_ocp.simulate import pd_balance
+    from segway_ocp.controllers import pd_balance
 
     p = transporter()
     v = 20 / 3.6

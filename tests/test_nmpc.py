@@ -178,49 +178,47 @@ def test_injected_failures_replay_the_plan_briefly_then_the_dlqr(paper, rti):
 
 
 def test_a_plan_that_no_longer_matches_the_state_is_not_replayed(paper, rti):
-    from segway_ocp.simulate import plant_step
-
-    step = plant_step(paper, Road.flat(50.0), 1e-3, 20, jit=False)
-    calls = []
-
-    def kicked(x, u):  # a pitch kick of 5 deg during sample 5, which the plan does not know of
-        calls.append(1)
-        xn = np.asarray(step(x, u)).ravel()
-        return xn + (len(calls) == 6) * np.array([0, 0, math.radians(5), 0, 0, 0])
-
-    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=0.6, nmpc=rti, deadline=None, plant=kicked,
-                        x0=start_state(0.0, math.radians(2)), faults=range(5, 20))
+    """Failed solves from sample 5 on: the shifted plan is replayed while the state is within ``replay_tol`` of
+    its prediction; with a tolerance of 1e-12 (no model's prediction is that close) the DLQR at once."""
+    kw = dict(duration=0.6, deadline=None, x0=start_state(0.0, math.radians(2)), faults=range(5, 20))
+    res = nmpc.run_nmpc(paper, Road.flat(50.0), nmpc=rti, **kw)
+    assert res.extra["fallback"][5] == Fallback.PLAN
+    tight = nmpc.build_nmpc(paper, 0.0, options=rti.options.replace(replay_tol=(1e-12,) * 6))
+    res = nmpc.run_nmpc(paper, Road.flat(50.0), nmpc=tight, **kw)
     fb = res.extra["fallback"]
-    assert fb[5] == Fallback.PLAN and np.all(fb[6:20] == Fallback.LQR)
+    assert np.all(fb[:5] == Fallback.NONE) and np.all(fb[5:20] == Fallback.LQR)
 
 
-def test_a_solver_that_raises_is_a_counted_failure(paper, rti):
+def test_a_solver_that_raises_is_a_counted_failure(paper):
+    """IPOPT's solve (a Python call inside the sample) replaced by one that raises: every sample is a counted
+    failure (``RAISED``) and takes the DLQR; the run completes."""
     def broken(*args):
         raise RuntimeError("solver crashed")
 
-    nm = dataclasses.replace(rti, solve=broken)
+    nm = dataclasses.replace(nmpc.build_nmpc(paper, 0.0, mode="ipopt", horizon=5, jit=False), solve=broken)
     res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=0.4, nmpc=nm, deadline=None,
                         x0=start_state(0.0, math.radians(5)))
     assert res.success and not res.fell
-    assert res.stats["statuses"]["RAISED"] == 19 and res.stats["solver_failures"] == 19
-    assert res.stats["fallbacks"] == 19
+    assert res.stats["statuses"]["RAISED"] == 20 and res.stats["solver_failures"] == 20
+    assert res.stats["fallback_lqr"] == 20
 
 
 def test_plant_divergence_ends_the_run_with_a_message(paper, rti):
-    from segway_ocp.simulate import plant_step
+    """A road table that rises to 1e12 m 2 m ahead (a NaN road would read as no contact: the force law's max
+    drops it): the sample whose tyre meets it diverges, the run ends there with its message, and every state kept
+    is finite."""
+    from segway_ocp.controllers import Run
+    from segway_ocp.loop import road_table
+    from segway_ocp.nmpc.closed_loop import nmpc_loop
+    from segway_ocp.sample import assemble
 
-    step = plant_step(paper, Road.flat(50.0), 1e-3, 20, jit=False)
-    calls = []
-
-    def exploding(x, u):
-        calls.append(1)
-        return np.full(6, np.nan) if len(calls) > 7 else np.asarray(step(x, u)).ravel()
-
-    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=1.0, nmpc=rti, deadline=None, plant=exploding,
-                        x0=start_state(0.0, math.radians(5)))
-    assert not res.success and res.stats["diverged"]
-    assert "diverged" in res.message and res.t_end == pytest.approx(7 * rti.dt)
-    assert np.all(np.isfinite(res.x)) and res.x.shape[1] == 8
+    tab = road_table([Road.flat(50.0)])
+    tab.table[int(4 * 2.0 / tab.ds):, 0] = 1e12
+    loop = nmpc_loop(rti, tab.capacity)
+    b = loop.run_each(tab, Run(speed=2.0), duration=2.0)
+    res = assemble(loop, tab, b, 0, 2.0)
+    assert not res.success and res.status.name == "DIVERGED" and "diverged" in res.message
+    assert np.all(np.isfinite(res.x)) and 0.5 < res.t_end < 1.5
 
 
 def test_iteration_cap_zero_fails_every_solve_and_the_run_completes(paper):
@@ -232,11 +230,14 @@ def test_iteration_cap_zero_fails_every_solve_and_the_run_completes(paper):
     assert np.all(res.extra["status"] == SolveStatus.MAX_ITER)
 
 
-def test_overrun_counts_as_a_fallback(paper, rti):
-    res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=0.2, nmpc=rti, deadline=0.0,
-                        x0=start_state(0.0, math.radians(5)))
+def test_an_overrun_is_counted_and_never_acted_on(paper, rti):
+    """A deadline of 0 s: every sample after the first overruns and is counted; the run is that without one."""
+    kw = dict(duration=0.2, nmpc=rti, x0=start_state(0.0, math.radians(5)))
+    res = nmpc.run_nmpc(paper, Road.flat(50.0), deadline=0.0, **kw)
+    free = nmpc.run_nmpc(paper, Road.flat(50.0), deadline=None, **kw)
     assert res.success
-    assert res.stats["overruns"] == 9 and res.stats["fallbacks"] == 9  # every sample after the first
+    assert res.stats["overruns"] == 9 and res.stats["fallbacks"] == 0  # every sample after the first
+    np.testing.assert_array_equal(res.x, free.x)
 
 
 def test_closed_loop_cost_is_the_dt_weighted_stage_cost(paper, rti):
@@ -287,7 +288,7 @@ def test_command_line_run_compiles_once_and_compares_with_the_dlqr(tmp_path, cap
     from segway_ocp.results import load_result
 
     res = load_result(tmp_path / "paper_H_30kmh_seed0_nmpc-rti_0p4s_dt0p02_horizon-10_n-sub-4")
-    assert res.extra["solve_ms"].size == 20
+    assert res.extra["step_ms"].size == 20
 
 
 def test_interrupt_during_the_compile_stops_with_130(tmp_path, capsys, monkeypatch):

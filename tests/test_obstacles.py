@@ -74,8 +74,8 @@ def test_a_survived_curb_is_survived_and_the_next_is_not():
 def test_spec_rejects_bad_obstacles():
     with pytest.raises(ValueError, match="road = 'bump'"):
         ob.ObstacleSpec(problem=transporter(), controller="lqr", kind="bump")
-    with pytest.raises(ValueError, match="controller = 'open'"):
-        ob.ObstacleSpec(problem=transporter(), controller="open")
+    with pytest.raises(ValueError, match="controller = 'mpc'"):
+        ob.ObstacleSpec(problem=transporter(), controller="mpc")
 
 
 @pytest.mark.parametrize("road", ["kerb", "bump", "bump:x", "bump:0.01", "curb:0.1"])

@@ -126,7 +126,7 @@ def test_nmpc_figures(with_nmpc):
     road = Road.from_samples(np.linspace(0, 20, 401), np.where(np.linspace(0, 20, 401) > 4, 0.04, 0.0))
     nm = SimpleNamespace(horizon=10, dt=0.02, preview_times=lambda: np.linspace(0, 0.2, 41)) if with_nmpc else None
     figs = pnmpc.build_nmpc_figures(res, road, nmpc=nm)
-    assert set(figs) == {"states", "torques", "preview", "solve_ms"}
+    assert set(figs) == {"states", "torques", "preview", "times"}
     for fig in figs.values():
         check_figure(fig, CONFIG)
 

@@ -199,7 +199,7 @@ def test_nmpc_cell_has_comfort_from_the_plant_at_its_own_step():
     assert not direct.fell and got["fell"][0] == direct.fell
     assert got["max_abs_theta_deg"][0] == pytest.approx(np.max(np.abs(np.degrees(direct.x[2]))), rel=1e-9)
     # the plant at 1 ms, stepped one RK4 step at a time with the inputs held over each NMPC sample
-    step = sim.plant_step(spec.problem, road, spec.dt, 1, jit=False)
+    step = sim.plant_step(spec.problem, road, spec.dt, 1)
     n_plant = round(spec.problem.nmpc.dt / spec.dt)
     m = direct.x.shape[1] - 1
     X = np.zeros((6, m * n_plant + 1))
@@ -741,28 +741,50 @@ def test_maps_of_several_controllers_equal_their_own_sweeps(tmp_path):
     assert list(back["controller"].values) == ["pd", "open"]
 
 
-def test_flat_ahead_preview_is_the_height_under_the_wheel_and_no_slope():
+def test_the_nmpc_preview_reads_the_road_ahead_or_the_height_under_the_wheel():
+    """The NMPC's preview Function on the table: with the flag 1 the road's heights and slopes along
+    s = x + v t_i (``Road.height``/``slope``), with 0 the height under the wheel everywhere and no slope."""
+    from segway_ocp.loop import road_table
+    from segway_ocp.nmpc import NMPCOptions, build_nmpc
+    from segway_ocp.nmpc.controller import _preview
+
+    p = _fast_nmpc_problem()
+    nm = build_nmpc(p, 5.0, options=NMPCOptions.from_problem(p, jit=False))
     road = Road.sine(0.05, 3.0, 60.0)
-    flat = st.FlatAhead(road)
-    s = 7.3 + np.linspace(0.0, 2.0, 9)
-    np.testing.assert_array_equal(flat.height(s), np.full(9, road.height(s[:1])[0]))
-    np.testing.assert_array_equal(flat.slope(s), np.zeros(9))
+    tab = road_table([road])
+    pv = _preview(nm, tab.capacity)
+    s = 7.3 + 5.0 * nm.preview_times()
+    for flag in (1.0, 0.0):
+        got = np.asarray(pv(7.3, [5.0, 0.0, 1.0, 0.0, flag, 0.0], tab.table[:, 0], tab.grid))
+        want = np.vstack([road.height(s), road.slope(s)]) if flag else np.vstack(
+            [np.full(s.size, road.height(s[:1])[0]), np.zeros(s.size)])
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
 
 
 def test_nmpc_without_preview_rides_the_real_road():
     """``nmpc-nopreview``: the record's road and tyre force are the plant's road's; the preview differs (the
-    run differs from ``nmpc``'s)."""
+    run differs from ``nmpc``'s); its comfort comes from the plant at every step."""
+    from segway_ocp.analysis import stability_loop as sl
+    from segway_ocp.controllers import Run
+    from segway_ocp.loop import road_table
+    from segway_ocp.sample import assemble
+
     spec = tiny_spec(problem=_fast_nmpc_problem(), controller="nmpc-nopreview", classes=("F",),
                      speeds_kmh=(20.0,), seeds=(0,), duration=1.5, settle_s=0.5, theta0_deg=5.0, jit=False)
     road = scaled_road(spec, "F", 0)
-    res = st.nmpc_run(spec, road, 20 / 3.6)
-    np.testing.assert_array_equal(res.road[0], road.height(res.x[0]))
-    np.testing.assert_array_equal(res.road[1], road.slope(res.x[0]))
-    with_preview = st.nmpc_run(replace(spec, controller="nmpc"), road, 20 / 3.6)
-    assert np.max(np.abs(res.x - with_preview.x)) > 1e-6
+    tab = road_table([road])
+    run = Run(speed=20 / 3.6, theta0=math.radians(5.0))
+    runs = {}
+    for name in ("nmpc-nopreview", "nmpc"):
+        loop = sl.loop_for(replace(spec, controller=name), tab.capacity, 20 / 3.6)
+        runs[name] = assemble(loop, tab, loop.run(tab, [run], duration=1.5), 0, 1.5)
+    res = runs["nmpc-nopreview"]
+    np.testing.assert_allclose(res.road[0], road.height(res.x[0]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.road[1], road.slope(res.x[0]), rtol=0, atol=1e-9)
+    assert np.max(np.abs(res.x - runs["nmpc"].x)) > 1e-6
     assert np.all(res.F_c >= 0) and (res.F_c > 0).mean() > 0.5
-    rec = st.nmpc_record(spec, road, 20 / 3.6)
-    assert rec["comfort_status"] == st.ComfortStatus.COMPUTED and rec["aw_z"] > 0
+    rec = st.run_task(spec, st.Task("F", 20.0, (0,)))
+    assert rec["comfort_status"][0] == st.ComfortStatus.COMPUTED and rec["aw_z"][0] > 0
 
 
 def test_cli_controller_list_is_checked(capsys, tmp_path):

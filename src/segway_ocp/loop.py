@@ -20,7 +20,6 @@ The closed-loop sample itself (controller, guards, reference, clip) is ``sample`
 from __future__ import annotations
 
 import math
-import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 

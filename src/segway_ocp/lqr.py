@@ -446,7 +446,7 @@ def design_dlqr(problem: Problem, dt: float, speed: float = 0.0, *, Q=None, R=No
 
 
 def lqr_controller(problem: Problem, speed: float = 0.0, *, dt: float | None = None, Q=None, R=None) -> Controller:
-    """The LQR as a compiled ``simulate.Controller``: u = -K (x - x_ref(t)), x_ref moving at ``speed`` m/s.
+    """The LQR designed at ``speed`` [m/s] as a ``controllers.Controller``: u = -K (x - x_ref), x_ref the loop's.
 
     ``dt`` None: continuous design (sampled by the simulation; fine for short samples, see
     ``LQRDesign.sampled_spectral_radius``); a number: discrete design at that sample time [s].

@@ -47,7 +47,7 @@ from .loop import NU, NX, STATE, STOP, STOPPED, ChunkBatch, RoadTable, locate, r
 from .model import contact_force, params
 from .problem import Problem
 from .results import RunStatus, SimResult
-from .road import Road
+from .assemble import assemble, run_config, scaled_road, tyre_force
 
 __all__ = ["LoopController", "Loop", "LoopBatch", "build_loop", "reference", "THETA", "COMMON_OUTPUTS",
            "STEP_INPUTS", "STEP_OUTPUTS", "PLANT_OUTPUTS", "DIVERGENCE_BOUND", "STOPPED", "S_BASE", "NX", "NU",
@@ -389,7 +389,7 @@ class Loop:
         tab = roads if isinstance(roads, RoadTable) else road_table(roads)
         n = samples_of(duration, self.sample_time)
         runs, b, _ = self._inputs(tab, [run], n, 1, **inputs)
-        fn, names = self.single, self.output_names
+        fn = self.single
         rows = [fn.size1_out(j) for j in range(1, fn.n_out())]
         outs = [np.zeros((1, 1 + n, r)) for r in rows]
         s = b.s[0].copy()
@@ -436,8 +436,26 @@ class Loop:
         return LoopBatch(x=x, u=outs["u"], outputs=outs, samples=samples, status=status, wall_s=wall,
                          sample_time=self.sample_time, runs=tuple(runs), meta=meta)
 
+    def export_function(self, roads, run, *, name: str = "segway_loop", **inputs) -> ca.Function:
+        """``name(z, k) -> (z_next, y)``: the sample on ``run``'s road, the road and the run's parameters embedded
+        (what the C export's closed loop runs). ``z`` is the loop state (``start``), ``y = [x at the sample (6),
+        u applied over it (2), the controller's records]``. ``inputs`` as ``run`` (no ``faults``, ``u_ff``)."""
+        tab = roads if isinstance(roads, RoadTable) else road_table(roads)
+        _, b, _ = self._inputs(tab, [run], 1, 1, **inputs)
+        z, k = ca.MX.sym("z", b.s.shape[1]), ca.MX.sym("k")
+        outs = self.sample(z, k, ca.MX.zeros(3), ca.MX(ca.DM(b.theta[0])), ca.MX(ca.DM(b.columns[0])),
+                           ca.MX(ca.DM(b.grid)))
+        names = self.output_names
+        y = [z[:NX], outs[1 + names.index("u")]]
+        y += [outs[1 + names.index(r)] for r in self.controller.outputs]
+        return ca.Function(name, [z, k], [outs[0], ca.vertcat(*y)], ["z", "k"], ["z_next", "y"])
+
+    def start(self, run) -> np.ndarray:
+        """The loop state ``s`` at the start of ``run`` (its start state, alive, no input yet, ``z0``)."""
+        return np.concatenate([run.x0, [1.0], np.zeros(2 * NU), self.controller.z0])
+
     def results(self, roads, runs, *, duration: float, config: dict | None = None, **kw) -> list[SimResult]:
-        """``run`` as one ``SimResult`` per run (``assemble``)."""
+        """``run`` (``duration`` [s]) as one ``SimResult`` per run (``assemble``)."""
         tab = roads if isinstance(roads, RoadTable) else road_table(roads)
         b = self.run(tab, runs, duration=duration, **kw)
         return [assemble(self, tab, b, i, duration, config) for i in range(len(b.runs))]
@@ -478,7 +496,7 @@ def _single_call(loop: Loop, b: ChunkBatch, s: np.ndarray, rows):
 
 
 def samples_of(duration: float, sample_time: float) -> int:
-    """round(duration / sample_time), at least 1; ValueError naming ``duration`` otherwise."""
+    """round(duration / sample_time) (both [s]), at least 1; ValueError naming ``duration`` otherwise."""
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration = {duration!r} is not allowed; expected a number > 0 [s]")
     n = int(round(duration / sample_time))
@@ -529,68 +547,3 @@ def build_loop(problem: Problem, controller: LoopController, *, capacity: int, p
 
     loop = _LOOPS.get(key, build)
     return loop if loop.controller is controller else loop.replaced(controller)
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# one assembler
-
-_FORCES = BoundedCache(4)
-
-
-def tyre_force(problem: Problem, contact: str = "switching", smoothing=None) -> ca.Function:
-    """``model.contact_force`` of the plant's law (built once per problem and law)."""
-    return _FORCES.get(digest(params(problem), problem.contact, contact, smoothing),
-                       lambda: contact_force(problem, contact, smoothing=smoothing))
-
-
-def scaled_road(tab: RoadTable, run) -> Road:
-    """The road a run rides: its table road with heights and slopes times ``run.scale``."""
-    rd = tab.roads[run.road]
-    if run.scale == 1.0:
-        return rd
-    return Road(s=rd.s, heights=run.scale * rd.heights, slopes=run.scale * rd.slopes, label=rd.label, meta=rd.meta)
-
-
-def run_config(loop: Loop, b: LoopBatch, run, road: Road, duration: float) -> dict:
-    """The ``config`` of a run's result: what was run."""
-    cfg = {"integrator": "rk4", "dt_s": loop.plant_dt, "sample_s": b.sample_time, "duration_s": duration,
-           "speed_m_s": run.speed, "speed_kmh": 3.6 * run.speed, "contact": loop.contact,
-           "smoothing": loop.smoothing, "road_label": road.label, "problem": loop.problem.name,
-           "controller": loop.name, "compute_delay": b.meta.get("delay", 0), **loop.controller.meta, **run.config}
-    if "preview" in loop.controller.meta:
-        cfg["preview"] = b.meta.get("preview")
-    return cfg
-
-
-def assemble(loop: Loop, tab: RoadTable, b: LoopBatch, i: int, duration: float, config: dict | None = None,
-             stats: dict | None = None) -> SimResult:
-    """Run ``i`` of a batch as a ``SimResult``: the states after each sample (the start first), the road and tyre
-    force at each (the final state's evaluated here), the last input held over the final state."""
-    problem, run, m = loop.problem, b.runs[i], int(b.samples[i])
-    o = {k: v[i, :, :m] for k, v in b.outputs.items()}
-    x = b.x[i, :, :m + 1]
-    road = scaled_road(tab, run)
-    rd_end = np.array([float(road.height(x[0, -1])), float(road.slope(x[0, -1]))])
-    F_end = float(tyre_force(problem, loop.contact, loop.smoothing)(x[:, -1], rd_end))
-
-    def held(a):
-        return np.hstack([a, a[:, -1:] if m else np.zeros((a.shape[0], 1), a.dtype)])
-
-    u, sat = held(o["u"]), held(o["saturated"] > 0.5)
-    rd = np.hstack([o["road"], rd_end[:, None]])
-    F_c = np.append(o["F_c"][0], F_end)
-    # the smooth law never reaches exactly zero force: there contact means a compressed tyre
-    contact = F_c > 0 if loop.contact == "switching" else rd[0] - x[1] + problem.vehicle.static_deflection > 0
-    status = b.status[i]
-    t = np.arange(m + 1) * b.sample_time
-    n_planned = int(round(duration / b.sample_time))
-    st = {**b.counts(i), "compiled": loop.compiled, "build_s": loop.build_s, "samples": m,
-          "batch_wall_s": b.wall_s, "batch_runs": len(b.runs), **(stats or {})}
-    extra = {k: v[0] for k, v in o.items() if v.shape[0] == 1 and k not in COMMON_OUTPUTS}
-    if b.step_ms is not None:
-        extra["step_ms"] = b.step_ms[i, :m]
-    cfg = dict(run_config(loop, b, run, road, duration), **(config or {}))
-    return SimResult(t=t, x=x, u=u, road=rd, contact=contact, F_c=F_c, saturated=sat, fell=status.stopped_early,
-                     t_end=float(t[-1]), success=not status.stopped_early and m == n_planned,
-                     message=status.describe(float(t[-1]), problem.limits.fall_angle_deg), config=cfg, stats=st,
-                     status=status, extra=extra)

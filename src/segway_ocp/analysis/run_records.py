@@ -292,7 +292,7 @@ def plant_trajectory(spec, road: Road, res: SimResult) -> SimResult | None:
     m = res.x.shape[1] - 1  # samples applied
     if m < 1:
         return None
-    step = plant_step(spec.problem, road, spec.dt, 1, jit=False)
+    step = plant_step(spec.problem, road, spec.dt, 1)
     samples = step.mapaccum("sample", n_plant).map(m)  # (x_k (6, m), u (2, m n_plant)) -> states after each step
     U = np.repeat(res.u[:, :m], n_plant, axis=1)
     X = np.hstack([res.x[:, :1], np.asarray(samples(res.x[:, :m], U))])

@@ -7,9 +7,9 @@
 """
 
 from .codegen import CODEGEN, DRIVER, HEADER, ExportMeta, export_c, io_sizes, read_records, write_records
-from .lqr_c import export_lqr, lqr_loop_function, lqr_step_function
-from .nmpc_c import PREVIEW_DOC, export_nmpc, nmpc_loop_function, nmpc_z0
+from .lqr_c import export_lqr, lqr_step_function
+from .nmpc_c import PREVIEW_DOC, export_nmpc, nmpc_loop_function
 
-__all__ = ["ExportMeta", "export_c", "export_lqr", "export_nmpc", "lqr_step_function", "lqr_loop_function",
-           "nmpc_loop_function", "nmpc_z0", "PREVIEW_DOC", "read_records",
+__all__ = ["ExportMeta", "export_c", "export_lqr", "export_nmpc", "lqr_step_function",
+           "nmpc_loop_function", "PREVIEW_DOC", "read_records",
            "write_records", "io_sizes", "HEADER", "CODEGEN", "DRIVER"]

@@ -1,8 +1,9 @@
 """The LQR as standalone C: u = clip(u_ref - K (x - x_ref(t))), with a closed loop on a recorded road.
 
-x_ref(t) = [s0 + v t, 0, 0, v, 0, 0] (upright, moving at the design speed v). The gain is in the header as a
-column-major initialiser (``SEGWAY_K``), and the step is CasADi's code generation of the same Function the
-simulator compiles into its loop (``controllers.linear_feedback``), saturated at the problem's bounds.
+x_ref(t) = [s0 + v t, 0, 0, v, 0, 0] (``sample.reference``: upright, moving at the design speed v). The gain is
+in the header as a column-major initialiser (``SEGWAY_K``); the step is CasADi's code generation of the law
+(``controllers.linear_feedback``) and the loop's input rule (``sample.input_rule``: the clip at the bounds); the
+closed loop is the simulator's own sample (``sample.Loop.export_function``) on the recorded road.
 """
 
 from __future__ import annotations
@@ -12,14 +13,15 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from ..controllers import start_state
+from ..controllers import Run
+from ..loop import road_table
 from ..lqr import LQRDesign, design_dlqr, design_lqr
 from ..problem import Problem
 from ..road import Road
-from ..simulate import plant_step
+from ..sample import build_loop, input_rule, reference
 from .codegen import ExportMeta, export_c
 
-__all__ = ["export_lqr", "lqr_step_function", "lqr_loop_function", "u_max"]
+__all__ = ["export_lqr", "lqr_step_function", "u_max"]
 
 STATE_DOC = "state [x, y, theta, xdot, ydot, thetadot] (m, m, rad, m/s, m/s, rad/s)"
 
@@ -30,21 +32,13 @@ def u_max(problem: Problem) -> np.ndarray:
 
 
 def lqr_step_function(problem: Problem, design: LQRDesign) -> ca.Function:
-    """``lqr_step(t, x[6]) -> u[2]``: the design's feedback saturated at the problem's bounds."""
+    """``lqr_step(t, x[6]) -> u[2]``: the design's feedback at x_ref(t) (its speed), clipped at the bounds."""
     ctrl = design.controller()
-    lim = u_max(problem)
     t = ca.SX.sym("t")
     x = ca.SX.sym("x", 6)
-    u = ca.fmin(ca.fmax(ctrl.fn(t, x, ctrl.c), -lim), lim)
+    u_raw = ctrl.fn(x, reference(t, float(design.speed)), ctrl.c)
+    u = input_rule(problem)(u_raw, ca.DM.zeros(2), ca.DM.zeros(2), 0)[0]
     return ca.Function("lqr_step", [t, x], [u], ["t", "x"], ["u"])
-
-
-def lqr_loop_function(step: ca.Function, plant: ca.Function, dt: float) -> ca.Function:
-    """``lqr_loop(z = x[6], k) -> (z_next, y = [x; u])``: sample k at t = k dt [s] of the closed loop."""
-    z = ca.SX.sym("z", 6)
-    k = ca.SX.sym("k")
-    u = step(k * dt, z)
-    return ca.Function("lqr_loop", [z, k], [plant(z, u), ca.vertcat(z, u)], ["z", "k"], ["z_next", "y"])
 
 
 def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road | None = None, n_sub: int = 1,
@@ -82,8 +76,11 @@ def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road
         design = design_dlqr(problem, dt, speed) if discrete else design_lqr(problem, speed)
     road = Road.flat(100.0) if road is None else road
     step = lqr_step_function(problem, design)
-    plant = plant_step(problem, road, dt / n_sub, n_sub, contact=contact, jit=False)
-    loop = lqr_loop_function(step, plant, dt)
+    tab = road_table([road])
+    run = Run(speed=float(design.speed), theta0=float(theta0))
+    sample = build_loop(problem, design.controller().loop_controller(), capacity=tab.capacity, plant_dt=dt / n_sub,
+                        n_steps=n_sub, contact=contact, jit=False)
+    loop = sample.export_function(tab, run, name="lqr_loop")
     lim = u_max(problem)
     meta = ExportMeta(
         dt=dt, u_max=tuple(lim),
@@ -93,12 +90,12 @@ def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road
                      "s0 = SEGWAY_S0, v = SEGWAY_SPEED, u_ref = SEGWAY_U_REF, K = SEGWAY_K (2 x 6)."),
         docs={"t": "time since the reference started at s0 [s]", "x": STATE_DOC,
               "u": "inputs [tau, tau_w] [N m], saturated at the bounds",
-              "z": STATE_DOC, "k": "sample index; t = k SEGWAY_DT",
-              "z_next": "state one sample later (plant: RK4 on the switching contact over the recorded road)",
-              "y": "[x_k (6); u_k (2)]: the state at the sample and the input applied over it"},
+              "z": "loop state [x (6), alive, u_last (2), u_pending (2)] (segway_ocp.sample)",
+              "k": "sample index; t = k SEGWAY_DT",
+              "z_next": "loop state one sample later (plant: RK4 over the recorded road; guards)",
+              "y": "[x_(k+1) (6); u_k (2)]: the state after the sample and the input applied over it"},
         constants={"K": design.K, "SPEED": float(design.speed), "S0": 0.0, "U_REF": np.zeros(2),
                    "N_SUB": int(n_sub)},
-        loop_doc=f"z = x (6); the plant integrates {n_sub} RK4 step(s) of {dt / n_sub:g} s per sample on road "
-                 f"{road.label!r}; start from the state [0, 0, theta0, v, 0, 0] = start_state(v, theta0).")
-    return export_c(step, out_dir, meta=meta, loop=loop, z0=start_state(speed, theta0),
-                    samples=int(round(duration / dt)))
+        loop_doc=f"z = the simulator's loop state; the plant integrates {n_sub} RK4 step(s) of {dt / n_sub:g} s "
+                 f"per sample on road {road.label!r}; start from [0, 0, theta0, v, 0, 0] = start_state(v, theta0).")
+    return export_c(step, out_dir, meta=meta, loop=loop, z0=sample.start(run), samples=int(round(duration / dt)))

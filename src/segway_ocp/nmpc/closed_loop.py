@@ -32,14 +32,16 @@ __all__ = ["run_nmpc", "closed_loop_cost", "quality_metrics", "nmpc_loop"]
 _PLAN_RECORD_MAX = 1_000_000  # plan entries recorded per run at most (8 MB); longer runs record none
 
 
-def nmpc_loop(nm: NMPC, capacity: int, plant_dt: float = 1e-3, *, name: str = "nmpc", on_compile=None):
-    """The closed loop (``sample.Loop``) of the NMPC ``nm`` on road tables of ``capacity`` (built once per graph)."""
+def nmpc_loop(nm: NMPC, capacity: int, plant_dt: float = 1e-3, *, name: str = "nmpc", on_compile=None,
+              jit: bool | None = None):
+    """The closed loop (``sample.Loop``) of the NMPC ``nm`` on road tables of ``capacity``, the plant's RK4 step
+    ``plant_dt`` [s] (built once per graph; compiled when ``jit``, default the NMPC's ``options.jit``)."""
     n_plant = int(round(nm.dt / plant_dt))
     if n_plant < 1 or abs(n_plant * plant_dt - nm.dt) > 1e-9 * nm.dt:
         raise ValueError(f"plant_dt = {plant_dt!r} is not allowed; the sample time {nm.dt:g} s must be a whole "
                          "number of plant steps")
     return build_loop(nm.problem, nmpc_controller(nm, name=name), capacity=capacity, plant_dt=plant_dt,
-                      n_steps=n_plant, jit=nm.options.jit, on_compile=on_compile)
+                      n_steps=n_plant, jit=nm.options.jit if jit is None else jit, on_compile=on_compile)
 
 
 def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.0, x0=None, mode: str = "rti",

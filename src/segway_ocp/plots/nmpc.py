@@ -14,12 +14,12 @@ from .common import STYLE, fell_note, plt, run_title, save_figure
 
 __all__ = ["plot_nmpc", "build_nmpc_figures"]
 
-_SUFFIXES = ("states", "torques", "preview", "solve_ms")
+_SUFFIXES = ("states", "torques", "preview", "times")
 
 
 def build_nmpc_figures(res, road, *, nmpc=None) -> dict:
     """The four figures of ``plot_nmpc``, not saved: ``{"states": Figure, "torques": ..., "preview": ...,
-    "solve_ms": ...}``.
+    "times": ...}``.
 
     Parameters
     ----------
@@ -32,11 +32,11 @@ def build_nmpc_figures(res, road, *, nmpc=None) -> dict:
         The controller (horizon and sample time draw the previewed road).
     """
     return {"states": _states(res), "torques": _torques(res), "preview": _preview(res, road, nmpc),
-            "solve_ms": _solve_times(res)}
+            "times": _solve_times(res)}
 
 
 def plot_nmpc(res, road, stem, *, nmpc=None) -> list:
-    """PNGs of a run: ``<stem>_states.png``, ``_torques.png``, ``_preview.png``, ``_solve_ms.png``.
+    """PNGs of a run: ``<stem>_states.png``, ``_torques.png``, ``_preview.png``, ``_times.png``.
 
     Parameters
     ----------
@@ -129,7 +129,8 @@ def _preview(res, road, nmpc):
 def _solve_times(res):
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(figsize=(7.5, 3.8))
-        ms = res.extra.get("solve_ms", np.zeros(0))
+        solve = "solve_ms" in res.extra  # IPOPT's solves are timed; a compiled sample as a whole (step_ms)
+        ms = np.asarray(res.extra.get("solve_ms", res.extra.get("step_ms", np.zeros(0))), dtype=float)
         ms = ms[1:] if ms.size > 1 else ms
         if ms.size:
             ax.hist(ms, bins=np.geomspace(max(ms.min(), 1e-6), max(ms.max(), 2e-6), 61), color="C0")
@@ -139,7 +140,8 @@ def _solve_times(res):
             ax.set_xscale("log")
             ax.legend(loc="upper right")
         dt_ms = 1e3 * res.config.get("sample_s", 0)
-        ax.set_xlabel(f"solve time per sample [ms] (sample time {dt_ms:g} ms)")
+        what = "solve time" if solve else "time of the whole sample (preview, solve, checks, plant)"
+        ax.set_xlabel(f"{what} [ms] (sample time {dt_ms:g} ms)")
         ax.set_ylabel("samples [1]")
         fig.suptitle(run_title(res.config, "solve times"))
         fig.tight_layout()

@@ -40,14 +40,14 @@ from typing import Callable, Sequence
 import casadi as ca
 import numpy as np
 
-from ._casadi import dense_call, jit_options
-from ._cvodes import EVENT_CAP, CvodesSampler
-from .controllers import Run, batch_runs, loop_controller
-from .loop import road_table
-from .problem import Problem
-from .results import RunStatus, SimResult
-from .road import Road
-from .sample import NX, NU, THETA, LoopBatch, assemble, build_loop, guard_rule, input_rule, reference, samples_of, \
+from .._casadi import dense_call, jit_options
+from .._cvodes import EVENT_CAP, CvodesSampler
+from ..controllers import Run, batch_runs, loop_controller
+from ..loop import road_table
+from ..problem import Problem
+from ..results import RunStatus, SimResult
+from ..road import Road
+from ..sample import NX, NU, THETA, LoopBatch, assemble, build_loop, guard_rule, input_rule, reference, samples_of, \
     plant_steps, tyre_force
 
 __all__ = ["simulate", "simulate_batch", "batch_runs", "plant_step", "check_run_length", "INTEGRATORS",
@@ -272,12 +272,11 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
     return [assemble(loop, tab, b, i, duration, {"integrator": "rk4"}) for i in range(len(runs))]
 
 
-def plant_step(problem: Problem, road: Road, dt: float, n_sub: int = 1, *, contact: str = "switching",
-               jit: bool = True) -> ca.Function:
+def plant_step(problem: Problem, road: Road, dt: float, n_sub: int = 1, *,
+               contact: str = "switching") -> ca.Function:
     """The closed loop's plant over one held-input sample on ``road``: ``(x0[6] SI, u[2] N m) -> xf[6]``.
 
-    ``n_sub`` RK4 steps of ``dt`` [s] (``sample.plant_steps``, the road's table embedded); ``jit`` is accepted
-    for symmetry and unused (the Function is small).
+    ``n_sub`` RK4 steps of ``dt`` [s] (``sample.plant_steps``, the road's table embedded), on CasADi's VM.
     """
     tab = road_table([road])
     x0, u = ca.MX.sym("x0", NX), ca.MX.sym("u", NU)
