@@ -15,6 +15,7 @@ import dataclasses
 import math
 from typing import Callable, Sequence
 
+import casadi as ca
 import numpy as np
 
 from ..controllers import Run
@@ -22,7 +23,7 @@ from ..loop import road_table
 from ..problem import Problem
 from ..results import SimResult
 from ..road import Road
-from ..sample import S_BASE, assemble, build_loop
+from ..sample import S_BASE, assemble, build_loop, reference
 from .build import NMPC, build_nmpc
 from .controller import nmpc_controller
 from .ocp import stage_cost
@@ -176,8 +177,8 @@ def closed_loop_cost(res: SimResult, problem: Problem, *, speed: float | None = 
     if n < 1:
         return 0.0
     h = float(res.t[1] - res.t[0])
-    xr = np.zeros((6, n))
-    xr[0], xr[3] = v * res.t[:n], v
+    t = ca.SX.sym("t")
+    xr = np.asarray(ca.Function("x_ref", [t], [reference(t, v)]).map(n)(res.t[None, :n]))
     u = res.u[:, :n]
     up = np.hstack([np.zeros((2, 1)), u[:, :-1]])
     ell = np.asarray(stage_cost(problem).map(n)(res.x[:, :n], up, u, xr)).ravel()
