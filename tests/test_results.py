@@ -4,15 +4,20 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import stat
+import subprocess
+import sys
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from segway_ocp import Road
 from segway_ocp.plots import plt, save_figure
-from segway_ocp.results import (RunStatus, json_safe, load_result, save_result, strict_json, write_atomic,
-                                write_json_atomic, write_text_atomic)
+from segway_ocp.results import (RunStatus, json_safe, load_result, save_result, strict_json, temporary_name,
+                                temporary_owner, write_atomic, write_json_atomic, write_text_atomic, writer_id)
 from segway_ocp.simulate import simulate
 
 from .problems import transporter
@@ -50,6 +55,35 @@ def test_atomic_writer_leaves_nothing_behind_on_failure_or_interrupt(tmp_path):
         assert list(tmp_path.iterdir()) == []
     write_text_atomic(target, "done\n")
     assert target.read_text() == "done\n" and [p.name for p in tmp_path.iterdir()] == ["out.txt"]
+
+
+_UMASK_PROBE = """
+import os, sys
+os.umask(int(sys.argv[2], 8))
+from segway_ocp.results import write_atomic, write_text_atomic
+write_text_atomic(sys.argv[1] + "/a.txt", "a")
+write_atomic(sys.argv[1] + "/b.bin", lambda name: open(name, "wb").write(b"b"), by_name=True)
+"""
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_written_files_get_the_processs_umask(tmp_path, umask):
+    """The kernel applies the writer's umask (a new file's mode is 0666 & ~umask), nothing toggles it."""
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
+    subprocess.run([sys.executable, "-c", _UMASK_PROBE, str(tmp_path), oct(umask)], env=env, check=True,
+                   timeout=120)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.bin"]
+    for name, content in (("a.txt", b"a"), ("b.bin", b"b")):
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == 0o666 & ~umask
+        assert (tmp_path / name).read_bytes() == content
+
+
+def test_temporary_names_say_whose_they_are(tmp_path):
+    a, b = temporary_name(tmp_path / "x.nc"), temporary_name(tmp_path / "x.nc")
+    assert a != b and a.parent == tmp_path and a.name.startswith(".x.nc.") and a.suffix == ".tmp"
+    assert temporary_owner(a.name) == writer_id() == (writer_id()[0], os.getpid())
+    assert "." not in writer_id()[0]  # a dotted host name would break the name's fields
+    assert temporary_owner("x.nc") is None and temporary_owner(".x.nc.host.pid.abc.tmp") is None
 
 
 def test_two_writers_into_one_folder_do_not_collide(tmp_path):

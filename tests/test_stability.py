@@ -9,7 +9,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -22,6 +21,7 @@ import numpy as np
 import pytest
 
 from segway_ocp import Road
+from segway_ocp.results import writer_id
 from segway_ocp.road import class_table
 from segway_ocp import simulate as sim
 from segway_ocp.analysis import checkpoints as ck
@@ -532,7 +532,7 @@ def test_stale_temporaries_of_killed_writers_are_removed(tmp_path):
     folder.mkdir()
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    host = socket.gethostname()
+    host = writer_id()[0]  # as temporary names carry it
     stale = folder / f".A_10.0kmh.nc.{host}.{dead.pid}.k3j4.tmp"
     live = folder / f".A_25.0kmh.nc.{host}.{os.getpid()}.x9y8.tmp"
     for f in (stale, live):

@@ -8,10 +8,9 @@ Public API (SPEC section 4)::
     from segway_ocp import load_problem, ode, energy, Road
 """
 
+from ._version import __version__
 from .model import energy, ode
 from .problem import Problem, ProblemError, load_problem
 from .road import Road, RoadError
-
-__version__ = "0.1.0"
 
 __all__ = ["__version__", "load_problem", "Problem", "ProblemError", "ode", "energy", "Road", "RoadError"]

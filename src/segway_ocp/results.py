@@ -2,8 +2,8 @@
 
 - ``RunStatus``: how a run ended, an enum whose members carry their message (as diffrax's ``RESULTS``).
 - ``write_atomic``: THE atomic writer (a uniquely named temporary file in the target folder, then a rename);
-  figures, npz, JSON and text all go through it, so two runs writing into one folder never collide and an
-  interrupted write leaves no partial file.
+  figures, npz, JSON, text, NetCDF checkpoints and the compiled libraries all go through it, so two runs
+  writing into one folder never collide and an interrupted write leaves no partial file.
 - ``strict_json``: JSON text without NaN or Infinity (non-finite numbers become null).
 """
 
@@ -15,18 +15,21 @@ import json
 import math
 import os
 import platform
-import tempfile
+import secrets
+import socket
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Callable
+from typing import Callable
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .model import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 
 __all__ = ["RunStatus", "SimResult", "closed_loop_record", "save_result", "load_result", "write_atomic",
-           "write_json_atomic", "write_text_atomic", "strict_json", "json_safe", "versions"]
+           "write_json_atomic", "write_text_atomic", "temporary_name", "temporary_owner", "writer_id",
+           "strict_json",
+           "json_safe", "versions"]
 
 STATE_LABELS = ("x [m]", "y [m]", "theta [rad]", "xdot [m/s]", "ydot [m/s]", "thetadot [rad/s]")
 INPUT_LABELS = ("tau [N m]", "tau_w [N m]")
@@ -208,18 +211,49 @@ def versions() -> dict:
     return out
 
 
-def write_atomic(path, write: Callable[[BinaryIO], None]) -> Path:
-    """Write ``path`` atomically: ``write(fh)`` fills a uniquely named temporary file, then it is renamed.
+def writer_id() -> tuple[str, int]:
+    """``(host, pid)`` of this process as temporary names carry them (the host name with '.' as '-')."""
+    return socket.gethostname().replace(".", "-") or "host", os.getpid()
 
-    The temporary file (``.<name>.<random>.tmp`` in the same folder) is removed if writing fails or is
-    interrupted (KeyboardInterrupt included), so neither a partial file nor a stale temporary stays behind.
+
+def temporary_name(path) -> Path:
+    """A fresh temporary name beside ``path``: ``.<name>.<host>.<pid>.<random>.tmp`` (``writer_id``).
+
+    Host and process id say whose it is (``temporary_owner``): a file left by a killed writer can be told
+    from a live writer's.
+    """
+    path = Path(path)
+    host, pid = writer_id()
+    return path.with_name(f".{path.name}.{host}.{pid}.{secrets.token_hex(4)}.tmp")
+
+
+def temporary_owner(name: str) -> tuple[str, int] | None:
+    """``(host, pid)`` of a ``temporary_name`` file name, or None if ``name`` is not one."""
+    if not (name.startswith(".") and name.endswith(".tmp")):
+        return None
+    parts = name[1:-len(".tmp")].rsplit(".", 3)  # name, host, pid, random
+    if len(parts) != 4 or not parts[2].isdigit():
+        return None
+    return parts[1], int(parts[2])
+
+
+def write_atomic(path, write: Callable, *, by_name: bool = False) -> Path:
+    """Write ``path`` atomically: ``write`` fills a uniquely named temporary file, which is then renamed.
+
+    The temporary file (``temporary_name``, in the same folder) is created with ``O_EXCL`` and mode 0666, so
+    the process's umask applies as to any new file; it is removed if writing fails or is interrupted
+    (KeyboardInterrupt included), so neither a partial file nor a stale temporary stays behind.
 
     Parameters
     ----------
     path : path-like
         The file to write (its folder is created).
     write : callable
-        ``write(fh)`` writes the content to the binary file object ``fh``.
+        ``write(fh)`` writes the content to the binary file object ``fh``; with ``by_name``, ``write(name)``
+        writes the (existing, empty) temporary file by its name (str), for writers that open files
+        themselves (NetCDF, a compiler's output copied in).
+    by_name : bool
+        Pass the temporary file's name instead of an open file object.
 
     Returns
     -------
@@ -228,22 +262,25 @@ def write_atomic(path, write: Callable[[BinaryIO], None]) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    while True:
+        tmp = temporary_name(path)
+        try:
+            fd = os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+            break
+        except FileExistsError:  # pragma: no cover - 32 random bits taken by this same process
+            continue
     try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; results are ordinary files
+        if by_name:
+            os.close(fd)
+            write(str(tmp))
+        else:
+            with os.fdopen(fd, "wb") as fh:
+                write(fh)
         os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        tmp.unlink(missing_ok=True)
         raise
     return path
-
-
-_atomic_write = write_atomic  # the old private name
 
 
 def write_text_atomic(path, text: str) -> Path:

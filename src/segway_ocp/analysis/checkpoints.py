@@ -18,23 +18,22 @@ code), and the caller recomputes the cell. A checkpoint is never read as data un
 
 Writes
 ------
-Atomic: a hidden temporary file ``.<name>.<host>.<pid>.<random>.tmp`` in the same folder, renamed over the
-target. An interrupted write removes its temporary file; one left by a killed process is removed by
-``clean_stale_temporaries`` (on this host: when its process is gone; from other hosts: after an hour).
+Atomic (``results.write_atomic``): a hidden temporary file ``.<name>.<host>.<pid>.<random>.tmp`` in the same
+folder, renamed over the target. An interrupted write removes its temporary file; one left by a killed
+process is removed by ``clean_stale_temporaries`` (on this host: when its process is gone; from other hosts: after an hour).
 """
 
 from __future__ import annotations
 
 import importlib.util
 import os
-import socket
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from .._casadi import digest
+from ..results import temporary_owner, write_atomic, writer_id
 
 __all__ = ["FORMAT", "ENGINE", "code_digest", "cell_path", "write_netcdf_atomic", "save_cell", "load_cell",
            "clean_stale_temporaries", "load_map"]
@@ -78,32 +77,12 @@ def cell_path(folder: Path, road_class: str, speed_kmh: float) -> Path:
 # atomic writes and their temporaries
 
 
-def _temporary(path: Path) -> str:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{socket.gethostname()}.{os.getpid()}.",
-                               suffix=".tmp")
-    os.close(fd)
-    return tmp
-
-
 def write_netcdf_atomic(ds, path) -> None:
-    """Write ``ds`` to ``path`` through a temporary file and a rename: a reader never sees a partial file.
+    """Write ``ds`` to ``path`` as NetCDF through ``results.write_atomic``: a reader never sees a partial file.
 
     The temporary file is removed whatever interrupts the write (an exception, KeyboardInterrupt).
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = None
-    try:
-        tmp = _temporary(path)
-        ds.to_netcdf(tmp, engine=ENGINE)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; give it the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if tmp is not None and os.path.lexists(tmp):
-            os.unlink(tmp)
-        raise
+    write_atomic(path, lambda tmp: ds.to_netcdf(tmp, engine=ENGINE), by_name=True)
 
 
 def _pid_alive(pid: int) -> bool:
@@ -119,10 +98,10 @@ def _pid_alive(pid: int) -> bool:
 def remove_own_temporaries(folder) -> list[Path]:
     """Remove this process's temporary files under ``folder`` (after an interrupt cut a write short)."""
     folder = Path(folder)
-    mine = f".{socket.gethostname()}.{os.getpid()}."
+    me = writer_id()
     removed = []
     for f in (folder.rglob(".*.tmp") if folder.is_dir() else ()):
-        if mine in f.name and f.is_file():
+        if temporary_owner(f.name) == me and f.is_file():
             f.unlink(missing_ok=True)
             removed.append(f)
     return removed
@@ -137,15 +116,15 @@ def clean_stale_temporaries(folder) -> list[Path]:
     folder = Path(folder)
     if not folder.is_dir():
         return []
-    host = socket.gethostname()
+    host = writer_id()[0]
     removed = []
     for f in folder.glob(".*.tmp"):
-        parts = f.name[1:-len(".tmp")].rsplit(".", 3)  # name, host, pid, random
-        if len(parts) != 4 or not parts[2].isdigit():
+        owner = temporary_owner(f.name)
+        if owner is None:
             continue
         try:
-            if parts[1] == host:
-                stale = not _pid_alive(int(parts[2]))
+            if owner[0] == host:
+                stale = not _pid_alive(owner[1])
             else:
                 stale = time.time() - f.stat().st_mtime > STALE_AFTER_S
             if stale and f.is_file():
