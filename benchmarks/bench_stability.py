@@ -54,18 +54,9 @@ def _mark(value: float, goal: float, higher: bool = True) -> str:
 
 def _forget() -> None:
     """Empty the in-memory caches of compiled code, roads and designs (a cold start in this process)."""
-    import importlib
+    import segway_ocp
 
-    for mod, names in (("segway_ocp.nmpc.compiled_loop", ("_LOOPS",)), ("segway_ocp.loop", ("_CHUNKS",)),
-                       ("segway_ocp.nmpc.build", ("_BUILT",)), ("segway_ocp.simulate", ("_CHUNKS",)),
-                       ("segway_ocp.analysis.stability", ("_ROADS", "_TABLES", "_GAINS")),
-                       ("segway_ocp.analysis.stability_loop", ("_REPLAYS", "_CONTACT")),
-                       ("segway_ocp.analysis.stability_nmpc", ("_NMPCS",))):
-        m = importlib.import_module(mod)
-        for n in names:
-            cache = getattr(m, n, None)
-            if cache is not None and hasattr(cache, "clear"):
-                cache.clear()
+    segway_ocp.clear_caches()
 
 
 @contextlib.contextmanager

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
+import segway_ocp
 from segway_ocp import Road
 from segway_ocp.analysis.bifurcation import bifurcation_peaks, distinct_values, local_maxima, speed_sweep_peaks
 from segway_ocp.analysis.kde import gaussian_kernel, kde, kde_waterfall, silverman_bandwidth, triangular_kernel
@@ -14,7 +15,6 @@ from segway_ocp.analysis.lorenz84 import (LORENZ84_CLASSICAL, lorenz63, lorenz84
                                           table1_parameters)
 from segway_ocp.analysis.lyapunov import lyapunov_exponents
 from segway_ocp.analysis.spectra import amplitude_spectrum, road_temporal_frequency
-from segway_ocp.analysis import lyapunov
 from segway_ocp.analysis.closed_loop import (closed_loop_field, closed_loop_jacobian, closed_loop_lyapunov,
                                              default_controller_factory)
 from segway_ocp.analysis.stability_indicator import (energy_rate_function, growth_rate, perturbation_energy,
@@ -461,14 +461,19 @@ def test_speed_sweep_finds_no_sustained_pitch():
 
 def test_tangent_steps_are_kept_in_one_bounded_cache():
     # compiled tangent steps cost a gcc run each: reused for the same field and step, at most 8 kept
-    lyapunov._STEPS.clear()
+    # seen and reset through the public calls (segway_ocp.caches, segway_ocp.clear_caches)
+    name = "segway_ocp.analysis.lyapunov._STEPS"
+    segway_ocp.clear_caches()
+    assert segway_ocp.caches()[name] == {"size": 8, "len": 0, "where": "memory"}
     kw = dict(t_transient=0.0, t_total=0.2, renorm_every=5)
     for dt in (0.01, 0.01, 0.02):
         lyapunov_exponents(lorenz63(), [1.0, 1.0, 1.0], dt=dt, **kw)
-    assert len(lyapunov._STEPS) == 2
+    assert segway_ocp.caches()[name]["len"] == 2
     for i in range(10):
         lyapunov_exponents(lorenz63(), [1.0, 1.0, 1.0], dt=0.001 * (i + 1), **kw)
-    assert len(lyapunov._STEPS) == 8
+    assert segway_ocp.caches()[name]["len"] == 8
+    segway_ocp.clear_caches()
+    assert segway_ocp.caches()[name]["len"] == 0
 
 
 def test_default_controller_is_the_lqr_of_each_speed():

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import segway_ocp
 from segway_ocp.results import load_result
 
 JOBS = ("simulate", "linear", "lqr", "nmpc", "paper", "stability")
@@ -239,18 +240,15 @@ def test_failed_jit_build_is_reported(tmp_path, capsys, monkeypatch):
     # the road-table path builds through loop.compile_entries: a failed gcc gives the Functions uncompiled
     monkeypatch.setattr(loop, "compile_entries", lambda fns, **kw: (list(fns), False, [None] * len(fns)))
     monkeypatch.setattr(sim, "jit_options", lambda jit=True: {"jit": True})  # as if a compiler were there
-    sim._CHUNKS.clear()
-    loop._CHUNKS.clear()
+    segway_ocp.clear_caches()  # built afresh by the patched builders (in memory only: the disk stays)
     argv = FAST["simulate"] + ["--out", str(tmp_path)]
     assert job_main("simulate")(argv + ["--json"]) == 0
     assert _last_json(capsys)["compiled"] is False
-    sim._CHUNKS.clear()
-    loop._CHUNKS.clear()
+    segway_ocp.clear_caches()
     assert job_main("simulate")(argv) == 0
     out, err = capsys.readouterr()
-    loop._CHUNKS.clear()
+    segway_ocp.clear_caches()  # no VM-only chunk left for the tests after this one
     assert "CasADi VM" in out and "JIT build failed" in err
-    sim._CHUNKS.clear()
 
 
 def test_simulate_over_an_obstacle(tmp_path, capsys):

@@ -7,6 +7,8 @@ One test per rule and module, so a failure names the module:
   ``sys.modules``);
 - the package's import graph has no cycle (imports inside functions count; a ``if __name__ == "__main__":``
   block, which only runs the command line, does not);
+- no module outside ``cli/`` changes process-wide state: no ``os.chdir``, ``os.umask``, ``signal.signal``,
+  ``sys.unraisablehook`` / ``sys.excepthook`` assignment;
 - no function over ``MAX_FUNCTION_LINES`` lines, no module over ``MAX_MODULE_LINES``;
 - every public function, class and method has a docstring; a public function that takes physical quantities
   names their units. The checkable rule: if a parameter is annotated ``float`` (or ``float | None``) or has a
@@ -111,6 +113,10 @@ def _graph() -> dict[str, set[str]]:
             for name in MODULES}
 
 
+def _is_cli(name: str) -> bool:
+    return name == "segway_ocp.cli" or name.startswith("segway_ocp.cli.")
+
+
 def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     """Strongly connected components with more than one module (Tarjan)."""
     index, low, on, stack, out = {}, {}, set(), [], []
@@ -182,6 +188,34 @@ def test_matplotlib_only_in_plots_and_argparse_only_in_cli(name):
 def test_no_import_cycle():
     cycles = _cycles(_graph())
     assert not cycles, "import cycles: " + "; ".join(" <-> ".join(c) for c in cycles)
+
+
+#: calls that change state of the whole process (its working folder, file mode mask, signal handlers, hooks)
+PROCESS_GLOBAL = {("os", "chdir"), ("os", "fchdir"), ("os", "umask"), ("signal", "signal"),
+                  ("sys", "unraisablehook"), ("sys", "excepthook")}
+
+
+def _process_global(tree: ast.Module) -> list[str]:
+    """``module.name`` of every call or assignment in ``tree`` that touches ``PROCESS_GLOBAL``."""
+    out = []
+    for node in ast.walk(tree):
+        targets = [node.func] if isinstance(node, ast.Call) else (node.targets if isinstance(node, ast.Assign) else [])
+        for t in targets:
+            if isinstance(t, ast.Attribute) and isinstance(t.value, ast.Name) and (t.value.id, t.attr) in PROCESS_GLOBAL:
+                out.append(f"{t.value.id}.{t.attr} (line {t.lineno})")
+    return sorted(out, key=lambda text: int(text.rsplit(" ", 1)[1][:-1]))  # in line order
+
+
+@pytest.mark.parametrize("name", sorted(n for n in MODULES if not _is_cli(n)))
+def test_no_process_global_state_outside_cli(name):
+    """No chdir, umask, signal handler or hook swapped by the library (threads run while it builds and writes)."""
+    found = _process_global(_tree(name))
+    assert not found, f"{name} changes process-wide state: {', '.join(found)} (only cli/ may handle signals)"
+
+
+def test_the_process_global_check_sees_calls_and_hooks():
+    tree = ast.parse("import os, sys\ndef f():\n    os.umask(0)\n    sys.unraisablehook = print\n")
+    assert _process_global(tree) == ["os.umask (line 3)", "sys.unraisablehook (line 4)"]
 
 
 def test_the_graph_sees_imports_inside_functions():

@@ -1,71 +1,67 @@
-"""CasADi plumbing shared by every job: JIT compilation, buffered calls, C entry points, one bounded cache, one RK4.
+"""CasADi plumbing shared by every job: compilation, buffered calls, C entry points, the caches, one RK4.
 
-Nothing here knows the vehicle. ``compiled_function`` JIT-compiles with gcc when it can and says whether it did
+Nothing here knows the vehicle. ``compiled_function`` compiles with gcc when it can and says whether it did
 (``compiled``); callers report that flag (SPEC section 6 key ``compiled``), never hide it.
+
+No process-wide state is changed: gcc runs in a temporary folder named on its command line (the working folder
+stays), no signal handler or hook is installed (a front end does that: ``cli.common.noted_interrupts``), and
+files are written by ``results.write_atomic``. A Ctrl-C that reaches gcc first stops the build with
+KeyboardInterrupt, never with a silent fallback to the virtual machine.
+
+Caches: every ``BoundedCache`` registers itself by name; ``caches()`` lists them with the folder of compiled
+libraries kept between processes (``cache_dir()``), ``clear_caches()`` empties them (``segway_ocp.caches``,
+``segway_ocp.clear_caches``).
 """
 
 from __future__ import annotations
 
 import collections
-import contextlib
 import ctypes
 import hashlib
+import linecache
 import os
+import re
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import threading
+import weakref
 from pathlib import Path
 from typing import Callable, Hashable
 
 import casadi as ca
 import numpy as np
 
+from .results import write_atomic
+
 __all__ = ["jit_options", "compiled_function", "rk4", "usable_cores", "dense_call", "digest", "BoundedCache",
-           "cache_dir", "compile_library", "compile_entries", "CEntry", "LIBRARY_CFLAGS", "noted_interrupts",
-           "check_interrupt"]
+           "caches", "clear_caches", "cache_dir", "compile_library", "compile_entries", "CEntry", "LIBRARY_CFLAGS",
+           "JIT_CFLAGS", "INTERRUPT", "check_interrupt"]
 
 LIBRARY_CFLAGS = ("-O2", "-march=native", "-shared", "-fPIC")
+JIT_CFLAGS = ("-O3", "-march=native", "-shared", "-fPIC")  #: ``compiled_function``'s gcc flags
 
 
 def jit_options(jit: bool = True) -> dict:
-    """Options that JIT-compile a CasADi Function with gcc, or {} when asked not to or no gcc is found."""
+    """How ``compiled_function`` compiles: ``{"compiler": "gcc", "flags": [...]}``, or {} when asked not to or no
+    gcc is found (so ``bool(jit_options())`` says whether a build will be tried)."""
     if not jit or shutil.which("gcc") is None:
         return {}
-    return {"jit": True, "compiler": "shell", "jit_cleanup": False, "jit_temp_suffix": True,
-            "jit_name": "segway_ocp_jit",
-            "jit_options": {"compiler": "gcc", "flags": ["-O3", "-march=native"], "verbose": False,
-                            "cleanup": False}}
-
-
-@contextlib.contextmanager
-def _build_dir():
-    """CasADi writes its JIT sources and objects into the working folder: build in a temporary one.
-
-    The shared object is loaded once built, so the folder is emptied right after and removed at exit.
-    """
-    old = os.getcwd()
-    tmp = tempfile.mkdtemp(prefix="segway_ocp_jit_")
-    os.chdir(tmp)
-    try:
-        yield
-    finally:
-        os.chdir(old)
-        shutil.rmtree(tmp, ignore_errors=True)
+    return {"compiler": "gcc", "flags": list(JIT_CFLAGS)}
 
 
 def compiled_function(name, ins, outs, in_names, out_names, jit: bool = True):
-    """A Function, JIT-compiled when possible; falls back to CasADi's virtual machine if compilation fails."""
-    opts = jit_options(jit)
-    if opts:
-        try:
-            with _build_dir():
-                return ca.Function(name, ins, outs, in_names, out_names, opts), True
-        except RuntimeError:
-            pass
-    return ca.Function(name, ins, outs, in_names, out_names), False
+    """A Function, compiled by gcc when possible (``(fn, True)``), else on CasADi's virtual machine (``(fn, False)``).
+
+    The compiled Function is generated into a library of its own (``compile_library`` with ``JIT_CFLAGS``,
+    kept under ``cache_dir()``: a second process skips gcc) and keeps ``name`` and the input and output names.
+    A failed gcc falls back to the virtual machine; a Ctrl-C during gcc raises KeyboardInterrupt.
+    """
+    fn = ca.Function(name, ins, outs, in_names, out_names)
+    (out,), compiled = compile_library([fn], jit=bool(jit_options(jit)), prefix=f"fn_{name}", cflags=JIT_CFLAGS)
+    return out, compiled
 
 
 def rk4(f: ca.Function, dt: float, n_sub: int = 1, name: str = "rk4") -> ca.Function:
@@ -135,35 +131,92 @@ def digest(*parts) -> str:
     return h.hexdigest()
 
 
+_REGISTRY: "weakref.WeakSet[BoundedCache]" = weakref.WeakSet()
+_ASSIGNED = re.compile(r"\s*([A-Za-z_]\w*)\s*(?::[^=]+)?=\s*(?:\w+\.)*BoundedCache\(")
+
+
+def _caller_name(depth: int) -> str:
+    """``<module>.<variable>`` of the ``X = BoundedCache(...)`` line that called (``<module>:<line>`` otherwise)."""
+    frame = sys._getframe(depth)
+    module = frame.f_globals.get("__name__", "?")
+    m = _ASSIGNED.match(linecache.getline(frame.f_code.co_filename, frame.f_lineno))
+    return f"{module}.{m.group(1)}" if m else f"{module}:{frame.f_lineno}"
+
+
 class BoundedCache:
     """A least-recently-used map of at most ``size`` entries (compiled Functions are large: keep few).
 
-    ``get(key, build)`` returns the cached value or stores and returns ``build()``.
+    ``get(key, build)`` returns the cached value or stores and returns ``build()``. Every cache registers itself
+    under ``name`` (by default ``<module>.<variable>`` of the line that made it, e.g.
+    ``segway_ocp.simulate._CHUNKS``) for ``caches()`` and ``clear_caches()``.
     """
 
-    def __init__(self, size: int):
+    def __init__(self, size: int, name: str | None = None):
         if size < 1:
             raise ValueError(f"size = {size!r} is not allowed; expected an integer >= 1")
         self.size = size
+        self.name = name if name is not None else _caller_name(2)
         self._items: collections.OrderedDict = collections.OrderedDict()
+        self._lock = threading.Lock()
+        _REGISTRY.add(self)
 
     def get(self, key: Hashable, build: Callable[[], object]):
         """The value stored under ``key``, or ``build()`` stored (evicting the least recently used) and returned."""
-        if key in self._items:
-            self._items.move_to_end(key)
-            return self._items[key]
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
         value = build()
-        self._items[key] = value
-        while len(self._items) > self.size:
-            self._items.popitem(last=False)
+        with self._lock:
+            self._items[key] = value
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
         return value
 
     def __len__(self) -> int:
         return len(self._items)
 
+    def __repr__(self) -> str:
+        return f"BoundedCache({self.size}, name={self.name!r}) holding {len(self)}"
+
     def clear(self) -> None:
         """Drop every entry."""
-        self._items.clear()
+        with self._lock:
+            self._items.clear()
+
+
+DISK_CACHE = "compiled libraries"  #: the name of the on-disk entry of ``caches()``
+
+
+def caches() -> dict:
+    """Every cache of the package: name -> ``{"size", "len", "where"}``.
+
+    The in-memory ``BoundedCache`` objects (``size`` entries at most, ``len`` held, ``where`` "memory"; two
+    live caches of one name are told apart by ``#2``, ``#3``...), and ``DISK_CACHE``: the compiled libraries
+    kept between processes (``size`` None: unbounded, ``len`` the libraries there, ``where`` ``cache_dir()``).
+    """
+    out = {}
+    for cache in sorted(_REGISTRY, key=lambda c: c.name):
+        name, k = cache.name, 1
+        while name in out:
+            k += 1
+            name = f"{cache.name}#{k}"
+        out[name] = {"size": cache.size, "len": len(cache), "where": "memory"}
+    folder = cache_dir()
+    libs = sorted(folder.glob("*.so")) if folder.is_dir() else []
+    out[DISK_CACHE] = {"size": None, "len": len(libs), "where": str(folder)}
+    return out
+
+
+def clear_caches(*, disk: bool = False) -> None:
+    """Empty every in-memory cache (the next call builds again); with ``disk``, also remove the compiled
+    libraries under ``cache_dir()`` (the next build runs gcc again)."""
+    for cache in list(_REGISTRY):
+        cache.clear()
+    folder = cache_dir()
+    if disk and folder.is_dir():
+        for lib in folder.glob("*.so"):
+            lib.unlink(missing_ok=True)
 
 
 def cache_dir() -> Path:
@@ -232,18 +285,16 @@ def _library(fns, jit, prefix, on_compile, cflags) -> Path | None:
             gen.add(f)
         gen.generate(tmp + os.sep)
         so = Path(tmp) / "segway_lib.so"
-        try:
+        try:  # absolute paths and cwd: gcc's files stay in the temporary folder, the process's cwd is not changed
             run = subprocess.run(["gcc", *cflags, "-o", str(so), str(Path(tmp) / "segway_lib.c"), "-lm"],
-                                 capture_output=True)
+                                 capture_output=True, cwd=tmp)
         except OSError:
             return None
         if run.returncode == -signal.SIGINT:  # Ctrl-C reached gcc first: stop, never fall back to the VM
             raise KeyboardInterrupt
         if run.returncode != 0:
             return None  # the caller reports compiled = False
-        part = lib.with_name(f".{lib.name}.{os.getpid()}.tmp")
-        shutil.copyfile(so, part)
-        os.replace(part, lib)  # atomic: a concurrent build never sees half a library
+        write_atomic(lib, lambda part: shutil.copyfile(so, part), by_name=True)  # never half a library
     return lib
 
 
@@ -316,43 +367,12 @@ class CWorkspace:
 
 
 # Ctrl-C while compiled CasADi code runs: CasADi may turn the KeyboardInterrupt into an error of its own that
-# a caller handles as a failed evaluation, so the interrupt is also remembered here and re-raised at the next
-# check (the job's loop over cells, the end of a job).
-_INTERRUPT = {"seen": False}
-
-
-def _note_interrupt(signum, frame):
-    _INTERRUPT["seen"] = True
-    raise KeyboardInterrupt
-
-
-@contextlib.contextmanager
-def noted_interrupts():
-    """Within the block Ctrl-C raises KeyboardInterrupt as usual and is remembered for ``check_interrupt``.
-
-    Only the main thread can install the handler; elsewhere the block changes nothing.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    _INTERRUPT["seen"] = False
-    old, old_hook = signal.signal(signal.SIGINT, _note_interrupt), sys.unraisablehook
-    sys.unraisablehook = _unraisable
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
-        sys.unraisablehook = old_hook
-
-
-def _unraisable(unraisable) -> None:
-    # a Ctrl-C that lands in a finalizer or weakref callback cannot propagate: it is noted, not printed
-    if isinstance(unraisable.exc_value, KeyboardInterrupt) and _INTERRUPT["seen"]:
-        return
-    sys.__unraisablehook__(unraisable)
+# a caller handles as a failed evaluation. A front end's SIGINT handler (cli.common.noted_interrupts) sets this
+# event; the library only reads it (the job's loop over cells), it never installs a handler.
+INTERRUPT = threading.Event()
 
 
 def check_interrupt() -> None:
-    """Raise KeyboardInterrupt if Ctrl-C came inside ``noted_interrupts`` (even if something swallowed it)."""
-    if _INTERRUPT["seen"]:
+    """Raise KeyboardInterrupt if ``INTERRUPT`` is set (a Ctrl-C noted by the front end, even if swallowed)."""
+    if INTERRUPT.is_set():
         raise KeyboardInterrupt

@@ -21,17 +21,20 @@ Every job's ``main`` follows the same steps::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import gc
 import math
 import os
 import re
+import signal
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
 
-from .._casadi import check_interrupt, noted_interrupts
+from .._casadi import INTERRUPT, check_interrupt
 from ..controllers import pd_balance, start_state
 from ..lqr import lqr_controller
 from ..plots import plot_run
@@ -44,7 +47,7 @@ __all__ = ["UsageError", "ArgParser", "add_common", "parse", "fail", "resolve_pr
            "add_dt", "check_dt", "check_theta0", "check_run_length", "check_out", "initial_state",
            "make_controller", "Progress", "out_dir", "output_stem", "job_main", "finish", "print_table",
            "print_json", "status_line", "CONTROLLERS", "DEFAULT_CONTROLLER", "MAX_ROAD_LENGTH", "EXIT_USAGE",
-           "EXIT_INTERRUPTED"]
+           "EXIT_INTERRUPTED", "noted_interrupts"]
 
 CONTROLLERS = ("lqr", "pd", "open")  #: names accepted by ``--controller`` of simulate
 DEFAULT_CONTROLLER = "lqr"  #: simulate's default feedback law
@@ -138,6 +141,40 @@ def quiet_finalizers() -> None:
     their "Exception ignored" tracebacks would break the one-line message, so they are not printed."""
     sys.unraisablehook = lambda unraisable: None
     gc.collect()
+
+
+def _note_interrupt(signum, frame):
+    INTERRUPT.set()
+    raise KeyboardInterrupt
+
+
+def _unraisable(unraisable) -> None:
+    # a Ctrl-C that lands in a finalizer or weakref callback cannot propagate: it is noted, not printed
+    if isinstance(unraisable.exc_value, KeyboardInterrupt) and INTERRUPT.is_set():
+        return
+    sys.__unraisablehook__(unraisable)
+
+
+@contextlib.contextmanager
+def noted_interrupts():
+    """Within the block Ctrl-C raises KeyboardInterrupt as usual and is remembered (``_casadi.INTERRUPT``).
+
+    CasADi may turn the KeyboardInterrupt into an error of its own; the library's ``check_interrupt`` (after
+    each cell of a sweep, at the end of a job) raises it again. The job's front end owns the process's signal
+    handling, so this is the only place that installs a SIGINT handler or an unraisable hook; only the main
+    thread can, elsewhere the block changes nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    INTERRUPT.clear()
+    old, old_hook = signal.signal(signal.SIGINT, _note_interrupt), sys.unraisablehook
+    sys.unraisablehook = _unraisable
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+        sys.unraisablehook = old_hook
 
 
 def job_main(prog: str):

@@ -24,7 +24,7 @@ import sys
 
 import numpy as np
 
-from .._casadi import digest, noted_interrupts, usable_cores
+from .._casadi import digest, usable_cores
 from ..analysis import checkpoints
 from ..analysis.stability import CONTROLLERS, SweepSpec, connect, local_client, run_sweep
 from ..analysis.stability_compare import compare_specs, parse_controllers
@@ -297,7 +297,7 @@ def main(argv=None) -> int:
     Exit status: 0 done, 2 bad arguments (one line on stderr), 130 interrupted (Ctrl-C; finished cells stay
     checkpointed).
     """
-    with noted_interrupts():
+    with cli.noted_interrupts():
         return _main(argv)
 
 
