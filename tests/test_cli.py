@@ -152,7 +152,7 @@ def test_interrupt_is_one_line_and_exit_130(job, tmp_path, capsys, monkeypatch):
 def test_python_m_entry_points_run(tmp_path):
     """``python -m segway_ocp.<job>`` reaches the job's command line (a subprocess, as a user runs it)."""
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
-    for job in ("simulate", "linear", "lqr"):
+    for job in JOBS:  # every job, packages and simulate's __main__ block alike
         r = subprocess.run([sys.executable, "-m", f"segway_ocp.{job}", "--help"], capture_output=True, text=True,
                            env=env, timeout=120)
         assert r.returncode == 0 and "usage: python -m segway_ocp." + job in r.stdout, r.stderr

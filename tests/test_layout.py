@@ -5,8 +5,9 @@ One test per rule and module, so a failure names the module:
 - only modules under ``plots/`` import matplotlib, only modules under ``cli/`` import argparse (every import
   counts, also those inside functions; python-control imports matplotlib itself, so the source is read, not
   ``sys.modules``);
-- the package's import graph has no cycle (imports inside functions count; a ``if __name__ == "__main__":``
-  block, which only runs the command line, does not);
+- the package's import graph has no cycle at all (imports inside functions, ``if __name__ == "__main__":``
+  blocks and ``__main__`` modules count); only ``cli/`` and the jobs' ``__main__`` modules import ``cli``,
+  and every job starts one way: ``segway_ocp/<job>/__main__.py`` runs ``cli.<job>.main``;
 - no module outside ``cli/`` changes process-wide state: no ``os.chdir``, ``os.umask``, ``signal.signal``,
   ``sys.unraisablehook`` / ``sys.excepthook`` assignment;
 - no function over ``MAX_FUNCTION_LINES`` lines, no module over ``MAX_MODULE_LINES``;
@@ -108,13 +109,29 @@ def _resolve(name: str, node: ast.ImportFrom | ast.Import) -> set[str]:
     return out
 
 
+#: modules whose ``if __name__ == "__main__":`` block still runs the command line (a circle through cli/), left
+#: for the closed-loop rewrite (issue 18): ``simulate`` becomes a package with a ``__main__`` module as the
+#: other jobs. Their blocks are left out of the graph; ``test_pending_main_blocks_are_still_pending`` fails
+#: once one is gone, so the list cannot outlive them.
+PENDING_MAIN_BLOCKS = {"segway_ocp.simulate"}
+
+
 def _graph() -> dict[str, set[str]]:
-    return {name: set().union(*[_resolve(name, n) for n in _imports(_tree(name), skip_main=True)]) - {name}
-            for name in MODULES}
+    return {name: set().union(*[_resolve(name, n) for n in _imports(_tree(name),
+                                                                    skip_main=name in PENDING_MAIN_BLOCKS)])
+            - {name} for name in MODULES}
 
 
 def _is_cli(name: str) -> bool:
     return name == "segway_ocp.cli" or name.startswith("segway_ocp.cli.")
+
+
+def _jobs() -> tuple[str, ...]:
+    """The jobs ``python -m segway_ocp`` lists (its ``JOBS``), read from the source."""
+    for node in _tree("segway_ocp.__main__").body:
+        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "JOBS" for t in node.targets):
+            return tuple(ast.literal_eval(node.value))
+    raise AssertionError("segway_ocp/__main__.py defines no JOBS")
 
 
 def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -190,6 +207,36 @@ def test_no_import_cycle():
     assert not cycles, "import cycles: " + "; ".join(" <-> ".join(c) for c in cycles)
 
 
+@pytest.mark.parametrize("name", sorted(n for n in MODULES if not _is_cli(n) and not n.endswith(".__main__")))
+def test_only_cli_and_main_modules_import_cli(name):
+    """The library never imports the command line (``__main__`` blocks included): cli/ sits on top."""
+    bad = sorted(t for n in _imports(_tree(name), skip_main=name in PENDING_MAIN_BLOCKS) for t in _resolve(name, n)
+                 if _is_cli(t))
+    assert not bad, f"{name} imports {', '.join(bad)} (only cli/ and the jobs' __main__ modules may)"
+
+
+def test_pending_main_blocks_are_still_pending():
+    for name in PENDING_MAIN_BLOCKS:
+        blocks = [node for node in _tree(name).body if _is_main_block(node)]
+        assert blocks, f"{name} has no __main__ block any more: remove it from PENDING_MAIN_BLOCKS"
+
+
+@pytest.mark.parametrize("job", _jobs())
+def test_every_job_starts_one_way(job):
+    """``python -m segway_ocp.<job>``: a ``__main__`` module whose only package import is ``cli.<job>``'s main."""
+    if f"segway_ocp.{job}" in PENDING_MAIN_BLOCKS:
+        pytest.skip(f"segway_ocp.{job} still starts from its __main__ block (PENDING_MAIN_BLOCKS)")
+    name = f"segway_ocp.{job}.__main__"
+    assert name in MODULES, f"no {name.replace('.', '/')}.py"
+    tree = _tree(name)
+    froms = [n for n in _imports(tree, skip_main=False) if isinstance(n, ast.ImportFrom)]
+    assert [(n.module, n.level, [a.name for a in n.names]) for n in froms] == [(f"cli.{job}", 2, ["main"])]
+    blocks = [node for node in tree.body if _is_main_block(node)]
+    assert len(blocks) == 1 and ast.unparse(blocks[0].body[0]) == "sys.exit(main())"
+    assert f"segway_ocp.cli.{job}" in MODULES and "main" in {
+        node.name for node in _tree(f"segway_ocp.cli.{job}").body if isinstance(node, ast.FunctionDef)}
+
+
 #: calls that change state of the whole process (its working folder, file mode mask, signal handlers, hooks)
 PROCESS_GLOBAL = {("os", "chdir"), ("os", "fchdir"), ("os", "umask"), ("signal", "signal"),
                   ("sys", "unraisablehook"), ("sys", "excepthook")}
@@ -224,6 +271,12 @@ def test_the_graph_sees_imports_inside_functions():
     nodes = list(_imports(tree, skip_main=True))
     assert len(nodes) == 1 and _resolve("segway_ocp.simulate", nodes[0]) == {"segway_ocp.lqr"}
     assert _cycles({"a": {"b"}, "b": {"a"}, "c": set()}) == [["a", "b"]]
+    # a __main__ block's import counts unless asked not to, and resolves from a package's __main__ module
+    tree = ast.parse('if __name__ == "__main__":\n    from .cli.lqr import main\n')
+    assert [_resolve("segway_ocp.model", n) for n in _imports(tree, skip_main=False)] == [{"segway_ocp.cli.lqr"}]
+    assert list(_imports(tree, skip_main=True)) == []
+    node = ast.parse("from ..cli.lqr import main\n").body[0]
+    assert _resolve("segway_ocp.lqr.__main__", node) == {"segway_ocp.cli.lqr"}
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))

@@ -2,6 +2,7 @@
 
 import sys
 
-from segway_ocp.cli.nmpc import main
+from ..cli.nmpc import main
 
-sys.exit(main())
+if __name__ == "__main__":
+    sys.exit(main())

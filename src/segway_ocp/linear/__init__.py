@@ -50,8 +50,8 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from .model import CONTACT_MODES, STATE_NAMES, mechanics, ode, params
-from .problem import Problem
+from ..model import CONTACT_MODES, STATE_NAMES, mechanics, ode, params
+from ..problem import Problem
 
 __all__ = ["Linearization", "Mode", "linearize", "natural_modes", "closed_loop_modes", "critical_speed",
            "excitation_band", "seed_claim", "controllability", "report", "markdown", "SEED_CRITICAL_SPEED",
@@ -456,11 +456,3 @@ def markdown(problem: Problem, lin: Linearization, design=None) -> str:
               + ", ".join(f"{md.v_cri:.4g} m/s ({md.label}, {md.kind})" for md in pitch + vert) + ".", ""]
     return "\n".join(lines)
 
-
-if __name__ == "__main__":
-    # run the command line (the package's module, not a second copy of this one under the name __main__)
-    import sys
-
-    from segway_ocp.cli.linear import main as _main
-
-    sys.exit(_main())

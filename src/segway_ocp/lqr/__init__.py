@@ -49,10 +49,10 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 
-from .controllers import Controller, linear_feedback
-from .linear import Linearization, closed_loop_modes, controllability, linearize
-from .model import INPUT_NAMES
-from .problem import Problem
+from ..controllers import Controller, linear_feedback
+from ..linear import Linearization, closed_loop_modes, controllability, linearize
+from ..model import INPUT_NAMES
+from ..problem import Problem
 
 __all__ = ["LQRDesign", "LoopMargin", "design_lqr", "design_dlqr", "lqr_controller", "lqr_gain", "dlqr_gain",
            "riccati_residual", "GAIN_MARGIN_RTOL"]
@@ -454,11 +454,3 @@ def lqr_controller(problem: Problem, speed: float = 0.0, *, dt: float | None = N
     d = design_lqr(problem, speed, Q=Q, R=R) if dt is None else design_dlqr(problem, dt, speed, Q=Q, R=R)
     return d.controller()
 
-
-if __name__ == "__main__":
-    # run the command line (the package's module, not a second copy of this one under the name __main__)
-    import sys
-
-    from segway_ocp.cli.lqr import main as _main
-
-    sys.exit(_main())
