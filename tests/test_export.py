@@ -282,10 +282,8 @@ def test_nmpc_cli_export_matches_the_run(tmp_path):
 
 
 def _lqr_main():
-    try:
-        from segway_ocp.cli.lqr import main
-    except ImportError:  # before the cli package split: the job module holds main
-        from segway_ocp.lqr import main
+    from segway_ocp.cli.lqr import main
+
     return main
 
 

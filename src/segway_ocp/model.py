@@ -73,7 +73,6 @@ __all__ = [
     "mechanics",
     "ode_jacobian",
     "spd_solve",
-    "equilibrium_state",
 ]
 
 STATE_NAMES = ("x", "y", "theta", "xdot", "ydot", "thetadot")
@@ -505,8 +504,3 @@ def body_acceleration(problem: Problem, contact: str = "switching", smoothing: f
     ab = ca.jtimes(vb, x, mech["xdot"])
     return _finish("body_acceleration", [x, u, road, p], ["x", "u", "road", "p"], [ab], ["a_body"], problem,
                    False)
-
-
-def equilibrium_state(speed: float = 0.0, x_pos: float = 0.0) -> np.ndarray:
-    """Upright equilibrium on a flat road moving at ``speed`` [m/s]: [x_pos, 0, 0, speed, 0, 0]."""
-    return np.array([x_pos, 0.0, 0.0, speed, 0.0, 0.0])

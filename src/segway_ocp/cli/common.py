@@ -45,7 +45,7 @@ from ..simulate import MAX_SAMPLES, MAX_STEPS, check_run_length as _check_sample
 
 __all__ = ["UsageError", "ArgParser", "add_common", "parse", "fail", "resolve_problem_and_road", "make_road",
            "add_dt", "check_dt", "check_theta0", "check_run_length", "check_out", "initial_state",
-           "make_controller", "Progress", "out_dir", "output_stem", "job_main", "finish", "print_table",
+           "make_controller", "Progress", "output_stem", "job_main", "finish", "print_table",
            "print_json", "status_line", "CONTROLLERS", "DEFAULT_CONTROLLER", "MAX_ROAD_LENGTH", "EXIT_USAGE",
            "EXIT_INTERRUPTED", "noted_interrupts"]
 
@@ -272,12 +272,11 @@ def check_dt(args) -> None:
         raise UsageError(f"--dt {args.dt:g} is not allowed; expected a step in (0, 0.05] s")
 
 
-def initial_state(args, road=None) -> np.ndarray:
-    """``controllers.start_state`` from --speed [km/h] and --theta0 [deg] (``road`` is ignored; transition alias).
+def initial_state(args) -> np.ndarray:
+    """``controllers.start_state`` from --speed [km/h] and --theta0 [deg].
 
     Every run starts at [0, 0, theta0, v, 0, 0] (SPEC section 3a); roads fade in over their lead-in.
     """
-    del road  # the start no longer depends on the road
     return start_state(args.speed / 3.6, math.radians(args.theta0))
 
 
@@ -346,9 +345,6 @@ def check_out(args, job: str) -> Path:
     if not os.access(p, os.W_OK | os.X_OK):
         raise UsageError(f"{flag} is not allowed; the folder is not writable")
     return p
-
-
-out_dir = check_out  # the old name
 
 
 def _token(value) -> str:

@@ -1,9 +1,10 @@
 """Building the NMPC: the compiled solve Functions (cached in memory and on disk) and the ``NMPC`` record.
 
 Road preview: heights and slopes are sampled along the reference path ``s(t) = x(t_0) + v (t - t_0)`` on the
-half-step grid of the horizon and enter the OCP as a parameter (``NMPC.preview``). The stored road is a
-piecewise-linear table (its slope piecewise constant), so reading it at the predicted positions would add
-nothing but kinks to the Jacobians.
+half-step grid of the horizon and enter the OCP as a parameter (``NMPC.preview``). The stored road is a cubic
+Hermite spline through tables of heights and slopes (``road``: C1, its curvature jumping at the grid nodes),
+so reading it at the predicted positions would put those jumps into the Jacobians; the sampled preview does
+not depend on the predicted states.
 
 Compiled code is kept on disk: the C source of every Function of one NMPC is generated into one shared
 library under ``cache_dir()`` named by a digest of the serialised Functions, the CasADi version and the compiler

@@ -1,4 +1,4 @@
-"""A stage-wise optimal-control QP with input boxes: warm-started primal-dual active set, Riccati interior point.
+"""A stage-wise optimal-control QP with input boxes: primal-dual active set, interior-point fallback (Riccati).
 
 Nothing here knows the vehicle. The QP (stage k = 0 .. N-1, states x_k in R^nx, inputs u_k in R^nu)::
 
@@ -167,9 +167,6 @@ class _IPM:
         self.d = d
         self.st = _Stages(d)
         self.data = {k: d.symbol(k) for k in d.shapes() if k != "u_init"}
-
-    def _r(self, M, blk):
-        return _rev(M, blk)
 
     def local(self, X, U):
         """Stage gradients (gq, gr), terminal gradient, defects and objective at (X, U)."""

@@ -1,4 +1,4 @@
-"""Gauss-Newton SQP on the OCP with the Riccati interior-point QP: real-time iteration or iterated to tolerance.
+"""Gauss-Newton SQP on the OCP with the Riccati QP (active set, interior-point fallback): RTI or to tolerance.
 
 - ``rti``: one Gauss-Newton step per sample from the shifted plan (real-time iteration).
 - ``converged``: the same step iterated until max |du| / u_max and max |dx| fall below ``tol`` (at most
