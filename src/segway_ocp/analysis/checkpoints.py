@@ -20,7 +20,8 @@ Writes
 ------
 Atomic (``results.write_atomic``): a hidden temporary file ``.<name>.<host>.<pid>.<random>.tmp`` in the same
 folder, renamed over the target. An interrupted write removes its temporary file; one left by a killed
-process is removed by ``clean_stale_temporaries`` (on this host: when its process is gone; from other hosts: after an hour).
+process is removed by ``clean_stale_temporaries`` (on this host: when its process is gone; from other hosts:
+after an hour).
 """
 
 from __future__ import annotations
