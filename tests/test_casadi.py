@@ -9,6 +9,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 from pathlib import Path
@@ -87,9 +88,11 @@ def test_a_cache_needs_room():
 
 @needs_gcc
 def test_compiled_function_equals_the_vm_and_leaves_the_process_alone(cache, tmp_path, monkeypatch):
-    work = tmp_path / "work"
+    work, tmp = tmp_path / "work", tmp_path / "tmp"
     work.mkdir()
+    tmp.mkdir()
     monkeypatch.chdir(work)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
 
     def no_chdir(*args):
         raise AssertionError("os.chdir called")
@@ -99,21 +102,28 @@ def test_compiled_function_equals_the_vm_and_leaves_the_process_alone(cache, tmp
     ins, outs = _small()
     fn, compiled = compiled_function("small", ins, outs, ["x", "u"], ["y"])
     vm, vm_compiled = compiled_function("small", ins, outs, ["x", "u"], ["y"], jit=False)
-    assert compiled and not vm_compiled
+    assert compiled and not vm_compiled and fn.is_a("External") and not vm.is_a("External")
     assert fn.name() == "small" and fn.name_in() == ["x", "u"] and fn.name_out() == ["y"]
     rng = np.random.default_rng(3)
     for _ in range(5):
         x, u = rng.normal(size=3), rng.normal(size=2)
         np.testing.assert_allclose(np.asarray(fn(x, u)), np.asarray(vm(x, u)), rtol=1e-14, atol=1e-15)
-    assert list(work.iterdir()) == []  # gcc wrote nothing into the working folder
+    assert list(work.iterdir()) == [] and list(tmp.iterdir()) == []  # gcc's files gone, none in the cwd
+    assert segway_ocp.caches()[_casadi.DISK_CACHE]["len"] == 0  # not kept between processes
     assert signal.getsignal(signal.SIGINT) is handler and sys.unraisablehook is hook
-    assert segway_ocp.caches()[_casadi.DISK_CACHE]["len"] == 1
-    # a second build of the same Function loads the library: gcc does not run
+
+
+@needs_gcc
+def test_libraries_are_kept_on_disk_and_cleared_on_request(cache, monkeypatch):
+    ins, outs = _small()
+    f = ca.Function("small", ins, outs, ["x", "u"], ["y"])
+    (lib_fn,), compiled = _casadi.compile_library([f], prefix="test")
+    assert compiled and segway_ocp.caches()[_casadi.DISK_CACHE]["len"] == 1
     monkeypatch.setattr(_casadi.subprocess, "run", lambda *a, **k: pytest.fail("gcc ran again"))
-    again, compiled = compiled_function("small", ins, outs, ["x", "u"], ["y"])
-    assert compiled and np.array_equal(np.asarray(again([1, 2, 3], [4, 5])), np.asarray(fn([1, 2, 3], [4, 5])))
+    (again,), compiled = _casadi.compile_library([f], prefix="test")  # a second build loads the library
+    assert compiled and np.array_equal(np.asarray(again([1, 2, 3], [4, 5])), np.asarray(f([1, 2, 3], [4, 5])))
     segway_ocp.clear_caches(disk=True)
-    assert segway_ocp.caches()[_casadi.DISK_CACHE]["len"] == 0
+    assert segway_ocp.caches()[_casadi.DISK_CACHE]["len"] == 0 and not list(cache.iterdir())
 
 
 @needs_gcc
@@ -126,6 +136,9 @@ def test_a_failed_gcc_falls_back_and_a_ctrl_c_in_gcc_stops(cache, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         compiled_function("small", ins, outs, ["x", "u"], ["y"])
     assert not list(cache.glob("*.so")) and not list(cache.glob(".*.tmp"))
+    with pytest.raises(KeyboardInterrupt):  # the libraries kept on disk are built the same way
+        _casadi.compile_library([ca.Function("small", ins, outs)], prefix="test")
+    assert not cache.exists() or not list(cache.iterdir())
 
 
 _BIG_BUILD = textwrap.dedent("""

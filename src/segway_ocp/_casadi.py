@@ -55,13 +55,20 @@ def jit_options(jit: bool = True) -> dict:
 def compiled_function(name, ins, outs, in_names, out_names, jit: bool = True):
     """A Function, compiled by gcc when possible (``(fn, True)``), else on CasADi's virtual machine (``(fn, False)``).
 
-    The compiled Function is generated into a library of its own (``compile_library`` with ``JIT_CFLAGS``,
-    kept under ``cache_dir()``: a second process skips gcc) and keeps ``name`` and the input and output names.
-    A failed gcc falls back to the virtual machine; a Ctrl-C during gcc raises KeyboardInterrupt.
+    The Function is generated into a library of its own in a temporary folder (``JIT_CFLAGS``), loaded and
+    the folder removed: nothing stays on disk (these Functions hold their road or data as constants: a copy
+    per road would pile up; ``compile_library`` keeps the reusable ones). The loaded Function keeps ``name``
+    and the input and output names. A failed gcc falls back to the virtual machine; a Ctrl-C during gcc
+    raises KeyboardInterrupt.
     """
     fn = ca.Function(name, ins, outs, in_names, out_names)
-    (out,), compiled = compile_library([fn], jit=bool(jit_options(jit)), prefix=f"fn_{name}", cflags=JIT_CFLAGS)
-    return out, compiled
+    if not jit_options(jit):
+        return fn, False
+    with tempfile.TemporaryDirectory(prefix="segway_ocp_lib_") as tmp:
+        so = _gcc([fn], JIT_CFLAGS, tmp)
+        if so is None:
+            return fn, False
+        return ca.external(name, str(so)), True  # loaded: the file may go
 
 
 def rk4(f: ca.Function, dt: float, n_sub: int = 1, name: str = "rk4") -> ca.Function:
@@ -268,6 +275,27 @@ def compile_entries(fns: list, *, jit: bool = True, prefix: str = "lib", on_comp
     return [ca.external(f.name(), str(lib)) for f in fns], True, [CEntry(lib, f) for f in fns]
 
 
+def _gcc(fns, cflags, folder: str) -> Path | None:
+    """``fns`` generated into one C file and compiled by gcc inside ``folder``: the library, or None if gcc failed.
+
+    gcc gets absolute paths and ``folder`` as its working folder (the process's own is never changed). A gcc
+    stopped by Ctrl-C raises KeyboardInterrupt (so does a Ctrl-C while waiting for it): never a VM fallback.
+    """
+    gen = ca.CodeGenerator("segway_lib.c", {"with_header": False})
+    for f in fns:
+        gen.add(f)
+    gen.generate(folder + os.sep)
+    so = Path(folder) / "segway_lib.so"
+    try:
+        run = subprocess.run(["gcc", *cflags, "-o", str(so), str(Path(folder) / "segway_lib.c"), "-lm"],
+                             capture_output=True, cwd=folder)
+    except OSError:
+        return None
+    if run.returncode == -signal.SIGINT:  # Ctrl-C reached gcc first: stop, never fall back to the VM
+        raise KeyboardInterrupt
+    return so if run.returncode == 0 else None  # None: the caller reports compiled = False
+
+
 def _library(fns, jit, prefix, on_compile, cflags) -> Path | None:
     """The cached library of ``fns`` (built when missing), or None (no jit, no gcc, or gcc failed)."""
     if not jit or shutil.which("gcc") is None:
@@ -278,22 +306,10 @@ def _library(fns, jit, prefix, on_compile, cflags) -> Path | None:
         return lib
     if on_compile is not None:
         on_compile()
-    lib.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="segway_ocp_lib_") as tmp:
-        gen = ca.CodeGenerator("segway_lib.c", {"with_header": False})
-        for f in fns:
-            gen.add(f)
-        gen.generate(tmp + os.sep)
-        so = Path(tmp) / "segway_lib.so"
-        try:  # absolute paths and cwd: gcc's files stay in the temporary folder, the process's cwd is not changed
-            run = subprocess.run(["gcc", *cflags, "-o", str(so), str(Path(tmp) / "segway_lib.c"), "-lm"],
-                                 capture_output=True, cwd=tmp)
-        except OSError:
+        so = _gcc(fns, cflags, tmp)
+        if so is None:
             return None
-        if run.returncode == -signal.SIGINT:  # Ctrl-C reached gcc first: stop, never fall back to the VM
-            raise KeyboardInterrupt
-        if run.returncode != 0:
-            return None  # the caller reports compiled = False
         write_atomic(lib, lambda part: shutil.copyfile(so, part), by_name=True)  # never half a library
     return lib
 
