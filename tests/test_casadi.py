@@ -203,3 +203,20 @@ def test_ctrl_c_during_a_jobs_compile_exits_130_in_one_line(cache, tmp_path, mon
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.strip().endswith("interrupted") and "Traceback" not in err
     assert not list(cache.glob("*.so")) and not list((tmp_path / "out").iterdir())
+
+
+def test_a_function_without_c_code_runs_on_the_vm():
+    """CasADi cannot generate C for a Python callback: compiled_function says so instead of failing."""
+
+    class Twice(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.construct("twice", {})
+
+        def eval(self, arg):
+            return [2 * arg[0]]
+
+    cb = Twice()
+    x = ca.MX.sym("x")
+    fn, compiled = compiled_function("uses_callback", [x], [cb(x) + 1], ["x"], ["y"])
+    assert not compiled and float(fn(3.0)) == 7.0

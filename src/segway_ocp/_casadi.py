@@ -37,8 +37,8 @@ import numpy as np
 from .results import write_atomic
 
 __all__ = ["jit_options", "compiled_function", "rk4", "usable_cores", "dense_call", "digest", "BoundedCache",
-           "caches", "clear_caches", "cache_dir", "compile_library", "compile_entries", "CEntry", "LIBRARY_CFLAGS",
-           "JIT_CFLAGS", "INTERRUPT", "check_interrupt"]
+           "caches", "clear_caches", "DISK_CACHE", "cache_dir", "compile_library", "compile_entries", "CEntry",
+           "LIBRARY_CFLAGS", "JIT_CFLAGS", "INTERRUPT", "check_interrupt"]
 
 LIBRARY_CFLAGS = ("-O2", "-march=native", "-shared", "-fPIC")
 JIT_CFLAGS = ("-O3", "-march=native", "-shared", "-fPIC")  #: ``compiled_function``'s gcc flags
@@ -65,7 +65,10 @@ def compiled_function(name, ins, outs, in_names, out_names, jit: bool = True):
     if not jit_options(jit):
         return fn, False
     with tempfile.TemporaryDirectory(prefix="segway_ocp_lib_") as tmp:
-        so = _gcc([fn], JIT_CFLAGS, tmp)
+        try:
+            so = _gcc([fn], JIT_CFLAGS, tmp)
+        except RuntimeError:  # CasADi cannot generate C for it: the virtual machine runs it
+            so = None
         if so is None:
             return fn, False
         return ca.external(name, str(so)), True  # loaded: the file may go
