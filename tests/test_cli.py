@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import segway_ocp
 from segway_ocp.results import load_result
 
 JOBS = ("simulate", "linear", "lqr", "nmpc", "paper", "stability")
@@ -151,7 +152,7 @@ def test_interrupt_is_one_line_and_exit_130(job, tmp_path, capsys, monkeypatch):
 def test_python_m_entry_points_run(tmp_path):
     """``python -m segway_ocp.<job>`` reaches the job's command line (a subprocess, as a user runs it)."""
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
-    for job in ("simulate", "linear", "lqr"):
+    for job in JOBS:  # every job, packages and simulate's __main__ block alike
         r = subprocess.run([sys.executable, "-m", f"segway_ocp.{job}", "--help"], capture_output=True, text=True,
                            env=env, timeout=120)
         assert r.returncode == 0 and "usage: python -m segway_ocp." + job in r.stdout, r.stderr
@@ -233,13 +234,14 @@ def test_failed_jit_build_is_reported(tmp_path, capsys, monkeypatch):
     # a failed gcc gives the Functions uncompiled
     monkeypatch.setattr(sample, "compile_entries", lambda fns, **kw: (list(fns), False, [None] * len(fns)))
     monkeypatch.setattr(sim, "jit_options", lambda jit=True: {"jit": True})  # as if a compiler were there
-    sample._LOOPS.clear()
+    segway_ocp.clear_caches()  # built afresh by the patched builders (in memory only: the disk stays)
     argv = FAST["simulate"] + ["--out", str(tmp_path)]
     assert job_main("simulate")(argv + ["--json"]) == 0
     assert _last_json(capsys)["compiled"] is False
+    segway_ocp.clear_caches()
     assert job_main("simulate")(argv) == 0
     out, err = capsys.readouterr()
-    sample._LOOPS.clear()
+    segway_ocp.clear_caches()  # no VM-only chunk left for the tests after this one
     assert "CasADi VM" in out and "JIT build failed" in err
 
 

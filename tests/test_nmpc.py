@@ -14,7 +14,8 @@ import re
 import numpy as np
 import pytest
 
-from segway_ocp import nmpc
+import segway_ocp
+from segway_ocp import _casadi, nmpc
 from segway_ocp.cli.nmpc import main
 from segway_ocp.controllers import start_state
 from segway_ocp.nmpc import Fallback, SolveStatus
@@ -282,7 +283,7 @@ def test_command_line_run_compiles_once_and_compares_with_the_dlqr(tmp_path, cap
     assert rec["lqr"]["controller"] == "dlqr" and rec["lqr"]["closed_loop_cost"] > 0
     if rec["compiled"]:
         assert "compiling the NMPC (once)" in out.err
-        nmpc.build.__dict__["_BUILT"].clear()
+        segway_ocp.clear_caches()
         assert main(argv) == 0
         assert "compiling" not in capsys.readouterr().err  # the compiled library comes from the disk cache
     from segway_ocp.results import load_result
@@ -297,8 +298,8 @@ def test_interrupt_during_the_compile_stops_with_130(tmp_path, capsys, monkeypat
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(nmpc.build.subprocess, "run", interrupted)
-    nmpc.build.__dict__["_BUILT"].clear()
+    monkeypatch.setattr(_casadi.subprocess, "run", interrupted)
+    segway_ocp.clear_caches()
     assert main(["--duration", "0.1", "--out", str(tmp_path / "out"), "--horizon", "7"]) == 130
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].endswith("interrupted") and "Traceback" not in "".join(err)
@@ -309,8 +310,8 @@ def test_a_failed_compile_runs_on_the_vm_and_says_so(tmp_path, capsys, monkeypat
     import subprocess
 
     monkeypatch.setenv("SEGWAY_OCP_CACHE", str(tmp_path / "cache"))
-    monkeypatch.setattr(nmpc.build.subprocess, "run", lambda *a, **k: subprocess.CompletedProcess(a, 1))
-    nmpc.build.__dict__["_BUILT"].clear()
+    monkeypatch.setattr(_casadi.subprocess, "run", lambda *a, **k: subprocess.CompletedProcess(a, 1))
+    segway_ocp.clear_caches()
     assert main(["--duration", "0.1", "--out", str(tmp_path), "--horizon", "7", "--no-compare"]) == 0
     out = capsys.readouterr().out
     assert "virtual machine" in out and re.search(r"compiled \(JIT\)\s+False", out)

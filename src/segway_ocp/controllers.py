@@ -17,7 +17,6 @@ Units: SI (m, rad, s, N m); speeds in m/s.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -227,8 +226,8 @@ def python_law(law: Callable, name: str | None = None) -> LoopController:
     return _law(cb, np.zeros(0), name or getattr(law, "__name__", "python callable"), keep=cb, compilable=False)
 
 
-@functools.cache
 def _linear_feedback_fn() -> ca.Function:
+    """u = c[12:14] - K (x - x_ref), K = reshape(c[:12], 2, 6): the law's graph (one structure for every gain)."""
     x, xr, c = ca.SX.sym("x", NX), ca.SX.sym("x_ref", NX), ca.SX.sym("c", 14)
     K = ca.reshape(c[:12], 2, 6)
     return ca.Function("linear_feedback", [x, xr, c], [c[12:14] - K @ (x - xr)], ["x", "x_ref", "c"], ["u"])

@@ -21,17 +21,20 @@ Every job's ``main`` follows the same steps::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import gc
 import math
 import os
 import re
+import signal
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
 
-from .._casadi import check_interrupt, noted_interrupts
+from .._casadi import INTERRUPT, check_interrupt
 from ..controllers import start_state
 from ..registry import CONTROLLERS as _REGISTRY
 from ..registry import make as _make_controller
@@ -43,9 +46,9 @@ from ..simulate import MAX_SAMPLES, MAX_STEPS, check_run_length as _check_sample
 
 __all__ = ["UsageError", "ArgParser", "add_common", "parse", "fail", "resolve_problem_and_road", "make_road",
            "add_dt", "check_dt", "check_theta0", "check_run_length", "check_out", "initial_state",
-           "make_controller", "Progress", "out_dir", "output_stem", "job_main", "finish", "print_table",
+           "make_controller", "Progress", "output_stem", "job_main", "finish", "print_table",
            "print_json", "status_line", "CONTROLLERS", "DEFAULT_CONTROLLER", "MAX_ROAD_LENGTH", "EXIT_USAGE",
-           "EXIT_INTERRUPTED"]
+           "EXIT_INTERRUPTED", "noted_interrupts"]
 
 #: names accepted by ``--controller`` of simulate: the registry's static laws
 CONTROLLERS = tuple(name for name, entry in _REGISTRY.items() if entry.shared)
@@ -140,6 +143,40 @@ def quiet_finalizers() -> None:
     their "Exception ignored" tracebacks would break the one-line message, so they are not printed."""
     sys.unraisablehook = lambda unraisable: None
     gc.collect()
+
+
+def _note_interrupt(signum, frame):
+    INTERRUPT.set()
+    raise KeyboardInterrupt
+
+
+def _unraisable(unraisable) -> None:
+    # a Ctrl-C that lands in a finalizer or weakref callback cannot propagate: it is noted, not printed
+    if isinstance(unraisable.exc_value, KeyboardInterrupt) and INTERRUPT.is_set():
+        return
+    sys.__unraisablehook__(unraisable)
+
+
+@contextlib.contextmanager
+def noted_interrupts():
+    """Within the block Ctrl-C raises KeyboardInterrupt as usual and is remembered (``_casadi.INTERRUPT``).
+
+    CasADi may turn the KeyboardInterrupt into an error of its own; the library's ``check_interrupt`` (after
+    each cell of a sweep, at the end of a job) raises it again. The job's front end owns the process's signal
+    handling, so this is the only place that installs a SIGINT handler or an unraisable hook; only the main
+    thread can, elsewhere the block changes nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    INTERRUPT.clear()
+    old, old_hook = signal.signal(signal.SIGINT, _note_interrupt), sys.unraisablehook
+    sys.unraisablehook = _unraisable
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+        sys.unraisablehook = old_hook
 
 
 def job_main(prog: str):
@@ -237,12 +274,11 @@ def check_dt(args) -> None:
         raise UsageError(f"--dt {args.dt:g} is not allowed; expected a step in (0, 0.05] s")
 
 
-def initial_state(args, road=None) -> np.ndarray:
-    """``controllers.start_state`` from --speed [km/h] and --theta0 [deg] (``road`` is ignored; transition alias).
+def initial_state(args) -> np.ndarray:
+    """``controllers.start_state`` from --speed [km/h] and --theta0 [deg].
 
     Every run starts at [0, 0, theta0, v, 0, 0] (SPEC section 3a); roads fade in over their lead-in.
     """
-    del road  # the start no longer depends on the road
     return start_state(args.speed / 3.6, math.radians(args.theta0))
 
 
@@ -308,9 +344,6 @@ def check_out(args, job: str) -> Path:
     if not os.access(p, os.W_OK | os.X_OK):
         raise UsageError(f"{flag} is not allowed; the folder is not writable")
     return p
-
-
-out_dir = check_out  # the old name
 
 
 def _token(value) -> str:
