@@ -67,8 +67,8 @@ def test_the_package_caches_are_all_registered():
     import segway_ocp.analysis.stability  # noqa: F401
 
     names = set(segway_ocp.caches())
-    assert {"segway_ocp.simulate._CHUNKS", "segway_ocp.loop._CHUNKS", "segway_ocp.nmpc.build._BUILT",
-            "segway_ocp.nmpc.compiled_loop._LOOPS", "segway_ocp.analysis.stability._ROADS"} <= names
+    assert {"segway_ocp.sample._LOOPS", "segway_ocp.assemble._FORCES", "segway_ocp.nmpc.build._BUILT",
+            "segway_ocp.analysis.stability._ROADS"} <= names
 
 
 def test_two_live_caches_of_one_name_are_both_listed():

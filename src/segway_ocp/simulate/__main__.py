@@ -1,7 +1,8 @@
-"""``python -m segway_ocp.simulate``: the command line (``segway_ocp.cli.simulate``)."""
+"""``python -m segway_ocp.simulate``: runs ``segway_ocp.cli.simulate.main``."""
 
 import sys
 
 from ..cli.simulate import main
 
-sys.exit(main())
+if __name__ == "__main__":
+    sys.exit(main())
