@@ -167,3 +167,22 @@ def test_random_edits_load_or_fail_with_one_line(tmp_path_factory, key, value):
     else:
         assert p.vehicle.m <= 1e5 and 2 <= p.nmpc.horizon <= 400 and p.contact.road_force in ("gradient",
                                                                                               "vertical")
+
+
+@pytest.mark.parametrize("text", ["a = " + "[" * 100_000 + "]" * 100_000, "a = " + "{b = " * 50_000 + "1" + "}" * 50_000,
+                                  "x = [[[[[[[[[[" * 20_000])
+def test_any_unreadable_toml_is_one_line(tmp_path, text):
+    """Cause: only the parser's decode error was turned into a ProblemError; deep nesting raised RecursionError."""
+    path = tmp_path / "deep.toml"
+    path.write_text(text, encoding="utf-8")
+    with pytest.raises(ProblemError, match="deep.toml: not valid TOML") as exc:
+        load_problem(path)
+    assert "\n" not in str(exc.value)
+
+
+def test_a_byte_order_mark_is_skipped(tmp_path):
+    """A BOM (some editors write one) is not part of the TOML: the file loads as without it."""
+    src = problem_dir() / "transporter.toml"
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + src.read_bytes())
+    assert load_problem(path) == load_problem(src)

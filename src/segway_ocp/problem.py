@@ -49,7 +49,8 @@ The TOML layout (every key required unless marked optional; unknown keys are err
 
 Checks beyond the types (each error names the file, the key, the value and what is allowed):
 
-- the file must be UTF-8; ``name`` is a plain identifier (letters, digits, ``_`` and ``-``, at most 64
+- the file must be UTF-8 (a byte-order mark at its start is skipped) and TOML however it fails (a nesting too
+  deep for the parser included: one line); ``name`` is a plain identifier (letters, digits, ``_`` and ``-``, at most 64
   characters, starting with a letter or digit), so it can name output files without leaving ``--out``;
 - magnitudes are held to physically meaningful ranges (``BOUNDS``): masses in [1e-6, 1e5] kg, inertia in
   [1e-12, 1e5] kg m^2, r and L in [1e-4, 100] m, k in [1e-6, 1e9] N/m, c in [0, 1e9] N s/m, g in [0.1, 100]
@@ -414,8 +415,15 @@ def load_problem(name_or_path: str | Path) -> Problem:
         raise ProblemError(f"{path.name}: not a UTF-8 text file (byte {exc.start}: {exc.reason})") from None
     except OSError as exc:
         raise ProblemError(f"{path.name}: cannot be read ({exc.strerror})") from None
+    text = text.removeprefix("\ufeff")  # a byte-order mark (some editors write one): not part of the TOML
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ProblemError(f"{path.name}: not valid TOML: {' '.join(str(exc).split())}") from None
+    except RecursionError:  # tomllib recurses per nesting level: [[[[...]]]] or {a={a={...}}}
+        raise ProblemError(f"{path.name}: not valid TOML for a problem: nested too deeply (expected the tables "
+                           "of the module notes, at most a few levels deep)") from None
+    except (ValueError, TypeError, MemoryError) as exc:  # whatever else the parser meets: one line, too
+        raise ProblemError(f"{path.name}: not valid TOML: {type(exc).__name__}: "
+                           f"{' '.join(str(exc).split())[:200]}") from None
     return _parse(data, path.name, text)
