@@ -8,10 +8,22 @@ Public API (SPEC section 4)::
     from segway_ocp import load_problem, ode, energy, Road
 """
 
-from .model import energy, ode
 from .problem import Problem, ProblemError, load_problem
-from .road import Road, RoadError
 
 __version__ = "0.1.0"
 
 __all__ = ["__version__", "load_problem", "Problem", "ProblemError", "ode", "energy", "Road", "RoadError"]
+
+# the CasADi parts load on first use: ``python -m segway_ocp.<job> --help`` does not wait seconds for casadi
+_LAZY = {"ode": "model", "energy": "model", "Road": "road", "RoadError": "road"}
+
+
+def __getattr__(name):
+    """``ode``, ``energy``, ``Road`` and ``RoadError``, imported from their modules on first use."""
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
