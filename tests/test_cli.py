@@ -70,7 +70,7 @@ def _bad_cases():
                   (job, ["--out", "{file}"], "--out"), (job, ["--out", "/dev/null"], "--out")]
         if job in HAS_SPEED:
             cases += [(job, ["--speed", "-5"], "--speed"),
-                      (job, ["--speed", "abc"], "--speed 'abc' is not allowed; expected a number: forward speed")]
+                      (job, ["--speed", "abc"], "--speed 'abc' is not allowed; expected a number in [0, 200] km/h: forward speed")]
         if job in HAS_DURATION:
             cases += [(job, ["--duration", "0.0005"], "--duration")]
         if job in HAS_THETA0:
@@ -82,7 +82,7 @@ def _bad_cases():
               ("lqr", ["--design", "magic"], "--design"),
               ("linear", ["--contact", "rigid"], "--contact"),
               ("stability", ["--seeds", "1.5"], "--seeds '1.5' is not allowed; expected an integer"),
-              ("stability", ["--road", "curb", "--controller", "nmpc", "--problem", "transporter", "--dt", "0.003"],
+              ("stability", ["--controller", "nmpc", "--problem", "transporter", "--dt", "0.003"],
                "--dt 0.003 is not allowed with --controller nmpc"),
               ("nmpc", ["--road", "Z"], "of problem 'paper'")]
     return cases

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import gc
 import math
 import os
 import re
@@ -31,14 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .._casadi import check_interrupt, noted_interrupts
-from ..controllers import pd_balance, start_state
-from ..lqr import lqr_controller
-from ..plots import plot_run
 from ..problem import ProblemError, load_problem
-from ..results import closed_loop_record, save_result, strict_json
-from ..road import Road, RoadError, parse_road_spec
-from ..simulate import MAX_SAMPLES, MAX_STEPS, check_run_length as _check_samples
+from . import flags as _flags
+from .flags import EXIT_INTERRUPTED, EXIT_USAGE, MAX_SEED, ArgParser, Limits, UsageError, fail, refuse_unused
+from .outputs import (NAME_ROOM, PRESENTATION_FLAGS, Written, exact_text, guarded_run, os_error_text, path_limits,
+                      quiet_finalizers, run_identity, running, written)
+
+# casadi, scipy, matplotlib and the model are imported inside the functions that need them, so that --help and
+# a bad flag answer at once (the imports take seconds)
 
 __all__ = ["UsageError", "ArgParser", "add_common", "parse", "fail", "resolve_problem_and_road", "make_road",
            "add_dt", "check_dt", "check_theta0", "check_run_length", "check_out", "initial_state",
@@ -49,31 +48,12 @@ __all__ = ["UsageError", "ArgParser", "add_common", "parse", "fail", "resolve_pr
 CONTROLLERS = ("lqr", "pd", "open")  #: names accepted by ``--controller`` of simulate
 DEFAULT_CONTROLLER = "lqr"  #: simulate's default feedback law
 MAX_ROAD_LENGTH = 2000.0  # [m]: longer runs drive round the periodic profile again (its table is compiled in)
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
 _LONG_RUN = 200_000  # samples beyond which saving and plotting say so on stderr [-]
 
 
-class UsageError(Exception):
-    """A bad command-line value; reported as one line with exit status 2."""
-
-
-class ArgParser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line (``prog: error: ...``) and raise ``UsageError``."""
-
-    def error(self, message):  # noqa: D401 - argparse API
-        """Raise UsageError(message) instead of printing the usage and exiting.
-
-        A value of the wrong type (argparse's "argument --speed: invalid float value: 'abc'") is said as every
-        other bad value is: the flag, the value and what is allowed (the flag's help).
-        """
-        bad = re.fullmatch(r"argument (\S+): invalid (float|int) value: (.*)", message)
-        if bad:
-            flag, kind, value = bad.groups()
-            what = "a number" if kind == "float" else "an integer"
-            helps = [a.help for a in self._actions if flag in a.option_strings and a.help]
-            raise UsageError(f"{flag} {value} is not allowed; expected {what}" + (f": {helps[0]}" if helps else ""))
-        raise UsageError(message)
+SPEED_LIMITS = Limits(0, 200, unit="km/h")  #: --speed of every job
+THETA0_LIMITS = Limits(-180, 180, open_lo=True, open_hi=True, unit="deg")  #: --theta0 (the fall angle is checked too)
+SEED_LIMITS = Limits(0, MAX_SEED)  #: --seed and --first-seed
 
 
 def add_common(parser: argparse.ArgumentParser, *, duration: float = 10.0, road: str = "H",
@@ -83,32 +63,29 @@ def add_common(parser: argparse.ArgumentParser, *, duration: float = 10.0, road:
                         f"(default {problem})")
     parser.add_argument("--road", default=road, help=f"ISO 8608 road class from the problem's table, or an "
                         f"obstacle bump:H:L, curb:H, pothole:D:L [m] (default {road})")
-    parser.add_argument("--speed", type=float, default=speed, help=f"forward speed [km/h] (default {speed:g})")
-    parser.add_argument("--duration", type=float, default=duration,
+    parser.add_argument("--speed", type=float, default=speed, limits=SPEED_LIMITS, help=f"forward speed [km/h] (default {speed:g})")
+    parser.add_argument("--duration", type=float, default=duration, limits=Limits(0, 3600, open_lo=True, unit="s"),
                         help=f"simulated time [s] (default {duration:g})")
-    parser.add_argument("--theta0", type=float, default=5.0,
+    parser.add_argument("--theta0", type=float, default=5.0, limits=THETA0_LIMITS,
                         help="initial pitch [deg], the disturbance to reject, inside the problem's fall angle "
                              "(default 5; every run starts at [0, 0, theta0, v, 0, 0], SPEC 3a)")
-    parser.add_argument("--seed", type=int, default=0, help="road realisation seed, an integer >= 0 (default 0)")
+    parser.add_argument("--seed", type=int, default=0, limits=SEED_LIMITS,
+                        help="road realisation seed, an integer >= 0 (default 0)")
     parser.add_argument("--out", default=None, help="output folder (default results/<job>/)")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON record on the last line of standard output (no progress bar)")
 
 
 def parse(parser: argparse.ArgumentParser, argv):
-    """Parse; returns the namespace, or None after printing a one-line error. ``--help`` exits 0."""
-    try:
-        return parser.parse_args(argv)
-    except UsageError as exc:
-        fail(parser, exc)
-        return None
+    """``flags.parse``: the namespace, or None after a one-line error (``--help`` exits 0)."""
+    return _flags.parse(parser, argv)
 
 
-def fail(parser: argparse.ArgumentParser, exc) -> int:
-    """Print ``prog: error: message`` on one line to stderr; return exit status 2."""
-    msg = " ".join(str(exc).split())
-    print(f"{parser.prog}: error: {msg}", file=sys.stderr)
-    return EXIT_USAGE
+def work_starts() -> None:
+    """Called by a job once its checks passed: from here on a Ctrl-C that CasADi swallows is remembered
+    (``Written.note_interrupts``; casadi is imported here at the latest, so a bad flag never waits for it)."""
+    if running():
+        written().note_interrupts()
 
 
 def parse_checked(parser: argparse.ArgumentParser, argv, check):
@@ -120,9 +97,11 @@ def parse_checked(parser: argparse.ArgumentParser, argv, check):
     if args is None:
         return None, EXIT_USAGE
     try:
-        return args, check(args)
+        checked = check(args)
     except UsageError as exc:
         return None, fail(parser, exc)
+    work_starts()
+    return args, checked
 
 
 def check_run_flags(args, job: str):
@@ -133,36 +112,33 @@ def check_run_flags(args, job: str):
     return problem, road, check_out(args, job)
 
 
-def quiet_finalizers() -> None:
-    """After an interrupt: finalizers of objects it left half-built (e.g. an h5netcdf file) may fail at exit;
-    their "Exception ignored" tracebacks would break the one-line message, so they are not printed."""
-    sys.unraisablehook = lambda unraisable: None
-    gc.collect()
-
-
 def job_main(prog: str):
-    """Decorator for a job's ``main``: Ctrl-C prints one line and returns 130 (no traceback).
+    """Decorator for a job's ``main``: Ctrl-C prints one line and returns 130 (no traceback); an OSError one
+    line naming the path and returns 2 (``guarded_run``).
 
-    Files being written are temporaries of ``results.write_atomic``, which removes them on the interrupt.
+    Files being written are temporaries of ``results.write_atomic``, which removes them on the interrupt; the
+    finished files of the interrupted or failed run are removed too.
     """
     def wrap(main):
         @functools.wraps(main)
         def run(argv=None) -> int:
-            try:
-                with noted_interrupts():
-                    code = main(argv)
-                    check_interrupt()
+            failed: list = []
+            with guarded_run(prog, failed) as record:
+                code = main(argv)
+                record.check_interrupt()
                 return code
-            except KeyboardInterrupt:
-                quiet_finalizers()
-                print(f"{prog}: interrupted", file=sys.stderr)
-                return EXIT_INTERRUPTED
+            return failed[0]
         return run
     return wrap
 
 
 def _parse_road(problem, text: str) -> str:
     """The canonical road text: the class letter, or the obstacle spec as given (lower case)."""
+    from ..road import RoadError, parse_road_spec
+
+    if not str(text).isascii():  # float() reads other scripts' digits: curb:\u0660.\u0660\u0664 would be a curb
+        raise UsageError(f"--road {text!r} is not allowed; expected ASCII text: an ISO class letter or bump:H:L, "
+                         "curb:H, pothole:D:L [m] with digits 0-9")
     try:
         choice = parse_road_spec(text, problem)
     except RoadError as exc:
@@ -193,8 +169,8 @@ def resolve_problem_and_road(args):
     if not (math.isfinite(args.duration) and 0 < args.duration <= 3600):
         raise UsageError(f"--duration {args.duration:g} is not allowed; expected a time in (0, 3600] s")
     check_theta0(args, problem)
-    if args.seed < 0:
-        raise UsageError(f"--seed {args.seed} is not allowed; expected an integer >= 0")
+    if not 0 <= args.seed <= MAX_SEED:
+        raise UsageError(f"--seed {args.seed} is not allowed; expected an integer in [0, {MAX_SEED}]")
     return problem, cls
 
 
@@ -212,6 +188,8 @@ def check_run_length(args, sample_time: float, steps_per_sample: int = 1) -> int
     A run holds at most ``simulate.MAX_SAMPLES`` samples and ``simulate.MAX_STEPS`` integration steps
     (``steps_per_sample`` per sample); the check runs before anything is allocated.
     """
+    from ..simulate import MAX_SAMPLES, MAX_STEPS, check_run_length as _check_samples
+
     try:
         return _check_samples(args.duration, sample_time, steps_per_sample)
     except ValueError:
@@ -224,9 +202,36 @@ def check_run_length(args, sample_time: float, steps_per_sample: int = 1) -> int
                          f"{MAX_STEPS} steps") from None
 
 
+def check_lqr(args, problem, speeds_kmh) -> None:
+    """UsageError unless the problem's vehicle and ``[lqr]`` weights give an LQR at every speed [km/h] the job
+    balances at: the LQR is the balancing law (and the NMPC's terminal cost and fallback), so a vehicle without
+    one is said here, in one line, not by a traceback after the work began."""
+    from ..lqr import design_lqr
+
+    for v in speeds_kmh:
+        try:
+            design_lqr(problem, float(v) / 3.6)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise UsageError(f"--problem {args.problem}: the vehicle has no stabilising LQR at {exact_text(v)} "
+                             f"km/h with its [lqr] weights ({exc}); expected a vehicle the jobs can balance") from None
+
+
+def check_road_table(args, problem, road_class: str, length: float, seed: int) -> None:
+    """UsageError unless the problem's road of ``road_class``, ``length`` [m] long, can be built (the wheel's
+    envelope needs r below half the road's period, the band below the grid's Nyquist frequency): a problem whose
+    numbers pass the loader but not the road table is one line before the work, not a failed worker."""
+    from ..road import Road, RoadError
+
+    try:
+        Road.from_spec(road_class, length, seed=seed, problem=problem)
+    except RoadError as exc:
+        raise UsageError(f"--problem {args.problem}: its class {road_class} road cannot be built for this vehicle "
+                         f"(vehicle.r = {problem.vehicle.r:g} m): {exc}") from None
+
+
 def add_dt(parser: argparse.ArgumentParser) -> None:
     """--dt: the RK4 step and sample period [s]."""
-    parser.add_argument("--dt", type=float, default=1e-3, help="RK4 step and sample period [s] (default 0.001)")
+    parser.add_argument("--dt", type=float, default=1e-3, limits=Limits(0, 0.05, open_lo=True, unit="s"), help="RK4 step and sample period [s] (default 0.001)")
 
 
 def check_dt(args) -> None:
@@ -240,17 +245,23 @@ def initial_state(args, road=None) -> np.ndarray:
 
     Every run starts at [0, 0, theta0, v, 0, 0] (SPEC section 3a); roads fade in over their lead-in.
     """
+    from ..controllers import start_state
+
     del road  # the start no longer depends on the road
     return start_state(args.speed / 3.6, math.radians(args.theta0))
 
 
 def make_road(problem, cls: str, args) -> Road:
     """The run's road: the distance travelled plus a margin, at most ``MAX_ROAD_LENGTH`` [m] (it repeats)."""
+    from ..road import Road, RoadError
+
     length = min((args.speed / 3.6) * args.duration * 1.2 + 20.0, MAX_ROAD_LENGTH)
     try:
         return Road.from_spec(cls, length, seed=args.seed, problem=problem)
-    except RoadError as exc:
-        raise UsageError(f"--road: {exc}") from None
+    except RoadError as exc:  # the text was checked (_parse_road): the problem's numbers make it unbuildable
+        raise UsageError(f"--road {cls} cannot be built for --problem {getattr(args, 'problem', problem.name)} "
+                         f"(vehicle.r = {problem.vehicle.r:g} m, road band [{problem.road.n_min:g}, "
+                         f"{problem.road.n_max:g}] cycles/m): {exc}") from None
 
 
 def make_controller(name: str, problem, speed: float, dt: float | None = None):
@@ -258,8 +269,12 @@ def make_controller(name: str, problem, speed: float, dt: float | None = None):
     if name == "open":
         return None
     if name == "pd":
+        from ..controllers import pd_balance
+
         return pd_balance(problem, speed)
     if name == "lqr":
+        from ..lqr import lqr_controller
+
         return lqr_controller(problem, speed, dt=dt)  # discrete LQR at the sample time when dt is given
     raise UsageError(f"--controller {name!r} is not allowed; expected one of {', '.join(CONTROLLERS)}")
 
@@ -296,9 +311,20 @@ class Progress:
 
 
 def check_out(args, job: str) -> Path:
-    """``--out`` (default results/<job>/) created and writable, checked before the work; UsageError otherwise."""
+    """``--out`` (default results/<job>/) created and writable, checked before the work; UsageError otherwise.
+
+    The folder's path leaves ``NAME_ROOM`` bytes for the names of the files inside it within the file system's
+    path limit, so a long ``--out`` is refused here and not by the first write after the work.
+    """
     p = Path(args.out) if args.out else Path("results") / job
     flag = f"--out {args.out!r}" if args.out else f"the output folder {str(p)!r}"
+    path_max, name_max = path_limits(p)
+    too_long = [part for part in p.parts if len(os.fsencode(part)) > name_max]
+    if too_long or len(os.fsencode(str(p.absolute()))) + 1 + NAME_ROOM > path_max:
+        what = (f"its part {too_long[0][:20]!r}... is longer than {name_max} bytes" if too_long else
+                f"it is longer than {path_max - NAME_ROOM - 1} bytes (the path limit {path_max} less room for "
+                "the file names)")
+        raise UsageError(f"{flag[:60]}{'...' if len(flag) > 60 else ''} is not allowed; {what}")
     if p.exists() and not p.is_dir():
         raise UsageError(f"{flag} is not allowed; it exists and is not a folder (expected a folder to write "
                          "results into)")
@@ -308,6 +334,7 @@ def check_out(args, job: str) -> Path:
         raise UsageError(f"{flag} is not allowed; it cannot be created ({exc.strerror or exc})") from None
     if not os.access(p, os.W_OK | os.X_OK):
         raise UsageError(f"{flag} is not allowed; the folder is not writable")
+    written().folder(p)
     return p
 
 
@@ -315,30 +342,37 @@ out_dir = check_out  # the old name
 
 
 def _token(value) -> str:
-    """A file-name token: a number as %g with its point written 'p' and its minus 'm' (-0.5 -> m0p5: no dot,
-    so nothing is mistaken for a suffix), text with every run of characters outside [A-Za-z0-9+] as '-'."""
+    """A file-name token: a number at full precision (``exact_text``) with its point written 'p' and its minus
+    'm' (-0.5 -> m0p5: no dot, so nothing is mistaken for a suffix), text with every run of characters outside
+    [A-Za-z0-9+] as '-'."""
     if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
-        return f"{float(value):g}".replace(".", "p").replace("-", "m")
+        return exact_text(value).replace(".", "p").replace("-", "m")
     return re.sub(r"[^A-Za-z0-9+]+", "-", str(value)).strip("-") or "x"
 
 
-def output_stem(out: Path, *, problem: str, road: str | None = None, speed_kmh: float | None = None,
+def output_stem(out: Path, *, problem, road: str | None = None, speed_kmh: float | None = None,
                 seed: int | None = None, controller: str | None = None, duration_s: float | None = None,
-                dt_s: float | None = None, **settings) -> Path:
+                dt_s: float | None = None, run=None, **settings) -> Path:
     """The output path stem naming what was run, always inside ``out``.
 
-    ``<problem>_<road>_<speed>kmh_seed<seed>_<controller>_<duration>s_dt<dt>[_<key>-<value>...]``: entries
-    given as None are left out, ``settings`` (e.g. ``horizon=40``, ``integrator="cvodes"``) follow in
-    their keyword order. Every part is reduced to [A-Za-z0-9+-] (numbers write their point as 'p'), so no
-    name (``../x``) leaves ``out`` and no part looks like a file suffix.
+    ``<problem>_<road>_<speed>kmh_seed<seed>_<controller>_<duration>s_dt<dt>[_<key>-<value>...]_id-<digest>``:
+    entries given as None are left out, ``settings`` (e.g. ``horizon=40``, ``integrator="cvodes"``) follow in
+    their keyword order, numbers at full precision (``exact_text``). ``problem`` is a Problem (or its name);
+    the digest (``run_identity``) covers its file text, every part and ``run`` (the parsed flags), so two runs
+    that differ in anything share no name, whatever the readable part shows. Every part is reduced to
+    [A-Za-z0-9+-] (numbers write their point as 'p'), so no name (``../x``) leaves ``out`` and no part looks like
+    a file suffix; a readable part too long for the file system is cut (the digest keeps names apart).
     """
     # (value, prefix, suffix, as a number): the fixed parts in their order
     fixed = ((road, "", "", False), (speed_kmh, "", "kmh", True), (seed, "seed", "", False),
              (controller, "", "", False), (duration_s, "", "s", True), (dt_s, "dt", "", True))
-    parts = [_token(problem)]
+    name = str(getattr(problem, "name", problem))
+    parts = [_token(name)]
     parts += [f"{pre}{_token(float(v) if num else v)}{suf}" for v, pre, suf, num in fixed if v is not None]
     parts += [f"{_token(k)}-{_token(v)}" for k, v in settings.items() if v is not None]
-    stem = Path(out) / "_".join(parts)
+    ident = run_identity(problem, run, **{"fixed": [v for v, *_ in fixed], "settings": settings})
+    readable = "_".join(parts)[:NAME_ROOM - 40]  # room for _id-<digest> and the longest suffix
+    stem = Path(out) / f"{readable}_id-{ident}"
     if stem.resolve().parent != Path(out).resolve():  # pragma: no cover - the tokens cannot hold separators
         raise UsageError(f"output name {stem.name!r} would leave {str(out)!r}")
     return stem
@@ -358,6 +392,8 @@ def print_table(rows, *, title: str | None = None, file=None) -> None:
 
 def print_json(record: dict) -> None:
     """Print the record as strict JSON (no NaN or Infinity) on one line of standard output."""
+    from ..results import strict_json
+
     print(strict_json(record))
 
 
@@ -379,6 +415,9 @@ def _say(args, text: str) -> None:
 def finish(res, stem: Path, args, *, title: str, record_overrides: dict | None = None,
            plot: bool = True, extra_rows=()) -> dict:
     """Save data (npz + json) and a PNG, print the summary table (plus ``extra_rows``) or the JSON record."""
+    from ..plots import plot_run
+    from ..results import closed_loop_record, save_result
+
     long_run = res.t.size > _LONG_RUN
     if long_run:
         _say(args, f"saving {res.t.size} samples to {stem}.npz ...")

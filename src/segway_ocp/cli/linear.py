@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-import math
-
-from ..linear import linearize, markdown, report
-from ..lqr import design_lqr
-from ..model import CONTACT_MODES
-from ..plots.linear import plot_poles
-from ..results import write_text_atomic
 from . import common as cli
 
 PROG = "python -m segway_ocp.linear"
+CONTACT_MODES = ("switching", "smooth")  #: as ``model.CONTACT_MODES`` (a test keeps them equal; no casadi for --help)
+
+
+def linearize(*args, **kwargs):
+    """``segway_ocp.linear.linearize``, imported on first use (casadi loads in seconds; --help does not wait)."""
+    from ..linear import linearize as lin
+
+    return lin(*args, **kwargs)
 
 
 def _parser() -> cli.ArgParser:
@@ -19,7 +20,7 @@ def _parser() -> cli.ArgParser:
                            "eigenvalues, natural frequencies, critical speeds, and the LQR closed loop.")
     parser.add_argument("--problem", default="paper", help="problem name under problems/ or a TOML path "
                         "(default paper)")
-    parser.add_argument("--speed", type=float, default=30.0, help="forward speed of the operating point [km/h] "
+    parser.add_argument("--speed", type=float, default=30.0, limits=cli.SPEED_LIMITS, help="forward speed of the operating point [km/h] "
                         "(default 30)")
     parser.add_argument("--contact", default="switching", choices=CONTACT_MODES,
                         help="tyre law (default switching)")
@@ -32,9 +33,12 @@ def _parser() -> cli.ArgParser:
 
 def _check(args):
     problem = cli.problem_from_args(args)
-    if not (math.isfinite(args.speed) and 0 <= args.speed <= 200):
-        raise cli.UsageError(f"--speed {args.speed:g} is not allowed; expected a speed in [0, 200] km/h")
-    return problem, cli.check_out(args, "linear")
+    if not args.no_lqr:
+        cli.check_lqr(args, problem, [args.speed])
+    out = cli.check_out(args, "linear")
+    stem = cli.output_stem(out, problem=problem, speed_kmh=args.speed, contact=args.contact,
+                           lqr="no" if args.no_lqr else None, run=args)
+    return problem, stem
 
 
 @cli.job_main(PROG)
@@ -43,12 +47,15 @@ def main(argv=None) -> int:
     args, checked = cli.parse_checked(_parser(), argv, _check)
     if args is None:
         return checked
-    problem, out = checked
+    from ..linear import markdown, report
+    from ..lqr import design_lqr
+    from ..plots.linear import plot_poles
+    from ..results import write_text_atomic
+
+    problem, stem = checked
     v = args.speed / 3.6
     lin = linearize(problem, v, contact=args.contact)
     design = None if args.no_lqr else design_lqr(problem, v, contact=args.contact)
-    stem = cli.output_stem(out, problem=problem.name, speed_kmh=args.speed, contact=args.contact,
-                           lqr="no" if args.no_lqr else None)
     md_path = stem.with_suffix(".md")
     text = markdown(problem, lin, design)
     write_text_atomic(md_path, text)

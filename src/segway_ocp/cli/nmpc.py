@@ -5,18 +5,17 @@ from __future__ import annotations
 import math
 import sys
 
-from ..controllers import linear_feedback, start_state
-from ..nmpc import MODES, NMPCOptions, build_nmpc, closed_loop_cost, run_nmpc
-from ..plots.nmpc import plot_nmpc
-from ..results import closed_loop_record, save_result
-from ..simulate import simulate
+from ..problem import NMPC_DT_RANGE, NMPC_HORIZON_RANGE
 from . import common as cli
-from .export import add_animate, add_export_c, export_nmpc_from_args, nmpc_overlays, write_animation
+from .export import (add_animate, add_export_c, check_animate, check_export_c, export_nmpc_from_args, nmpc_overlays,
+                     write_animation)
 
 __all__ = ["main"]
 
 PROG = "python -m segway_ocp.nmpc"
 _PLANT_DT = 1e-3  # plant RK4 step [s]
+MODES = ("rti", "converged", "ipopt")  #: as ``nmpc.MODES`` (a test keeps them equal; no casadi for --help)
+N_SUB = 4  #: ``NMPCOptions().n_sub``, the default RK4 steps per shooting interval (a test keeps them equal)
 
 
 def _parser():
@@ -27,11 +26,11 @@ def _parser():
     parser.add_argument("--mode", default="rti", choices=MODES,
                         help="rti: one Gauss-Newton SQP step per sample (default); converged: SQP to tolerance; "
                              "ipopt: the same OCP on IPOPT (reference: no deadline, not real time)")
-    parser.add_argument("--horizon", type=int, default=None, help="shooting intervals N (default: the problem's)")
-    parser.add_argument("--dt", type=float, default=None, help="NMPC sample time [s] (default: the problem's; a "
+    parser.add_argument("--horizon", type=int, default=None, limits=cli.Limits(*NMPC_HORIZON_RANGE), help="shooting intervals N (default: the problem's)")
+    parser.add_argument("--dt", type=float, default=None, limits=cli.Limits(*NMPC_DT_RANGE, unit="s"), help="NMPC sample time [s] (default: the problem's; a "
                         "multiple of the 1 ms plant step)")
-    parser.add_argument("--n-sub", type=int, default=NMPCOptions().n_sub,
-                        help=f"RK4 steps per shooting interval (default {NMPCOptions().n_sub})")
+    parser.add_argument("--n-sub", type=int, default=N_SUB, limits=cli.Limits(1, 20),
+                        help=f"RK4 steps per shooting interval (default {N_SUB})")
     parser.add_argument("--no-compare", action="store_true", help="skip the DLQR run beside the NMPC's")
     parser.add_argument("--no-jit", action="store_true",
                         help="run on CasADi's virtual machine, no gcc (5-10x slower; for debugging)")
@@ -42,6 +41,8 @@ def _parser():
 
 def _options(args, problem) -> NMPCOptions:
     """The NMPC options from the flags; raises UsageError naming the flag."""
+    from ..nmpc import NMPCOptions
+
     if args.horizon is not None and not (2 <= args.horizon <= 400):
         raise cli.UsageError(f"--horizon {args.horizon} is not allowed; expected an integer in [2, 400]")
     if args.dt is not None and not (math.isfinite(args.dt) and 0.001 <= args.dt <= 0.2
@@ -59,14 +60,20 @@ def _options(args, problem) -> NMPCOptions:
 
 
 def _stem(out, args, problem, opts):
-    """Output name from what was run: problem, road, speed, seed, mode, duration, dt, horizon, n_sub."""
-    return cli.output_stem(out, problem=problem.name, road=args.road, speed_kmh=args.speed, seed=args.seed,
+    """Output name from what was run: problem, road, speed, seed, mode, duration, dt, horizon, n_sub, theta0
+    (and the digest of every flag, ``cli.output_stem``)."""
+    return cli.output_stem(out, problem=problem, road=args.road, speed_kmh=args.speed, seed=args.seed,
                            controller=f"nmpc-{opts.mode}", duration_s=args.duration, dt_s=opts.dt,
-                           horizon=opts.horizon, n_sub=opts.n_sub)
+                           horizon=opts.horizon, n_sub=opts.n_sub, theta0=args.theta0, run=args)
 
 
 def _compare(problem, road, nm, v, x0, args):
     """The DLQR of the NMPC (its terminal-cost design, same sample time) on the same road from the same start."""
+    from ..controllers import linear_feedback
+    from ..nmpc import closed_loop_cost
+    from ..results import closed_loop_record
+    from ..simulate import simulate
+
     res = simulate(problem, road, duration=args.duration, speed=v, dt=_PLANT_DT,
                    n_sub=int(round(nm.dt / _PLANT_DT)), controller=linear_feedback(nm.K, v, name="DLQR"), x0=x0,
                    config={"road": args.road, "seed": args.seed, "speed_kmh": args.speed, "controller": "dlqr"})
@@ -104,20 +111,24 @@ def _summary(title, rec, lqr):
     print(f"  files: {', '.join(rec['files'])}")
 
 
-def _run(args, problem, opts, out) -> int:
+def _run(args, problem, opts, checked) -> int:
+    from ..controllers import start_state
+    from ..nmpc import build_nmpc, run_nmpc
+    from ..plots.nmpc import plot_nmpc
+    from ..results import closed_loop_record, save_result
+
+    road, stem = checked
     v = args.speed / 3.6
-    road = cli.make_road(problem, args.road, args)
     nm = build_nmpc(problem, v, options=opts,
                     on_compile=lambda: print("compiling the NMPC (once) ...", file=sys.stderr, flush=True))
     x0 = start_state(v, math.radians(args.theta0))
-    c_dir = export_nmpc_from_args(args, nm, road, v, x0) if args.export_c else None
+    c_dir = export_nmpc_from_args(args, nm, road, v, x0) if args.export_c is not None else None
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = run_nmpc(problem, road, duration=args.duration, speed=v, x0=x0, nmpc=nm, progress=bar.update,
                        deadline=None if opts.mode == "ipopt" else "dt",
                        config={"road": args.road, "seed": args.seed, "speed_kmh": args.speed,
                                "theta0_deg": args.theta0, "tau_max": problem.limits.tau_max,
                                "tau_w_max": problem.limits.tau_w_max})
-    stem = _stem(out, args, problem, opts)
     save_result(res, stem)
     pngs = plot_nmpc(res, road, stem, nmpc=nm)
     st = res.stats
@@ -152,7 +163,12 @@ def main(argv=None) -> int:
     try:
         problem, args.road = cli.resolve_problem_and_road(args)
         opts = _options(args, problem)
-        out = cli.check_out(args, "nmpc")
+        cli.check_lqr(args, problem, [args.speed])  # the NMPC's terminal cost and fallback
+        road = cli.make_road(problem, args.road, args)
+        stem = _stem(cli.check_out(args, "nmpc"), args, problem, opts)
+        check_animate(args, stem)
+        check_export_c(args)
     except cli.UsageError as exc:
         return cli.fail(parser, exc)
-    return _run(args, problem, opts, out)
+    cli.work_starts()
+    return _run(args, problem, opts, (road, stem))

@@ -15,13 +15,7 @@ from dataclasses import asdict
 from pathlib import Path
 from types import SimpleNamespace
 
-from tqdm import tqdm
-
-from ..analysis.closed_loop import default_controller_factory
-from ..paper import claims, compute, report
-from ..plots import paper as figures
 from ..problem import Problem
-from ..results import json_safe, write_json_atomic, write_text_atomic
 from . import common as cli
 
 __all__ = ["build_parser", "run", "main"]
@@ -38,6 +32,8 @@ class _Stages:
         self.wall: dict[str, float] = {}
         self._name, self._t = None, 0.0
         if enabled and sys.stderr.isatty():
+            from tqdm import tqdm
+
             self.bar = tqdm(total=len(STAGES), desc="paper", unit="stage", leave=False)
 
     def start(self, name: str) -> None:
@@ -62,6 +58,8 @@ class _Stages:
 
 def _cross_check_road(problem: Problem, seed: int):
     """The road ``python -m segway_ocp.lqr`` builds for the cross-check case (its own ``make_road``)."""
+    from ..paper import compute
+
     c = compute.CROSS_CHECK
     args = SimpleNamespace(speed=c["speed_kmh"], duration=c["duration_s"], seed=seed, road=c["road"])
     return cli.make_road(problem, c["road"], args)
@@ -69,6 +67,9 @@ def _cross_check_road(problem: Problem, seed: int):
 
 def _stages(problem: Problem, settings, seed: int, factory, out: Path, st: _Stages) -> tuple[dict, list]:
     """Every stage with its figures; returns the report's numbers and the figure paths."""
+    from ..paper import compute
+    from ..plots import paper as figures
+
     st.start("roads")
     roads = compute.road_numbers(problem, settings, seed)
     lin = compute.linear_numbers(problem)
@@ -97,8 +98,7 @@ def _stages(problem: Problem, settings, seed: int, factory, out: Path, st: _Stag
     return nums, files
 
 
-def run(problem: Problem, out, *, settings: compute.Settings = compute.FULL, seed: int = 0, progress: bool = True,
-        controller=None) -> dict:
+def run(problem: Problem, out, *, settings=None, seed: int = 0, progress: bool = True, controller=None) -> dict:
     """Compute everything, write the figures, REPORT.md and paper.json into ``out``; return the summary.
 
     Parameters
@@ -107,7 +107,7 @@ def run(problem: Problem, out, *, settings: compute.Settings = compute.FULL, see
     out : path-like
         Output folder (created).
     settings : compute.Settings
-        ``compute.FULL`` or ``compute.QUICK``.
+        ``compute.FULL`` (default) or ``compute.QUICK``.
     seed : int
         Road realisation seed.
     progress : bool
@@ -121,6 +121,11 @@ def run(problem: Problem, out, *, settings: compute.Settings = compute.FULL, see
         ``problem``, ``settings``, ``seed``, ``counts``, ``claims`` (rows with verdicts and facts), ``files``,
         ``timings_s`` [s] and ``numbers``.
     """
+    from ..analysis.closed_loop import default_controller_factory
+    from ..paper import claims, compute, report
+    from ..results import json_safe, write_json_atomic, write_text_atomic
+
+    settings = compute.FULL if settings is None else settings
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     factory = default_controller_factory() if controller is None else controller
@@ -152,7 +157,7 @@ def build_parser() -> cli.ArgParser:
                         "(default paper: the seed's vehicle and road table; its [contact] road_force is used)")
     parser.add_argument("--out", default=None, help="output folder (default results/paper)")
     parser.add_argument("--quick", action="store_true", help="short runs and coarse sweeps (about 15 s)")
-    parser.add_argument("--seed", type=int, default=0, help="road realisation seed, an integer >= 0 (default 0)")
+    parser.add_argument("--seed", type=int, default=0, limits=cli.SEED_LIMITS, help="road realisation seed, an integer >= 0 (default 0)")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON summary on the last line of standard output (no progress bar)")
     return parser
@@ -160,9 +165,16 @@ def build_parser() -> cli.ArgParser:
 
 def _check(args):
     """The flags' checks: ``(problem, out folder)``; raises UsageError naming the flag."""
+    from ..paper import compute
+
     problem = cli.problem_from_args(args)
-    if args.seed < 0:
-        raise cli.UsageError(f"--seed {args.seed} is not allowed; expected an integer >= 0")
+    c = compute.CROSS_CHECK
+    try:  # the lqr cross-check drives on one of the problem's classes: said now, not after a minute of work
+        _cross_check_road(problem, args.seed)
+    except cli.UsageError as exc:
+        raise cli.UsageError(f"--problem {args.problem}: the paper's cross-check needs its road class {c['road']} "
+                             f"at {c['speed_kmh']:g} km/h ({exc})") from None
+    cli.check_lqr(args, problem, sorted({0.0, c["speed_kmh"]}))
     return problem, cli.check_out(args, "paper")
 
 
@@ -173,6 +185,8 @@ def main(argv=None) -> int:
     if args is None:
         return checked
     problem, out = checked
+    from ..paper import compute
+
     t0 = time.perf_counter()
     summary = run(problem, out, settings=compute.QUICK if args.quick else compute.FULL, seed=args.seed,
                   progress=not args.json)

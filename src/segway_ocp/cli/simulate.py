@@ -4,11 +4,18 @@ from __future__ import annotations
 
 import math
 
-from ..simulate import INTEGRATORS, simulate
 from . import common as cli
-from .export import add_animate, write_animation
+from .export import add_animate, check_animate, write_animation
 
 PROG = "python -m segway_ocp.simulate"
+INTEGRATORS = ("rk4", "cvodes")  #: as ``simulate.INTEGRATORS`` (a test keeps them equal; no casadi for --help)
+
+
+def simulate(*args, **kwargs):
+    """``segway_ocp.simulate.simulate``, imported on first use (casadi loads in seconds; --help does not wait)."""
+    from ..simulate import simulate as run
+
+    return run(*args, **kwargs)
 
 
 def _parser() -> cli.ArgParser:
@@ -22,15 +29,27 @@ def _parser() -> cli.ArgParser:
     return parser
 
 
+def _check(args):
+    """Every check before the work: ``(problem, road text, road, out folder, stem)``; UsageError naming the flag."""
+    problem, road_cls, out = cli.check_run_flags(args, "simulate")
+    if args.controller == "lqr":
+        cli.check_lqr(args, problem, [args.speed])
+    road = cli.make_road(problem, road_cls, args)
+    stem = cli.output_stem(out, problem=problem, road=road_cls, speed_kmh=args.speed, seed=args.seed,
+                           controller=args.controller, duration_s=args.duration, dt_s=args.dt,
+                           integrator=args.integrator, theta0=args.theta0, run=args)
+    check_animate(args, stem)
+    return problem, road_cls, road, out, stem
+
+
 @cli.job_main(PROG)
 def main(argv=None) -> int:
     """Parse ``argv``, run one simulation, save it and print the summary (or the JSON record); exit status."""
-    args, checked = cli.parse_checked(_parser(), argv, lambda a: cli.check_run_flags(a, "simulate"))
+    args, checked = cli.parse_checked(_parser(), argv, _check)
     if args is None:
         return checked
-    problem, road_cls, out = checked
+    problem, road_cls, road, out, stem = checked
     v = args.speed / 3.6
-    road = cli.make_road(problem, road_cls, args)
     ctrl = cli.make_controller(args.controller, problem, v, dt=args.dt)
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = simulate(problem, road, duration=args.duration, speed=v, dt=args.dt, integrator=args.integrator,
@@ -38,9 +57,6 @@ def main(argv=None) -> int:
                        config={"road": road_cls, "seed": args.seed, "problem": problem.name,
                                "controller": args.controller, "speed_kmh": args.speed,
                                "theta0_deg": args.theta0})
-    stem = cli.output_stem(out, problem=problem.name, road=road_cls, speed_kmh=args.speed, seed=args.seed,
-                           controller=args.controller, duration_s=args.duration, dt_s=args.dt,
-                           integrator=args.integrator, theta0=args.theta0)
     title = (f"simulate: {problem.name}, road {road_cls}, {args.speed:g} km/h, {args.controller}, "
              f"theta0 {args.theta0:g} deg")
     overrides = {"theta0_deg": args.theta0, "theta0_rad": math.radians(args.theta0)}

@@ -24,26 +24,36 @@ import sys
 
 import numpy as np
 
-from .._casadi import digest, noted_interrupts, usable_cores
-from ..analysis import checkpoints
-from ..analysis.stability import CONTROLLERS, SweepSpec, connect, local_client, run_sweep
-from ..analysis.stability_compare import compare_specs, parse_controllers
-from ..analysis.stability_stats import exact_number, summary_csv
 from ..problem import Problem, ProblemError, load_problem
-from ..results import write_json_atomic, write_text_atomic
-from ..road import class_table
 from . import common as cli
+
+# the analysis (casadi, scipy, xarray, dask) is imported inside the functions: --help and a bad flag answer at once
 
 __all__ = ["parse_speeds", "parse_classes", "output_stem", "main", "MAX_SEEDS", "MAX_RUN_SECONDS_PER_CELL"]
 
 PROG = "python -m segway_ocp.stability"
 MAX_SEEDS = 200  # road seeds per cell (one batch of runs on the compiled loop, a road table column each)
 MAX_RUN_SECONDS_PER_CELL = 4000.0  # seeds x duration [s]: a cell's trajectories are held in memory at once
+#: as ``analysis.stability.CONTROLLERS`` (a test keeps them equal; --help does not import the analysis)
+CONTROLLERS = ("lqr", "pd", "nmpc", "nmpc-nopreview", "open")
+#: flags only the ISO map uses, and only the obstacle map (``--road``) uses (dests): the other refuses them
+ISO_ONLY = ("classes", "seeds", "first_seed", "duration", "settle", "threshold", "scheduler", "workers", "timeout",
+            "fresh")
+OBSTACLE_ONLY = ("resolution", "h_max", "after")
+
+
+def exact_number(x) -> str:
+    """``analysis.stability_stats.exact_number`` (imported on first use)."""
+    from ..analysis.stability_stats import exact_number as exact
+
+    return exact(x)
 
 
 def parse_speeds(text: str) -> tuple:
     """``start:stop:step`` (stop included), ``a,b,c`` or one value, in km/h, each in [0, 200], increasing."""
     allowed = "expected START:STOP:STEP (stop included) or a comma list, in km/h within [0, 200], increasing"
+    if not str(text).isascii():  # float() reads other scripts' digits
+        raise cli.UsageError(f"--speeds {text!r} is not allowed; {allowed}, with digits 0-9")
     try:
         if ":" in text:
             parts = [float(x) for x in text.split(":")]
@@ -68,6 +78,8 @@ def parse_speeds(text: str) -> tuple:
 
 def parse_classes(text: str | None, problem: Problem) -> tuple:
     """``A-H`` (the problem's classes in that range), ``A,C,H`` or a mix; None: all of the problem's classes."""
+    from ..road import class_table
+
     table = class_table(problem)
     allowed = sorted(table)
     if text is None:
@@ -89,14 +101,17 @@ def parse_classes(text: str | None, problem: Problem) -> tuple:
     return tuple(sorted(chosen))
 
 
-def output_stem(out, spec: SweepSpec, controller: str | None = None):
+def output_stem(out, spec, controller: str | None = None):
     """The outputs' path stem in ``out``: what was run, and a digest of every setting (two sweeps, two names).
 
     ``cli.common.output_stem`` with the classes (a range like ``A-H`` when contiguous), the speed range, the
-    seeds and an 8-digit digest of ``spec.describe()`` (exact speeds, seeds, theta0, settle, threshold), e.g.
-    ``transporter_lqr_20s_dt0p001_classes-A-H_speeds-5-40kmh_seeds-0-19_id-1a2b3c4d``; ``controller``
-    replaces the spec's (maps of several controllers: ``lqr-nmpc-nmpc-nopreview``).
+    seeds and a 10-digit digest of ``spec.describe()`` (exact speeds, seeds, theta0, settle, threshold), e.g.
+    ``transporter_lqr_20s_dt0p001_classes-A-H_speeds-5-40kmh_seeds-0-19_id-1a2b3c4d5e``; ``controller``
+    replaces the spec's (maps of several controllers: ``lqr-nmpc-nmpc-nopreview``). The name's digest
+    (``cli.output_stem``) covers the problem's file text too: a copy that kept the bundled name is another map.
     """
+    from ..road import class_table
+
     table = sorted(class_table(spec.problem))
     idx = [table.index(c) for c in spec.classes]
     contiguous = len(idx) > 1 and idx == list(range(idx[0], idx[0] + len(idx)))
@@ -107,9 +122,9 @@ def output_stem(out, spec: SweepSpec, controller: str | None = None):
     seeds = f"{s[0]}-{s[-1]}" if s == tuple(range(s[0], s[-1] + 1)) else f"{len(s)}of{s[0]}-{s[-1]}"
     what = {k: val for k, val in spec.describe().items() if k != "key"}
     what["controller"] = controller or spec.controller
-    return cli.output_stem(out, problem=spec.problem.name, controller=controller or spec.controller, duration_s=spec.duration,
+    return cli.output_stem(out, problem=spec.problem, controller=controller or spec.controller, duration_s=spec.duration,
                            dt_s=spec.dt, classes=classes, speeds=speeds.replace(".", "p") + "kmh", seeds=seeds,
-                           id=digest(json.dumps(what, sort_keys=True))[:8])
+                           run=what)
 
 
 def _parser():
@@ -124,36 +139,36 @@ def _parser():
     parser.add_argument("--road", default=None,
                         help="obstacle map instead of the ISO map: 'curb' or 'bump:L' (L the bump length [m]): "
                              "the highest obstacle survived per speed, by bisection on the height")
-    parser.add_argument("--resolution", type=float, default=0.005,
+    parser.add_argument("--resolution", type=float, default=0.005, limits=cli.Limits(0, 1, open_lo=True, unit="m"),
                         help="obstacle height resolution [m] (default 0.005)")
-    parser.add_argument("--h-max", type=float, default=0.3, help="largest obstacle height searched [m] "
+    parser.add_argument("--h-max", type=float, default=0.3, limits=cli.Limits(0, 1, open_lo=True, unit="m"), help="largest obstacle height searched [m] "
                                                                   "(default 0.3)")
-    parser.add_argument("--after", type=float, default=5.0,
+    parser.add_argument("--after", type=float, default=5.0, limits=cli.Limits(0, 600, open_lo=True, unit="s"),
                         help="obstacle map: simulated time after the wheel reaches the obstacle [s] (default 5)")
     parser.add_argument("--classes", default=None,
                         help="road classes, a range like A-H or a list like A,C,H (default: all of the problem's)")
     parser.add_argument("--speeds", default=None,
                         help="speeds [km/h]: START:STOP:STEP with STOP included, or a list (default 5:40:5; with "
                              "--road 5:20:5)")
-    parser.add_argument("--seeds", type=int, default=20,
+    parser.add_argument("--seeds", type=int, default=20, limits=cli.Limits(1, MAX_SEEDS),
                         help="road seeds per cell, 1-200, seeds x duration <= 4000 s (default 20)")
-    parser.add_argument("--first-seed", type=int, default=0, help="first road seed, >= 0 (default 0)")
-    parser.add_argument("--duration", type=float, default=20.0, help="simulated time per run [s] (default 20)")
-    parser.add_argument("--dt", type=float, default=1e-3,
+    parser.add_argument("--first-seed", type=int, default=0, limits=cli.SEED_LIMITS, help="first road seed, >= 0 (default 0)")
+    parser.add_argument("--duration", type=float, default=20.0, limits=cli.Limits(1, 3600, unit="s"), help="simulated time per run [s] (default 20)")
+    parser.add_argument("--dt", type=float, default=1e-3, limits=cli.Limits(0, 0.005, open_lo=True, unit="s"),
                         help="plant RK4 step [s], at most 0.005; with nmpc it must divide the NMPC sample time "
                              "(default 0.001)")
-    parser.add_argument("--theta0", type=float, default=None,
+    parser.add_argument("--theta0", type=float, default=None, limits=cli.THETA0_LIMITS,
                         help="initial pitch [deg] (default 5 for the ISO maps, 0 with --road)")
-    parser.add_argument("--settle", type=float, default=3.0,
+    parser.add_argument("--settle", type=float, default=3.0, limits=cli.Limits(0, 3600, unit="s"),
                         help="start of each run left out of the comfort measures [s] (default 3)")
-    parser.add_argument("--threshold", type=float, default=0.05,
+    parser.add_argument("--threshold", type=float, default=0.05, limits=cli.Limits(0, 1, open_hi=True),
                         help="P(fall) above which a speed is critical (default 0.05)")
     parser.add_argument("--scheduler", default=None,
                         help="'local' for a LocalCluster on this machine, or a Dask scheduler ADDRESS "
                              "(tcp://host:port); default: in-process")
-    parser.add_argument("--workers", type=int, default=None,
+    parser.add_argument("--workers", type=int, default=None, limits=cli.Limits(1, 1024),
                         help="worker processes of --scheduler local, one thread each (default: one per core)")
-    parser.add_argument("--timeout", type=float, default=5.0,
+    parser.add_argument("--timeout", type=float, default=5.0, limits=cli.Limits(0, 3600, open_lo=True, unit="s"),
                         help="seconds to wait for --scheduler ADDRESS (default 5)")
     parser.add_argument("--out", default=None, help="output folder (default results/stability/)")
     parser.add_argument("--fresh", action="store_true",
@@ -175,21 +190,26 @@ def _check_counts(args) -> None:
     if math.isfinite(args.duration) and args.seeds * args.duration > MAX_RUN_SECONDS_PER_CELL:
         raise cli.UsageError(f"--seeds {args.seeds} with --duration {args.duration:g} is not allowed; expected "
                              f"seeds x duration <= {MAX_RUN_SECONDS_PER_CELL:g} s per cell")
-    if args.first_seed < 0:
-        raise cli.UsageError(f"--first-seed {args.first_seed} is not allowed; expected an integer >= 0")
+    if not 0 <= args.first_seed <= cli.MAX_SEED - args.seeds + 1:
+        raise cli.UsageError(f"--first-seed {args.first_seed} with --seeds {args.seeds} is not allowed; expected "
+                             f"an integer in [0, {cli.MAX_SEED - args.seeds + 1}] (the last seed at most "
+                             f"{cli.MAX_SEED})")
     if args.workers is not None and args.workers < 1:
         raise cli.UsageError(f"--workers {args.workers} is not allowed; expected an integer >= 1")
     if not (math.isfinite(args.timeout) and args.timeout > 0):
         raise cli.UsageError(f"--timeout {args.timeout:g} is not allowed; expected seconds > 0")
 
 
-def _spec_from_args(args) -> SweepSpec:
+def _spec_from_args(args):
+    from ..analysis.stability import SweepSpec
+    from ..analysis.stability_compare import compare_specs
+
     try:
         problem = load_problem(args.problem)
     except ProblemError as exc:
         raise cli.UsageError(f"--problem: {exc}") from None
     classes = parse_classes(args.classes, problem)
-    speeds = parse_speeds(args.speeds or "5:40:5")
+    speeds = parse_speeds("5:40:5" if args.speeds is None else args.speeds)
     _check_counts(args)
     try:
         spec = SweepSpec(problem=problem, controller=args.controllers[0], classes=classes, speeds_kmh=speeds,
@@ -197,20 +217,27 @@ def _spec_from_args(args) -> SweepSpec:
                          duration=args.duration, dt=args.dt, theta0_deg=5.0 if args.theta0 is None else args.theta0, settle_s=args.settle,
                          threshold=args.threshold)
         compare_specs(spec, args.controllers)  # every controller's spec is valid before any work
-        return spec
     except ValueError as exc:
         msg = str(exc)
         for field, flag in _SPEC_FLAGS.items():
             if msg.startswith(field + " ="):
                 msg = flag + msg[len(field) + 2:]
         raise cli.UsageError(re.sub(r"with controller '([a-z-]+)'", r"with --controller \1", msg)) from None
+    if any(c not in ("pd", "open") for c in args.controllers):
+        cli.check_lqr(args, problem, speeds)
+    cli.check_road_table(args, problem, classes[0], spec.road_length, spec.seeds[0])
+    return spec
 
 
 def _client(args):
     """The Dask client of ``--scheduler`` (None: in-process); raises UsageError if it cannot connect."""
+    from ..analysis.stability import connect, local_client
+
     if args.scheduler is None:
         return None
     if args.scheduler == "local":
+        from .._casadi import usable_cores
+
         return local_client(args.workers or usable_cores())
     try:
         return connect(args.scheduler, args.timeout)
@@ -227,7 +254,7 @@ def _close(client, args) -> None:
         cluster.close()
 
 
-def _print_tables(ds, spec: SweepSpec, file=None) -> None:
+def _print_tables(ds, spec, file=None) -> None:
     file = file or sys.stdout
     speeds = ds["speed"].values
     head = "class " + "".join(f"{exact_number(v):>9}" for v in speeds)
@@ -249,9 +276,12 @@ def _nested(a) -> list:
     return [[(float(x) if math.isfinite(x) else None) for x in row] for row in np.asarray(a, dtype=float)]
 
 
-def _write_outputs(res, spec: SweepSpec, out, scheduler: str | None) -> dict:
+def _write_outputs(res, spec, out, scheduler: str | None) -> dict:
     """The map's NetCDF, CSV, PNG and JSON, each written atomically; returns the JSON record."""
+    from ..analysis import checkpoints
+    from ..analysis.stability_stats import summary_csv
     from ..plots.stability import plot_map
+    from ..results import write_json_atomic, write_text_atomic
 
     ds = res.dataset
     stem = output_stem(out, spec)
@@ -271,13 +301,16 @@ def _write_outputs(res, spec: SweepSpec, out, scheduler: str | None) -> dict:
     return rec
 
 
-def _title(spec: SweepSpec) -> str:
+def _title(spec) -> str:
     return (f"stability map: {spec.problem.name}, {spec.controller}, {len(spec.seeds)} seeds x "
             f"{spec.duration:g} s, theta0 {spec.theta0_deg:g} deg")
 
 
-def _run(spec: SweepSpec, args, out, cells: list):
+def _run(spec, args, out, cells: list):
     """Run the sweep and write its outputs; returns (SweepResult, JSON record)."""
+    from ..analysis import checkpoints
+    from ..analysis.stability import run_sweep
+
     for f in checkpoints.clean_stale_temporaries(out):  # a map write killed in an earlier run
         print(f"{PROG}: removed {f}, a temporary file left by an interrupted write", file=sys.stderr)
     client = _client(args)
@@ -297,8 +330,10 @@ def main(argv=None) -> int:
     Exit status: 0 done, 2 bad arguments (one line on stderr), 130 interrupted (Ctrl-C; finished cells stay
     checkpointed).
     """
-    with noted_interrupts():
+    failed: list = []
+    with cli.guarded_run(PROG, failed):  # Ctrl-C at start-up, an OSError: one line (and 130 or 2)
         return _main(argv)
+    return failed[0]
 
 
 def _main(argv) -> int:
@@ -318,9 +353,12 @@ def _main(argv) -> int:
     try:
         args.controllers = _controllers(args.controller)
         if args.road is not None:
+            cli.refuse_unused(args, parser, ISO_ONLY, "with --road (the obstacle map)")
             return _obstacle_main(args)
+        cli.refuse_unused(args, parser, OBSTACLE_ONLY, "without --road (only the obstacle map uses it)")
         spec = _spec_from_args(args)
         out = cli.check_out(args, "stability")
+        cli.work_starts()
         where = out / "checkpoints"
         if len(args.controllers) > 1:
             return _compare_main(spec, args, out, cells)
@@ -330,7 +368,12 @@ def _main(argv) -> int:
         return cli.fail(parser, exc)
     except KeyboardInterrupt:
         cli.quiet_finalizers()
+        if args.road is not None:  # the obstacle search keeps no cells
+            print(f"{PROG}: interrupted", file=sys.stderr)
+            return cli.EXIT_INTERRUPTED
         if where is not None:  # a checkpoint write the interrupt cut short inside h5netcdf
+            from ..analysis import checkpoints
+
             checkpoints.remove_own_temporaries(where)
         kept = f"; finished cells are checkpointed in {where} (run the same command to resume)" if where else ""
         n = len(cells)
@@ -347,6 +390,14 @@ def _main(argv) -> int:
 
 
 def _controllers(text: str) -> tuple:
+    """``--controller``: one or more distinct names, comma-separated, none empty (``lqr,`` and ``lqr,,pd`` are
+    refused: an empty item is a typo, not a request for fewer maps)."""
+    items = [x.strip() for x in str(text).split(",")]
+    if not all(items) or any(x not in CONTROLLERS for x in items) or len(set(items)) != len(items):
+        raise cli.UsageError(f"--controller {text!r} is not allowed; expected one or more distinct names of "
+                             f"{', '.join(CONTROLLERS)}, comma-separated, none empty")
+    from ..analysis.stability_compare import parse_controllers
+
     try:
         return parse_controllers(text)
     except ValueError as exc:
@@ -357,7 +408,7 @@ def _controllers(text: str) -> tuple:
 # maps of several controllers
 
 
-def _compare_record(cmp, spec: SweepSpec, files, scheduler) -> dict:
+def _compare_record(cmp, spec, files, scheduler) -> dict:
     ds = cmp.dataset
     per = {}
     for c in ds["controller"].values:
@@ -377,8 +428,11 @@ def _compare_record(cmp, spec: SweepSpec, files, scheduler) -> dict:
             "wall_s": cmp.wall_s, "files": [str(f) for f in files]}
 
 
-def _write_compare(cmp, spec: SweepSpec, out, scheduler) -> dict:
+def _write_compare(cmp, spec, out, scheduler) -> dict:
+    from ..analysis import checkpoints
+    from ..analysis.stability_stats import summary_csv
     from ..plots.stability import plot_compare
+    from ..results import write_json_atomic, write_text_atomic
 
     ds = cmp.dataset
     label = "-".join(str(c) for c in ds["controller"].values)
@@ -396,7 +450,7 @@ def _write_compare(cmp, spec: SweepSpec, out, scheduler) -> dict:
     return rec
 
 
-def _print_compare(ds, spec: SweepSpec) -> None:
+def _print_compare(ds, spec) -> None:
     ref = str(ds["controller"].values[0])
     for c in ds["controller"].values:
         print(f"== controller {c}")
@@ -414,7 +468,8 @@ def _print_compare(ds, spec: SweepSpec) -> None:
         print(f"  {k:<5} " + "".join(f"{x:>16}" for x in cells))
 
 
-def _compare_main(spec: SweepSpec, args, out, cells: list) -> int:
+def _compare_main(spec, args, out, cells: list) -> int:
+    from ..analysis import checkpoints
     from ..analysis.stability_compare import run_maps
 
     for f in checkpoints.clean_stale_temporaries(out):
@@ -460,7 +515,9 @@ def _obstacle_specs(args) -> list:
         problem = load_problem(args.problem)
     except ProblemError as exc:
         raise cli.UsageError(f"--problem: {exc}") from None
-    speeds = parse_speeds(args.speeds or "5:20:5")
+    speeds = parse_speeds("5:20:5" if args.speeds is None else args.speeds)
+    if any(c not in ("pd", "open") for c in args.controllers):
+        cli.check_lqr(args, problem, speeds)
     try:
         return [ObstacleSpec(problem=problem, controller=c, kind=kind, length=length, speeds_kmh=speeds,
                              after_s=args.after, dt=args.dt, theta0_deg=0.0 if args.theta0 is None else args.theta0,
@@ -482,6 +539,7 @@ def _obstacle_main(args) -> int:
 
     specs = _obstacle_specs(args)
     out = cli.check_out(args, "stability")
+    cli.work_starts()
     t0 = time.perf_counter()
     limits = {}
     for sp in specs:
@@ -509,13 +567,14 @@ def _limit_text(b) -> str:
 
 def _write_obstacles(specs, limits, out, wall) -> dict:
     from ..plots.stability import plot_obstacle_limits
+    from ..results import write_json_atomic, write_text_atomic
 
     sp = specs[0]
     label = "-".join(s.controller for s in specs)
-    road = sp.kind if sp.length is None else f"bump-L{sp.length:g}"
-    stem = cli.output_stem(out, problem=sp.problem.name, road=road, controller=label, dt_s=sp.dt,
-                           after=f"{sp.after_s:g}s", res=sp.resolution,
-                           id=digest(json.dumps([s.describe() for s in specs], sort_keys=True))[:8])
+    road = sp.kind if sp.length is None else f"bump-L{cli.exact_text(sp.length)}"
+    what = [s.describe() for s in specs]
+    stem = cli.output_stem(out, problem=sp.problem, road=road, controller=label, dt_s=sp.dt,
+                           after=f"{cli.exact_text(sp.after_s)}s", res=sp.resolution, run=what)
     csv, png, js = (stem.parent / f"{stem.name}{end}" for end in (".csv", ".png", ".json"))
     lines = ["controller,speed_kmh,highest_survived_m,lowest_failed_m,status,runs"]
     table = {}

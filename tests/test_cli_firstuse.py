@@ -1,0 +1,326 @@
+"""First use without a surprise (issue 24): one test per cause, each tried on several cases of its kind.
+
+The work of a job (a simulation, a design, a sweep) is replaced by a stub raising ``Reached`` where a test only
+asks whether the checks before it refuse or pass a command line; refusals must come as one line, exit status 2,
+before any work.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from segway_ocp.cli import common as cli_common
+from segway_ocp.cli import linear as cli_linear
+from segway_ocp.cli import lqr as cli_lqr
+from segway_ocp.cli import nmpc as cli_nmpc
+from segway_ocp.cli import paper as cli_paper
+from segway_ocp.cli import simulate as cli_simulate
+from segway_ocp.cli import stability as cli_stability
+
+ROOT = Path(__file__).resolve().parents[1]
+MAIN = {"simulate": cli_simulate.main, "lqr": cli_lqr.main, "linear": cli_linear.main, "nmpc": cli_nmpc.main,
+        "paper": cli_paper.main, "stability": cli_stability.main}
+PARSERS = {"simulate": cli_simulate._parser, "lqr": cli_lqr._parser, "linear": cli_linear._parser,
+           "nmpc": cli_nmpc._parser, "paper": cli_paper.build_parser, "stability": cli_stability._parser}
+HEAVY = ("casadi", "scipy", "xarray", "dask")
+
+
+class Reached(Exception):
+    """The job got past its checks and started the work."""
+
+
+def _reached(*args, **kwargs):
+    raise Reached
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Every job's work replaced by ``Reached`` (the checks before it run for real)."""
+    for module, name in ((cli_simulate, "simulate"), (cli_lqr, "design_lqr"), (cli_lqr, "design_dlqr"),
+                         (cli_linear, "linearize"), (cli_nmpc, "_run"), (cli_paper, "run"), (cli_stability, "_run"),
+                         (cli_stability, "_compare_main"), (cli_stability, "_obstacle_main")):
+        monkeypatch.setattr(module, name, _reached)
+
+
+def _refused(job, argv, capsys, *needles):
+    """``job`` refuses ``argv`` before the work: exit 2, one line on stderr holding every needle."""
+    try:
+        code = MAIN[job](argv)
+    except Reached:
+        pytest.fail(f"{job} {' '.join(argv)}: the work started")
+    err = capsys.readouterr().err
+    assert code == 2, (code, err)
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    for needle in needles:
+        assert needle in err, (needle, err)
+    return err
+
+
+def _problem_file(tmp_path, base: str, name: str, edit) -> str:
+    text = (ROOT / "problems" / f"{base}.toml").read_text(encoding="utf-8")
+    path = tmp_path / f"{name}.toml"
+    path.write_text(edit(text), encoding="utf-8")
+    return str(path)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# flags
+
+
+@pytest.mark.parametrize("job", sorted(PARSERS))
+def test_every_numeric_flag_has_limits(job):
+    """Cause: numbers were checked one flag at a time, some never. Every numeric flag now declares its limits
+    (the parser refuses one without), and a value outside them is refused by the parser itself."""
+    parser = PARSERS[job]()
+    numeric = [a for a in parser._actions if getattr(a.type, "__name__", None) in ("int", "float")]
+    assert numeric
+    for a in numeric:
+        assert getattr(a, "limits", None) is not None, a.option_strings
+    with pytest.raises(TypeError, match="limits"):
+        cli_common.ArgParser().add_argument("--x", type=float)
+
+
+@pytest.mark.parametrize("job,argv,flag", [
+    ("stability", ["--first-seed", str(2**63)], "--first-seed"),
+    ("stability", ["--first-seed", str(2**31 - 1)], "--first-seed"),  # its 20 seeds would pass a C long
+    ("stability", ["--timeout", "1e308"], "--timeout"),
+    ("stability", ["--road", "curb", "--resolution", "nan"], "--resolution"),
+    ("stability", ["--road", "curb", "--resolution", "0"], "--resolution"),
+    ("stability", ["--workers", "100000"], "--workers"),
+    ("simulate", ["--seed", str(2**63)], "--seed"),
+    ("paper", ["--seed", "-1"], "--seed"),
+    ("simulate", ["--speed", "-inf"], "--speed"),
+    ("lqr", ["--speed", "-1e3"], "--speed"),
+    ("nmpc", ["--horizon", "100000000000000000000"], "--horizon"),
+    ("linear", ["--speed", "\u0663\u0660"], "--speed"),  # Arabic-Indic 30: float() reads it
+    ("simulate", ["--duration", "inf"], "--duration"),
+])
+def test_out_of_limits_names_the_flag(job, argv, flag, no_work, capsys, tmp_path):
+    _refused(job, argv + ["--out", str(tmp_path)], capsys, flag, "not allowed")
+
+
+@pytest.mark.parametrize("job,argv,flag", [
+    ("stability", ["--controller", "lqr,"], "--controller"),
+    ("stability", ["--controller", "lqr,,pd"], "--controller"),
+    ("stability", ["--controller", ",lqr"], "--controller"),
+    ("stability", ["--speeds", ""], "--speeds"),
+    ("stability", ["--classes="], "--classes"),
+    ("lqr", ["--export-c", ""], "--export-c"),
+    ("nmpc", ["--export-c="], "--export-c"),
+    ("simulate", ["--out", ""], "--out"),
+    ("simulate", ["--road", "curb:\u0660.\u0660\u0664"], "--road"),  # non-ASCII digits are no curb height
+    ("stability", ["--speeds", "\u0661\u0660"], "--speeds"),
+])
+def test_lists_and_values_are_strict(job, argv, flag, no_work, capsys, tmp_path):
+    """Cause: an empty item or value was dropped or taken for the default. No flag has an empty value, no list an
+    empty item, no number another script's digits."""
+    if "--out" not in argv:
+        argv = argv + ["--out", str(tmp_path)]
+    _refused(job, argv, capsys, flag)
+
+
+def test_each_map_refuses_the_flags_it_does_not_use(no_work, capsys, tmp_path):
+    """Cause: the obstacle map ignored the ISO map's flags (and the other way round) silently."""
+    for flag, value in (("--seeds", "5"), ("--classes", "A"), ("--scheduler", "local"), ("--first-seed", "3"),
+                        ("--duration", "5")):
+        _refused("stability", ["--road", "curb", flag, value, "--out", str(tmp_path)], capsys, flag, "--road")
+    for flag, value in (("--resolution", "0.01"), ("--h-max", "0.2"), ("--after", "3")):
+        _refused("stability", [flag, value, "--out", str(tmp_path)], capsys, flag)
+    with pytest.raises(Reached):  # the flags each map uses still pass
+        cli_stability.main(["--road", "curb", "--resolution", "0.01", "--speeds", "5", "--out", str(tmp_path)])
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# problem files that pass the loader and break a job
+
+
+def _no_lqr(text: str) -> str:
+    # each number inside its bounds; the pair (A, B) is not stabilisable
+    return (text.replace("m = 85.0 ", "m = 1e5 ").replace("mw = 20.0 ", "mw = 1e-6 ")
+            .replace("L = 0.8 ", "L = 1e-4 ").replace("g = 9.81 ", "g = 100.0 "))
+
+
+@pytest.mark.parametrize("job", ["linear", "lqr", "simulate", "nmpc", "stability", "paper"])
+def test_a_vehicle_without_lqr_is_one_line(job, no_work, capsys, tmp_path):
+    """Cause: the loader checks each number, the jobs need an LQR; it was designed after the checks."""
+    path = _problem_file(tmp_path, "transporter", "nolqr", _no_lqr)
+    _refused(job, ["--problem", path, "--out", str(tmp_path / "o")], capsys, "--problem", "LQR")
+
+
+@pytest.mark.parametrize("job,argv", [("simulate", ["--road", "A"]), ("lqr", ["--road", "curb:0.02"]),
+                                      ("nmpc", ["--road", "H"]), ("stability", ["--classes", "A"])])
+def test_a_road_table_the_vehicle_cannot_use_is_one_line(job, argv, no_work, capsys, tmp_path):
+    """Cause: the road was built after the checks; a wheel radius within bounds but above half the road's period
+    failed there with a traceback."""
+    path = _problem_file(tmp_path, "transporter", "bigwheel", lambda t: t.replace("r = 0.24 ", "r = 50.0 "))
+    _refused(job, argv + ["--problem", path, "--duration", "5", "--out", str(tmp_path / "o")], capsys,
+             "--problem", "vehicle.r = 50")
+
+
+def test_paper_needs_its_road_class(no_work, capsys, tmp_path):
+    """Cause: paper's cross-check road (class H) was built after a minute of work."""
+    path = _problem_file(tmp_path, "paper", "noh", lambda t: t.replace("H = 4096e-6", ""))
+    _refused("paper", ["--problem", path, "--quick", "--out", str(tmp_path / "o")], capsys, "--problem", "H")
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# names
+
+
+class Named(Exception):
+    """The output stem a job chose (raised as soon as it is known)."""
+
+
+def _stem_of(job, argv, monkeypatch, tmp_path) -> str:
+    real = cli_common.output_stem
+
+    def record(*args, **kwargs):
+        raise Named(real(*args, **kwargs).name)
+
+    monkeypatch.setattr(cli_common, "output_stem", record)
+    with pytest.raises(Named) as exc:
+        MAIN[job](argv + ["--out", str(tmp_path / "o")])
+    return str(exc.value)
+
+
+def test_two_different_runs_never_share_a_name(no_work, monkeypatch, tmp_path):
+    """Cause: names were built from a hand-picked list of settings at 6 significant digits. Every setting that
+    changes the result is in the digest at full precision, with the problem file's own text."""
+    copy = _problem_file(tmp_path, "transporter", "copy", lambda t: t.replace("k = 150000.0", "k = 150001.0"))
+    variants = {
+        "simulate": [[], ["--seed", "1000000"], ["--seed", "1000001"], ["--speed", "30.000001"],
+                     ["--speed", "30.000002"], ["--theta0", "2"], ["--problem", "transporter"],
+                     ["--problem", copy], ["--dt", "0.0010000001"]],
+        "lqr": [[], ["--design", "discrete"], ["--duration", "1.0000001"], ["--theta0", "-5"]],
+        "nmpc": [[], ["--theta0", "2"], ["--theta0", "5.000001"], ["--horizon", "20"], ["--mode", "converged"],
+                 ["--no-jit"]],
+        "linear": [[], ["--speed", "10"], ["--speed", "10.0000001"], ["--no-lqr"], ["--problem", "transporter"],
+                   ["--problem", copy]],
+    }
+    for job, cases in variants.items():
+        names = [_stem_of(job, argv, monkeypatch, tmp_path) for argv in cases]
+        assert len(set(names)) == len(names), (job, names)
+        again = _stem_of(job, cases[1], monkeypatch, tmp_path)
+        assert again == names[1]  # the same run, the same name
+
+
+def test_export_c_keeps_the_users_files(no_work, capsys, tmp_path):
+    """Cause: --export-c wrote into any folder. A folder with files of the user's own is refused, before the work;
+    an earlier export (its README says so) and an empty folder are used."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "Makefile").write_text("all:\n\techo mine\n")
+    _refused("lqr", ["--export-c", str(mine), "--out", str(tmp_path)], capsys, "--export-c", "Makefile")
+    assert (mine / "Makefile").read_text() == "all:\n\techo mine\n"
+    earlier = tmp_path / "earlier"
+    earlier.mkdir()
+    (earlier / "README.txt").write_text("Standalone C of a segway_ocp controller (generated by segway_ocp.export)")
+    (earlier / "Makefile").write_text("x")
+    for d in (earlier, tmp_path / "new", tmp_path / "empty"):
+        with pytest.raises(Reached):
+            cli_lqr.main(["--export-c", str(d), "--out", str(tmp_path)])
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# failures after the work started
+
+
+def test_flags_that_fail_at_the_end_are_checked_first(no_work, capsys, tmp_path, monkeypatch):
+    """Cause: --animate and --export-c were looked at after the run. Now before the work."""
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    cases = [("simulate", ["--animate", "x.txt"], "--animate"),
+             ("nmpc", ["--animate", str(tmp_path) + "/"], "--animate"),
+             ("lqr", ["--animate", str(a_file / "x.gif")], "--animate"),
+             ("lqr", ["--export-c", str(a_file)], "--export-c"),
+             ("nmpc", ["--export-c", str(a_file / "sub")], "--export-c")]
+    for job, argv, flag in cases:
+        _refused(job, argv + ["--out", str(tmp_path / "o")], capsys, flag)
+    monkeypatch.setattr("shutil.which", lambda name, *a, **k: None)
+    _refused("simulate", ["--animate", str(tmp_path / "o" / "x.mp4"), "--out", str(tmp_path / "o")], capsys,
+             "--animate", "ffmpeg")
+
+
+def test_out_beyond_the_path_limit_is_refused_first(no_work, capsys, tmp_path):
+    deep = tmp_path / "/".join(["d" * 200] * 25)
+    _refused("simulate", ["--out", str(deep)], capsys, "--out", "longer")
+    _refused("linear", ["--out", str(tmp_path / ("x" * 300))], capsys, "--out", "longer")
+    assert not (tmp_path / ("d" * 200)).exists()
+
+
+def test_a_failed_write_is_one_line_and_leaves_nothing(capsys, tmp_path):
+    """Cause: an OSError while writing results was a traceback and left the files written before it. Every job
+    runs in one frame that turns it into one line (path and reason, exit 2) and removes this run's files."""
+    argv = ["--duration", "0.1", "--controller", "pd", "--speed", "10", "--out", str(tmp_path), "--json"]
+    assert cli_simulate.main(argv) == 0
+    files = [Path(f) for f in json.loads(capsys.readouterr().out.strip().splitlines()[-1])["files"]]
+    assert len(files) == 3 and all(f.is_file() for f in files)
+    for f in files:
+        f.unlink()
+    files[-1].mkdir()  # a folder where the PNG goes
+    assert cli_simulate.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert files[-1].name in err and "directory" in err.lower()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [files[-1].name]  # the npz and json were removed
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# start-up
+
+
+def _python(code: str, timeout=300):
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=timeout)
+
+
+def test_help_and_bad_flags_do_not_import_the_numerics():
+    """Cause: the command lines imported the whole package (casadi, scipy, xarray, dask) before reading a flag."""
+    code = ("import sys\n"
+            "from segway_ocp.cli import simulate, lqr, linear, nmpc, paper, stability\n"
+            "for m in (simulate, lqr, linear, nmpc, paper, stability):\n"
+            "    try:\n"
+            "        m.main(['--help'])\n"
+            "    except SystemExit:\n"
+            "        pass\n"
+            "    assert m.main(['--frobnicate']) == 2\n"
+            "assert stability.main(['--controller', 'lqr,']) == 2\n"
+            f"print([m for m in {HEAVY!r} if m in sys.modules])\n")
+    r = _python(code)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout
+
+
+def test_ctrl_c_while_starting_is_one_line_and_130(tmp_path):
+    """Cause: the imports ran before the Ctrl-C handler; a Ctrl-C in them was a traceback. Here Ctrl-C comes
+    while casadi is being imported."""
+    code = ("import sys\n"
+            "class Interrupt:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name == 'casadi':\n"
+            "            raise KeyboardInterrupt\n"
+            "sys.meta_path.insert(0, Interrupt())\n"
+            "from segway_ocp.cli import simulate, stability\n"
+            f"print(simulate.main(['--duration', '0.1', '--out', {str(tmp_path)!r}]))\n"
+            f"print(stability.main(['--classes', 'A', '--out', {str(tmp_path)!r}]))\n")
+    r = _python(code)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["130", "130"], (r.stdout, r.stderr)
+    assert r.stderr.count("\n") == 2 and "Traceback" not in r.stderr and "interrupted" in r.stderr, r.stderr
+
+
+def test_lazy_copies_of_library_constants_agree():
+    """The command lines keep a few names without importing the library (--help); they must stay its names."""
+    from segway_ocp import model, nmpc, simulate
+    from segway_ocp.analysis import stability
+
+    assert cli_simulate.INTEGRATORS == simulate.INTEGRATORS
+    assert cli_linear.CONTACT_MODES == model.CONTACT_MODES
+    assert cli_nmpc.MODES == nmpc.MODES and cli_nmpc.N_SUB == nmpc.NMPCOptions().n_sub
+    assert cli_stability.CONTROLLERS == stability.CONTROLLERS
