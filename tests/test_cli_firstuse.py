@@ -324,3 +324,37 @@ def test_lazy_copies_of_library_constants_agree():
     assert cli_linear.CONTACT_MODES == model.CONTACT_MODES
     assert cli_nmpc.MODES == nmpc.MODES and cli_nmpc.N_SUB == nmpc.NMPCOptions().n_sub
     assert cli_stability.CONTROLLERS == stability.CONTROLLERS
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# what the user sees
+
+
+def test_the_summary_says_what_happened(capsys, tmp_path):
+    """Cause: the record listed the npz, json and png only, without the y RMS the README quotes, and progress
+    to a pipe was a pile of '\\r'. Now every file written is listed, y RMS is recorded, progress is lines."""
+    import numpy as np
+
+    from segway_ocp.results import load_result
+
+    argv = ["--duration", "0.3", "--controller", "pd", "--speed", "10", "--animate", "--out", str(tmp_path), "--json"]
+    assert cli_simulate.main(argv) == 0
+    out, err = capsys.readouterr()
+    rec = json.loads(out.strip().splitlines()[-1])
+    assert rec["animation"] in rec["files"] and all(Path(f).is_file() for f in rec["files"])
+    assert len(rec["files"]) == 4
+    res = load_result(Path(rec["files"][0]).with_suffix(""))
+    assert rec["y_rms_m"] == pytest.approx(float(np.sqrt(np.mean(res.x[1] ** 2))), rel=1e-12)
+    assert cli_simulate.main(argv[:-1]) == 0  # the summary table, progress on stderr (here not a terminal)
+    out, err = capsys.readouterr()
+    assert "y rms [m]" in out and rec["animation"] in out
+    lines = [x for x in err.splitlines() if x.startswith("animation: frame")]
+    assert lines and "\r" not in err and len(lines) <= 11, err
+
+
+def test_nmpc_verdict_in_words():
+    base = {"fell": False, "closed_loop_cost": 2.0, "max_abs_theta_deg": 3.0}
+    assert cli_nmpc.verdict(base, dict(base, closed_loop_cost=4.0, max_abs_theta_deg=6.0)) == \
+        "neither fell; closed-loop cost 0.5 x the DLQR's; max pitch 3 deg against 6 deg"
+    assert cli_nmpc.verdict(base, dict(base, fell=True)).startswith("the NMPC kept the vehicle upright and the DLQR")
+    assert cli_nmpc.verdict(dict(base, fell=True), base).startswith("the NMPC fell and the DLQR did not")

@@ -429,6 +429,9 @@ def finish(res, stem: Path, args, *, title: str, record_overrides: dict | None =
         png = plot_run(res, stem.with_suffix(".png"))
     rec = closed_loop_record(res, **(record_overrides or {}))
     rec["files"] = [str(stem.with_suffix(".npz")), str(stem.with_suffix(".json"))] + ([str(png)] if png else [])
+    rec["files"] += [str(rec[k]) for k in ("animation", "export_c") if rec.get(k)]  # everything this run wrote
+    # the vertical excursion the README and the paper's cross-check quote: RMS of y over every sample [m]
+    rec["y_rms_m"] = float(np.sqrt(np.mean(np.square(res.x[1])))) if res.t.size else None
     if rec.get("compiled") is False and res.stats.get("jit_requested"):
         _say(args, "warning: the JIT build failed; the run used CasADi's virtual machine (5-10x slower)")
     if not args.json:
@@ -436,7 +439,7 @@ def finish(res, stem: Path, args, *, title: str, record_overrides: dict | None =
                 ("max |theta| [deg]", rec["max_abs_theta_deg"]), ("rms theta [deg]", rec["rms_theta_deg"]),
                 ("speed rms error [km/h]", rec["speed_rms_error_kmh"]), ("max |tau| [N m]", rec["max_abs_tau"]),
                 ("max |tau_w| [N m]", rec["max_abs_tau_w"]), ("saturated fraction", rec["saturated_fraction"]),
-                ("flight fraction", rec["flight_fraction"]), *extra_rows, ("ran on", status_line(rec)),
+                ("flight fraction", rec["flight_fraction"]), ("y rms [m]", rec["y_rms_m"]), *extra_rows, ("ran on", status_line(rec)),
                 ("wall [s]", rec["wall_s"]), ("message", rec["message"]), ("files", ", ".join(rec["files"]))]
         print_table(rows, title=title)
     else:

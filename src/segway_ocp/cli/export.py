@@ -117,7 +117,12 @@ def check_export_c(args) -> Path | None:
 
 
 def _stderr_progress(done: int, total: int) -> None:
-    print(f"\ranimation: frame {done}/{total}", end="\n" if done == total else "", file=sys.stderr, flush=True)
+    """Frames drawn: one line rewritten on a terminal; to a file or a pipe a line per tenth (no '\\r' piles)."""
+    if sys.stderr.isatty():
+        print(f"\ranimation: frame {done}/{total}", end="\n" if done == total else "", file=sys.stderr, flush=True)
+        written().midline = done != total
+    elif done == total or done % max(1, total // 10) == 0:
+        print(f"animation: frame {done}/{total}", file=sys.stderr, flush=True)
 
 
 def write_animation(res, args, stem: Path, *, problem, road=None, preview=None, predicted=None,

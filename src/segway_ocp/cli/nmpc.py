@@ -109,6 +109,22 @@ def _summary(title, rec, lqr):
         print("  note: the NMPC ran on CasADi's virtual machine (JIT compilation unavailable): 5-10x slower")
     print(f"  message: {rec['message']}")
     print(f"  files: {', '.join(rec['files'])}")
+    if lqr is not None:
+        print(f"  verdict: {verdict(rec, lqr)}")
+
+
+def verdict(rec: dict, lqr: dict) -> str:
+    """What the NMPC bought over the DLQR on this run, in words: falls, closed-loop cost ratio, max pitch."""
+    if rec["fell"] != lqr["fell"]:
+        head = "the NMPC kept the vehicle upright and the DLQR did not" if lqr["fell"] else \
+            "the NMPC fell and the DLQR did not"
+    else:
+        head = "both fell" if rec["fell"] else "neither fell"
+    a, b = rec.get("closed_loop_cost"), lqr.get("closed_loop_cost")
+    cost = (f"closed-loop cost {a / b:.3g} x the DLQR's" if a is not None and b and math.isfinite(a / b)
+            else "closed-loop costs not comparable")
+    pitch = f"max pitch {rec['max_abs_theta_deg']:.3g} deg against {lqr['max_abs_theta_deg']:.3g} deg"
+    return f"{head}; {cost}; {pitch}"
 
 
 def _run(args, problem, opts, checked) -> int:
@@ -143,6 +159,9 @@ def _run(args, problem, opts, checked) -> int:
                                                 predicted=predicted, title=f"nmpc ({opts.mode}): {problem.name}, "
                                                 f"{args.road}, {args.speed:g} km/h")))
     rec["export_c"] = str(c_dir) if c_dir else None
+    if c_dir:
+        rec["files"].append(str(c_dir))
+    rec["y_rms_m"] = float(math.sqrt(float((res.x[1] ** 2).mean()))) if res.t.size else None
     rec["status_line"] = cli.status_line(rec)
     rec["lqr"] = None if args.no_compare else _compare(problem, road, nm, v, x0, args)
     if args.json:
@@ -150,6 +169,10 @@ def _run(args, problem, opts, checked) -> int:
     else:
         _summary(f"nmpc ({opts.mode}): {problem.name}, class {args.road}, {args.speed:g} km/h, "
                  f"{args.duration:g} s", rec, rec["lqr"])
+        if problem.vehicle.static_deflection > problem.vehicle.r:  # the seed's k = 0.29 N/m: d0 of metres
+            print(f"  note: the road barely reaches this vehicle (tyre k = {problem.vehicle.k:g} N/m, static "
+                  f"deflection {problem.vehicle.static_deflection:.3g} m); where the preview matters: "
+                  "python -m segway_ocp.nmpc --problem transporter --road F --speed 15")
     return 0
 
 

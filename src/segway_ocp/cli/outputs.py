@@ -46,6 +46,7 @@ class Written:
         self.new_dirs: list[Path] = []
         self.stack = contextlib.ExitStack()  # closed when the run ends
         self.noting = False
+        self.midline = False  # a progress line on the terminal is not finished: a message starts a new one
 
     def note_interrupts(self) -> None:
         """From now on until the run ends, Ctrl-C is also remembered where CasADi swallows it
@@ -143,7 +144,7 @@ def guarded_run(prog: str, result: list):
     except KeyboardInterrupt:
         record.remove()
         quiet_finalizers()
-        print(f"{prog}: interrupted", file=sys.stderr)
+        print(("\n" if record.midline else "") + f"{prog}: interrupted", file=sys.stderr)
         result.append(EXIT_INTERRUPTED)
     except UsageError as exc:  # a check that could only be made once the work had begun
         record.remove()
