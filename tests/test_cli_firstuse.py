@@ -116,6 +116,7 @@ def test_out_of_limits_names_the_flag(job, argv, flag, no_work, capsys, tmp_path
     ("simulate", ["--out", ""], "--out"),
     ("simulate", ["--road", "curb:\u0660.\u0660\u0664"], "--road"),  # non-ASCII digits are no curb height
     ("stability", ["--speeds", "\u0661\u0660"], "--speeds"),
+    ("stability", ["--road", "bump:\u0660.\u0665"], "--road"),
 ])
 def test_lists_and_values_are_strict(job, argv, flag, no_work, capsys, tmp_path):
     """Cause: an empty item or value was dropped or taken for the default. No flag has an empty value, no list an
@@ -245,6 +246,30 @@ def test_flags_that_fail_at_the_end_are_checked_first(no_work, capsys, tmp_path,
     monkeypatch.setattr("shutil.which", lambda name, *a, **k: None)
     _refused("simulate", ["--animate", str(tmp_path / "o" / "x.mp4"), "--out", str(tmp_path / "o")], capsys,
              "--animate", "ffmpeg")
+
+
+def test_an_interrupted_run_leaves_nothing_of_its_own(capsys, tmp_path, monkeypatch):
+    """Cause: Ctrl-C removed the temporary being written, not the files finished before it (paper's figures).
+    An obstacle map, which keeps no cells, does not speak of cells."""
+    (tmp_path / "old.txt").write_text("the user's")
+
+    def half_done(problem, settings, seed, factory, out, st):
+        (out / "fig03_roads.png").write_bytes(b"png")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli_paper, "_stages", half_done)
+    assert cli_paper.main(["--quick", "--out", str(tmp_path)]) == 130
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "interrupted" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.txt"]
+    monkeypatch.setattr("segway_ocp.analysis.obstacles.obstacle_limits", lambda *a, **k: _interrupt())
+    assert cli_stability.main(["--road", "curb", "--speeds", "5", "--out", str(tmp_path)]) == 130
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "interrupted" in err and "cell" not in err, err
+
+
+def _interrupt():
+    raise KeyboardInterrupt
 
 
 def test_out_beyond_the_path_limit_is_refused_first(no_work, capsys, tmp_path):

@@ -354,7 +354,7 @@ def _main(argv) -> int:
         args.controllers = _controllers(args.controller)
         if args.road is not None:
             cli.refuse_unused(args, parser, ISO_ONLY, "with --road (the obstacle map)")
-            return _obstacle_main(args)
+            return _obstacle_main(args, _obstacle_specs(args))
         cli.refuse_unused(args, parser, OBSTACLE_ONLY, "without --road (only the obstacle map uses it)")
         spec = _spec_from_args(args)
         out = cli.check_out(args, "stability")
@@ -501,8 +501,8 @@ def _obstacle_specs(args) -> list:
     from ..analysis.obstacles import ObstacleSpec
 
     text = str(args.road).strip().lower()
-    kind, length = (text if text == "curb" else None), None
-    if text.startswith("bump:"):
+    kind, length = (text if text == "curb" and text.isascii() else None), None
+    if text.startswith("bump:") and text.isascii():  # float() reads other scripts' digits too
         kind = "bump"
         try:
             length = float(text.split(":", 1)[1])
@@ -531,13 +531,12 @@ def _obstacle_specs(args) -> list:
         raise cli.UsageError(re.sub(r"with controller '([a-z-]+)'", r"with --controller \1", msg)) from None
 
 
-def _obstacle_main(args) -> int:
+def _obstacle_main(args, specs) -> int:
     """``--road curb|bump:L``: the highest obstacle survived per speed and controller (a table, CSV, JSON, PNG)."""
     import time
 
     from ..analysis.obstacles import obstacle_limits
 
-    specs = _obstacle_specs(args)
     out = cli.check_out(args, "stability")
     cli.work_starts()
     t0 = time.perf_counter()
