@@ -10,6 +10,7 @@ import dataclasses
 import json
 import math
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -264,7 +265,8 @@ def test_command_line_modes(tmp_path, capsys, mode):
     assert rec["controller"] == f"nmpc-{mode}" and rec["compiled"] is False
     assert rec["statuses"]["SUCCESS"] == 5 and rec["solver_failures"] == 0
     names = [f.name for f in tmp_path.glob("*.npz")]
-    assert names == [f"transporter_H_10kmh_seed0_nmpc-{mode}_0p1s_dt0p02_horizon-40_n-sub-4.npz"]
+    assert len(names) == 1 and re.fullmatch(rf"transporter_H_10kmh_seed0_nmpc-{mode}_0p1s_dt0p02_horizon-40_n-sub-4"
+                                            r"_theta0-5_id-[0-9a-f]{10}\.npz", names[0]), names
 
 
 @pytest.mark.slow  # two gcc builds (NMPC and the DLQR's simulation loop), about a minute
@@ -286,7 +288,7 @@ def test_command_line_run_compiles_once_and_compares_with_the_dlqr(tmp_path, cap
         assert "compiling" not in capsys.readouterr().err  # the compiled library comes from the disk cache
     from segway_ocp.results import load_result
 
-    res = load_result(tmp_path / "paper_H_30kmh_seed0_nmpc-rti_0p4s_dt0p02_horizon-10_n-sub-4")
+    res = load_result(Path(rec["files"][0]).with_suffix(""))  # paper_H_30kmh_seed0_nmpc-rti_0p4s_..._id-<digest>
     assert res.extra["solve_ms"].size == 20
 
 

@@ -169,8 +169,8 @@ def test_random_edits_load_or_fail_with_one_line(tmp_path_factory, key, value):
                                                                                               "vertical")
 
 
-@pytest.mark.parametrize("text", ["a = " + "[" * 100_000 + "]" * 100_000, "a = " + "{b = " * 50_000 + "1" + "}" * 50_000,
-                                  "x = [[[[[[[[[[" * 20_000])
+@pytest.mark.parametrize("text", ["a = " + "[" * 100_000 + "]" * 100_000,
+                                  "a = " + "{b = " * 50_000 + "1" + "}" * 50_000, "x = [[[[[[[[[[" * 20_000])
 def test_any_unreadable_toml_is_one_line(tmp_path, text):
     """Cause: only the parser's decode error was turned into a ProblemError; deep nesting raised RecursionError."""
     path = tmp_path / "deep.toml"

@@ -63,7 +63,8 @@ def add_common(parser: argparse.ArgumentParser, *, duration: float = 10.0, road:
                         f"(default {problem})")
     parser.add_argument("--road", default=road, help=f"ISO 8608 road class from the problem's table, or an "
                         f"obstacle bump:H:L, curb:H, pothole:D:L [m] (default {road})")
-    parser.add_argument("--speed", type=float, default=speed, limits=SPEED_LIMITS, help=f"forward speed [km/h] (default {speed:g})")
+    parser.add_argument("--speed", type=float, default=speed, limits=SPEED_LIMITS,
+                        help=f"forward speed [km/h] (default {speed:g})")
     parser.add_argument("--duration", type=float, default=duration, limits=Limits(0, 3600, open_lo=True, unit="s"),
                         help=f"simulated time [s] (default {duration:g})")
     parser.add_argument("--theta0", type=float, default=5.0, limits=THETA0_LIMITS,
@@ -231,7 +232,8 @@ def check_road_table(args, problem, road_class: str, length: float, seed: int) -
 
 def add_dt(parser: argparse.ArgumentParser) -> None:
     """--dt: the RK4 step and sample period [s]."""
-    parser.add_argument("--dt", type=float, default=1e-3, limits=Limits(0, 0.05, open_lo=True, unit="s"), help="RK4 step and sample period [s] (default 0.001)")
+    parser.add_argument("--dt", type=float, default=1e-3, limits=Limits(0, 0.05, open_lo=True, unit="s"),
+                        help="RK4 step and sample period [s] (default 0.001)")
 
 
 def check_dt(args) -> None:
@@ -439,7 +441,8 @@ def finish(res, stem: Path, args, *, title: str, record_overrides: dict | None =
                 ("max |theta| [deg]", rec["max_abs_theta_deg"]), ("rms theta [deg]", rec["rms_theta_deg"]),
                 ("speed rms error [km/h]", rec["speed_rms_error_kmh"]), ("max |tau| [N m]", rec["max_abs_tau"]),
                 ("max |tau_w| [N m]", rec["max_abs_tau_w"]), ("saturated fraction", rec["saturated_fraction"]),
-                ("flight fraction", rec["flight_fraction"]), ("y rms [m]", rec["y_rms_m"]), *extra_rows, ("ran on", status_line(rec)),
+                ("flight fraction", rec["flight_fraction"]), ("y rms [m]", rec["y_rms_m"]), *extra_rows,
+                ("ran on", status_line(rec)),
                 ("wall [s]", rec["wall_s"]), ("message", rec["message"]), ("files", ", ".join(rec["files"]))]
         print_table(rows, title=title)
     else:

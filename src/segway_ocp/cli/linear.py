@@ -20,7 +20,8 @@ def _parser() -> cli.ArgParser:
                            "eigenvalues, natural frequencies, critical speeds, and the LQR closed loop.")
     parser.add_argument("--problem", default="paper", help="problem name under problems/ or a TOML path "
                         "(default paper)")
-    parser.add_argument("--speed", type=float, default=30.0, limits=cli.SPEED_LIMITS, help="forward speed of the operating point [km/h] "
+    parser.add_argument("--speed", type=float, default=30.0, limits=cli.SPEED_LIMITS,
+                        help="forward speed of the operating point [km/h] "
                         "(default 30)")
     parser.add_argument("--contact", default="switching", choices=CONTACT_MODES,
                         help="tyre law (default switching)")

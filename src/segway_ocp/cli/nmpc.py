@@ -26,8 +26,10 @@ def _parser():
     parser.add_argument("--mode", default="rti", choices=MODES,
                         help="rti: one Gauss-Newton SQP step per sample (default); converged: SQP to tolerance; "
                              "ipopt: the same OCP on IPOPT (reference: no deadline, not real time)")
-    parser.add_argument("--horizon", type=int, default=None, limits=cli.Limits(*NMPC_HORIZON_RANGE), help="shooting intervals N (default: the problem's)")
-    parser.add_argument("--dt", type=float, default=None, limits=cli.Limits(*NMPC_DT_RANGE, unit="s"), help="NMPC sample time [s] (default: the problem's; a "
+    parser.add_argument("--horizon", type=int, default=None, limits=cli.Limits(*NMPC_HORIZON_RANGE),
+                        help="shooting intervals N (default: the problem's)")
+    parser.add_argument("--dt", type=float, default=None, limits=cli.Limits(*NMPC_DT_RANGE, unit="s"),
+                        help="NMPC sample time [s] (default: the problem's; a "
                         "multiple of the 1 ms plant step)")
     parser.add_argument("--n-sub", type=int, default=N_SUB, limits=cli.Limits(1, 20),
                         help=f"RK4 steps per shooting interval (default {N_SUB})")

@@ -21,8 +21,8 @@ import numpy as np
 
 from .flags import EXIT_INTERRUPTED, EXIT_USAGE, UsageError
 
-__all__ = ["Written", "written", "running", "guarded_run", "os_error_text", "quiet_finalizers", "path_limits", "NAME_ROOM",
-           "exact_text", "run_identity", "PRESENTATION_FLAGS"]
+__all__ = ["Written", "written", "running", "guarded_run", "os_error_text", "quiet_finalizers", "path_limits",
+           "NAME_ROOM", "exact_text", "run_identity", "PRESENTATION_FLAGS"]
 
 
 def quiet_finalizers() -> None:

@@ -157,7 +157,8 @@ def build_parser() -> cli.ArgParser:
                         "(default paper: the seed's vehicle and road table; its [contact] road_force is used)")
     parser.add_argument("--out", default=None, help="output folder (default results/paper)")
     parser.add_argument("--quick", action="store_true", help="short runs and coarse sweeps (about 15 s)")
-    parser.add_argument("--seed", type=int, default=0, limits=cli.SEED_LIMITS, help="road realisation seed, an integer >= 0 (default 0)")
+    parser.add_argument("--seed", type=int, default=0, limits=cli.SEED_LIMITS,
+                        help="road realisation seed, an integer >= 0 (default 0)")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON summary on the last line of standard output (no progress bar)")
     return parser

@@ -122,7 +122,8 @@ def output_stem(out, spec, controller: str | None = None):
     seeds = f"{s[0]}-{s[-1]}" if s == tuple(range(s[0], s[-1] + 1)) else f"{len(s)}of{s[0]}-{s[-1]}"
     what = {k: val for k, val in spec.describe().items() if k != "key"}
     what["controller"] = controller or spec.controller
-    return cli.output_stem(out, problem=spec.problem, controller=controller or spec.controller, duration_s=spec.duration,
+    return cli.output_stem(out, problem=spec.problem, controller=controller or spec.controller,
+                           duration_s=spec.duration,
                            dt_s=spec.dt, classes=classes, speeds=speeds.replace(".", "p") + "kmh", seeds=seeds,
                            run=what)
 
@@ -141,8 +142,8 @@ def _parser():
                              "the highest obstacle survived per speed, by bisection on the height")
     parser.add_argument("--resolution", type=float, default=0.005, limits=cli.Limits(0, 1, open_lo=True, unit="m"),
                         help="obstacle height resolution [m] (default 0.005)")
-    parser.add_argument("--h-max", type=float, default=0.3, limits=cli.Limits(0, 1, open_lo=True, unit="m"), help="largest obstacle height searched [m] "
-                                                                  "(default 0.3)")
+    parser.add_argument("--h-max", type=float, default=0.3, limits=cli.Limits(0, 1, open_lo=True, unit="m"),
+                        help="largest obstacle height searched [m] (default 0.3)")
     parser.add_argument("--after", type=float, default=5.0, limits=cli.Limits(0, 600, open_lo=True, unit="s"),
                         help="obstacle map: simulated time after the wheel reaches the obstacle [s] (default 5)")
     parser.add_argument("--classes", default=None,
@@ -152,8 +153,10 @@ def _parser():
                              "--road 5:20:5)")
     parser.add_argument("--seeds", type=int, default=20, limits=cli.Limits(1, MAX_SEEDS),
                         help="road seeds per cell, 1-200, seeds x duration <= 4000 s (default 20)")
-    parser.add_argument("--first-seed", type=int, default=0, limits=cli.SEED_LIMITS, help="first road seed, >= 0 (default 0)")
-    parser.add_argument("--duration", type=float, default=20.0, limits=cli.Limits(1, 3600, unit="s"), help="simulated time per run [s] (default 20)")
+    parser.add_argument("--first-seed", type=int, default=0, limits=cli.SEED_LIMITS,
+                        help="first road seed, >= 0 (default 0)")
+    parser.add_argument("--duration", type=float, default=20.0, limits=cli.Limits(1, 3600, unit="s"),
+                        help="simulated time per run [s] (default 20)")
     parser.add_argument("--dt", type=float, default=1e-3, limits=cli.Limits(0, 0.005, open_lo=True, unit="s"),
                         help="plant RK4 step [s], at most 0.005; with nmpc it must divide the NMPC sample time "
                              "(default 0.001)")
