@@ -1,20 +1,23 @@
-"""Benchmark of the stability sweep per controller (the compiled closed loop against today's paths) and of Dask.
+"""Benchmark of the stability sweep per controller (its cell, the loop alone, with records) and of Dask.
 
     python benchmarks/bench_stability.py                  # about 3-5 minutes on 2 cores (LQR Dask sweep)
-    python benchmarks/bench_stability.py --dask-controller nmpc   # the Dask sweep with the NMPC (compiles per speed)
+    python benchmarks/bench_stability.py --dask-controller nmpc   # the Dask sweep with the NMPC
     python benchmarks/bench_stability.py --full lqr,nmpc  # also time the default 8 x 8 x 20 x 20 s maps (CLI)
 
 Figures (closed-loop simulated seconds per wall second, transporter, one cell: class D, 20 km/h, 5 deg initial
 tilt, plant RK4 at 1 ms, switching contact), records included (fall, pitch, torques, saturation, flight,
 DLC, ISO 2631-1 comfort):
 
-1. per controller, the sweep's cell (``analysis.stability.run_task``: all seeds as one batch of runs on the
-   compiled closed loop, ``nmpc.compiled_loop``; the compile reported apart), the loop alone, against today's
-   path of that controller: ``simulate.simulate_batch`` (LQR: the cell's roads embedded in one compiled map)
-   and ``nmpc.run_nmpc`` per run (NMPC: the Python loop, the plant on CasADi's virtual machine, comfort from
-   ``run_records.plant_trajectory``), goals marked (LQR >= 10,000, NMPC >= 200 s/s, issue 12);
+1. per controller, side by side in one run: the sweep's cell (``analysis.stability.run_task``: all seeds as one
+   batch through the one closed-loop sample, ``sample.Loop.run``; the first call, the compile or disk load,
+   reported apart); the records alone (``stability_loop.batch_records``: the loop and the batched records); the
+   loop alone as the map runs it (``stability_loop.loop_for``: with the NMPC, the plant at every RK4 step
+   recorded inside its samples, ``record_steps``) and without the per-step plant records; and the per-run path
+   that exists beside it: LQR ``simulate.simulate_batch`` then ``run_records.run_record`` per run, NMPC
+   ``nmpc.run_nmpc`` per run (``Loop.run_each``: one compiled sample call per sample from Python, no records).
+   Goals marked (LQR >= 10,000, NMPC >= 200 s/s, issue 12);
 2. the default map (8 classes x 8 speeds x 20 seeds x 20 s) per controller, extrapolated from the measured cell
-   (every cell assumed to cost what this one does; plus the compiles: LQR one, NMPC one per speed), and with
+   (every cell assumed to cost what this one does; plus one compile per controller), and with
    ``--full`` timed end to end through the CLI;
 3. Dask: the same small sweep in-process and on a LocalCluster of 1 and 2 worker processes, cold (an empty disk
    cache, ``SEGWAY_OCP_CACHE`` set to a fresh folder, and fresh in-memory caches: every compile included, the
@@ -56,11 +59,10 @@ def _forget() -> None:
     """Empty the in-memory caches of compiled code, roads and designs (a cold start in this process)."""
     import importlib
 
-    for mod, names in (("segway_ocp.nmpc.compiled_loop", ("_LOOPS",)), ("segway_ocp.loop", ("_CHUNKS",)),
-                       ("segway_ocp.nmpc.build", ("_BUILT",)), ("segway_ocp.simulate", ("_CHUNKS",)),
-                       ("segway_ocp.analysis.stability", ("_ROADS", "_TABLES", "_GAINS")),
-                       ("segway_ocp.analysis.stability_loop", ("_REPLAYS", "_CONTACT")),
-                       ("segway_ocp.analysis.stability_nmpc", ("_NMPCS",))):
+    for mod, names in (("segway_ocp.sample", ("_LOOPS",)), ("segway_ocp.assemble", ("_FORCES",)),
+                       ("segway_ocp.nmpc.build", ("_BUILT", "_DESIGNS")), ("segway_ocp.registry", ("_GAINS",)),
+                       ("segway_ocp.analysis.stability", ("_ROADS", "_TABLES", "_ENVELOPED")),
+                       ("segway_ocp.analysis.run_records", ("_ACCELERATION", "_STATIC"))):
         m = importlib.import_module(mod)
         for n in names:
             cache = getattr(m, n, None)
@@ -94,35 +96,56 @@ def _spec(controller: str, seeds: int, duration: float, **kw):
                         settle_s=min(3.0, duration - 1.0))
 
 
-def bench_new(controller: str, seeds: int, duration: float, repeat: int) -> dict:
-    """The sweep's cell on the compiled loop: first call (compile or disk load), then the best of ``repeat``."""
+def _best(fn, repeat: int) -> float:
+    """The best wall time of ``repeat`` calls of ``fn`` [s]."""
+    walls = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        walls.append(time.perf_counter() - t0)
+    return min(walls)
+
+
+def bench_cell(controller: str, seeds: int, duration: float, repeat: int) -> dict:
+    """The sweep's cell: first call (compile or disk load), then the best of ``repeat`` of the cell, the records
+    alone, the loop alone as the map runs it and without the per-step plant records."""
+    from segway_ocp import registry
     from segway_ocp.analysis import stability as st
     from segway_ocp.analysis import stability_loop as sl
 
     spec = _spec(controller, seeds, duration)
     task = st.Task("D", 20.0, spec.seeds)
+    v = 20.0 / 3.6
     t0 = time.perf_counter()
-    st.run_task(spec, task)
+    rec = st.run_task(spec, task)
     first = time.perf_counter() - t0
-    walls, loop_walls = [], []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        rec = st.run_task(spec, task)
-        walls.append(time.perf_counter() - t0)
-        tab, where = st.sweep_table(spec, ("D",))
-        ctrl = st._feedback(spec, 20 / 3.6) if controller in ("lqr", "pd") else None
-        loop = sl.loop_for(spec, tab.capacity, 20 / 3.6, ctrl)
-        b = loop.run(tab, st._task_runs(spec, task, where, ctrl), duration=duration,
-                     preview=(controller == "nmpc") if ctrl is None else None)
-        loop_walls.append(b.wall_s)
+    tab, where = st.sweep_table(spec, ("D",))
+    runs = st._task_runs(spec, task, where)
+    loop = sl.loop_for(spec, tab.capacity, v)
+    bare = registry.loop(controller, spec.problem, v, capacity=tab.capacity, plant_dt=spec.dt, jit=spec.jit,
+                         record_steps=False)
     sim = seeds * duration
-    return {"first_call_s": first, "sim_s_per_s": sim / min(walls), "loop_only_sim_s_per_s": sim / min(loop_walls),
-            "fell": int(rec["fell"].sum()), "comfort_computed": int((rec["comfort_status"] == 0).sum()),
-            "build_s": loop.build_s}
+    out = {"first_call_s": first, "build_s": loop.build_s, "fell": int(rec["fell"].sum()),
+           "comfort_computed": int((rec["comfort_status"] == 0).sum()),
+           "sim_s_per_s": sim / _best(lambda: st.run_task(spec, task), repeat),
+           "records_sim_s_per_s": sim / _best(lambda: sl.batch_records(spec, loop, tab, runs, duration), repeat)}
+    walls = [loop.run(tab, runs, duration=duration).wall_s for _ in range(repeat)]
+    out["loop_only_sim_s_per_s"] = sim / min(walls)
+    if bare is loop or bare.sample is loop.sample:
+        out["bare_loop_sim_s_per_s"] = out["loop_only_sim_s_per_s"]  # one plant step per sample: the same loop
+        out["bare_is_same"] = True
+    else:
+        bare.run(tab, runs[:1], duration=min(duration, 1.0))  # warm
+        out["bare_loop_sim_s_per_s"] = sim / min(bare.run(tab, runs, duration=duration).wall_s
+                                                 for _ in range(repeat))
+        out["bare_is_same"] = False
+        out["bare_build_s"] = bare.build_s
+    return out
 
 
-def bench_old_lqr(seeds: int, duration: float, repeat: int) -> dict:
-    """Today's LQR path: ``simulate_batch`` over the cell's roads (embedded), then the records."""
+def bench_per_run_lqr(seeds: int, duration: float, repeat: int) -> dict:
+    """The per-run path of a law: ``simulate_batch`` over the cell's roads (SimResults), ``run_record`` per run."""
+    from segway_ocp import registry
     from segway_ocp import simulate as sim
     from segway_ocp.analysis import stability as st
     from segway_ocp.controllers import batch_runs
@@ -130,33 +153,35 @@ def bench_old_lqr(seeds: int, duration: float, repeat: int) -> dict:
     spec = _spec("lqr", seeds, duration)
     roads, a = st.sweep_roads(spec, "D")
     v = 20.0 / 3.6
-    ctrl = st._feedback(spec, v)
-    runs = batch_runs([v] * seeds, theta0=math.radians(spec.theta0_deg), controllers=[ctrl] * seeds,
-                      road=list(range(seeds)), scale=a)
-    t0 = time.perf_counter()
-    res = sim.simulate_batch(spec.problem, roads, duration=duration, runs=runs, controller=ctrl)
-    first = time.perf_counter() - t0
-    walls = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
+    ctrl = registry.make("lqr", spec.problem, v)
+    runs = batch_runs([v] * seeds, theta0=math.radians(spec.theta0_deg), road=list(range(seeds)), scale=a)
+
+    def once():
         res = sim.simulate_batch(spec.problem, roads, duration=duration, runs=runs, controller=ctrl)
-        [st.run_record(spec, r) for r in res]
-        walls.append(time.perf_counter() - t0)
-    return {"first_call_s": first, "sim_s_per_s": seeds * duration / min(walls)}
+        return [st.run_record(spec, r) for r in res]
 
-
-def bench_old_nmpc(runs: int, duration: float) -> dict:
-    """Today's NMPC path: ``stability_nmpc.nmpc_record`` per run (``run_nmpc``, plant on the virtual machine)."""
-    from segway_ocp.analysis import stability as st
-    from segway_ocp.analysis.stability_nmpc import nmpc_record
-
-    spec = _spec("nmpc", runs, duration)
-    roads, a = st.sweep_roads(spec, "D")
-    nmpc_record(spec, roads[0], 20 / 3.6)  # the NMPC's compile (or disk load) apart
     t0 = time.perf_counter()
-    for j in range(runs):
-        nmpc_record(spec, roads[j], 20 / 3.6)
-    return {"runs": runs, "sim_s_per_s": runs * duration / (time.perf_counter() - t0)}
+    once()
+    first = time.perf_counter() - t0
+    return {"first_call_s": first, "sim_s_per_s": seeds * duration / _best(once, repeat),
+            "path": "simulate_batch + run_record per run"}
+
+
+def bench_per_run_nmpc(controller: str, runs: int, duration: float) -> dict:
+    """The per-run path of the NMPC: ``Loop.run_each`` per run on the map's loop (what ``run_nmpc`` does: one
+    compiled sample call per sample from Python, each timed; no records)."""
+    from segway_ocp.analysis import stability as st
+    from segway_ocp.analysis import stability_loop as sl
+
+    spec = _spec(controller, runs, duration)
+    task = st.Task("D", 20.0, spec.seeds)
+    tab, where = st.sweep_table(spec, ("D",))
+    loop = sl.loop_for(spec, tab.capacity, 20.0 / 3.6)
+    todo = st._task_runs(spec, task, where)
+    loop.run_each(tab, todo[0], duration=min(duration, 0.5))  # warm
+    t0 = time.perf_counter()
+    sims = sum(loop.run_each(tab, r, duration=duration).simulated_s for r in todo)
+    return {"runs": runs, "sim_s_per_s": sims / (time.perf_counter() - t0), "path": "Loop.run_each per run"}
 
 
 def extrapolate(rate: float, compile_s: float, compiles: int) -> float:
@@ -231,13 +256,17 @@ def _print(rec: dict) -> None:
     for c, row in rec["paths"].items():
         new, old = row["new"], row["old"]
         goal = GOALS["lqr" if c in ("lqr", "pd") else "nmpc"]
-        print(f"  {c:15s} compiled loop {new['sim_s_per_s']:9.1f}  (loop alone {new['loop_only_sim_s_per_s']:9.1f};"
-              f" first call {new['first_call_s']:.1f} s)   today {old['sim_s_per_s']:8.1f} ({old['path']})   "
-              f"x{new['sim_s_per_s'] / old['sim_s_per_s']:.1f}   goal >= {goal:,.0f}: "
-              f"{_mark(new['sim_s_per_s'], goal)}")
-        if "comfort_computed" in new:
-            print(f"  {'':15s} {row['runs']} runs x {row['duration_s']:g} s: {new['fell']} fell, comfort "
-                  f"computed for {new['comfort_computed']}")
+        cell = new["sim_s_per_s"]
+        bare = ("the same loop" if new["bare_is_same"] else
+                f"{new['bare_loop_sim_s_per_s']:9.1f} = x{new['bare_loop_sim_s_per_s'] / cell:.2f}")
+        print(f"  {c:15s} cell (run_task) {cell:9.1f}   goal >= {goal:,.0f}: {_mark(cell, goal)}   first call "
+              f"{new['first_call_s']:.1f} s")
+        print(f"  {'':15s} records (batch_records) {new['records_sim_s_per_s']:9.1f} = "
+              f"x{new['records_sim_s_per_s'] / cell:.2f};  loop alone {new['loop_only_sim_s_per_s']:9.1f} = "
+              f"x{new['loop_only_sim_s_per_s'] / cell:.2f};  loop without step records {bare}")
+        print(f"  {'':15s} {old['path']} {old['sim_s_per_s']:9.1f} = x{old['sim_s_per_s'] / cell:.3f} of the cell")
+        print(f"  {'':15s} {row['runs']} runs x {row['duration_s']:g} s: {new['fell']} fell, comfort computed for "
+              f"{new['comfort_computed']}")
     print("2. the default map (8 classes x 8 speeds x 20 seeds x 20 s):")
     for c, m in rec["maps"].items():
         goal = 60.0 if c in ("lqr", "pd") else 180.0
@@ -275,7 +304,8 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=20, help="runs of the measured cell (default 20)")
     parser.add_argument("--duration", type=float, default=20.0, help="simulated time per run [s] (default 20)")
     parser.add_argument("--repeat", type=int, default=3, help="timed repeats, the best kept (default 3)")
-    parser.add_argument("--old-nmpc-runs", type=int, default=2, help="runs of today's NMPC path (default 2)")
+    parser.add_argument("--each-runs", "--old-nmpc-runs", dest="each_runs", type=int, default=2,
+                        help="runs of the NMPC's per-run path, Loop.run_each (default 2)")
     parser.add_argument("--controllers", default="lqr,nmpc,nmpc-nopreview", help="controllers of figure 1")
     parser.add_argument("--dask-controller", default="lqr", help="controller of the Dask sweep (default lqr)")
     parser.add_argument("--dask-seeds", type=int, default=20, help="seeds of the Dask sweep (default 20)")
@@ -286,18 +316,16 @@ def main(argv=None) -> int:
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON line")
     args = parser.parse_args(argv)
     rec = {"cores": len(os.sched_getaffinity(0)), "load_before": _load(), "paths": {}, "maps": {}}
-    old_nmpc = None
     for c in [x for x in args.controllers.split(",") if x]:
-        new = bench_new(c, args.seeds, args.duration, args.repeat)
+        new = bench_cell(c, args.seeds, args.duration, args.repeat)
         if c in ("lqr", "pd"):
-            old = dict(bench_old_lqr(args.seeds, args.duration, args.repeat) if c == "lqr" else
-                       {"sim_s_per_s": math.nan}, path="simulate_batch")
-            compiles = 1
+            old = (bench_per_run_lqr(args.seeds, args.duration, args.repeat) if c == "lqr" else
+                   {"sim_s_per_s": math.nan, "path": "(none)"})
         else:
-            old_nmpc = old_nmpc or dict(bench_old_nmpc(args.old_nmpc_runs, args.duration), path="run_nmpc per run")
-            old, compiles = old_nmpc, 1  # one graph for every speed (the loop is keyed on K and P, not the speed)
+            old = bench_per_run_nmpc(c, args.each_runs, args.duration)
         rec["paths"][c] = {"new": new, "old": old, "runs": args.seeds, "duration_s": args.duration}
-        rec["maps"][c] = {"extrapolated_s": extrapolate(new["sim_s_per_s"], 0.0, 0), "compiles": compiles,
+        # one graph for every speed (the loop is keyed on the controller's graph, not the speed): one compile
+        rec["maps"][c] = {"extrapolated_s": extrapolate(new["sim_s_per_s"], 0.0, 0), "compiles": 1,
                           "compile_s": new["first_call_s"]}
     for c in [x for x in args.full.split(",") if x]:
         rec.setdefault("full_maps", {})[c] = bench_full(c)
