@@ -11,12 +11,13 @@ Every controller solves the same OCP (``nmpc.build_nmpc``'s: model.ode(problem, 
 0.02 s, 4 RK4 steps per interval with the road held at each step's midpoint, the [nmpc] weights, DLQR terminal
 cost, torque box, soft-theta penalty, our preview samples) - see benchmarks/anchors/ for how do-mpc and rockit
 are set up - from the one start state ``controllers.start_state(v, theta0)``, in one closed loop on the
-switching-contact plant (1 ms RK4, input held over dt). Controllers: ours RTI, ours converged, ours RTI with
-the preview zeroed (road ahead assumed flat), IPOPT on our OCP (``mode="ipopt"``, no deadline), do-mpc,
+switching-contact plant (1 ms RK4, input held over dt). Controllers: ours RTI, ours converged, ours RTI told
+the road ahead is flat (``run_nmpc(..., preview=False)``), IPOPT on our OCP (``mode="ipopt"``, no deadline), do-mpc,
 rockit, and the DLQR designed at dt (``lqr.lqr_controller(..., dt=dt)``, clipped to the box).
 
-Per run: whole-step median / p99 / max [ms] (what the loop waits for, samples after the first), the solver call
-alone (median), fallbacks, solver failures, overruns (> dt), closed-loop cost (SPEC section 6, one evaluator,
+Per run: whole-step median / p99 / max [ms] (what the loop waits for, samples after the first; ours: the whole
+compiled closed-loop sample call, the plant's RK4 steps over dt included), the solver call alone (median; ours only
+for IPOPT), fallbacks, solver failures, overruns (> dt), closed-loop cost (SPEC section 6, one evaluator,
 ``anchors.common.closed_loop_cost``), fell, max |theta|, torque RMS. Ratios are taken inside one run (the
 machine is shared; absolute times are only indicative). A reference that failed is reported as failed.
 
@@ -53,19 +54,6 @@ LABELS = {"rti": "ours RTI", "converged": "ours converged", "rti_flat": "ours RT
           "ipopt": "IPOPT (our OCP)", "dompc": "do-mpc", "rockit": "rockit", "lqr": "DLQR"}
 
 
-def flat_preview(nm):
-    """The same built NMPC whose preview is zeroed (the road ahead assumed flat); the plant still feels it."""
-    base = type(nm)
-
-    def preview(self, road, x_pos, speed):
-        return 0.0 * np.asarray(base.preview(self, road, x_pos, speed), float)
-
-    sub = type("FlatPreview" + base.__name__, (base,), {"preview": preview})
-    out = copy.copy(nm)
-    object.__setattr__(out, "__class__", sub)
-    return out
-
-
 def make_road(problem, spec: str, length: float, seed: int):
     """An ISO class letter or an obstacle spec ("curb:0.04"); None when this code cannot build it."""
     if hasattr(Road, "from_spec"):
@@ -76,10 +64,15 @@ def make_road(problem, spec: str, length: float, seed: int):
 
 
 def from_sim(name, res) -> common.LoopResult:
-    """Our run_nmpc SimResult as a LoopResult (its own step timing, fallbacks and failure counts)."""
+    """Our run_nmpc SimResult as a LoopResult (its own step timing, fallbacks and failure counts).
+
+    ``step_ms``: each compiled closed-loop sample call (the NMPC's step and the plant's RK4 steps over dt);
+    ``solve_ms``: each IPOPT solve (mode ipopt), NaN otherwise."""
     st = res.stats
-    return common.LoopResult(name=name, X=res.x, U=res.u[:, :-1], step_ms=np.asarray(res.extra["step_ms"]),
-                             solve_ms=np.asarray(res.extra["solve_ms"]), fell=bool(res.fell),
+    step_ms = np.asarray(res.extra["step_ms"], float)  # the whole compiled sample call (plant steps included)
+    solve_ms = np.asarray(res.extra.get("solve_ms", np.full(step_ms.size, np.nan)), float)  # IPOPT only
+    return common.LoopResult(name=name, X=res.x, U=res.u[:, :-1], step_ms=step_ms, solve_ms=solve_ms,
+                             fell=bool(res.fell),
                              failures=int(st.get("solver_failures", 0)), fallbacks=int(st.get("fallbacks", 0)),
                              overruns=int(st.get("overruns", 0)))
 
@@ -90,7 +83,8 @@ def lqr_step(problem, speed, dt, lim):
 
     def step(k, x, u_prev):
         t0 = time.perf_counter()
-        u = np.clip(np.asarray(fn(k * dt, x, c)).ravel(), -lim, lim)
+        x_ref = np.array([speed * k * dt, 0.0, 0.0, speed, 0.0, 0.0])  # sample.reference
+        u = np.clip(np.asarray(fn(x, x_ref, c)).ravel(), -lim, lim)
         return u, 1e3 * (time.perf_counter() - t0), True
 
     return step
@@ -156,13 +150,12 @@ def ocp_obj(d, nm, plan, ref, speed, u_prev) -> float:
 
 
 def build_all(p, args, speeds):
-    """Our three builds (JIT), the flat-preview copy and the anchors, each once; times printed."""
+    """Our three builds (JIT) and the anchors, each once; times printed (the flat preview is a run flag)."""
     built, notes = {}, []
     for mode in ("rti", "converged", "ipopt"):
         t0 = time.perf_counter()
         built[mode] = nm_mod.build_nmpc(p, speeds[0], mode=mode)
         notes.append(f"build {mode} {time.perf_counter() - t0:.1f} s")
-    built["rti_flat"] = flat_preview(built["rti"])
     d = common.ocp_data(built["rti"])
     anchors = {}
     if not args.no_dompc:
@@ -206,7 +199,8 @@ def run_scenario(p, spec, v_kmh, args, built, d, anchors):
     x0 = start_state(v, math.radians(args.theta0))
     rows, runs = {}, {}
     for key in OURS:
-        res = nm_mod.run_nmpc(p, road, duration=args.duration, speed=v, x0=x0, nmpc=built[key],
+        res = nm_mod.run_nmpc(p, road, duration=args.duration, speed=v, x0=x0,
+                              nmpc=built["rti" if key == "rti_flat" else key], preview=key != "rti_flat",
                               deadline=None if key == "ipopt" else "dt")
         runs[key] = from_sim(LABELS[key], res)
     runs["lqr"] = common.run_loop(LABELS["lqr"], d, road, v, x0, args.duration, lqr_step(p, v, d.dt, d.lim))
@@ -367,7 +361,7 @@ def main(argv=None) -> int:
     for text, met, fig in gl:
         print(f"  [{'MET' if met else ('n/a' if met is None else 'NOT MET')}] {text}: {fig}")
     print(f"columns: med/p99/max = whole controller step (what the loop waits for), samples after the first; "
-          f"solve = the solver call alone; fb = fallback samples; fail = solver-reported failures; cost = "
+          f"solve = the solver call alone (ours: IPOPT only); fb = fallback samples; fail = solver-reported failures; cost = "
           f"SPEC 6 closed-loop cost (dt-weighted OCP stage cost); x RTI = median step / ours RTI's (anchors: over their "
           f"first {args.anchor_duration:g} s, against ours over the same samples; their cost/IPOPT likewise "
           f"against IPOPT's cost over those samples). "
