@@ -5,13 +5,14 @@
 
 Every run starts from the one start state ``controllers.start_state(v, theta0)`` on an ISO 8608 road of the
 problem's own class table (the transporter: gradient road law once the physics branch is merged; the road
-force law in use is printed). NMPC: ``nmpc.run_nmpc`` in RTI mode with its real-time deadline (fallbacks
-counted), plant = switching contact, 1 ms RK4, input held over 20 ms. NMPC flat: the same controller with its
-preview zeroed (the road ahead assumed flat; ``bench_nmpc.flat_preview``). LQR: ``lqr.lqr_controller`` (the
+force law in use is printed). NMPC: ``nmpc.run_nmpc`` in RTI mode (the compiled closed-loop sample per sample;
+its fallbacks come from solver failures only, samples longer than the deadline dt are counted as overruns, never
+acted on), plant = switching contact, 1 ms RK4, input held over 20 ms. NMPC flat: the same controller told the
+road ahead is flat at the height under the wheel (``run_nmpc(..., preview=False)``). LQR: ``lqr.lqr_controller`` (the
 project's LQR) applied every 1 ms on the same plant, roads and starts (``simulate.simulate_batch``). Per class and
 speed: falls out of the seeds, worst max |theta| [deg] and mean torque RMS sqrt(mean(tau^2 + tau_w^2)) [N m]
-over the seeds (a run that fell counts up to its fall), NMPC fallback samples and the NMPC's median / max whole
-step. Writes ``<out>.md`` and ``<out>.json``.
+over the seeds (a run that fell counts up to its fall), NMPC fallback samples (overruns in the JSON) and the NMPC's
+median / max whole step (the compiled sample call, the plant's steps included). Writes ``<out>.md`` and ``<out>.json``.
 """
 
 from __future__ import annotations
@@ -28,10 +29,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from bench_nmpc import flat_preview, make_road  # noqa: E402
+from bench_nmpc import make_road  # noqa: E402
 from segway_ocp import load_problem  # noqa: E402
 from segway_ocp import nmpc as nm_mod  # noqa: E402
-from segway_ocp.controllers import start_state  # noqa: E402
+from segway_ocp.controllers import Run, start_state  # noqa: E402
 from segway_ocp.lqr import lqr_controller  # noqa: E402
 from segway_ocp.road import class_table  # noqa: E402
 from segway_ocp.simulate import simulate_batch  # noqa: E402
@@ -46,13 +47,14 @@ def max_theta(res) -> float:
     return float(np.max(np.abs(np.degrees(res.x[2]))))
 
 
-def _row(p, c, v_kmh, seeds, groups, steps, fallbacks):
+def _row(p, c, v_kmh, seeds, groups, steps, fallbacks, overruns):
     row = {"problem": p.name, "class": c, "speed_kmh": v_kmh, "seeds": seeds}
     for name, rs in groups.items():
         row[f"{name}_falls"] = sum(bool(r.fell) for r in rs)
         row[f"{name}_max_theta_deg"] = max(max_theta(r) for r in rs)
         row[f"{name}_torque_rms"] = float(np.mean([torque_rms(r) for r in rs]))
     row["nmpc_fallbacks"] = fallbacks
+    row["nmpc_overruns"] = overruns
     row["nmpc_step_ms_median"] = float(np.median(steps)) if steps.size else None
     row["nmpc_step_ms_max"] = float(np.max(steps)) if steps.size else None
     return row
@@ -65,24 +67,24 @@ def quality(problem_name: str, *, duration: float, seeds: int, speeds, theta0_de
     roads = {(c, s): make_road(p, c, length, s) for c in classes for s in range(seeds)}
     keys = list(roads)
     nm = nm_mod.build_nmpc(p, 0.0, mode="rti")
-    flat = flat_preview(nm)
     rows = []
     for v_kmh in speeds:
         v = v_kmh / 3.6
         x0 = start_state(v, math.radians(theta0_deg))
         ctrl = lqr_controller(p, v)
-        runs = [{"road": i, "speed": v, "x0": x0, "c": ctrl.c} for i in range(len(keys))]
+        runs = [Run(speed=v, theta0=math.radians(theta0_deg), road=i, c=ctrl.c) for i in range(len(keys))]
         lqr_res = dict(zip(keys, simulate_batch(p, [roads[k] for k in keys], duration=duration, runs=runs,
                                                 dt=1e-3, controller=ctrl)))
         for c in classes:
             groups = {"nmpc": [], "flat": [], "lqr": [lqr_res[(c, s)] for s in range(seeds)]}
             for s in range(seeds):
-                for name, ctl in (("nmpc", nm), ("flat", flat)):
+                for name, preview in (("nmpc", True), ("flat", False)):
                     groups[name].append(nm_mod.run_nmpc(p, roads[(c, s)], duration=duration, speed=v, x0=x0,
-                                                        nmpc=ctl))
+                                                        nmpc=nm, preview=preview))
             steps = np.concatenate([r.extra["step_ms"][1:] for r in groups["nmpc"]])
             fb = int(sum(r.stats["fallbacks"] for r in groups["nmpc"]))
-            rows.append(_row(p, c, v_kmh, seeds, groups, steps, fb))
+            ov = int(sum(r.stats["overruns"] for r in groups["nmpc"]))
+            rows.append(_row(p, c, v_kmh, seeds, groups, steps, fb, ov))
     return rows
 
 
