@@ -20,7 +20,9 @@ switching contact. Every segway_ocp row runs the one closed-loop sample (``sampl
      runs x 16 rows x samples x 8 bytes, about 160 MB for 256 runs of 5 s).
 Then the closed-loop goals of issue 12 (simulated closed-loop seconds per wall second) on the transporter
 problem's class-D roads at 15 km/h: the PD law (``Loop.run`` on all cores, and on 1 thread) and the NMPC (RTI,
-the problem's N: ``Loop.run`` on all cores against ``Loop.run_each``, what ``run_nmpc`` does).
+the problem's N: ``Loop.run`` on all cores against ``Loop.run_each``, what ``run_nmpc`` does). A batch runs
+whole chunks (the NMPC's: 100 samples, 2 s at 20 ms; a law's: 1000 samples, 1 s at 1 ms): run lengths that are
+not a multiple of that understate the batch's rate.
 Ratios are printed side by side in one run. The machine may be shared: take the best of --repeat runs;
 absolute numbers are under whatever load there is.
 """

@@ -15,7 +15,9 @@ DLC, ISO 2631-1 comfort):
    recorded inside its samples, ``record_steps``) and without the per-step plant records; and the per-run path
    that exists beside it: LQR ``simulate.simulate_batch`` then ``run_records.run_record`` per run, NMPC
    ``nmpc.run_nmpc`` per run (``Loop.run_each``: one compiled sample call per sample from Python, no records).
-   Goals marked (LQR >= 10,000, NMPC >= 200 s/s, issue 12);
+   Goals marked (LQR >= 10,000, NMPC >= 200 s/s, issue 12). A batch runs whole chunks (the NMPC's: 100
+   samples, 2 s at 20 ms; a law's: 1000 samples, 1 s at 1 ms): a --duration that is not a multiple of that
+   understates the batch rates against ``Loop.run_each``;
 2. the default map (8 classes x 8 speeds x 20 seeds x 20 s) per controller, extrapolated from the measured cell
    (every cell assumed to cost what this one does; plus one compile per controller), and with
    ``--full`` timed end to end through the CLI;
