@@ -30,7 +30,6 @@ IPOPT solve failed are counted and left out of the gap (a failed solve is no ref
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import math
 import os

@@ -4,8 +4,8 @@
 
 For each problem and class: 20 s runs (switching contact, RK4 at 1 ms, continuous LQR of the problem's weights)
 from a tilt of --theta0 degrees at 10, 20, ..., 200 km/h on --seeds road realisations; a speed counts as upright
-when no seed falls. One compiled loop, batches of ``BLOCK`` speeds (``simulate_batch``); the roads of one seed differ between
-classes only by their amplitude factor.
+when no seed falls. One compiled loop, batches of ``BLOCK`` speeds (``simulate_batch``); the roads of one seed
+differ between classes only by their amplitude factor.
 """
 
 from __future__ import annotations
