@@ -77,6 +77,9 @@ def add_common(parser: argparse.ArgumentParser, *, duration: float = 10.0, road:
                              "(default 5; every run starts at [0, 0, theta0, v, 0, 0], SPEC 3a)")
     parser.add_argument("--seed", type=int, default=0, limits=SEED_LIMITS,
                         help="road realisation seed, an integer >= 0 (default 0)")
+    parser.add_argument("--compute-delay", type=int, default=0, limits=Limits(0, 1, unit="samples"),
+                        help="samples between the state an input is computed from and the sample it is applied in "
+                             "(0 or 1; deterministic, the same in every driver; default 0)")
     parser.add_argument("--out", default=None, help="output folder (default results/<job>/)")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON record on the last line of standard output (no progress bar)")

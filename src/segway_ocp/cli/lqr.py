@@ -96,7 +96,7 @@ def main(argv=None) -> int:
               f"radius {rho:.3g}); use --design discrete or a shorter --dt", file=sys.stderr)
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = simulate(problem, road, duration=args.duration, speed=v, dt=args.dt, controller=d.controller(),
-                       x0=cli.initial_state(args), progress=bar.update,
+                       compute_delay=args.compute_delay, x0=cli.initial_state(args), progress=bar.update,
                        config={"road": road_cls, "seed": args.seed, "problem": problem.name, "controller": "lqr",
                                "speed_kmh": args.speed, "theta0_deg": args.theta0, "lqr_design": args.design})
     if not args.json:

@@ -25,7 +25,7 @@ def _parser():
     cli.add_common(parser, duration=20.0)
     parser.add_argument("--mode", default="rti", choices=MODES,
                         help="rti: one Gauss-Newton SQP step per sample (default); converged: SQP to tolerance; "
-                             "ipopt: the same OCP on IPOPT (reference: no deadline, not real time)")
+                             "ipopt: the same OCP on IPOPT (reference: not real time)")
     parser.add_argument("--horizon", type=int, default=None, limits=cli.Limits(*NMPC_HORIZON_RANGE),
                         help="shooting intervals N (default: the problem's)")
     parser.add_argument("--dt", type=float, default=None, limits=cli.Limits(*NMPC_DT_RANGE, unit="s"),
@@ -76,8 +76,8 @@ def _compare(problem, road, nm, v, x0, args):
     from ..results import closed_loop_record
     from ..simulate import simulate
 
-    res = simulate(problem, road, duration=args.duration, speed=v, dt=_PLANT_DT,
-                   n_sub=int(round(nm.dt / _PLANT_DT)), controller=linear_feedback(nm.K, name="DLQR"), x0=x0,
+    res = simulate(problem, road, duration=args.duration, speed=v, dt=_PLANT_DT, n_sub=int(round(nm.dt / _PLANT_DT)),
+                   controller=linear_feedback(nm.K, name="DLQR"), x0=x0, compute_delay=args.compute_delay,
                    config={"road": args.road, "seed": args.seed, "speed_kmh": args.speed, "controller": "dlqr"})
     rec = closed_loop_record(res)
     rec["closed_loop_cost"] = closed_loop_cost(res, problem, speed=v)
@@ -143,6 +143,7 @@ def _run(args, problem, opts, checked) -> int:
     c_dir = export_nmpc_from_args(args, nm, road, v, x0) if args.export_c is not None else None
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = run_nmpc(problem, road, duration=args.duration, speed=v, x0=x0, nmpc=nm, progress=bar.update,
+                       compute_delay=args.compute_delay,
                        deadline=None if opts.mode == "ipopt" else "dt",
                        config={"road": args.road, "seed": args.seed, "speed_kmh": args.speed,
                                "theta0_deg": args.theta0, "tau_max": problem.limits.tau_max,

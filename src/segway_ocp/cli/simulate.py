@@ -54,6 +54,7 @@ def main(argv=None) -> int:
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = simulate(problem, road, duration=args.duration, speed=v, dt=args.dt, integrator=args.integrator,
                        controller=ctrl, x0=cli.initial_state(args), progress=bar.update,
+                       compute_delay=args.compute_delay,
                        config={"road": road_cls, "seed": args.seed, "problem": problem.name,
                                "controller": args.controller, "speed_kmh": args.speed,
                                "theta0_deg": args.theta0})
