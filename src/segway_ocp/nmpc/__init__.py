@@ -18,14 +18,30 @@ SI units inside, km/h on the command line).
 The command line is ``segway_ocp.cli.nmpc`` (``python -m segway_ocp.nmpc``).
 """
 
-from .build import NMPC, FunctionSolve, build_nmpc, cache_dir
-from .closed_loop import closed_loop_cost, nmpc_loop, quality_metrics, run_nmpc
-from .controller import nmpc_controller
-from .ocp import MODES, NMPCOptions, dlqr, stage_cost, stage_functions
-from .status import Fallback, SolveStatus
-
 __all__ = ["MODES", "NMPC", "NMPCOptions", "build_nmpc", "run_nmpc", "closed_loop_cost", "quality_metrics",
            "dlqr", "stage_functions", "stage_cost", "SolveStatus", "Fallback", "cache_dir", "FunctionSolve",
            "DEFAULT_N_SUB", "nmpc_loop", "nmpc_controller"]
 
-DEFAULT_N_SUB = NMPCOptions().n_sub
+# the names load from their modules on first use: ``python -m segway_ocp.nmpc --help`` imports no CasADi
+_LAZY = {"NMPC": "build", "FunctionSolve": "build", "build_nmpc": "build", "cache_dir": "build",
+         "closed_loop_cost": "closed_loop", "nmpc_loop": "closed_loop", "quality_metrics": "closed_loop",
+         "run_nmpc": "closed_loop", "nmpc_controller": "controller", "MODES": "ocp", "NMPCOptions": "ocp",
+         "dlqr": "ocp", "stage_cost": "ocp", "stage_functions": "ocp", "Fallback": "status", "SolveStatus": "status"}
+
+
+def __getattr__(name):
+    """The package's names, imported from their modules on first use."""
+    import importlib
+
+    if name == "DEFAULT_N_SUB":
+        return importlib.import_module(".ocp", __name__).NMPCOptions().n_sub
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    try:  # a submodule (``nmpc.build``, ...) reached as an attribute before its import
+        import importlib
+
+        return importlib.import_module(f".{name}", __name__)
+    except ModuleNotFoundError:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
