@@ -29,6 +29,7 @@ from .._casadi import rk4
 from ..lqr import dlqr_gain
 from ..model import ode, ode_jacobian
 from ..problem import Problem
+from ..sample import input_rule, reference
 
 __all__ = ["NMPCOptions", "MODES", "OCP", "stage_functions", "stage_cost", "dlqr", "NX", "NU"]
 
@@ -270,11 +271,9 @@ class OCP:
         return preview[:, 1::2]
 
     def refs(self, ref):
-        """Reference states (6, N + 1): moving upright at ref[1] m/s from ref[0] m."""
-        N = self.N
-        t = ca.DM(self.t_nodes).T
-        z = ca.DM.zeros(1, N + 1)
-        return ca.vertcat(ref[0] + ref[1] * t, z, z, ref[1] * ca.DM.ones(1, N + 1), z, z)
+        """Reference states (6, N + 1) at the nodes: the closed loop's x_ref (``sample.reference``) from ref[0] m at
+        ref[1] m/s."""
+        return ca.horzcat(*[reference(float(t), ref[1], ref[0]) for t in np.ravel(self.t_nodes)])
 
     def objective_and_gaps(self, ref, preview, plan, u_prev):
         """NLP objective and shooting gaps (6, N) of a plan (the IPOPT reference's functions)."""
@@ -306,9 +305,9 @@ class OCP:
         return data, X, U, ca.sum2(ell) + ellN
 
     def dlqr_roll(self):
-        """One closed-loop DLQR interval: (x, xr, road) -> (x_next, u), u saturated."""
+        """One closed-loop DLQR interval: (x, xr, road) -> (x_next, u), u through the loop's input rule (clipped)."""
         x, xr, rd = ca.SX.sym("x", NX), ca.SX.sym("xr", NX), ca.SX.sym("rd", 2, self.n_sub)
-        u = ca.fmin(ca.fmax(-ca.mtimes(ca.DM(self.K), x - xr), -self.lim), self.lim)
+        u = input_rule(self.problem)(-ca.mtimes(ca.DM(self.K), x - xr), ca.DM.zeros(NU), ca.DM.zeros(NU), 0)[0]
         return ca.Function("dlqr_roll", [x, xr, rd], [self.F(x, u, rd), u])
 
     def initial_function(self):
