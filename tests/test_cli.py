@@ -124,7 +124,7 @@ def test_unwritable_out_exits_2(job, tmp_path, capsys):
     assert err.count("\n") == 1 and "--out" in err
 
 
-@pytest.mark.parametrize("job", JOBS)
+@pytest.mark.parametrize("job", [pytest.param(j, marks=pytest.mark.slow) if j == "paper" else j for j in JOBS])
 def test_json_last_line_is_strict(job, tmp_path, capsys):
     assert job_main(job)(FAST[job] + ["--json", "--out", str(tmp_path)]) == 0
     rec = _strict(capsys.readouterr().out.strip().splitlines()[-1])

@@ -258,7 +258,7 @@ def test_duration_below_one_sample_exits_2_before_the_build(capsys):
     assert len(err.splitlines()) == 1 and "--duration" in err
 
 
-@pytest.mark.parametrize("mode", ["converged", "ipopt"])
+@pytest.mark.parametrize("mode", ["converged", pytest.param("ipopt", marks=pytest.mark.slow)])
 def test_command_line_modes(tmp_path, capsys, mode):
     argv = ["--mode", mode, "--no-jit", "--duration", "0.1", "--json", "--out", str(tmp_path), "--problem",
             "transporter", "--speed", "10", "--no-compare"]

@@ -161,6 +161,7 @@ def test_non_finite_controller_outputs_are_counted(integrator, kind):
     np.testing.assert_array_equal(res.u[:, 20:35], 0.0)
 
 
+@pytest.mark.slow
 def test_cvodes_event_cap_is_counted_not_cut(monkeypatch):
     """With the cap at one event per sample, every sample with an event is counted, the sample still runs its
     full length (no sample has two events here), so the run equals the uncapped one."""

@@ -359,6 +359,7 @@ def test_dask_local_cluster_equals_serial(tiny_serial):
     assert res.dataset.identical(tiny_serial)
 
 
+@pytest.mark.slow
 def test_a_killed_worker_mid_sweep_still_gives_the_full_identical_result(tiny_serial):
     client = st.local_client(2)
     pids = client.run(os.getpid)  # worker address -> pid
@@ -562,7 +563,8 @@ def test_an_interrupted_write_leaves_no_temporary_file(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("scheduler", [[], ["--scheduler", "local", "--workers", "1"]], ids=["in-process", "local"])
+@pytest.mark.parametrize("scheduler", [[], pytest.param(["--scheduler", "local", "--workers", "1"], marks=pytest.mark.slow)],
+                         ids=["in-process", "local"])
 def test_ctrl_c_exits_130_in_one_line_and_keeps_the_checkpoints(tmp_path, scheduler):
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "segway_ocp.stability", "--controller", "pd", "--classes", "A-H", "--speeds",
