@@ -11,7 +11,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .model import compression, contact_force, ode_force
+from .model import compression, contact_force, n_state, ode_force
 from .problem import Problem
 from .results import RunStatus
 from .road import Road
@@ -27,7 +27,7 @@ def _cvodes_pieces(problem: Problem, road: Road, rtol, atol):
     In contact (mode 1) the force is the model's ``linear`` law F_lin = k delta + c delta_dot, in flight
     (mode 0) zero; ``guard`` g = min(delta, F_lin) is positive exactly where the switching law is in contact.
     """
-    x = ca.SX.sym("x", 6)
+    x = ca.SX.sym("x", n_state(problem))
     p = ca.SX.sym("p", 4)
     rd = road.casadi_function()(x[0])
     delta, F_lin, xdot = _mode_fixed(problem, x, p[:2], rd, p[2])

@@ -71,7 +71,8 @@ class Run:
     config : dict
         Extra entries for the run's result ``config`` (seed, tag, ...).
     start : ndarray or None
-        Another start state (6,) [SI] than ``start_state(speed, theta0)``.
+        Another start state (6,) [SI] than ``start_state(speed, theta0)`` ((7,) on a slip plant; 6 entries there
+        start the wheel rolling without slip).
     """
 
     speed: float
@@ -91,8 +92,9 @@ class Run:
             raise ValueError(f"Run.road = {self.road!r} is not allowed; expected an index >= 0")
         if self.start is not None:
             x0 = np.asarray(self.start, dtype=float).ravel()
-            if x0.shape != (NX,) or not np.all(np.isfinite(x0)):
-                raise ValueError(f"Run.start = {self.start!r} is not allowed; expected 6 finite numbers")
+            if x0.shape not in ((NX,), (NX + 1,)) or not np.all(np.isfinite(x0)):
+                raise ValueError(f"Run.start = {self.start!r} is not allowed; expected 6 finite numbers (7 on a "
+                                 "slip plant: the wheel's spin rate last)")
             object.__setattr__(self, "start", x0)
 
     @property
@@ -172,18 +174,18 @@ class Controller:
         return _law(self.fn, np.asarray(self.c, float).ravel(), self.name)
 
 
-def _step_symbols(nz: int, nc: int, cap: int):
+def _step_symbols(nz: int, nc: int, cap: int, nx: int = NX):
     """The symbols of a ``LoopController.step``: z, x, x_ref, u_last, k, t, fault, theta, table, grid, active."""
-    return [ca.MX.sym("z", nz), ca.MX.sym("x", NX), ca.MX.sym("x_ref", NX), ca.MX.sym("u_last", 2), ca.MX.sym("k"),
+    return [ca.MX.sym("z", nz), ca.MX.sym("x", nx), ca.MX.sym("x_ref", nx), ca.MX.sym("u_last", 2), ca.MX.sym("k"),
             ca.MX.sym("t"), ca.MX.sym("fault"), ca.MX.sym("theta", len(THETA) + max(1, nc)), ca.MX.sym("table", cap),
             ca.MX.sym("grid", 2), ca.MX.sym("active")]
 
 
 def _law(fn: ca.Function, c: np.ndarray, name: str, keep=None, compilable: bool = True) -> LoopController:
-    nc = fn.size1_in(2)
+    nc, nx = fn.size1_in(2), fn.size1_in(0)
 
     def make_step(cap: int) -> ca.Function:
-        ins = _step_symbols(0, nc, cap)
+        ins = _step_symbols(0, nc, cap, nx)
         z, x, xr, th = ins[0], ins[1], ins[2], ins[7]
         u = fn(x, xr, th[len(THETA):len(THETA) + nc]) if keep is None else fn(x, xr, ins[5])
         return ca.Function("law_step", ins, [z, u, ca.MX.zeros(0)], STEP_INPUTS, STEP_OUTPUTS)
@@ -226,19 +228,21 @@ def python_law(law: Callable, name: str | None = None) -> LoopController:
     return _law(cb, np.zeros(0), name or getattr(law, "__name__", "python callable"), keep=cb, compilable=False)
 
 
-def _linear_feedback_fn() -> ca.Function:
-    """u = c[12:14] - K (x - x_ref), K = reshape(c[:12], 2, 6): the law's graph (one structure for every gain)."""
-    x, xr, c = ca.SX.sym("x", NX), ca.SX.sym("x_ref", NX), ca.SX.sym("c", 14)
-    K = ca.reshape(c[:12], 2, 6)
-    return ca.Function("linear_feedback", [x, xr, c], [c[12:14] - K @ (x - xr)], ["x", "x_ref", "c"], ["u"])
+def _linear_feedback_fn(nx: int = NX) -> ca.Function:
+    """u = c[2 nx:] - K (x - x_ref), K = reshape(c[:2 nx], 2, nx): the law's graph (one structure for every gain)."""
+    x, xr, c = ca.SX.sym("x", nx), ca.SX.sym("x_ref", nx), ca.SX.sym("c", 2 * nx + 2)
+    K = ca.reshape(c[:2 * nx], 2, nx)
+    return ca.Function("linear_feedback", [x, xr, c], [c[2 * nx:] - K @ (x - xr)], ["x", "x_ref", "c"], ["u"])
 
 
 def linear_feedback(K, *, u_ref=(0.0, 0.0), name: str = "linear feedback") -> Controller:
-    """u = u_ref - K (x - x_ref) (x_ref: the loop's reference, upright at the run's speed)."""
+    """u = u_ref - K (x - x_ref) (x_ref: the loop's reference, upright at the run's speed); K is 2 x 6, or 2 x 7
+    on a slip plant (the wheel's spin rate last)."""
     K = np.asarray(K, dtype=float)
-    if K.shape != (2, 6) or not np.all(np.isfinite(K)):
-        raise ValueError(f"K has shape {K.shape}; expected a finite 2x6 gain matrix")
-    return Controller(_linear_feedback_fn(), np.concatenate([K.ravel(order="F"), np.asarray(u_ref, float)]), name)
+    if K.shape not in ((2, 6), (2, 7)) or not np.all(np.isfinite(K)):
+        raise ValueError(f"K has shape {K.shape}; expected a finite 2x6 (or 2x7, slip) gain matrix")
+    return Controller(_linear_feedback_fn(K.shape[1]), np.concatenate([K.ravel(order="F"), np.asarray(u_ref, float)]),
+                      name)
 
 
 def pd_balance(problem: Problem, *, zeta: float = 1.0, bandwidth: float | None = None,

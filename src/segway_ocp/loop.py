@@ -118,8 +118,9 @@ def stages(problem: Problem, dt: float, contact: str = "switching", smoothing: f
     coefficients c at t, and locates the next stage's state in the table (the last stage: the next step's
     start). The closed loop's only RK4 (``sample``)."""
     f = ode(problem, contact, smoothing=smoothing)
+    nx = f.size1_in(0)  # 6, or 7 with slip
     grid, rd = ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
-    x0, xs, acc, u = ca.SX.sym("x0", NX), ca.SX.sym("xs", NX), ca.SX.sym("acc", NX), ca.SX.sym("u", NU)
+    x0, xs, acc, u = ca.SX.sym("x0", nx), ca.SX.sym("xs", nx), ca.SX.sym("acc", nx), ca.SX.sym("u", NU)
     c, t = ca.SX.sym("c", 4), ca.SX.sym("t")
     stages = []
     for st, (w, h) in enumerate(zip((1, 2, 2, 1), (0.5 * dt, 0.5 * dt, dt, None))):

@@ -44,13 +44,29 @@ position (its first derivative is exact): d(delta)/dq = (yr', -1, 0), and delta_
 
 At upright on a flat road (yr' = 0) both laws give the same equations and Jacobians: the linearisation does
 not depend on the law.
+
+How the wheel grips (SPEC section 2b, ``problem.contact.traction``):
+
+- ``rolling`` (the seed's): phi = x / r always, flights included; 1/2 Iw (xd / r)^2 is part of T and the motor
+  drives x through Q_x = tau_w / r whether or not the tyre touches the road.
+- ``slip``: the wheel angle phi is a fourth coordinate (cyclic: nothing depends on it, so the state holds only its
+  rate), ``x = [x, y, theta, xd, yd, thd, omega]``; T has 1/2 Iw omega^2, the inputs' generalised force is
+  (0, 0, tau - tau_w, tau_w), and the tyre adds the friction F_t = -mu F_c tanh(C_kappa v_s / (mu max(|xd|,
+  v_low))) along the road's tangent t (``gradient``; ``vertical``: t = (1, 0), the road seen as flat like its
+  normal force), at the contact point's slip velocity v_s = t . (xd, yd) - r omega, with generalised force
+  F_t (t_x, t_y, 0, -r). It vanishes in flight (F_c = 0: body and wheel then keep their horizontal momentum),
+  never adds energy (F_t v_s <= 0): dE/dt = P_in - c delta_dot^2 + F_t v_s (``gradient``). The slip mode is
+  fast (``slip_pole``); the closed loop's RK4 subdivides its step to stay stable on it (``rk4_substeps``).
 """
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 
+from ._ldl import _ldl, _ldl_solve, spd_solve
 from .problem import ROAD_FORCES, Problem
 
 __all__ = [
@@ -73,23 +89,56 @@ __all__ = [
     "mechanics",
     "ode_jacobian",
     "spd_solve",
+    "SLIP_STATE_NAMES",
+    "SLIP_STATE_UNITS",
+    "SLIP_PARAM_NAMES",
+    "state_names",
+    "state_units",
+    "n_state",
+    "slip_pole",
+    "rk4_substeps",
+    "RK4_REAL_LIMIT",
+    "SLIP_LOAD_FACTOR",
 ]
 
 STATE_NAMES = ("x", "y", "theta", "xdot", "ydot", "thetadot")
 STATE_UNITS = ("m", "m", "rad", "m/s", "m/s", "rad/s")
+SLIP_STATE_NAMES = STATE_NAMES + ("omega",)  #: with ``traction = "slip"``: the wheel's spin rate appended
+SLIP_STATE_UNITS = STATE_UNITS + ("rad/s",)
 INPUT_NAMES = ("tau", "tau_w")
 INPUT_UNITS = ("N m", "N m")
 ROAD_NAMES = ("yr", "yr_slope")
 PARAM_NAMES = ("m", "mw", "Iw", "r", "L", "k", "c", "g")
+SLIP_PARAM_NAMES = PARAM_NAMES + ("mu", "slip_stiffness", "v_low")  #: with slip: [contact]'s friction numbers
 CONTACT_MODES = ("switching", "smooth")  # the user-facing contact laws (ode, simulate, --contact)
 FORCE_MODES = CONTACT_MODES + ("linear",)  # accepted by contact_force: plus the in-contact branch
 DEFAULT_SMOOTHING = 0.02  # smoothing length as a fraction of the static deflection d0 [-]
+RK4_REAL_LIMIT = 2.785  #: RK4 is stable for real h lambda in [-2.785, 0] (|1 + z + z^2/2 + z^3/6 + z^4/24| <= 1)
+SLIP_LOAD_FACTOR = 3.0  #: tyre loads up to this multiple of the static one keep the slip plant's RK4 stable
 
 
 def params(problem: Problem) -> np.ndarray:
-    """The parameter vector ``p`` (order ``PARAM_NAMES``) of a problem."""
-    v = problem.vehicle
-    return np.array([getattr(v, n) for n in PARAM_NAMES], dtype=float)
+    """The parameter vector ``p`` of a problem: order ``PARAM_NAMES`` (rolling) or ``SLIP_PARAM_NAMES`` (slip)."""
+    v, c = problem.vehicle, problem.contact
+    vals = [getattr(v, n) for n in PARAM_NAMES]
+    if c.slip:
+        vals += [c.mu, c.slip_stiffness, c.v_low]
+    return np.array(vals, dtype=float)
+
+
+def state_names(problem: Problem) -> tuple[str, ...]:
+    """The state's names: ``STATE_NAMES`` (rolling) or ``SLIP_STATE_NAMES`` (slip: the wheel's spin rate last)."""
+    return SLIP_STATE_NAMES if problem.contact.slip else STATE_NAMES
+
+
+def state_units(problem: Problem) -> tuple[str, ...]:
+    """The units of ``state_names(problem)``."""
+    return SLIP_STATE_UNITS if problem.contact.slip else STATE_UNITS
+
+
+def n_state(problem: Problem) -> int:
+    """The state's size: 6 (rolling) or 7 (slip)."""
+    return len(state_names(problem))
 
 
 def _softplus(z, e):
@@ -98,91 +147,75 @@ def _softplus(z, e):
     return ca.fmax(z, 0) + e * ca.log1p(w), w
 
 
-def _ldl(M):
-    """LDL^T factors of a symmetric positive definite SX matrix, no pivoting: (L rows, reciprocals of D).
+def slip_pole(problem: Problem, load: float, speed: float = 0.0) -> float:
+    """The slip mode's pole [1/s] (negative) at tyre load ``load`` [N] and forward speed ``speed`` [m/s], upright.
 
-    Written over the entries so that CasADi's simplification drops the structural zeros of M (e.g. the zero
-    x-y coupling of the mass matrix) from the factor.
+    The friction's stiffness in the slip velocity is dF_t/dv_s = -C_kappa F_c / max(|xdot|, v_low) (the small-slip
+    slope of SPEC section 2b's law); it acts along g = (1, 0, 0, -r) (flat road) through the mass matrix, so the
+    pole is -C_kappa F_c / max(|v|, v_low) * g' M^-1 g (with M^-1: 1 / mw for the axle, the body hinged on it,
+    plus r^2 / Iw for the wheel). Equal to the fast eigenvalue of the linearisation (tests/test_slip.py).
     """
-    n = M.shape[0]
-    L = [[None] * n for _ in range(n)]
-    D, dinv = [None] * n, [None] * n
-    for j in range(n):
-        d = M[j, j]
-        for k in range(j):
-            d = d - L[j][k] * L[j][k] * D[k]
-        D[j], dinv[j] = d, 1 / d
-        for i in range(j + 1, n):
-            s = M[i, j]
-            for k in range(j):
-                s = s - L[i][k] * L[j][k] * D[k]
-            L[i][j] = s * dinv[j]
-    return L, dinv
+    if not problem.contact.slip:
+        raise ValueError(f"problem {problem.name!r} has traction = 'rolling': no slip mode")
+    x, u, road, p = _symbols(problem)
+    M = ca.Function("M", [x], [mechanics(x, u, road, p)["M"]])(ca.DM.zeros(7))
+    g = np.array([1.0, 0.0, 0.0, -problem.vehicle.r])
+    c = problem.contact
+    return -c.slip_stiffness * load / max(abs(speed), c.v_low) * float(g @ np.linalg.solve(np.array(M), g))
 
 
-def _ldl_solve(factors, B):
-    """X with M X = B from ``_ldl`` factors of M (B: SX, n x m)."""
-    L, dinv = factors
-    n = len(dinv)
-    cols = []
-    for c in range(B.shape[1]):
-        y = [None] * n
-        for i in range(n):
-            s = B[i, c]
-            for k in range(i):
-                s = s - L[i][k] * y[k]
-            y[i] = s
-        xs = [None] * n
-        for i in reversed(range(n)):
-            s = y[i] * dinv[i]
-            for k in range(i + 1, n):
-                s = s - L[k][i] * xs[k]
-            xs[i] = s
-        cols.append(ca.vertcat(*xs))
-    return ca.horzcat(*cols)
+def rk4_substeps(problem: Problem, dt: float) -> int:
+    """RK4 steps per plant step ``dt`` [s] that keep the slip mode inside RK4's stability region (1: rolling).
 
-
-def spd_solve(M, B):
-    """X with M X = B for a symmetric positive definite M (SX, n x n) by LDL^T without pivoting.
-
-    Parameters
-    ----------
-    M : casadi.SX
-        Symmetric positive definite (n, n) matrix (e.g. the mass matrix; only its lower triangle is read).
-    B : casadi.SX
-        Right-hand sides (n, m).
-
-    Returns
-    -------
-    casadi.SX
-        X (n, m). Fewer instructions than ``casadi.solve`` (one factorisation shared by all columns, structural
-        zeros of M skipped); no pivoting is needed for an SPD matrix.
+    The bound is the slip pole at rest (the regularising speed v_low) under ``SLIP_LOAD_FACTOR`` times the
+    static load: ceil(|lambda| dt / (0.9 RK4_REAL_LIMIT)). Loads above that factor (hard landings on the
+    roughest roads) can still leave the region for a moment: the friction then chatters within +-mu F_c.
     """
-    return _ldl_solve(_ldl(M), B)
+    if not problem.contact.slip:
+        return 1
+    v = problem.vehicle
+    lam = abs(slip_pole(problem, SLIP_LOAD_FACTOR * (v.m + v.mw) * v.g))
+    return max(1, math.ceil(lam * dt / (0.9 * RK4_REAL_LIMIT)))
 
 
-def _symbols(problem: Problem | None = None):
-    """Symbols x, u, road and p; with a problem, p holds its numbers (constants fold as the graph is built)."""
-    x = ca.SX.sym("x", 6)
+def _symbols(problem: Problem | None = None, *, slip: bool | None = None, numbers: bool = True):
+    """Symbols x, u, road and p; with a problem (and ``numbers``), p holds its numbers (constants fold as the
+    graph is built). The sizes follow the problem's traction (or ``slip``): x (6 or 7), p (8 or 11)."""
+    if slip is None:
+        slip = problem is not None and problem.contact.slip
+    x = ca.SX.sym("x", 7 if slip else 6)
     u = ca.SX.sym("u", 2)
     road = ca.SX.sym("road", 2)
-    p = ca.SX.sym("p", len(PARAM_NAMES)) if problem is None else ca.SX(ca.DM(params(problem)))
+    names = SLIP_PARAM_NAMES if slip else PARAM_NAMES
+    p = ca.SX.sym("p", len(names)) if problem is None or not numbers else ca.SX(ca.DM(params(problem)))
     return x, u, road, p
 
 
 def _unpack(p):
-    return {n: p[i] for i, n in enumerate(PARAM_NAMES)}
+    names = SLIP_PARAM_NAMES if p.numel() == len(SLIP_PARAM_NAMES) else PARAM_NAMES
+    return {n: p[i] for i, n in enumerate(names)}
+
+
+def _coordinates(x):
+    """Generalised coordinates and velocities of a state: (x, y, theta) and their rates (rolling, 6 states), or
+    (x, y, theta, phi) and (xd, yd, thd, omega) (slip, 7 states; the wheel angle phi is cyclic, nothing depends
+    on it, so it is a placeholder symbol and not part of the state)."""
+    if x.numel() == 6:
+        return x[:3], x[3:]
+    return ca.vertcat(x[:3], ca.SX.sym("phi")), x[3:]
 
 
 def _lagrangian(q, qd, P):
-    """T and U of SPEC section 2 (no tyre term: the tyre enters through F_c)."""
+    """T and U of SPEC section 2 (rolling: three coordinates) or 2b (slip: the wheel angle a fourth); no tyre
+    term: the tyre enters through F_c."""
     m, mw, Iw, r, L, g = P["m"], P["mw"], P["Iw"], P["r"], P["L"], P["g"]
     th = q[2]
     xd, yd, thd = qd[0], qd[1], qd[2]
     # body point mass at (x + L sin th, y + L cos th)
     vbx = xd + L * thd * ca.cos(th)
     vby = yd - L * thd * ca.sin(th)
-    T = 0.5 * m * (vbx**2 + vby**2) + 0.5 * mw * (xd**2 + yd**2) + 0.5 * Iw * (xd / r) ** 2
+    spin = qd[3] if qd.numel() == 4 else xd / r  # slip: the wheel's own rate; rolling: phi = x / r
+    T = 0.5 * m * (vbx**2 + vby**2) + 0.5 * mw * (xd**2 + yd**2) + 0.5 * Iw * spin**2
     U = m * g * (q[1] + L * ca.cos(th)) + mw * g * q[1]
     return T, U
 
@@ -195,17 +228,39 @@ def _compression(x, road, P):
 
 
 def _compression_gradient(x, road, P):
-    """d(delta)/dq (3,) by ``casadi.jacobian`` of delta(q) = yr(q_x) - q_y + d0 (module notes)."""
-    qs = ca.SX.sym("q", 3)
+    """d(delta)/dq (3 or 4,) by ``casadi.jacobian`` of delta(q) = yr(q_x) - q_y + d0 (module notes)."""
+    n = 4 if x.numel() == 7 else 3
+    qs = ca.SX.sym("q", n)
     # the road enters as its value and slope at the current wheel position: its first-order expansion in q_x
     # has the exact first derivative there, which is all the generalised force needs
     delta_q = road[0] + road[1] * (qs[0] - x[0]) - qs[1] + (P["m"] + P["mw"]) * P["g"] / P["k"]
-    return ca.substitute(ca.jacobian(delta_q, qs), qs, x[:3]).T
+    return ca.substitute(ca.jacobian(delta_q, qs), qs[:3], x[:3]).T
 
 
-def _input_force(u, P):
-    """The inputs' generalised force Q_u = [tau_w / r, 0, tau - tau_w] (module notes)."""
+def _input_force(u, P, slip: bool = False):
+    """The inputs' generalised force: rolling Q_u = [tau_w / r, 0, tau - tau_w]; slip (tau_w between body and
+    wheel, virtual work tau_w (d phi - d theta)) Q_u = [0, 0, tau - tau_w, tau_w] (module notes)."""
+    if slip:
+        return ca.vertcat(0, 0, u[0] - u[1], u[1])
     return ca.vertcat(u[1] * (1 / P["r"]), 0, u[0] - u[1])
+
+
+def _friction(x, road, P, F_c, road_force: str):
+    """The slip law of SPEC section 2b: (F_t [N], v_s [m/s], Q_t (4,)) for the tyre force F_c.
+
+    Along the road's tangent t = (1, yr') / sqrt(1 + yr'^2) (``gradient``; ``vertical``, whose tyre force is
+    vertical as on a flat road: t = (1, 0)), the contact point slips at v_s = t . (xd, yd) - r omega, and the
+    friction on the wheel is F_t = -mu F_c tanh(C_kappa v_s / (mu max(|xd|, v_low))): at small slip
+    C_kappa F_c times the slip ratio v_s / |xd|, never more than mu F_c, zero in flight (F_c = 0), and always
+    against the slip (F_t v_s <= 0). Its generalised force is F_t (t_x, t_y, 0, -r).
+    """
+    slope = road[1] if road_force == "gradient" else 0
+    inv = 1 / ca.sqrt(1 + slope**2) if road_force == "gradient" else 1
+    tx, ty = inv, slope * inv
+    v_s = tx * x[3] + ty * x[4] - P["r"] * x[6]
+    speed = ca.fmax(ca.fabs(x[3]), P["v_low"])
+    F_t = -P["mu"] * F_c * ca.tanh(P["slip_stiffness"] * v_s / (P["mu"] * speed))
+    return F_t, v_s, F_t * ca.vertcat(tx, ty, 0, -P["r"])
 
 
 def _christoffel_form(x, P):
@@ -217,11 +272,11 @@ def _christoffel_form(x, P):
     that cancel there only numerically (e.g. the pitch equation's xd thd terms) cancel here structurally, so
     their derivatives are not computed. M is made symmetric entry by entry (its upper triangle).
     """
-    q, qd = x[:3], x[3:]
+    q, qd = _coordinates(x)
     T, U = _lagrangian(q, qd, P)
     dT = ca.gradient(T, qd)
     M = ca.jacobian(dT, qd)
-    if ca.depends_on(M, qd) or not ca.simplify(ca.substitute(dT, qd, ca.DM.zeros(3))).is_zero():
+    if ca.depends_on(M, qd) or not ca.simplify(ca.substitute(dT, qd, ca.DM.zeros(qd.numel()))).is_zero():
         raise ValueError("the kinetic energy is not a quadratic form in the velocities; use mechanics()")
     n = q.numel()
     Ms = ca.SX(n, n)
@@ -294,7 +349,8 @@ def mechanics(x, u, road, p, *, contact: str = "switching", smoothing: float | N
     """
     _check_road_force(road_force)
     P = _unpack(p)
-    q, qd = x[:3], x[3:]
+    slip = x.numel() == 7
+    q, qd = _coordinates(x)
     T, U = _lagrangian(q, qd, P)
     Lag = T - U
     dL_dqd = ca.gradient(Lag, qd)
@@ -305,17 +361,23 @@ def mechanics(x, u, road, p, *, contact: str = "switching", smoothing: float | N
     ddelta_dq = _compression_gradient(x, road, P)
     if road_force == "vertical":
         # the seed's law: only the y component of -F_c d(delta)/dq acts (the road height is a time input)
-        ddelta_dq = ca.vertcat(0, ddelta_dq[1], 0)
+        ddelta_dq = ca.vertcat(0, ddelta_dq[1], *([0] * (q.numel() - 2)))
     Q_tyre = -F_c * ddelta_dq
+    F_t = v_s = ca.SX(0)
+    if slip:
+        F_t, v_s, Q_t = _friction(x, road, P, F_c, road_force)
+        Q_tyre = Q_tyre + Q_t
     tau, tau_w = u[0], u[1]
-    Q = _input_force(u, P) + Q_tyre
+    Q = _input_force(u, P, slip) + Q_tyre
     rhs = Q + dL_dq - C_qd
     qdd = spd_solve(M, rhs)
     delta, delta_dot, _ = _compression(x, road, P)
     E = T + U + 0.5 * P["k"] * ca.fmax(delta, 0) ** 2
-    P_in = tau_w * qd[0] / P["r"] + (tau - tau_w) * qd[2]
-    return {"M": M, "rhs": rhs, "qdd": qdd, "xdot": ca.vertcat(qd, qdd), "F_c": F_c, "Q_tyre": Q_tyre,
-            "delta": delta, "delta_dot": delta_dot, "T": T, "U": U, "E": E, "P_in": P_in}
+    spin = qd[3] if slip else qd[0] / P["r"]  # the wheel's rate [rad/s]
+    P_in = tau_w * spin + (tau - tau_w) * qd[2]
+    return {"M": M, "rhs": rhs, "qdd": qdd, "xdot": ca.vertcat(qd[:3], qdd), "F_c": F_c, "Q_tyre": Q_tyre,
+            "F_t": F_t, "v_s": v_s, "delta": delta, "delta_dot": delta_dot, "T": T, "U": U, "E": E,
+            "P_in": P_in}
 
 
 def _finish(name, ins, in_names, outs, out_names, problem, parametric):
@@ -362,7 +424,7 @@ def ode(problem: Problem, contact: str = "switching", *, parametric: bool = Fals
     """
     _check_contact(contact)
     rf = _road_force_of(problem, road_force)
-    x, u, road, p = _symbols()
+    x, u, road, p = _symbols(problem, numbers=False)
     mech = mechanics(x, u, road, p, contact=contact, smoothing=smoothing, road_force=rf)
     return _finish("ode", [x, u, road, p], ["x", "u", "road", "p"], [mech["xdot"]], ["xdot"], problem,
                    parametric)
@@ -398,11 +460,12 @@ def ode_jacobian(problem: Problem, contact: str = "smooth", *, smoothing: float 
     _check_contact(contact)
     rf = _road_force_of(problem, road_force)
     x, u, road, p = _symbols(problem)  # numbers from the start: 1 / e, 1 / r, d0 are folded as they appear
-    xu, a, F = ca.vertcat(x, u), ca.SX.sym("a", 3), ca.SX.sym("F_c")
+    xu, a, F = ca.vertcat(x, u), ca.SX.sym("a", x.numel() - 3), ca.SX.sym("F_c")
     mech = mechanics(x, u, road, p, force=F, road_force=rf)
     P = _unpack(p)
     M, c_qd, dU_dq = _christoffel_form(x, P)
-    rhs = _input_force(u, P) + mech["Q_tyre"] - c_qd - dU_dq  # M qdd = rhs, as mechanics' (module notes)
+    nx = x.numel()
+    rhs = _input_force(u, P, nx == 7) + mech["Q_tyre"] - c_qd - dU_dq  # M qdd = rhs, as mechanics' (module notes)
     F_c = _tyre_force(x, road, P, contact, smoothing)
     # chain rule through the scalar tyre force: r depends on (x, u) directly and through F_c(delta, delta_dot)
     resid = rhs - ca.mtimes(M, a)
@@ -410,9 +473,9 @@ def ode_jacobian(problem: Problem, contact: str = "smooth", *, smoothing: float 
     factors = _ldl(M)
     qdd = _ldl_solve(factors, rhs)
     Jq = _ldl_solve(factors, ca.substitute(G, a, qdd))
-    A = ca.vertcat(ca.horzcat(ca.SX(3, 3), ca.SX.eye(3)), Jq[:, :6])
-    B = ca.vertcat(ca.SX(3, 2), Jq[:, 6:])
-    outs = [ca.substitute(o, F, F_c) for o in (ca.vertcat(x[3:], qdd), A, B)]
+    A = ca.vertcat(ca.horzcat(ca.SX(3, 3), ca.SX.eye(3), ca.SX(3, nx - 6)), Jq[:, :nx])
+    B = ca.vertcat(ca.SX(3, 2), Jq[:, nx:])
+    outs = [ca.substitute(o, F, F_c) for o in (ca.vertcat(x[3:6], qdd), A, B)]
     return ca.Function("ode_jacobian", [x, u, road], outs, ["x", "u", "road"], ["xdot", "A", "B"], {"cse": True})
 
 
@@ -436,7 +499,7 @@ def ode_force(problem: Problem, *, road_force: str | None = None, parametric: bo
         ``contact_force`` in contact and 0 in flight (event-located CVODES).
     """
     rf = _road_force_of(problem, road_force)
-    x, u, road, p = _symbols()
+    x, u, road, p = _symbols(problem, numbers=False)
     F = ca.SX.sym("F_c")
     mech = mechanics(x, u, road, p, force=F, road_force=rf)
     return _finish("ode_force", [x, u, road, F, p], ["x", "u", "road", "F_c", "p"], [mech["xdot"]], ["xdot"],
@@ -450,7 +513,7 @@ def energy(problem: Problem, *, parametric: bool = False) -> ca.Function:
     conserved on a flat road by both laws, flight phases included, and on a static bumpy road by the
     ``gradient`` law; under ``vertical`` the road does the work F_c yr' xd (module notes).
     """
-    x, u, road, p = _symbols()
+    x, u, road, p = _symbols(problem, numbers=False)
     mech = mechanics(x, u, road, p)
     return _finish("energy", [x, road, p], ["x", "road", "p"], [mech["E"]], ["e"], problem, parametric)
 
@@ -460,7 +523,7 @@ def compression(problem: Problem, *, parametric: bool = False) -> ca.Function:
 
     delta = yr - y + d0 with d0 = (m + mw) g / k, delta_dot = yr' xd - yd (positive delta: in contact).
     """
-    x, u, road, p = _symbols()
+    x, u, road, p = _symbols(problem, numbers=False)
     delta, delta_dot, _ = _compression(x, road, _unpack(p))
     return _finish("compression", [x, road, p], ["x", "road", "p"], [delta, delta_dot], ["delta", "delta_dot"],
                    problem, parametric)
@@ -478,7 +541,7 @@ def contact_force(problem: Problem, contact: str = "switching", *, parametric: b
         mode-fixed integration between contact events and for the NMPC's contact constraint.
     """
     _check_contact(contact, FORCE_MODES)
-    x, u, road, p = _symbols()
+    x, u, road, p = _symbols(problem, numbers=False)
     P = _unpack(p)
     F = _tyre_force(x, road, P, contact, smoothing)
     return _finish("contact_force", [x, road, p], ["x", "road", "p"], [F], ["F_c"], problem, parametric)
@@ -495,10 +558,10 @@ def body_acceleration(problem: Problem, contact: str = "switching", smoothing: f
     """
     _check_contact(contact)
     rf = _road_force_of(problem, road_force)
-    x, u, road, p = _symbols()
+    x, u, road, p = _symbols(problem, numbers=False)
     mech = mechanics(x, u, road, p, contact=contact, smoothing=smoothing, road_force=rf)
     L = _unpack(p)["L"]
-    q, qd = x[:3], x[3:]
+    q, qd = x[:3], x[3:6]
     pb = ca.vertcat(q[0] + L * ca.sin(q[2]), q[1] + L * ca.cos(q[2]))
     vb = ca.jtimes(pb, q, qd)
     ab = ca.jtimes(vb, x, mech["xdot"])

@@ -35,8 +35,12 @@ The TOML layout (every key required unless marked optional; unknown keys are err
     q = [...]          # diagonal state weights, order x, y, theta, xdot, ydot, thetadot (SI units)
     r = [...]          # diagonal input weights, order tau, tau_w
 
-    [contact]          # optional table; absent -> road_force = "vertical"
+    [contact]          # optional table; absent -> road_force = "vertical", traction = "rolling"
     road_force = "gradient"    # "gradient" (the road pushes the wheel back) or "vertical" (the seed's law)
+    traction = "slip"          # optional: "rolling" (phi = x / r always, the seed's) or "slip" (SPEC 2b)
+    mu = 0.8                   # optional (slip): tyre-road friction coefficient [-]
+    slip_stiffness = 15.0      # optional (slip): C_kappa, longitudinal slip stiffness per unit load [-]
+    v_low = 0.5                # optional (slip): regularising speed of the slip ratio [m/s]
 
     [nmpc]
     horizon = 40       # shooting intervals [-], an integer in [2, 400] (the nmpc --horizon limits)
@@ -77,6 +81,7 @@ __all__ = [
     "NMPCSettings",
     "Contact",
     "ROAD_FORCES",
+    "TRACTIONS",
     "NMPC_HORIZON_RANGE",
     "NMPC_DT_RANGE",
     "BOUNDS",
@@ -94,6 +99,8 @@ class ProblemError(ValueError):
 
 #: the tyre-force laws of SPEC section 2a (``[contact] road_force``)
 ROAD_FORCES = ("gradient", "vertical")
+#: how the wheel grips (SPEC section 2b, ``[contact] traction``)
+TRACTIONS = ("rolling", "slip")
 #: the NMPC horizon the problem file and ``nmpc --horizon`` allow [-]
 NMPC_HORIZON_RANGE = (2, 400)
 #: the NMPC sample time the problem file and ``nmpc --dt`` allow [s] (a multiple of 0.001 s)
@@ -177,11 +184,27 @@ class Contact:
     #: "vertical": the tyre force acts on y only (the seed's law); "gradient": the generalised force is
     #: -F_c d(delta)/dq, so the road also pushes the wheel back (Q_x gets -F_c yr')
     road_force: str = "vertical"
+    #: "rolling": phi = x / r always, flight included (the seed's); "slip": the wheel's spin rate is a state and
+    #: the tyre's longitudinal force is friction-limited by mu F_c (SPEC section 2b)
+    traction: str = "rolling"
+    mu: float = 0.8  #: friction coefficient [-] (slip)
+    slip_stiffness: float = 15.0  #: C_kappa, small-slip F_t = C_kappa F_c kappa [-] (slip)
+    v_low: float = 0.5  #: the slip ratio's speed max(|xdot|, v_low) [m/s] (slip)
 
     def __post_init__(self):
         if self.road_force not in ROAD_FORCES:
             raise ProblemError(f"contact.road_force = {self.road_force!r} is not allowed; expected one of "
                                f"{', '.join(repr(r) for r in ROAD_FORCES)}")
+        if self.traction not in TRACTIONS:
+            raise ProblemError(f"contact.traction = {self.traction!r} is not allowed; expected one of "
+                               f"{', '.join(repr(r) for r in TRACTIONS)}")
+        for key in ("mu", "slip_stiffness", "v_low"):
+            _number("<contact>", f"contact.{key}", getattr(self, key))
+
+    @property
+    def slip(self) -> bool:
+        """True when the wheel can slip (``traction = "slip"``): the state has the wheel's spin rate appended."""
+        return self.traction == "slip"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -195,7 +218,8 @@ class Problem:
     road: RoadSpec
     lqr: LQRWeights
     nmpc: NMPCSettings
-    contact: Contact = Contact()  #: tyre-road contact options ([contact], optional in the file)
+    #: tyre-road contact options ([contact], optional in the file)
+    contact: Contact = dataclasses.field(default_factory=lambda: Contact())
     source: str = ""  #: the TOML text the problem was loaded from (kept for result metadata)
 
     def replace(self, **changes) -> "Problem":
@@ -242,6 +266,10 @@ BOUNDS = {
     "lqr.q": (0.0, 1e12, True), "lqr.r": (0.0, 1e12, False),
     "nmpc.q": (0.0, 1e12, True), "nmpc.r": (0.0, 1e12, True), "nmpc.r_rate": (0.0, 1e12, True),
     "nmpc.theta_soft_deg": (0.0, 180.0, False), "nmpc.slack_weight": (0.0, 1e12, False),
+    # friction from ice (about 0.05) to racing slicks on dry asphalt (about 1.7); slip stiffness per unit load
+    # from very soft to stiffer than any road tyre (passenger tyres 10-20); v_low from 1 mm/s to 10 m/s
+    "contact.mu": (0.01, 2.0, True), "contact.slip_stiffness": (0.1, 100.0, True),
+    "contact.v_low": (1e-3, 10.0, True),
 }
 
 
@@ -260,6 +288,7 @@ _SCHEMA = {
 _VECTORS = {"lqr.q": 6, "lqr.r": 2, "nmpc.q": 6, "nmpc.r": 2, "nmpc.r_rate": 2}
 _OPTIONAL = {"road": {"classes"}}
 _OPTIONAL_TABLES = {"contact": ("road_force",)}
+_OPTIONAL["contact"] = {"traction", "mu", "slip_stiffness", "v_low"}
 _TOP = {"name", "description", "vehicle", "limits", "road", "lqr", "nmpc", "contact"}
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 
@@ -373,7 +402,14 @@ def _contact(tab: dict | None, file: str) -> Contact:
     rf = tab["road_force"]
     if rf not in ROAD_FORCES:
         raise _err(file, "contact.road_force", rf, f"one of {', '.join(repr(r) for r in ROAD_FORCES)}")
-    return Contact(road_force=rf)
+    tr = tab.get("traction", "rolling")
+    if tr not in TRACTIONS:
+        raise _err(file, "contact.traction", tr, f"one of {', '.join(repr(r) for r in TRACTIONS)}")
+    nums = {k: _number(file, f"contact.{k}", tab[k]) for k in ("mu", "slip_stiffness", "v_low") if k in tab}
+    if tr == "rolling" and nums:
+        raise ProblemError(f"{file}: contact.{sorted(nums)[0]} is given but contact.traction = 'rolling' does not "
+                           "use it; set traction = \"slip\" or remove the key")
+    return Contact(road_force=rf, traction=tr, **nums)
 
 
 def _parse(data: dict, file: str, text: str) -> Problem:

@@ -24,14 +24,14 @@ from typing import Callable
 import numpy as np
 
 from ._version import __version__
-from .model import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
+from .model import INPUT_NAMES, INPUT_UNITS, SLIP_STATE_NAMES, SLIP_STATE_UNITS
 
 __all__ = ["RunStatus", "SimResult", "closed_loop_record", "save_result", "load_result", "write_atomic",
            "write_json_atomic", "write_text_atomic", "temporary_name", "temporary_owner", "writer_id",
            "strict_json",
            "json_safe", "versions"]
 
-STATE_LABELS = ("x [m]", "y [m]", "theta [rad]", "xdot [m/s]", "ydot [m/s]", "thetadot [rad/s]")
+STATE_LABELS = ("x [m]", "y [m]", "theta [rad]", "xdot [m/s]", "ydot [m/s]", "thetadot [rad/s]", "omega [rad/s]")
 INPUT_LABELS = ("tau [N m]", "tau_w [N m]")
 
 
@@ -329,9 +329,10 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def _signal_table():
-    """(variable name, field, row or None, units) of every signal a SimResult holds."""
-    rows = [(n, "x", i, u) for i, (n, u) in enumerate(zip(STATE_NAMES, STATE_UNITS))]
+def _signal_table(nx: int = 6):
+    """(variable name, field, row or None, units) of every signal a SimResult of ``nx`` states holds (6, or 7 with
+    slip: the wheel's spin rate ``omega`` last)."""
+    rows = [(n, "x", i, u) for i, (n, u) in enumerate(zip(SLIP_STATE_NAMES[:nx], SLIP_STATE_UNITS[:nx]))]
     rows += [(n, "u", i, u) for i, (n, u) in enumerate(zip(INPUT_NAMES, INPUT_UNITS))]
     rows += [("yr", "road", 0, "m"), ("yr_slope", "road", 1, "1"), ("F_c", "F_c", None, "N"),
              ("contact", "contact", None, "1"), ("saturated_tau", "saturated", 0, "1"),
@@ -343,7 +344,7 @@ def _to_xarray(res: SimResult):
     import xarray as xr
 
     data = {}
-    for name, fld, row, units in _signal_table():
+    for name, fld, row, units in _signal_table(res.x.shape[0]):
         arr = getattr(res, fld)
         arr = arr if row is None else arr[row]
         if arr.dtype == bool:
@@ -364,7 +365,7 @@ def _from_xarray(cls, ds):
     def rows(fld, names):
         return np.vstack([ds[n].values for n in names])
 
-    table = _signal_table()
+    table = _signal_table(7 if "omega" in ds.data_vars else 6)
     names = {fld: [n for n, f, _, _ in table if f == fld] for fld in ("x", "u", "road", "saturated")}
     extra = {k[6:]: ds[k].values for k in ds.data_vars if k.startswith("extra_")}
     return cls(t=ds["time"].values, x=rows("x", names["x"]), u=rows("u", names["u"]),
@@ -387,7 +388,7 @@ def save_result(res: SimResult, stem) -> tuple[Path, Path]:
     meta = {"fell": res.fell, "t_end": res.t_end, "success": res.success, "message": res.message,
             "status": None if res.status is None else res.status.name,
             "config": res.config, "stats": res.stats, "versions": versions(),
-            "signals": {"x": STATE_LABELS, "u": INPUT_LABELS, "road": ("yr [m]", "yr' [-]")}}
+            "signals": {"x": STATE_LABELS[:res.x.shape[0]], "u": INPUT_LABELS, "road": ("yr [m]", "yr' [-]")}}
     js = stem.with_suffix(".json")
     write_json_atomic(js, meta)
     return npz, js

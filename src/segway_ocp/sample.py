@@ -9,8 +9,9 @@ The Function (``Loop.sample``)::
 
     sample(s, k, w, theta, table, grid) -> (s_next, x, u, road, F_c, run_status, saturated, bad_u, *controller's)
 
-- ``s = [xp (6), alive, u_last (2), u_pending (2), z (nz)]``: the plant's state, whether the run goes on, the
-  input applied last, the input waiting for its sample (``delay``), and the controller's own state z;
+- ``s = [xp (nx), alive, u_last (2), u_pending (2), z (nz)]``: the plant's state (nx = 6, or 7 with
+  ``traction = "slip"``: the wheel's spin rate last), whether the run goes on, the input applied last, the
+  input waiting for its sample (``delay``), and the controller's own state z;
 - ``k`` the sample index, ``w = [fault, u_ff (2)]`` what is injected at this sample (a declared solver failure,
   an open-loop input added to the controller's [N m]);
 - ``theta = [v, s0, scale, road, preview, delay, c (nc)]``: the run's reference speed [m/s] and start position
@@ -44,14 +45,15 @@ import numpy as np
 from ._casadi import BoundedCache, compile_entries, dense_call, digest, usable_cores
 from .loop import NU, NX, STATE, STOP, STOPPED, ChunkBatch, RoadTable, locate, road_table, run_chunks, spline, \
     stages, unroll
-from .model import contact_force, params
+from .model import contact_force, n_state, params, rk4_substeps
 from .problem import Problem
 from .results import RunStatus, SimResult
 from .assemble import assemble, run_config, scaled_road, tyre_force
 
 __all__ = ["LoopController", "Loop", "LoopBatch", "build_loop", "reference", "THETA", "COMMON_OUTPUTS",
            "STEP_INPUTS", "STEP_OUTPUTS", "PLANT_OUTPUTS", "DIVERGENCE_BOUND", "STOPPED", "S_BASE", "NX", "NU",
-           "assemble", "run_config", "scaled_road", "samples_of", "input_rule", "guard_rule", "plant_steps",
+           "assemble", "run_config", "scaled_road", "samples_of", "s_base", "plant_start", "input_rule", "guard_rule",
+           "plant_steps",
            "tyre_force"]
 
 THETA = ("v", "s0", "scale", "road", "preview", "delay")  #: the run's parameters before the controller's c
@@ -60,16 +62,37 @@ STEP_OUTPUTS = ("z_next", "u", "rec")
 COMMON_OUTPUTS = ("x", "u", "road", "F_c", "run_status", "saturated", "bad_u")
 PLANT_OUTPUTS = ("x_steps", "road_steps", "F_c_steps")
 DIVERGENCE_BOUND = 1e8  #: a state entry beyond this [SI] ends the run as diverged
-S_BASE = NX + 1 + 2 * NU  #: rows of the loop state before the controller's state
+S_BASE = NX + 1 + 2 * NU  #: rows of the loop state before the controller's state (rolling; ``s_base(nx)``)
 BLOCK = (10, 10)  #: a chunk of a controller with its own sample time: 10 samples unrolled, 10 times
 LAW_BLOCK = (25, 40)  #: a static law's chunk (1000 samples per call)
 _LOOPS = BoundedCache(8)
 LOOP_CFLAGS = ("-O3", "-march=native", "-shared", "-fPIC")  #: gcc flags of the loops' libraries (no fast-math)
 
 
-def reference(t, v, s0=0.0):
-    """x_ref(t) = [s0 + v t, 0, 0, v, 0, 0]: upright at the reference speed v [m/s] (CasADi or numbers)."""
+def reference(t, v, s0=0.0, r=None):
+    """x_ref(t) = [s0 + v t, 0, 0, v, 0, 0]: upright at the reference speed v [m/s] (CasADi or numbers); with the
+    wheel radius ``r`` [m] (slip: a 7-state plant) the wheel's spin rate v / r appended (rolling without slip)."""
+    if r is not None:
+        return ca.vertcat(s0 + v * t, 0, 0, v, 0, 0, v * (1 / r))
     return ca.vertcat(s0 + v * t, 0, 0, v, 0, 0)
+
+
+def s_base(nx: int) -> int:
+    """Rows of the loop state before the controller's state: the plant's nx, alive, u_last, u_pending."""
+    return nx + 1 + 2 * NU
+
+
+def plant_start(problem: Problem, x0) -> np.ndarray:
+    """A run's start state x0 [SI: m, rad, m/s, rad/s] for ``problem``'s plant: the 6 entries of ``start_state``
+    (or a full state) and, on a 7-state (slip) plant given 6, the wheel rolling without slip (omega = xdot / r)."""
+    x0 = np.asarray(x0, dtype=float).ravel()
+    nx = n_state(problem)
+    if x0.size == 6 and nx == 7:
+        return np.append(x0, x0[3] / problem.vehicle.r)
+    if x0.size != nx:
+        raise ValueError(f"a start state of {x0.size} entries is not allowed for problem {problem.name!r}; "
+                         f"expected {nx} (or the 6 of start_state)")
+    return x0
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,15 +157,15 @@ def input_rule(problem: Problem) -> ca.Function:
                        ["u_raw", "u_ff", "u_pending", "delay"], ["u", "u_new", "bad", "saturated"])
 
 
-def guard_rule(fall: float) -> ca.Function:
+def guard_rule(fall: float, nx: int = NX) -> ca.Function:
     """``(x, x_next, alive) -> (x_rec, alive_next, live, status)``: the plant's state after a sample judged.
 
     A state entry beyond ``DIVERGENCE_BOUND`` or not finite: DIVERGED, the state not kept; |theta| beyond the
     fall angle ``fall`` [rad]: FELL, the state kept (it is one); a stopped run (alive 0) stays as it was, status
     ``STOPPED``."""
-    x, xn, alive = ca.SX.sym("x", NX), ca.SX.sym("x_next", NX), ca.SX.sym("alive")
+    x, xn, alive = ca.SX.sym("x", nx), ca.SX.sym("x_next", nx), ca.SX.sym("alive")
     finite = 1
-    for i in range(NX):
+    for i in range(nx):
         finite = ca.logic_and(finite, ca.fabs(xn[i]) < DIVERGENCE_BOUND)  # NaN compares false
     upright = ca.fabs(xn[2]) <= fall
     status = ca.if_else(alive < 0.5, STOPPED,
@@ -155,9 +178,13 @@ def guard_rule(fall: float) -> ca.Function:
 
 
 def _plant(problem: Problem, dt: float, n_steps: int, cap: int, contact: str, smoothing, record: bool):
-    """``n_steps`` RK4 steps (MX) from x under u: (x_end, road at the start, F_c at the start, per-step records)."""
-    st = stages(problem, dt, contact, smoothing)
-    x0s, grid, rd = ca.SX.sym("x0", NX), ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
+    """``n_steps`` RK4 steps (MX) from x under u: (x_end, road at the start, F_c at the start, per-step records).
+
+    On a slip plant each step of ``dt`` is ``model.rk4_substeps`` RK4 steps (the slip mode is fast)."""
+    n_in = rk4_substeps(problem, dt)
+    st = stages(problem, dt / n_in, contact, smoothing)
+    nx = n_state(problem)
+    x0s, grid, rd = ca.SX.sym("x0", nx), ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
     loc = ca.Function("road_locate", [x0s, grid, rd], list(locate(x0s[0], grid, rd[0])))
     c0, t0 = ca.SX.sym("c0", 4), ca.SX.sym("t0")
     rds = spline(c0, t0, grid[1], rd[1])
@@ -173,10 +200,11 @@ def _plant(problem: Problem, dt: float, n_steps: int, cap: int, contact: str, sm
                 r, f = at(x, c, t, G, R)
                 rd_rec.append(r)
                 fc_rec.append(f)
-            xs, acc = x, ca.MX.zeros(NX)
-            for j, stage in enumerate(st):
-                xs, acc, idx, t = stage(x, xs, acc, u, c if j == 0 else T[idx], t, G, R)
-            x = xs
+            for i in range(n_in):
+                xs, acc = x, ca.MX.zeros(nx)
+                for j, stage in enumerate(st):
+                    xs, acc, idx, t = stage(x, xs, acc, u, c if i == j == 0 else T[idx], t, G, R)
+                x = xs
             xs_rec.append(x)
         return x, rd_rec[0], fc_rec[0], (ca.vertcat(*xs_rec), ca.vertcat(*rd_rec), ca.vertcat(*fc_rec))
 
@@ -192,17 +220,21 @@ def plant_steps(problem: Problem, dt: float, n_steps: int, cap: int, contact: st
 def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: int, cap: int, fall: float,
             contact: str, smoothing, record: bool) -> ca.Function:
     """The one sample Function (module notes)."""
-    nz, nc = ctrl.z0.size, ctrl.c.size
-    h = plant_dt * n_steps
-    s, k, w = ca.MX.sym("s", S_BASE + nz), ca.MX.sym("k"), ca.MX.sym("w", 3)
+    nz, nc, nx = ctrl.z0.size, ctrl.c.size, n_state(problem)
+    h, sb = plant_dt * n_steps, s_base(nx)
+    s, k, w = ca.MX.sym("s", sb + nz), ca.MX.sym("k"), ca.MX.sym("w", 3)
     th, T, G = ca.MX.sym("theta", len(THETA) + max(1, nc)), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
-    x, alive, u_last, u_pend, z = s[:NX], s[NX], s[NX + 1:NX + 3], s[NX + 3:NX + 5], s[S_BASE:]
-    xref = reference(k * h, th[0], th[1])
-    z1, u_raw, rec = ctrl.step(cap)(z, x, xref, u_last, k, k * h, w[0], th, T, G, alive)
+    x, alive, u_last, u_pend, z = s[:nx], s[nx], s[nx + 1:nx + 3], s[nx + 3:nx + 5], s[sb:]
+    xref = reference(k * h, th[0], th[1], problem.vehicle.r if nx == 7 else None)
+    step = ctrl.step(cap)
+    nxc = step.size1_in(1)  # a controller of the rolling model (6) reads the first six: their meaning is the same
+    if nxc not in (6, nx):
+        raise ValueError(f"controller {ctrl.name!r} reads {nxc} states; the plant of {problem.name!r} has {nx}")
+    z1, u_raw, rec = step(z, x[:nxc], xref[:nxc], u_last, k, k * h, w[0], th, T, G, alive)
     u, u_new, bad, sat = input_rule(problem)(u_raw, w[1:3], u_pend, th[5])
     xn, rd, fc, steps = _plant(problem, plant_dt, n_steps, cap, contact, smoothing, record)(
         x, u, T, G, ca.vertcat(th[3], th[2]))
-    x_rec, alive_next, live, status = guard_rule(fall)(x, xn, alive)
+    x_rec, alive_next, live, status = guard_rule(fall, nx)(x, xn, alive)
     s_next = ca.vertcat(x_rec, alive_next, ca.if_else(live, u, u_last), ca.if_else(live, u_new, u_pend),
                         ca.if_else(live, z1, z))
     outs = [s_next, x_rec, u, rd, fc, status, sat, ca.if_else(alive > 0.5, bad, 0)]
@@ -295,6 +327,8 @@ class Loop:
     sample_time = property(lambda self: self.plant_dt * self.n_steps)
     chunk_samples = property(lambda self: self.chunk.size2_in(1))
     output_names = property(lambda self: tuple(self.sample.name_out())[1:])
+    nx = property(lambda self: n_state(self.problem))  #: the plant's state size (6, or 7 with slip)
+    s_base = property(lambda self: s_base(self.nx))  #: rows of the loop state before the controller's
 
     def replaced(self, controller: LoopController) -> "Loop":
         """This compiled loop with another controller of the same graph (another name, meta or default c)."""
@@ -318,12 +352,13 @@ class Loop:
             raise ValueError(f"delay = {delay!r} is not allowed; expected 0 or 1 samples")
         ctrl, nr = self.controller, len(runs)
         n_chunks = -(-n // m)
-        S = np.zeros((nr, S_BASE + ctrl.z0.size))
+        nx, sb = self.nx, self.s_base
+        S = np.zeros((nr, sb + ctrl.z0.size))
         TH = np.zeros((nr, self.sample.size1_in(3)))
         for i, r in enumerate(runs):
-            S[i, :NX] = r.x0
-            S[i, NX] = 1.0
-            S[i, S_BASE:] = ctrl.z0
+            S[i, :nx] = plant_start(self.problem, r.x0)
+            S[i, nx] = 1.0
+            S[i, sb:] = ctrl.z0
             TH[i, :len(THETA)] = [r.speed, 0.0, r.scale, 0.0, float(preview), float(delay)]
             c = ctrl.c if r.c is None else np.asarray(r.c, float).ravel()
             if c.size != ctrl.c.size:
@@ -376,7 +411,7 @@ class Loop:
         tick = None if progress is None else (lambda q: progress(min(n, (q + 1) * m) * self.sample_time))
         wall0 = time.perf_counter()
         _, raw, _ = run_chunks(self.chunk, self.entry, batch, n_chunks, self._fills(), progress=tick,
-                               threads=usable_cores() if threads is None else threads)
+                               threads=usable_cores() if threads is None else threads, alive=self.nx)
         return self._batch(raw, n, time.perf_counter() - wall0, runs, inputs)
 
     def run_each(self, roads, run, *, duration: float, progress=None, keep_state: bool = False,
@@ -408,7 +443,7 @@ class Loop:
                 states[k] = s
             if progress is not None and k % 25 == 0:
                 progress(k * self.sample_time)
-            if s[NX] < 0.5:
+            if s[self.nx] < 0.5:
                 break
         for o, how in zip(outs[:], self._fills()):
             o[0, k + 2:] = s[:o.shape[2]] if how == STATE else (STOPPED if how == STOP else how)
@@ -420,7 +455,7 @@ class Loop:
 
     def _batch(self, raw, n: int, wall: float, runs, inputs) -> "LoopBatch":
         names = self.output_names
-        x = raw[0].transpose(0, 2, 1)[:, :NX, :n + 1]  # sample 0: the start state
+        x = raw[0].transpose(0, 2, 1)[:, :self.nx, :n + 1]  # sample 0: the start state
         outs = {k: o.transpose(0, 2, 1)[:, :, 1:n + 1] for k, o in zip(names, raw)}
         st = outs["run_status"][:, 0, :]
         samples, status = np.zeros(len(runs), int), []
@@ -438,7 +473,7 @@ class Loop:
 
     def export_function(self, roads, run, *, name: str = "segway_loop", **inputs) -> ca.Function:
         """``name(z, k) -> (z_next, y)``: the sample on ``run``'s road, the road and the run's parameters embedded
-        (what the C export's closed loop runs). ``z`` is the loop state (``start``), ``y = [x at the sample (6),
+        (what the C export's closed loop runs). ``z`` is the loop state (``start``), ``y = [x at the sample (nx),
         u applied over it (2), the controller's records]``. ``inputs`` as ``run`` (no ``faults``, ``u_ff``)."""
         tab = roads if isinstance(roads, RoadTable) else road_table(roads)
         _, b, _ = self._inputs(tab, [run], 1, 1, **inputs)
@@ -446,13 +481,13 @@ class Loop:
         outs = self.sample(z, k, ca.MX.zeros(3), ca.MX(ca.DM(b.theta[0])), ca.MX(ca.DM(b.columns[0])),
                            ca.MX(ca.DM(b.grid)))
         names = self.output_names
-        y = [z[:NX], outs[1 + names.index("u")]]
+        y = [z[:self.nx], outs[1 + names.index("u")]]
         y += [outs[1 + names.index(r)] for r in self.controller.outputs]
         return ca.Function(name, [z, k], [outs[0], ca.vertcat(*y)], ["z", "k"], ["z_next", "y"])
 
     def start(self, run) -> np.ndarray:
         """The loop state ``s`` at the start of ``run`` (its start state, alive, no input yet, ``z0``)."""
-        return np.concatenate([run.x0, [1.0], np.zeros(2 * NU), self.controller.z0])
+        return np.concatenate([plant_start(self.problem, run.x0), [1.0], np.zeros(2 * NU), self.controller.z0])
 
     def results(self, roads, runs, *, duration: float, config: dict | None = None, **kw) -> list[SimResult]:
         """``run`` (``duration`` [s]) as one ``SimResult`` per run (``assemble``)."""
@@ -476,7 +511,7 @@ def _single_call(loop: Loop, b: ChunkBatch, s: np.ndarray, rows):
 
         return call_vm
     ws = loop.single_entry.workspace()
-    bufs = [np.zeros(S_BASE + loop.controller.z0.size), np.zeros(S_BASE + loop.controller.z0.size)]
+    bufs = [np.zeros(loop.s_base + loop.controller.z0.size), np.zeros(loop.s_base + loop.controller.z0.size)]
     bufs[0][:] = s
     kbuf = np.zeros(1)
     outs = [np.zeros(r) for r in rows]
@@ -529,8 +564,8 @@ def build_loop(problem: Problem, controller: LoopController, *, capacity: int, p
         Called just before gcc runs.
     """
     fall = problem.limits.fall_angle if fall is None else float(fall)
-    key = digest("loop", params(problem), problem.limits, controller.key, capacity, plant_dt, n_steps, fall,
-                 contact, smoothing, record_steps, jit and controller.compilable)
+    key = digest("loop", params(problem), problem.contact, problem.limits, controller.key, capacity, plant_dt,
+                 n_steps, fall, contact, smoothing, record_steps, jit and controller.compilable)
 
     def build() -> Loop:
         t0 = time.perf_counter()

@@ -107,7 +107,7 @@ def _acceleration_library(problem: Problem, contact: str) -> tuple:
 
     def build():
         f = model_body_acceleration(problem, contact)
-        x, u, rd = ca.SX.sym("x", 6), ca.SX.sym("u", 2), ca.SX.sym("road", 2)
+        x, u, rd = ca.SX.sym("x", f.size1_in(0)), ca.SX.sym("u", 2), ca.SX.sym("road", 2)
         one = ca.Function("body_acceleration", [x, u, rd], [f(x, u, rd)], ["x", "u", "road"], ["a_body"])
         (fn,), _, (entry,) = compile_entries([one.map("body_acceleration_block", "serial", _ACC_BLOCK, [], [])],
                                              prefix="body_acceleration")
@@ -150,7 +150,7 @@ def _acceleration_of_runs(problem: Problem, x, u, road, n, runs) -> dict:
     is called through ``dense_call``."""
     fn, entry = _acceleration_library(problem, "switching")
     B = _ACC_BLOCK
-    ins = [np.zeros((B, 6)), np.zeros((B, 2)), np.zeros((B, 2))]
+    ins = [np.zeros((B, fn.size1_in(0))), np.zeros((B, 2)), np.zeros((B, 2))]
     res = np.empty((B, 2))
     if entry is not None:
         ws = entry.workspace()

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import registry
-from ..loop import NX, RoadTable
+from ..loop import RoadTable
 from ..sample import Loop, LoopBatch, scaled_road, tyre_force
 from .run_records import Tracks, batch_run_records
 
@@ -69,7 +69,7 @@ def plant_tracks(loop: Loop, res: Tracks, b: LoopBatch) -> Tracks:
     cols = [[], [], [], [], []]
     for i, n in enumerate(res.n):
         m = n - 1
-        xs = o["x_steps"][i, :, :m].reshape(NX, q * m, order="F")
+        xs = o["x_steps"][i, :, :m].reshape(loop.nx, q * m, order="F")
         rd = o["road_steps"][i, :, :m].reshape(2, q * m, order="F")
         fc = o["F_c_steps"][i, :, :m].ravel(order="F")
         U = np.repeat(res.u[i, :, :m], q, axis=1)

@@ -50,14 +50,14 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from ..model import CONTACT_MODES, STATE_NAMES, mechanics, ode, params
+from ..model import CONTACT_MODES, SLIP_STATE_NAMES, mechanics, n_state, ode, params
 from ..problem import Problem
 
 __all__ = ["Linearization", "Mode", "linearize", "natural_modes", "closed_loop_modes", "critical_speed",
            "excitation_band", "seed_claim", "controllability", "report", "markdown", "SEED_CRITICAL_SPEED",
            "COORDINATES"]
 
-COORDINATES = ("x", "y", "theta")
+COORDINATES = ("x", "y", "theta", "phi")  # the generalised coordinates (phi, the wheel angle, with slip only)
 SEED_CRITICAL_SPEED = 19.165  # the seed's Fig. 8b critical velocity [m/s]
 _SEED_K, _SEED_IW = 0.29, 0.02e-3  # the seed's tyre stiffness [N/m] and wheel inertia [kg m^2] (Section 6)
 _RIGID_TOL = 1e-9  # |w^2| below this fraction of the largest |w^2| counts as a rigid-body mode [-]
@@ -173,7 +173,8 @@ def closed_loop_modes(eigenvalues, *, n0: float = 0.1, n_min: float = 0.011, n_m
                       vectors: np.ndarray | None = None, M: np.ndarray | None = None) -> tuple[Mode, ...]:
     """Closed-loop modes from eigenvalues [1/s], |lambda| as w; each conjugate pair once, slowest first.
 
-    With the eigenvectors (6, n) each mode is named by the coordinate of q = vector[:3] holding most of its
+    With the eigenvectors (6 or 7, n) each mode is named by the coordinate of q = vector[:3] (slip: and the wheel
+    angle omega / lambda) holding most of its
     kinetic energy Re(conj(q_i) (M q)_i) (M given), or by the largest |q_i| (M not given).
     """
     lam = np.asarray(eigenvalues, dtype=complex).ravel()
@@ -185,6 +186,8 @@ def closed_loop_modes(eigenvalues, *, n0: float = 0.1, n_min: float = 0.011, n_m
         label = ""
         if vectors is not None:
             qv = vectors[:3, i]
+            if vectors.shape[0] == 7:  # slip: the wheel angle's part from its rate (phi = omega / lambda)
+                qv = np.r_[qv, vectors[6, i] / z if z != 0 else 0.0]
             weight = np.abs(qv) if M is None else np.real(np.conj(qv) * (M @ qv))
             share = weight / max(float(np.sum(weight)), 1e-300)
             order = np.argsort(-share)
@@ -289,7 +292,7 @@ class Linearization:
     @property
     def controllable_indices(self) -> tuple[int, ...]:
         """State indices outside ``uncontrollable_states``."""
-        return tuple(i for i, s in enumerate(STATE_NAMES) if s not in self.uncontrollable_states)
+        return tuple(i for i, s in enumerate(SLIP_STATE_NAMES[:self.A.shape[0]]) if s not in self.uncontrollable_states)
 
 
 def controllability(A: np.ndarray, B: np.ndarray, *, discrete: bool = False) -> tuple[int, tuple[int, ...], bool]:
@@ -334,7 +337,7 @@ def controllability(A: np.ndarray, B: np.ndarray, *, discrete: bool = False) -> 
 
 def _controllability(A: np.ndarray, B: np.ndarray) -> tuple[int, tuple[str, ...], bool]:
     rank, unc, stab = controllability(A, B)
-    return rank, tuple(STATE_NAMES[i] for i in unc), stab
+    return rank, tuple(SLIP_STATE_NAMES[i] for i in unc), stab
 
 
 def linearize(problem: Problem, speed: float = 0.0, *, contact: str = "switching") -> Linearization:
@@ -357,24 +360,28 @@ def linearize(problem: Problem, speed: float = 0.0, *, contact: str = "switching
         raise ValueError(f"contact = {contact!r} is not allowed; expected one of {', '.join(CONTACT_MODES)}")
     if not (isinstance(speed, (int, float)) and math.isfinite(speed)):
         raise ValueError(f"speed = {speed!r} is not allowed; expected a finite number [m/s]")
-    x = ca.SX.sym("x", 6)
+    nx = n_state(problem)  # 6, or 7 with slip (the wheel angle phi a fourth, cyclic coordinate)
+    x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", 2)
     rd = ca.SX.sym("road", 2)
     f = ode(problem, contact)(x, u, rd)
-    psym = ca.SX.sym("p", 8)
+    pv = params(problem)
+    psym = ca.SX.sym("p", pv.size)
     mech = mechanics(x, u, rd, psym, contact=contact, road_force=problem.contact.road_force)
     q, qd = x[:3], x[3:]
-    pv = params(problem)
+    # nothing depends on phi: its stiffness column is zero
+    K_q = ca.horzcat(-ca.jacobian(mech["rhs"], q), ca.SX(nx - 3, nx - 6))
     outs = [f, ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(f, rd), mech["M"],
-            -ca.jacobian(mech["rhs"], q), -ca.jacobian(mech["rhs"], qd), ca.jacobian(mech["rhs"], u),
+            K_q, -ca.jacobian(mech["rhs"], qd), ca.jacobian(mech["rhs"], u),
             ca.jacobian(mech["rhs"], rd)]
     outs = [ca.substitute(o, psym, pv) for o in outs]
     fn = ca.Function("linearize", [x, u, rd], outs)
-    x_op = np.array([0.0, 0.0, 0.0, float(speed), 0.0, 0.0])
+    x_op = np.array([0.0, 0.0, 0.0, float(speed), 0.0, 0.0, float(speed) / problem.vehicle.r][:nx])
     u_op = np.zeros(2)
     road_op = np.zeros(2)
     f0, A, B, E, M, K, C, Bq, Eq = (np.array(v, dtype=float) for v in fn(x_op, u_op, road_op))
-    xdot_op = np.array([float(speed), 0.0, 0.0, 0.0, 0.0, 0.0])  # the frame moves; nothing else changes
+    xdot_op = np.zeros(nx)
+    xdot_op[0] = float(speed)  # the frame moves; nothing else changes
     rank, unc, stab = _controllability(A, B)
     eig = np.linalg.eigvals(A)
     eig = eig[np.lexsort((eig.imag, eig.real))]

@@ -51,7 +51,7 @@ import numpy as np
 
 from ..controllers import Controller, linear_feedback
 from ..linear import Linearization, closed_loop_modes, controllability, linearize
-from ..model import INPUT_NAMES
+from ..model import INPUT_NAMES, n_state
 from ..problem import Problem
 
 __all__ = ["LQRDesign", "LoopMargin", "design_lqr", "design_dlqr", "lqr_controller", "lqr_gain", "dlqr_gain",
@@ -200,14 +200,15 @@ class LQRDesign:
 # design
 
 def _weights(problem: Problem, Q, R) -> tuple[np.ndarray, np.ndarray]:
-    Q = np.diag(problem.lqr.q) if Q is None else np.asarray(Q, dtype=float)
+    nx = n_state(problem)  # slip: the wheel's spin rate unweighted by default (its mode is fast and stable)
+    Q = np.diag(np.r_[problem.lqr.q, np.zeros(nx - 6)]) if Q is None else np.asarray(Q, dtype=float)
     R = np.diag(problem.lqr.r) if R is None else np.asarray(R, dtype=float)
     if Q.ndim == 1:
         Q = np.diag(Q)
     if R.ndim == 1:
         R = np.diag(R)
-    if Q.shape != (6, 6) or not np.all(np.isfinite(Q)) or np.min(np.linalg.eigvalsh(0.5 * (Q + Q.T))) < -1e-12:
-        raise ValueError(f"Q has shape {Q.shape} or is not positive semidefinite; expected a 6x6 PSD matrix "
+    if Q.shape != (nx, nx) or not np.all(np.isfinite(Q)) or np.min(np.linalg.eigvalsh(0.5 * (Q + Q.T))) < -1e-12:
+        raise ValueError(f"Q has shape {Q.shape} or is not positive semidefinite; expected a {nx}x{nx} PSD matrix "
                          "(or its diagonal)")
     if R.shape != (2, 2) or not np.all(np.isfinite(R)) or np.min(np.linalg.eigvalsh(0.5 * (R + R.T))) <= 0:
         raise ValueError(f"R has shape {R.shape} or is not positive definite; expected a 2x2 PD matrix "

@@ -184,13 +184,25 @@ def build_nmpc(problem: Problem, speed: float = 0.0, *, options: NMPCOptions | N
     opts = options if options is not None else NMPCOptions.from_problem(problem)
     if changes:
         opts = opts.replace(**{k: (float(v) if k == "dt" else v) for k, v in changes.items() if v is not None})
-    lq = _design(problem, float(speed), opts)
+    model = prediction_problem(problem)
+    lq = _design(model, float(speed), opts)
     key = digest(params(problem), problem.contact, problem.limits, problem.nmpc, opts, lq["K"], lq["P"],
                  repr(sorted((ipopt_options or {}).items())))
-    nm = _BUILT.get(key, lambda: _build(problem, float(speed), opts, lq, ipopt_options, on_compile, key))
+    nm = _BUILT.get(key, lambda: dataclasses.replace(
+        _build(model, float(speed), opts, lq, ipopt_options, on_compile, key), problem=problem))
     if nm.design_speed != float(speed):  # the same graphs (equal DLQR design), another design speed
         nm = dataclasses.replace(nm, design_speed=float(speed))
     return nm
+
+
+def prediction_problem(problem: Problem) -> Problem:
+    """The problem the NMPC predicts with: ``problem`` itself, or on a slip plant (``traction = "slip"``) the same
+    vehicle with a rolling wheel. The slip law is not yet in the OCP (its 7th state, the wheel's spin rate): on
+    a slip plant the NMPC reads the first six states and its prediction is the rolling model (a model mismatch,
+    stated in ``NMPC.meta``)."""
+    if not problem.contact.slip:
+        return problem
+    return problem.replace(contact=dataclasses.replace(problem.contact, traction="rolling"))
 
 
 def _design(problem: Problem, speed: float, opts: NMPCOptions) -> dict:

@@ -168,7 +168,8 @@ def closed_loop_cost(res: SimResult, problem: Problem, *, speed: float | None = 
 
     l_k = stage_cost(x_k, u_{k-1}, u_k, r_k) (``ocp.stage_cost``: the problem's NMPC weights, the soft pitch
     penalty; u_{-1} = 0, r_k = [v t_k, 0, 0, v, 0, 0]); dt the spacing of ``res.t`` [s]. The same l_k for every
-    controller. A run that fell or diverged costs inf.
+    controller, on the first six states (a slip plant's wheel spin rate is not weighed). A run that fell or
+    diverged costs inf.
     """
     if res.fell:
         return math.inf
@@ -181,7 +182,7 @@ def closed_loop_cost(res: SimResult, problem: Problem, *, speed: float | None = 
     xr = np.asarray(ca.Function("x_ref", [t], [reference(t, v)]).map(n)(res.t[None, :n]))
     u = res.u[:, :n]
     up = np.hstack([np.zeros((2, 1)), u[:, :-1]])
-    ell = np.asarray(stage_cost(problem).map(n)(res.x[:, :n], up, u, xr)).ravel()
+    ell = np.asarray(stage_cost(problem).map(n)(res.x[:6, :n], up, u, xr)).ravel()  # slip: omega not weighed
     return float(h * np.sum(ell))
 
 

@@ -160,7 +160,8 @@ def nmpc_controller(nm: NMPC, *, name: str = "nmpc") -> LoopController:
         solve = fns.get("nmpc_rti", fns.get("nmpc_converged"))
         first = fns.get("nmpc_first", solve)
     meta = {"horizon": nm.horizon, "mode": nm.mode, "nmpc_dt_s": nm.dt, "n_sub": nm.n_sub,
-            "prediction_contact": "smooth", "design_speed": nm.design_speed, "preview": True}
+            "prediction_contact": "smooth", "design_speed": nm.design_speed, "preview": True,
+            "prediction_traction": "rolling"}  # a slip plant's NMPC predicts with the rolling wheel (build.py)
     return LoopController(name=name, make_step=lambda cap: _step(nm, cap, solve, first),
                           z0=np.zeros(nm.n_plan + 2), c=np.zeros(1), key=digest("nmpc", nm.graph_key, nm.mode, None if keep is None else id(keep)),
                           outputs=NMPC_RECORDS, sample_time=nm.dt, meta=meta, counts=solve_counts,

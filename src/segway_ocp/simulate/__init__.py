@@ -47,8 +47,9 @@ from ..loop import road_table
 from ..problem import Problem
 from ..results import RunStatus, SimResult
 from ..road import Road
-from ..sample import NX, NU, THETA, LoopBatch, assemble, build_loop, guard_rule, input_rule, reference, samples_of, \
-    plant_steps, tyre_force
+from ..model import n_state
+from ..sample import NX, NU, THETA, LoopBatch, assemble, build_loop, guard_rule, input_rule, plant_start, \
+    plant_steps, reference, samples_of, tyre_force
 
 __all__ = ["simulate", "simulate_batch", "batch_runs", "plant_step", "check_run_length", "INTEGRATORS",
            "MAX_SAMPLES", "MAX_STEPS", "EVENT_CAP"]
@@ -166,8 +167,10 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
                          "use contact='switching'")
     ctrl = loop_controller(controller)
     u_ff = _check_u_ff(u_ff, n)
-    if x0 is not None and not (np.shape(x0) == (NX,) and np.all(np.isfinite(np.asarray(x0, float)))):
-        raise ValueError(f"x0 = {x0!r} is not allowed; expected 6 finite numbers [SI]")
+    nx = n_state(problem)
+    if x0 is not None and not (np.shape(x0) in ((NX,), (nx,)) and np.all(np.isfinite(np.asarray(x0, float)))):
+        raise ValueError(f"x0 = {x0!r} is not allowed; expected {nx} finite numbers [SI]"
+                         + (" (or 6: the wheel rolling without slip)" if nx > NX else ""))
     run = Run(speed=float(speed), start=x0)
     tab = road_table([road])
     fall = problem.limits.fall_angle if stop_on_fall else math.inf
@@ -191,8 +194,10 @@ def _run_cvodes(loop, road: Road, tab, run: Run, n: int, rtol, atol, progress, i
     """CVODES between contact events, the controller's step and the loop's input and guard rules per sample."""
     problem, h = loop.problem, loop.sample_time
     cv = CvodesSampler(problem, road, h, rtol, atol)
-    step = dense_call(loop.controller.step(tab.capacity))
-    rule, guard = dense_call(input_rule(problem)), dense_call(guard_rule(loop.fall))
+    step_fn = loop.controller.step(tab.capacity)
+    step, nxc, nx = dense_call(step_fn), step_fn.size1_in(1), loop.nx
+    rule, guard = dense_call(input_rule(problem)), dense_call(guard_rule(loop.fall, nx))
+    r_w = problem.vehicle.r if nx > NX else None
     force = tyre_force(problem, loop.contact, loop.smoothing)
     ctrl = loop.controller
     th = np.zeros(loop.sample.size1_in(3))
@@ -200,12 +205,12 @@ def _run_cvodes(loop, road: Road, tab, run: Run, n: int, rtol, atol, progress, i
     th[len(THETA):len(THETA) + ctrl.c.size] = ctrl.c
     u_ff = inputs["u_ff"][0] if inputs["u_ff"] is not None else np.zeros((NU, n))
     col = np.ascontiguousarray(tab.table[:, 0])
-    x, z, u_last, u_pend, alive = run.x0, ctrl.z0.copy(), np.zeros(NU), np.zeros(NU), 1.0
+    x, z, u_last, u_pend, alive = plant_start(problem, run.x0), ctrl.z0.copy(), np.zeros(NU), np.zeros(NU), 1.0
     rows = {"x": [x], "u": [], "road": [], "F_c": [], "run_status": [], "saturated": [], "bad_u": []}
     for k in range(n):
         t = k * h
-        xr = np.asarray(reference(t, run.speed)).ravel()
-        z_next, u_raw, _ = step(z, x, xr, u_last, float(k), t, 0.0, th, col, tab.grid, alive)
+        xr = np.asarray(reference(t, run.speed, 0.0, r_w)).ravel()
+        z_next, u_raw, _ = step(z, x[:nxc], xr[:nxc], u_last, float(k), t, 0.0, th, col, tab.grid, alive)
         u, u_new, bad, sat = (np.ravel(a) for a in rule(u_raw, u_ff[:, k], u_pend, th[5]))
         rd = np.array([float(road.height(x[0])), float(road.slope(x[0]))])
         xs, status = cv.sample(x, u)
@@ -274,12 +279,12 @@ def simulate_batch(problem: Problem, roads: Sequence[Road], *, duration: float, 
 
 def plant_step(problem: Problem, road: Road, dt: float, n_sub: int = 1, *,
                contact: str = "switching") -> ca.Function:
-    """The closed loop's plant over one held-input sample on ``road``: ``(x0[6] SI, u[2] N m) -> xf[6]``.
+    """The closed loop's plant over one held-input sample on ``road``: ``(x0[nx] SI, u[2] N m) -> xf[nx]``.
 
     ``n_sub`` RK4 steps of ``dt`` [s] (``sample.plant_steps``, the road's table embedded), on CasADi's VM.
     """
     tab = road_table([road])
-    x0, u = ca.MX.sym("x0", NX), ca.MX.sym("u", NU)
+    x0, u = ca.MX.sym("x0", n_state(problem)), ca.MX.sym("u", NU)
     xf = plant_steps(problem, dt, n_sub, tab.capacity, contact, None)(x0, u, ca.MX(ca.DM(tab.table[:, 0])),
                                                                      ca.MX(ca.DM(tab.grid)), ca.MX(ca.DM([0.0, 1.0])))
     return ca.Function("plant_step", [x0, u], [xf], ["x0", "u"], ["xf"])
