@@ -27,11 +27,12 @@ def test_input_rule_checks_clips_and_delays():
     p = transporter()
     lim = np.asarray(p.limits.u_max, float)
     rule = smp.input_rule(p)
-    u, u_new, bad, sat = (np.ravel(a) for a in rule([np.nan, 3 * lim[1]], [0.5, 0.0], [1.0, 2.0], 0))
+    x = np.zeros(6)
+    u, u_new, bad, sat = (np.ravel(a) for a in rule([np.nan, 3 * lim[1]], [0.5, 0.0], [1.0, 2.0], 0, x))
     np.testing.assert_array_equal(u_new, [0.5, lim[1]])  # NaN zeroed (plus u_ff), the other clipped
     np.testing.assert_array_equal(u, u_new)
     assert bad[0] == 1 and list(sat) == [0, 1]
-    u, u_new, bad, _ = (np.ravel(a) for a in rule([1.0, -2.0], [0.0, 0.0], [7.0, -8.0], 1))
+    u, u_new, bad, _ = (np.ravel(a) for a in rule([1.0, -2.0], [0.0, 0.0], [7.0, -8.0], 1, x))
     np.testing.assert_array_equal(u, [7.0, -8.0])  # delay 1: the input computed a sample earlier
     np.testing.assert_array_equal(u_new, [1.0, -2.0])
     assert bad[0] == 0

@@ -216,3 +216,19 @@ def test_an_lqr_of_the_rolling_model_reads_the_first_six_states_of_a_slip_plant(
     np.testing.assert_allclose(a.u[:, 100], np.clip(u, -p.limits.u_max, p.limits.u_max), rtol=1e-12)
     c = simulate(p, road, duration=2.0, speed=v, controller=K7.controller(), x0=start_state(v, 0.05))
     assert a.success and c.success and np.max(np.abs(c.x[2])) < 0.1
+
+
+@pytest.mark.parametrize("controller", ["lqr", "nmpc"])
+def test_a_map_on_the_slip_plant_equals_its_runs(controller):
+    """A stability map on the slip plant (7 states; the NMPC predicts with the rolling wheel) runs every cell, and
+    (LQR) its peak pitches differ from the rolling plant's map: the map's plant is the slip plant."""
+    from segway_ocp.analysis import stability as st
+
+    p = load_problem("transporter_slip")
+    spec = st.SweepSpec(problem=p, controller=controller, classes=("A", "F"), speeds_kmh=(20.0,), seeds=(0, 1),
+                        duration=2.0, theta0_deg=5.0, settle_s=0.5)
+    ds = st.run_sweep(spec).dataset
+    assert ds["fell"].shape == (2, 1, 2) and np.all(np.isfinite(ds["max_abs_theta_deg"].values))
+    if controller == "lqr":
+        rolling = st.run_sweep(dataclasses.replace(spec, problem=transporter())).dataset
+        assert not np.allclose(ds["max_abs_theta_deg"].values, rolling["max_abs_theta_deg"].values, rtol=1e-6)

@@ -42,6 +42,10 @@ The TOML layout (every key required unless marked optional; unknown keys are err
     slip_stiffness = 15.0      # optional (slip): C_kappa, longitudinal slip stiffness per unit load [-]
     v_low = 0.5                # optional (slip): regularising speed of the slip ratio [m/s]
 
+    [motor]            # optional table; absent -> no envelope beyond |tau_w| <= tau_w_max (SPEC section 2b)
+    stall_torque = 200.0   # the motor's stall torque at the wheel, gearing included [N m]
+    no_load_speed = 40.0   # its no-load speed at the wheel, relative to the body [rad/s]
+
     [nmpc]
     horizon = 40       # shooting intervals [-], an integer in [2, 400] (the nmpc --horizon limits)
     dt = 0.02          # sample time [s], a multiple of 0.001 s in [0.001, 0.2] (the nmpc --dt limits)
@@ -82,6 +86,7 @@ __all__ = [
     "Contact",
     "ROAD_FORCES",
     "TRACTIONS",
+    "Motor",
     "NMPC_HORIZON_RANGE",
     "NMPC_DT_RANGE",
     "BOUNDS",
@@ -208,6 +213,17 @@ class Contact:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Motor:
+    """The wheel motor's envelope (SPEC section 2b): its torque-speed line while driving, its current limit while
+    braking. With the motor speed w_m = omega - thetadot (rolling: xdot / r - thetadot) [rad/s]:
+    |tau_w| <= stall_torque, tau_w + (stall_torque / no_load_speed) w_m <= stall_torque and
+    -tau_w - (stall_torque / no_load_speed) w_m <= stall_torque."""
+
+    stall_torque: float  #: tau_s, at the wheel, gearing included [N m]
+    no_load_speed: float  #: w_0, at the wheel, relative to the body [rad/s]
+
+
+@dataclass(frozen=True, kw_only=True)
 class Problem:
     """A complete problem: vehicle, limits, road spectrum and controller weights."""
 
@@ -220,6 +236,7 @@ class Problem:
     nmpc: NMPCSettings
     #: tyre-road contact options ([contact], optional in the file)
     contact: Contact = dataclasses.field(default_factory=lambda: Contact())
+    motor: Motor | None = None  #: the wheel motor's envelope ([motor], optional; None: the box alone)
     source: str = ""  #: the TOML text the problem was loaded from (kept for result metadata)
 
     def replace(self, **changes) -> "Problem":
@@ -270,6 +287,7 @@ BOUNDS = {
     # from very soft to stiffer than any road tyre (passenger tyres 10-20); v_low from 1 mm/s to 10 m/s
     "contact.mu": (0.01, 2.0, True), "contact.slip_stiffness": (0.1, 100.0, True),
     "contact.v_low": (1e-3, 10.0, True),
+    "motor.stall_torque": (0.0, 1e6, False), "motor.no_load_speed": (0.0, 1e4, False),
 }
 
 
@@ -287,9 +305,9 @@ _SCHEMA = {
 }
 _VECTORS = {"lqr.q": 6, "lqr.r": 2, "nmpc.q": 6, "nmpc.r": 2, "nmpc.r_rate": 2}
 _OPTIONAL = {"road": {"classes"}}
-_OPTIONAL_TABLES = {"contact": ("road_force",)}
+_OPTIONAL_TABLES = {"contact": ("road_force",), "motor": ("stall_torque", "no_load_speed")}
 _OPTIONAL["contact"] = {"traction", "mu", "slip_stiffness", "v_low"}
-_TOP = {"name", "description", "vehicle", "limits", "road", "lqr", "nmpc", "contact"}
+_TOP = {"name", "description", "vehicle", "limits", "road", "lqr", "nmpc", "contact", "motor"}
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 
 
@@ -412,6 +430,12 @@ def _contact(tab: dict | None, file: str) -> Contact:
     return Contact(road_force=rf, traction=tr, **nums)
 
 
+def _motor(tab: dict | None, file: str) -> Motor | None:
+    if tab is None:
+        return None
+    return Motor(**{k: _number(file, f"motor.{k}", tab[k]) for k in ("stall_torque", "no_load_speed")})
+
+
 def _parse(data: dict, file: str, text: str) -> Problem:
     sections = _tables(data, file)
     veh = {k: _number(file, f"vehicle.{k}", sections["vehicle"][k]) for k in _SCHEMA["vehicle"]}
@@ -422,7 +446,8 @@ def _parse(data: dict, file: str, text: str) -> Problem:
     return Problem(name=data["name"], description=data["description"], vehicle=Vehicle(**veh), limits=limits,
                    road=_road_spec(sections["road"], file), lqr=lqr,
                    nmpc=_nmpc_settings(sections["nmpc"], file),
-                   contact=_contact(sections.get("contact"), file), source=text)
+                   contact=_contact(sections.get("contact"), file), motor=_motor(sections.get("motor"), file),
+                   source=text)
 
 
 def load_problem(name_or_path: str | Path) -> Problem:

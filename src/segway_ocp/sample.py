@@ -46,6 +46,7 @@ from ._casadi import BoundedCache, compile_entries, dense_call, digest, usable_c
 from .loop import NU, NX, STATE, STOP, STOPPED, ChunkBatch, RoadTable, locate, road_table, run_chunks, spline, \
     stages, unroll
 from .model import contact_force, n_state, params, rk4_substeps
+from .motor import motor_bounds
 from .problem import Problem
 from .results import RunStatus, SimResult
 from .assemble import assemble, run_config, scaled_road, tyre_force
@@ -142,19 +143,26 @@ class LoopController:
 
 
 def input_rule(problem: Problem) -> ca.Function:
-    """``(u_raw, u_ff, u_pending, delay) -> (u, u_new, bad, saturated)``: the controller's output checked (a
+    """``(u_raw, u_ff, u_pending, delay, x) -> (u, u_new, bad, saturated)``: the controller's output checked (a
     non-finite entry zeroed, ``bad`` 1), plus the open-loop input, clipped at the torque limits (``u_new``);
-    applied now (``u``) or, with ``delay`` 1, the one computed a sample earlier; ``saturated`` 1 where the applied
-    input is at its bound."""
+    applied now (``u``) or, with ``delay`` 1, the one computed a sample earlier, held within the motor's envelope
+    at the sample's start state x (``motor_bounds``; the box alone without ``problem.motor``); ``saturated`` 1
+    where the applied input is at a bound."""
     lim = ca.DM(np.asarray(problem.limits.u_max, float))
     u_raw, u_ff, u_pend, delay = ca.SX.sym("u_raw", NU), ca.SX.sym("u_ff", NU), ca.SX.sym("u_pending", NU), \
         ca.SX.sym("delay")
+    x = ca.SX.sym("x", n_state(problem))
     fin = ca.fabs(u_raw) < ca.inf  # false for NaN too
     bad = ca.logic_or(ca.logic_not(fin[0]), ca.logic_not(fin[1]))
     u_new = ca.fmin(ca.fmax(ca.if_else(fin, u_raw, 0) + u_ff, -lim), lim)
     u = ca.if_else(delay > 0.5, u_pend, u_new)
-    return ca.Function("input_rule", [u_raw, u_ff, u_pend, delay], [u, u_new, bad, ca.fabs(u) >= lim],
-                       ["u_raw", "u_ff", "u_pending", "delay"], ["u", "u_new", "bad", "saturated"])
+    sat = ca.fabs(u) >= lim
+    if problem.motor is not None:
+        lo, hi = motor_bounds(problem, x)
+        tw = ca.fmin(ca.fmax(u[1], lo), hi)
+        u, sat = ca.vertcat(u[0], tw), ca.vertcat(sat[0], ca.logic_or(tw <= lo, tw >= hi))
+    return ca.Function("input_rule", [u_raw, u_ff, u_pend, delay, x], [u, u_new, bad, sat],
+                       ["u_raw", "u_ff", "u_pending", "delay", "x"], ["u", "u_new", "bad", "saturated"])
 
 
 def guard_rule(fall: float, nx: int = NX) -> ca.Function:
@@ -231,7 +239,7 @@ def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: in
     if nxc not in (6, nx):
         raise ValueError(f"controller {ctrl.name!r} reads {nxc} states; the plant of {problem.name!r} has {nx}")
     z1, u_raw, rec = step(z, x[:nxc], xref[:nxc], u_last, k, k * h, w[0], th, T, G, alive)
-    u, u_new, bad, sat = input_rule(problem)(u_raw, w[1:3], u_pend, th[5])
+    u, u_new, bad, sat = input_rule(problem)(u_raw, w[1:3], u_pend, th[5], x)
     xn, rd, fc, steps = _plant(problem, plant_dt, n_steps, cap, contact, smoothing, record)(
         x, u, T, G, ca.vertcat(th[3], th[2]))
     x_rec, alive_next, live, status = guard_rule(fall, nx)(x, xn, alive)
@@ -564,8 +572,8 @@ def build_loop(problem: Problem, controller: LoopController, *, capacity: int, p
         Called just before gcc runs.
     """
     fall = problem.limits.fall_angle if fall is None else float(fall)
-    key = digest("loop", params(problem), problem.contact, problem.limits, controller.key, capacity, plant_dt,
-                 n_steps, fall, contact, smoothing, record_steps, jit and controller.compilable)
+    key = digest("loop", params(problem), problem.contact, problem.limits, problem.motor, controller.key, capacity,
+                 plant_dt, n_steps, fall, contact, smoothing, record_steps, jit and controller.compilable)
 
     def build() -> Loop:
         t0 = time.perf_counter()

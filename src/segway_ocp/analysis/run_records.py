@@ -26,6 +26,7 @@ from ..controllers import start_state
 from ..model import body_acceleration as model_body_acceleration
 from ..model import contact_force
 from ..problem import Problem
+from ..sample import plant_start
 from ..results import SimResult
 from ..road import Road
 from ..simulate import plant_step
@@ -209,8 +210,8 @@ _STATIC = BoundedCache(8)
 
 def static_load(problem: Problem) -> float:
     """The tyre force at the flat-road equilibrium [N] (``model.contact_force`` at ``start_state()``)."""
-    return _STATIC.get(repr(problem), lambda: float(contact_force(problem, "switching")(start_state(0.0, 0.0),
-                                                                                     np.zeros(2))))
+    return _STATIC.get(repr(problem), lambda: float(contact_force(problem, "switching")(
+        plant_start(problem, start_state(0.0, 0.0)), np.zeros(2))))
 
 
 def _num(value) -> float:

@@ -37,7 +37,7 @@ def lqr_step_function(problem: Problem, design: LQRDesign) -> ca.Function:
     t = ca.SX.sym("t")
     x = ca.SX.sym("x", 6)
     u_raw = ctrl.fn(x, reference(t, float(design.speed)), ctrl.c)
-    u = input_rule(problem)(u_raw, ca.DM.zeros(2), ca.DM.zeros(2), 0)[0]
+    u = input_rule(problem)(u_raw, ca.DM.zeros(2), ca.DM.zeros(2), 0, x)[0]
     return ca.Function("lqr_step", [t, x], [u], ["t", "x"], ["u"])
 
 

@@ -186,8 +186,8 @@ def build_nmpc(problem: Problem, speed: float = 0.0, *, options: NMPCOptions | N
         opts = opts.replace(**{k: (float(v) if k == "dt" else v) for k, v in changes.items() if v is not None})
     model = prediction_problem(problem)
     lq = _design(model, float(speed), opts)
-    key = digest(params(problem), problem.contact, problem.limits, problem.nmpc, opts, lq["K"], lq["P"],
-                 repr(sorted((ipopt_options or {}).items())))
+    key = digest(params(problem), problem.contact, problem.limits, problem.motor, problem.nmpc, opts, lq["K"],
+                 lq["P"], repr(sorted((ipopt_options or {}).items())))
     nm = _BUILT.get(key, lambda: dataclasses.replace(
         _build(model, float(speed), opts, lq, ipopt_options, on_compile, key), problem=problem))
     if nm.design_speed != float(speed):  # the same graphs (equal DLQR design), another design speed

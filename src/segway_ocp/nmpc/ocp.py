@@ -307,7 +307,7 @@ class OCP:
     def dlqr_roll(self):
         """One closed-loop DLQR interval: (x, xr, road) -> (x_next, u), u through the loop's input rule (clipped)."""
         x, xr, rd = ca.SX.sym("x", NX), ca.SX.sym("xr", NX), ca.SX.sym("rd", 2, self.n_sub)
-        u = input_rule(self.problem)(-ca.mtimes(ca.DM(self.K), x - xr), ca.DM.zeros(NU), ca.DM.zeros(NU), 0)[0]
+        u = input_rule(self.problem)(-ca.mtimes(ca.DM(self.K), x - xr), ca.DM.zeros(NU), ca.DM.zeros(NU), 0, x)[0]
         return ca.Function("dlqr_roll", [x, xr, rd], [self.F(x, u, rd), u])
 
     def initial_function(self):

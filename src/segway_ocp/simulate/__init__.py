@@ -211,7 +211,7 @@ def _run_cvodes(loop, road: Road, tab, run: Run, n: int, rtol, atol, progress, i
         t = k * h
         xr = np.asarray(reference(t, run.speed, 0.0, r_w)).ravel()
         z_next, u_raw, _ = step(z, x[:nxc], xr[:nxc], u_last, float(k), t, 0.0, th, col, tab.grid, alive)
-        u, u_new, bad, sat = (np.ravel(a) for a in rule(u_raw, u_ff[:, k], u_pend, th[5]))
+        u, u_new, bad, sat = (np.ravel(a) for a in rule(u_raw, u_ff[:, k], u_pend, th[5], x))
         rd = np.array([float(road.height(x[0])), float(road.slope(x[0]))])
         xs, status = cv.sample(x, u)
         if status is RunStatus.COMPLETED:
