@@ -383,3 +383,29 @@ def test_nmpc_verdict_in_words():
         "neither fell; closed-loop cost 0.5 x the DLQR's; max pitch 3 deg against 6 deg"
     assert cli_nmpc.verdict(base, dict(base, fell=True)).startswith("the NMPC kept the vehicle upright and the DLQR")
     assert cli_nmpc.verdict(dict(base, fell=True), base).startswith("the NMPC fell and the DLQR did not")
+
+
+def test_the_dlqr_wall_time_leaves_out_its_compile(monkeypatch):
+    """Cause: the DLQR beside the NMPC was timed with the build of its compiled loop (a gcc run the first time).
+    The build is made to take 1000 s of a fake clock: the run's wall time leaves it out, the set-up row has it."""
+    import time
+    from types import SimpleNamespace
+
+    import segway_ocp.simulate as sim
+    from segway_ocp import Road, load_problem
+    from segway_ocp.controllers import start_state
+    from segway_ocp.lqr import design_dlqr
+
+    real_clock, real_build, offset = time.perf_counter, sim.build_loop, [0.0]
+
+    def slow_build(*args, **kwargs):
+        offset[0] += 1000.0
+        return real_build(*args, **kwargs)
+
+    monkeypatch.setattr(time, "perf_counter", lambda: real_clock() + offset[0])
+    monkeypatch.setattr(sim, "build_loop", slow_build)
+    p, v = load_problem("paper"), 10 / 3.6
+    nm = SimpleNamespace(K=design_dlqr(p, 0.02, v).K, dt=0.02)
+    args = SimpleNamespace(duration=0.2, compute_delay=0, road="A", seed=0, speed=10.0)
+    rec = cli_nmpc._compare(p, Road.flat(30.0), nm, v, start_state(v, 0.05), args)
+    assert rec["setup_s"] >= 1000.0 > rec["wall_s"] >= 0.0

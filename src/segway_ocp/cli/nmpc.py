@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 from ..problem import NMPC_DT_RANGE, NMPC_HORIZON_RANGE
 from . import common as cli
@@ -81,6 +82,9 @@ def _compare(problem, road, nm, v, x0, args):
                    config={"road": args.road, "seed": args.seed, "speed_kmh": args.speed, "controller": "dlqr"})
     rec = closed_loop_record(res)
     rec["closed_loop_cost"] = closed_loop_cost(res, problem, speed=v)
+    # the run alone: its loop's one-off compile (or the load of its cached library) is reported apart
+    rec["setup_s"] = res.stats["setup_s"]
+    rec["wall_s"] = res.stats["wall_s"] - res.stats["setup_s"]
     return rec
 
 
@@ -91,7 +95,8 @@ _ROWS = (("fell", "fell"), ("t_end [s]", "t_end_s"), ("max |theta| [deg]", "max_
          ("closed-loop cost", "closed_loop_cost"), ("solve median [ms]", "solve_ms_median"),
          ("solve p95 [ms]", "solve_ms_p95"), ("step median [ms]", "step_ms_median"), ("step p99 [ms]", "step_ms_p99"),
          ("solver failures", "solver_failures"), ("fallbacks", "fallbacks"), ("overruns", "overruns"),
-         ("compiled (JIT)", "compiled"), ("wall [s]", "wall_s"))
+         ("compiled (JIT)", "compiled"), ("wall, the run alone [s]", "wall_s"),
+         ("compile or load, once [s]", "setup_s"))
 
 
 def _fmt(v):
@@ -107,6 +112,7 @@ def _summary(title, rec, lqr):
     for name, key in _ROWS:
         other = _fmt(lqr.get(key)) if lqr is not None else ""
         print(f"  {name:<{w}}  {_fmt(rec.get(key)):>12}  {other:>12}")
+    print("  wall: the run alone; its one-off compile (or the load of the cached libraries) is the row below")
     if not rec["compiled"]:
         print("  note: the NMPC ran on CasADi's virtual machine (JIT compilation unavailable): 5-10x slower")
     print(f"  message: {rec['message']}")
@@ -137,8 +143,10 @@ def _run(args, problem, opts, checked) -> int:
 
     road, stem = checked
     v = args.speed / 3.6
+    t0 = time.perf_counter()
     nm = build_nmpc(problem, v, options=opts,
                     on_compile=lambda: print("compiling the NMPC (once) ...", file=sys.stderr, flush=True))
+    build_s = time.perf_counter() - t0
     x0 = start_state(v, math.radians(args.theta0))
     c_dir = export_nmpc_from_args(args, nm, road, v, x0) if args.export_c is not None else None
     with cli.Progress(args.duration, enabled=not args.json) as bar:
@@ -156,6 +164,7 @@ def _run(args, problem, opts, checked) -> int:
     rec = closed_loop_record(res, mode=opts.mode, horizon=opts.horizon, nmpc_dt_s=opts.dt,
                              **{k: st[k] for k in keys})
     rec["files"] = [str(stem) + ".npz", str(stem) + ".json"] + [str(p) for p in pngs]
+    rec["setup_s"] = build_s + st["setup_s"]  # the NMPC's and its loop's builds; wall_s is the samples alone
     if args.animate is not None:
         preview, predicted = nmpc_overlays(res, nm, road, v)
         rec["files"].append(str(write_animation(res, args, stem, problem=problem, road=road, preview=preview,

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from typing import Callable, Sequence
 
 import casadi as ca
@@ -88,8 +89,11 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
         ``step_ms_median``/``p99`` (samples after the first), ``first_step_ms``, ``solve_ms_*`` (IPOPT; None for
         the compiled modes: the solve is timed inside its sample, ``step_ms``), ``solver_failures``,
         ``fallbacks`` (= ``fallback_plan`` + ``fallback_lqr``), ``overruns``, ``statuses``, ``diverged``,
-        ``closed_loop_cost``, ``compiled``, ``build_s``, ``wall_s``, ``real_time_factor``.
+        ``closed_loop_cost``, ``compiled``, ``build_s``, ``wall_s`` (the samples alone [s]), ``setup_s`` (this
+        call's builds of the NMPC and its loop: the one-off compile, or the load of the cached libraries [s]),
+        ``real_time_factor``.
     """
+    t0 = time.perf_counter()
     if nmpc is None:
         nmpc = build_nmpc(problem, speed, mode=mode, **({} if jit is None else {"jit": jit}), **build_options)
     nm = nmpc
@@ -97,6 +101,7 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
         nm = build_nmpc(problem, nm.design_speed, options=nm.options.replace(jit=jit))
     tab = road_table([road])
     loop = nmpc_loop(nm, tab.capacity, plant_dt)
+    setup_s = time.perf_counter() - t0  # this call's builds (compile, or load of the cached libraries)
     v = float(speed)
     n = int(round(duration / nm.dt)) if isinstance(duration, (int, float)) and math.isfinite(duration) else 0
     fa = np.zeros((1, max(1, n)))
@@ -116,6 +121,7 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
            "compiled": loop.compiled, **(config or {})}
     res = assemble(loop, tab, b, 0, duration, cfg)
     res = _nmpc_stats(res, b, nm, loop, deadline, [] if cb is None else list(cb.solve_ms))
+    res.stats["setup_s"] = setup_s
     res.stats["closed_loop_cost"] = closed_loop_cost(res, problem)
     return res
 
