@@ -409,3 +409,26 @@ def test_the_dlqr_wall_time_leaves_out_its_compile(monkeypatch):
     args = SimpleNamespace(duration=0.2, compute_delay=0, road="A", seed=0, speed=10.0)
     rec = cli_nmpc._compare(p, Road.flat(30.0), nm, v, start_state(v, 0.05), args)
     assert rec["setup_s"] >= 1000.0 > rec["wall_s"] >= 0.0
+
+
+@pytest.mark.skipif(__import__("shutil").which("gcc") is None or __import__("shutil").which("make") is None,
+                    reason="gcc and make build the export")
+def test_make_run_says_how_well_the_c_loop_agrees(tmp_path, capsys):
+    """Cause: ``make run`` wrote y.bin and said nothing; the user had to compare it with the run by hand. Now it
+    prints max |u_C - u_Python| against a stated tolerance, and fails beyond it (here: a recorded input moved)."""
+    import numpy as np
+
+    out = tmp_path / "c"
+    assert cli_lqr.main(["--problem", "transporter", "--road", "D", "--speed", "15", "--duration", "0.3",
+                         "--compute-delay", "1", "--export-c", str(out), "--out", str(tmp_path / "run"),
+                         "--json"]) == 0
+    capsys.readouterr()
+    run = subprocess.run(["make", "-s", "-C", str(out), "run"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "max |u_C - u_Python| = " in run.stdout and "over 300 samples" in run.stdout, run.stdout
+    assert "tolerance" in run.stdout and run.stdout.rstrip().endswith("pass"), run.stdout
+    ref = np.fromfile(out / "u_python.bin").reshape(-1, 2)
+    ref[100, 1] += 1.0
+    ref.tofile(out / "u_python.bin")
+    run = subprocess.run(["make", "-s", "-C", str(out), "run"], capture_output=True, text=True)
+    assert run.returncode != 0 and "FAIL" in run.stdout and "at sample 100" in run.stdout, run.stdout

@@ -138,24 +138,33 @@ def write_animation(res, args, stem: Path, *, problem, road=None, preview=None, 
         raise UsageError(f"--animate: {exc}") from None
 
 
-def export_lqr_from_args(args, problem, road, design, x0=None) -> Path:
+def _applied(res):
+    """The inputs a run applied at its samples, (samples, 2) [N m] (``SimResult.u`` holds the last one over the
+    final state): what ``make run`` compares the C loop's with."""
+    return None if res is None or res.t.size < 2 else res.u[:, :res.t.size - 1].T
+
+
+def export_lqr_from_args(args, problem, road, design, x0=None, res=None) -> Path:
     """``--export-c DIR`` of the lqr job: ``design``'s gain and its closed loop over ``road``, sampled at --dt.
 
-    ``x0`` is the start state of the loop [SI: m, m, rad, m/s, m/s, rad/s]; only its tilt is used.
+    ``x0`` is the start state of the loop [SI: m, m, rad, m/s, m/s, rad/s]; only its tilt is used. ``res``: the
+    run whose inputs ``make run`` compares the C loop's with.
     """
     from ..export import export_lqr
 
     theta0 = 0.0 if x0 is None else float(x0[2])
     return export_lqr(problem, design.speed, args.export_c, args.dt, road=road, design=design, theta0=theta0,
-                      duration=args.duration)
+                      duration=args.duration, compute_delay=args.compute_delay, reference=_applied(res))
 
 
-def export_nmpc_from_args(args, nm, road, speed: float, x0=None) -> Path:
+def export_nmpc_from_args(args, nm, road, speed: float, x0=None, res=None) -> Path:
     """``--export-c DIR`` of the nmpc job: the RTI step, its helpers and its closed loop.
 
-    ``speed`` is the reference speed [m/s], ``x0`` the start state of the loop [SI] (default upright).
+    ``speed`` is the reference speed [m/s], ``x0`` the start state of the loop [SI] (default upright), ``res``
+    the run whose inputs ``make run`` compares the C loop's with.
     """
     from ..export import export_nmpc
 
-    return export_nmpc(nm, args.export_c, road=road, speed=speed, x0=x0, duration=args.duration)
+    return export_nmpc(nm, args.export_c, road=road, speed=speed, x0=x0, duration=args.duration,
+                       compute_delay=args.compute_delay, reference=_applied(res))
 

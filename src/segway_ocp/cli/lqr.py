@@ -109,6 +109,7 @@ def main(argv=None) -> int:
     if args.animate is not None:
         overrides["animation"] = str(write_animation(res, args, stem, problem=problem, road=road, title=title))
     if args.export_c is not None:
-        overrides["export_c"] = str(export_lqr_from_args(args, problem, road, d, x0=cli.initial_state(args)))
+        overrides["export_c"] = str(export_lqr_from_args(args, problem, road, d, x0=cli.initial_state(args),
+                                                         res=res))
     cli.finish(res, stem, args, title=title, record_overrides=overrides)
     return 0

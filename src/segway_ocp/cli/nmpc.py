@@ -148,7 +148,6 @@ def _run(args, problem, opts, checked) -> int:
                     on_compile=lambda: print("compiling the NMPC (once) ...", file=sys.stderr, flush=True))
     build_s = time.perf_counter() - t0
     x0 = start_state(v, math.radians(args.theta0))
-    c_dir = export_nmpc_from_args(args, nm, road, v, x0) if args.export_c is not None else None
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = run_nmpc(problem, road, duration=args.duration, speed=v, x0=x0, nmpc=nm, progress=bar.update,
                        compute_delay=args.compute_delay,
@@ -158,6 +157,7 @@ def _run(args, problem, opts, checked) -> int:
                                "tau_w_max": problem.limits.tau_w_max})
     save_result(res, stem)
     pngs = plot_nmpc(res, road, stem, nmpc=nm)
+    c_dir = export_nmpc_from_args(args, nm, road, v, x0, res=res) if args.export_c is not None else None
     st = res.stats
     keys = ("step_ms_median", "step_ms_p99", "fallbacks", "overruns", "closed_loop_cost", "solver_failures",
             "compiled", "first_step_ms", "real_time_factor", "fallback_plan", "fallback_lqr", "statuses")

@@ -11,8 +11,11 @@
   by the header: nothing is allocated at run time (the generated code calls no allocator; ``memset`` and libm
   only);
 - ``driver.c``: ``./driver replay IN OUT N`` evaluates the step on N recorded input records, ``./driver loop
-  Z0 OUT N`` runs N samples of the closed loop (controller and plant in C), ``./driver bench IN N REPS``
-  prints the time per step [ns] on the recorded inputs.
+  Z0 OUT N`` runs N samples of the closed loop (controller and plant in C), ``./driver compare Y REF TOL``
+  prints the largest difference between the loop's inputs and the ones a Python run recorded, against a
+  tolerance (exit status 1 beyond it), ``./driver bench IN N REPS`` prints the time per step [ns] on the
+  recorded inputs. With a recorded run (``export_c``'s ``reference``), ``make run`` runs the loop and then the
+  comparison.
 
 Files exchanged with the driver are raw little-endian float64: a record is the concatenation of the inputs
 (or outputs) in order, each column-major (numpy: ``a.ravel(order="F")``).
@@ -38,6 +41,10 @@ CODEGEN = "segway_codegen"  #: stem of CasADi's generated source and header
 DRIVER = "driver"  #: the driver executable built by the Makefile
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _CFLAGS = "-Wall -Werror -O2 -std=c99"
+Y_U = 6  #: the loop's y starts with the state (6), then the input applied (2): the offset of u in y
+REFERENCE = "u_python.bin"  #: the inputs the Python run applied, (samples, 2) raw float64, for ``make run``
+#: ``make run``'s tolerance on max |u_C - u_Python| relative to max(1, max |u_Python|) (rounding only) [-]
+REFERENCE_RTOL = 1e-9
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -269,6 +276,7 @@ _DRIVER_HEAD = r"""/* driver.c: the exported controller on recorded inputs or in
  *
  *   ./driver replay IN OUT N     N records of the step's inputs (SEGWAY_STEP_IN_LEN doubles each) -> outputs
  *   ./driver loop Z0 OUT N       N closed-loop samples from z0 (SEGWAY_LOOP_IN_Z_LEN doubles) -> y per sample
+ *   ./driver compare Y REF TOL   max |u_C - u_Python| of the loop's y against the recorded inputs REF (2 each)
  *   ./driver bench IN N REPS     time per step [ns] over N recorded records, each evaluated REPS times
  *
  * Files are raw float64 in the machine's byte order. Only static buffers: no allocation.
@@ -277,6 +285,7 @@ _DRIVER_HEAD = r"""/* driver.c: the exported controller on recorded inputs or in
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <math.h>
 #include <time.h>
 #include "segway_controller.h"
 
@@ -335,9 +344,45 @@ def _driver(fn, loop) -> str:
                   "        memcpy(lin, lout, sizeof(double) * SEGWAY_LOOP_IN_Z_LEN);",
                   "        if (fwrite(lout + SEGWAY_LOOP_OUT_Z_NEXT_LEN, sizeof(double), SEGWAY_LOOP_OUT_Y_LEN, out)"
                   " != SEGWAY_LOOP_OUT_Y_LEN) return fail(\"write failed\");",
-                  "    }", "    return 0;", "}", ""]
+                  "    }", "    return 0;", "}", ""] + _compare_source()
     lines += _driver_main(loop is not None)
     return "\n".join(lines)
+
+
+def _compare_source() -> list[str]:
+    """C of ``./driver compare Y REF TOL``: the loop's inputs (y at ``Y_U``) against the recorded ones, sample by
+    sample while REF lasts; prints the largest difference [N m], the first sample beyond TOL and pass or FAIL."""
+    return [
+        "static double y_rec[SEGWAY_LOOP_OUT_Y_LEN];", "static double u_ref[2];", "",
+        "static int compare(FILE *y, FILE *ref, double tol) {",
+        "    long n = 0, first = -1;", "    double worst = 0.0, d;", "    int j, finite = 1, ok;",
+        "    while (fread(u_ref, sizeof(double), 2, ref) == 2) {",
+        "        if (fread(y_rec, sizeof(double), SEGWAY_LOOP_OUT_Y_LEN, y) != SEGWAY_LOOP_OUT_Y_LEN)",
+        "            return fail(\"the loop's output holds fewer samples than the recorded inputs\");",
+        "        for (j = 0; j < 2; ++j) {",
+        f"            d = fabs(y_rec[{Y_U} + j] - u_ref[j]);",
+        "            if (d != d) finite = 0; else if (d > worst) worst = d;",
+        "            if (first < 0 && !(d <= tol)) first = n;",
+        "        }",
+        "        ++n;", "    }",
+        "    ok = finite && n > 0 && worst <= tol;",
+        "    printf(\"C closed loop against the recorded Python inputs: max |u_C - u_Python| = %.3g N m over %ld \"",
+        "           \"samples (tolerance %.3g N m): %s\\n\", worst, n, tol, ok ? \"pass\" : \"FAIL\");",
+        "    if (!finite) printf(\"  a difference is not finite\\n\");",
+        "    if (first >= 0) printf(\"  first beyond the tolerance at sample %ld (t = %g s)\\n\", first,"
+        " (double)first * SEGWAY_DT);",
+        "    return ok ? 0 : 1;", "}", ""]
+
+
+def _compare_main() -> list[str]:
+    return ["    if (strcmp(argv[1], \"compare\") == 0 && argc == 5) {",
+            "        FILE *ref = fopen(argv[3], \"rb\");",
+            "        char *end;", "        double tol = strtod(argv[4], &end);",
+            "        if (*end != '\\0' || !(tol >= 0)) return fail(\"TOL must be a number >= 0\");",
+            "        in = fopen(argv[2], \"rb\");",
+            "        if (in == NULL || ref == NULL) return fail(\"cannot open the loop's output or the recorded inputs\");",
+            "        rc = compare(in, ref, tol);", "        fclose(in);", "        fclose(ref);", "        return rc;",
+            "    }"]
 
 
 def _driver_main(has_loop: bool) -> list[str]:
@@ -346,7 +391,9 @@ def _driver_main(has_loop: bool) -> list[str]:
     return ["int main(int argc, char **argv) {",
             "    FILE *in, *out = NULL;", "    long n;", "    int rc;",
             "    if (!segway_controller_check_work()) return fail(\"work arrays too small for the generated code\");",
-            "    if (argc < 5) return fail(\"usage: driver replay IN OUT N | loop Z0 OUT N | bench IN N REPS\");",
+            "    if (argc < 5) return fail(\"usage: driver replay IN OUT N | loop Z0 OUT N | compare Y REF TOL | bench IN "
+            "N REPS\");",
+            *(_compare_main() if has_loop else []),
             "    in = fopen(argv[2], \"rb\");", "    if (in == NULL) return fail(\"cannot open the input file\");",
             "    if (strcmp(argv[1], \"bench\") == 0) {",
             "        n = count(argv[3]);",
@@ -361,9 +408,12 @@ def _driver_main(has_loop: bool) -> list[str]:
             "    fclose(in);", "    if (fclose(out) != 0) rc = fail(\"write failed\");", "    return rc;", "}", ""]
 
 
-def _makefile(samples: int | None) -> str:
+def _makefile(samples: int | None, tol: float | None = None) -> str:
+    check = [] if tol is None else [f"\t./{DRIVER} compare y.bin {REFERENCE} $(TOL)"]
     run = [] if samples is None else [
-        f"N = {samples}", "", f"run: {DRIVER}", f"\t./{DRIVER} loop z0.bin y.bin $(N)", ""]
+        f"N = {samples}", *([] if tol is None else [
+            "# largest |u_C - u_Python| [N m] that passes: rounding only (1e-9 x max(1, max |u_Python|))",
+            f"TOL = {_num(tol)}"]), "", f"run: {DRIVER}", f"\t./{DRIVER} loop z0.bin y.bin $(N)", *check, ""]
     return "\n".join([
         "# Build the exported controller and its driver (generated; do not edit).",
         "CC = gcc",
@@ -384,7 +434,7 @@ def _makefile(samples: int | None) -> str:
         ""])
 
 
-def _readme(entries, loop) -> str:
+def _readme(entries, loop, compared: bool = False) -> str:
     fn = entries[0][2]
     lines = ["Standalone C of a segway_ocp controller (generated by segway_ocp.export; do not edit).", "",
              f"  {HEADER}          sizes, bounds, sample time, constants, the documentation of every input",
@@ -395,6 +445,10 @@ def _readme(entries, loop) -> str:
              f"  ./{DRIVER} replay IN OUT N   evaluates {fn.name()} on N records of raw float64 inputs"]
     if loop is not None:
         lines.append("  make run                   runs the closed loop from z0.bin, y.bin per sample")
+    if compared:
+        lines += [f"                             and compares its inputs with the Python run's ({REFERENCE}):",
+                  "                             max |u_C - u_Python| [N m], pass within the Makefile's TOL",
+                  f"  ./{DRIVER} compare Y REF TOL  the same comparison for any loop output Y"]
     lines += [f"  ./{DRIVER} bench IN N REPS   time per step [ns]", "",
               f"On the vehicle: compile segway_controller.c and {CODEGEN}.c with your code, include {HEADER}",
               "and call segway_controller_step(...) once per SEGWAY_DT seconds (not reentrant: one controller",
@@ -414,7 +468,7 @@ def _generate(functions) -> tuple[str, str]:
 
 
 def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | None = None,
-             extra=(), z0=None, samples: int | None = None) -> Path:
+             extra=(), z0=None, samples: int | None = None, reference=None) -> Path:
     """Write ``fn`` (and optionally helpers and a closed-loop sample) as standalone C into ``out_dir``.
 
     Parameters
@@ -436,6 +490,10 @@ def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | 
         Start of the closed loop, written to ``z0.bin``; with ``samples``, ``make -C out_dir run`` runs it.
     samples : int, optional
         Samples of ``make run`` (written to ``y.bin``).
+    reference : (n, 2) array, optional
+        The inputs [N m] a Python run of the same loop applied at its first n samples (n <= ``samples``;
+        ``SimResult.u[:, :n].T``), written to ``u_python.bin``: ``make run`` then prints max |u_C - u_Python|
+        [N m] and passes within ``REFERENCE_RTOL`` x max(1, max |u_Python|) (the Makefile's ``TOL``).
 
     Returns
     -------
@@ -453,6 +511,7 @@ def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | 
         raise ValueError(f"meta.u_max = {meta.u_max!r} is not allowed; expected 2 bounds [N m]")
     if z0 is not None and (loop is None or np.size(z0) != loop.numel_in(0)):
         raise ValueError(f"z0 has {np.size(z0)} entries; expected a loop and as many entries as its state z")
+    ref, tol = _reference(reference, loop, z0, samples)
     entries = _entries(fn, loop, extra)
     src, hdr = _generate([e[2] for e in entries])
     work = {f.name(): _work_sizes(hdr, f.name()) for _, _, f in entries}
@@ -460,13 +519,28 @@ def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | 
     out.mkdir(parents=True, exist_ok=True)
     files = {f"{CODEGEN}.c": src, f"{CODEGEN}.h": hdr, HEADER: _header(entries, meta, work),
              "segway_controller.c": _wrapper(entries), f"{DRIVER}.c": _driver(fn, loop),
-             "Makefile": _makefile(samples if (loop is not None and z0 is not None) else None),
-             "README.txt": _readme(entries, loop)}
+             "Makefile": _makefile(samples if (loop is not None and z0 is not None) else None, tol),
+             "README.txt": _readme(entries, loop, ref is not None)}
     for name, text in files.items():
         write_text_atomic(out / name, text)
     if z0 is not None:
         write_records(out / "z0.bin", [(np.asarray(z0, dtype=float),)])
+    if ref is not None:
+        write_records(out / REFERENCE, [(row,) for row in ref])
     return out
+
+
+def _reference(reference, loop, z0, samples):
+    """The recorded inputs (n, 2) [N m] checked, and ``make run``'s tolerance on them [N m]; (None, None)."""
+    if reference is None:
+        return None, None
+    ref = np.asarray(reference, dtype=float)
+    if loop is None or z0 is None or samples is None or loop.numel_out(1) < Y_U + 2:
+        raise ValueError("reference needs a loop whose y holds the state and the input, z0 and samples")
+    if ref.ndim != 2 or ref.shape[1] != 2 or not 0 < ref.shape[0] <= samples or not np.all(np.isfinite(ref)):
+        raise ValueError(f"reference of shape {ref.shape} is not allowed; expected (n, 2) finite inputs [N m], "
+                         f"1 <= n <= samples = {samples}")
+    return ref, REFERENCE_RTOL * max(1.0, float(np.max(np.abs(ref))))
 
 
 def write_records(path, records) -> Path:

@@ -43,7 +43,7 @@ def lqr_step_function(problem: Problem, design: LQRDesign) -> ca.Function:
 
 def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road | None = None, n_sub: int = 1,
                discrete: bool = False, contact: str = "switching", design: LQRDesign | None = None,
-               theta0: float = 0.0, duration: float = 10.0) -> Path:
+               theta0: float = 0.0, duration: float = 10.0, compute_delay: int = 0, reference=None) -> Path:
     """Export the LQR at ``speed`` [m/s] as C, with a closed loop over ``road`` sampled every ``dt`` [s].
 
     Parameters
@@ -65,6 +65,11 @@ def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road
     theta0, duration : float
         Start tilt [rad] of the loop's ``z0.bin`` (``start_state(speed, theta0)``) and the simulated time [s]
         of ``make run``.
+    compute_delay : {0, 1}
+        Samples between the state an input is computed from and the sample it is applied in (as the run's).
+    reference : (n, 2) array, optional
+        The inputs [N m] the Python run of this loop applied (``SimResult.u[:, :n].T``): ``make run`` prints
+        the C loop's agreement with them (``codegen.export_c``).
 
     Returns
     -------
@@ -80,7 +85,7 @@ def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road
     run = Run(speed=float(design.speed), theta0=float(theta0))
     sample = build_loop(problem, design.controller().loop_controller(), capacity=tab.capacity, plant_dt=dt / n_sub,
                         n_steps=n_sub, contact=contact, jit=False)
-    loop = sample.export_function(tab, run, name="lqr_loop")
+    loop = sample.export_function(tab, run, name="lqr_loop", delay=int(compute_delay))
     lim = u_max(problem)
     meta = ExportMeta(
         dt=dt, u_max=tuple(lim),
@@ -98,4 +103,5 @@ def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road
                    "N_SUB": int(n_sub)},
         loop_doc=f"z = the simulator's loop state; the plant integrates {n_sub} RK4 step(s) of {dt / n_sub:g} s "
                  f"per sample on road {road.label!r}; start from [0, 0, theta0, v, 0, 0] = start_state(v, theta0).")
-    return export_c(step, out_dir, meta=meta, loop=loop, z0=sample.start(run), samples=int(round(duration / dt)))
+    return export_c(step, out_dir, meta=meta, loop=loop, z0=sample.start(run), samples=int(round(duration / dt)),
+                    reference=reference)

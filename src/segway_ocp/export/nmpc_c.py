@@ -57,15 +57,16 @@ def source_functions(nm) -> dict:
     return fns
 
 
-def nmpc_loop_function(nm, road: Road, speed: float, *, x0=None, plant_dt: float = 1e-3):
+def nmpc_loop_function(nm, road: Road, speed: float, *, x0=None, plant_dt: float = 1e-3, compute_delay: int = 0):
     """(``nmpc_loop(z, k) -> (z_next, y)``, z0): the closed loop's sample (module notes) on ``road`` at the
-    reference ``speed`` [m/s] from ``x0`` (default ``start_state(speed)``), the plant's RK4 step ``plant_dt`` [s]."""
+    reference ``speed`` [m/s] from ``x0`` (default ``start_state(speed)``), the plant's RK4 step ``plant_dt`` [s],
+    the input applied ``compute_delay`` samples (0 or 1) after the state it is computed from."""
     from ..nmpc.closed_loop import nmpc_loop  # noqa: PLC0415 - the NMPC package imports this one
 
     tab = road_table([road])
     loop = nmpc_loop(nm, tab.capacity, plant_dt, jit=False)  # its graph is generated, not this process's library
     run = Run(speed=float(speed), start=x0)
-    return loop.export_function(tab, run, name="nmpc_loop"), loop.start(run)
+    return loop.export_function(tab, run, name="nmpc_loop", delay=int(compute_delay)), loop.start(run)
 
 
 def _docs(nm) -> dict:
@@ -95,7 +96,7 @@ def _docs(nm) -> dict:
 
 
 def export_nmpc(nm, out_dir, *, road: Road, speed: float, x0=None, duration: float = 5.0,
-                plant_dt: float = 1e-3) -> Path:
+                plant_dt: float = 1e-3, compute_delay: int = 0, reference=None) -> Path:
     """Export the NMPC step (and its closed loop over ``road`` at ``speed`` m/s) as standalone C.
 
     Parameters
@@ -114,6 +115,11 @@ def export_nmpc(nm, out_dir, *, road: Road, speed: float, x0=None, duration: flo
         Simulated time of ``make run`` [s].
     plant_dt : float
         RK4 step of the loop's plant [s] (the Python loop's ``plant_dt``).
+    compute_delay : {0, 1}
+        Samples between the state an input is computed from and the sample it is applied in (as the run's).
+    reference : (n, 2) array, optional
+        The inputs [N m] the Python run of this loop applied (``SimResult.u[:, :n].T``): ``make run`` prints
+        the C loop's agreement with them (``codegen.export_c``).
 
     Returns
     -------
@@ -122,7 +128,7 @@ def export_nmpc(nm, out_dir, *, road: Road, speed: float, x0=None, duration: flo
     """
     if getattr(nm, "mode", "rti") == "ipopt":
         raise ValueError("mode = 'ipopt' cannot be exported: IPOPT is not code-generated; use 'rti'")
-    loop, z0 = nmpc_loop_function(nm, road, speed, x0=x0, plant_dt=plant_dt)
+    loop, z0 = nmpc_loop_function(nm, road, speed, x0=x0, plant_dt=plant_dt, compute_delay=compute_delay)
     fns = source_functions(nm)
     extra = [fns[k] for k in ("shift", "initial", "first") if fns[k].name() != fns["solve"].name()]
     meta = ExportMeta(
@@ -140,4 +146,4 @@ def export_nmpc(nm, out_dir, *, road: Road, speed: float, x0=None, duration: flo
         loop_doc=(f"One closed-loop sample on road {road.label!r} at {speed:g} m/s, the plant RK4 at "
                   f"{plant_dt:g} s, the fallbacks of the Python loop included."))
     return export_c(fns["solve"], out_dir, meta=meta, loop=loop, extra=extra, z0=z0,
-                    samples=int(round(duration / nm.dt)))
+                    samples=int(round(duration / nm.dt)), reference=reference)
