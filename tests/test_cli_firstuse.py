@@ -336,8 +336,35 @@ def test_ctrl_c_while_starting_is_one_line_and_130(tmp_path):
             f"print(stability.main(['--classes', 'A', '--out', {str(tmp_path)!r}]))\n")
     r = _python(code)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == ["130", "130"], (r.stdout, r.stderr)
+    assert [x for x in r.stdout.splitlines() if not x.startswith(("simulate: ", "stability: "))] == ["130", "130"], \
+        (r.stdout, r.stderr)
     assert r.stderr.count("\n") == 2 and "Traceback" not in r.stderr and "interrupted" in r.stderr, r.stderr
+
+
+def test_a_job_says_what_it_runs_before_the_numerics_load(tmp_path):
+    """Cause: a job printed nothing until casadi, scipy and python-control had loaded and its checks (an LQR
+    design) had run: seconds of silence. Its first line now comes from the flags alone. Here casadi cannot be
+    imported at all (a Ctrl-C when it is asked for): every job has said what it runs before that."""
+    code = ("import sys\n"
+            "class Interrupt:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name == 'casadi':\n"
+            "            raise KeyboardInterrupt\n"
+            "sys.meta_path.insert(0, Interrupt())\n"
+            "from segway_ocp.cli import simulate, lqr, linear, nmpc, paper, stability\n"
+            f"out = ['--out', {str(tmp_path)!r}]\n"
+            "for m, argv in ((simulate, []), (lqr, ['--speed', '12']), (linear, []), (nmpc, ['--mode', 'converged']),\n"
+            "                (paper, ['--quick']), (stability, ['--classes', 'A']), (stability, ['--road', 'curb'])):\n"
+            "    print('exit', m.main(argv + out), flush=True)\n")
+    r = _python(code)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    jobs = ("simulate", "lqr", "linear", "nmpc", "paper", "stability", "stability")
+    assert len(lines) == 2 * len(jobs), r.stdout
+    for job, first, last in zip(jobs, lines[::2], lines[1::2]):
+        assert first.startswith(f"{job}: problem ") and last == "exit 130", (first, last)
+    assert "lqr: problem paper, road H, 12 km/h" in lines[2] and "mode converged" in lines[6], lines
+    assert "obstacle curb" in lines[12], lines
 
 
 def test_lazy_copies_of_library_constants_agree():

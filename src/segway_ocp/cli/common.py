@@ -43,7 +43,7 @@ from .outputs import (NAME_ROOM, PRESENTATION_FLAGS, Written, exact_text, guarde
 # casadi, scipy, matplotlib and the model are imported inside the functions that need them, so that --help and
 # a bad flag answer at once (the imports take seconds)
 
-__all__ = ["UsageError", "ArgParser", "add_common", "parse", "fail", "resolve_problem_and_road", "make_road",
+__all__ = ["UsageError", "ArgParser", "add_common", "parse", "announce", "run_line", "fail", "resolve_problem_and_road", "make_road",
            "add_dt", "check_dt", "check_theta0", "check_run_length", "check_out", "initial_state",
            "make_controller", "Progress", "output_stem", "job_main", "finish", "print_table",
            "print_json", "status_line", "CONTROLLERS", "DEFAULT_CONTROLLER", "MAX_ROAD_LENGTH", "EXIT_USAGE",
@@ -97,14 +97,34 @@ def work_starts() -> None:
         written().note_interrupts()
 
 
-def parse_checked(parser: argparse.ArgumentParser, argv, check):
-    """Parse ``argv`` and run ``check(args)`` (the flags' checks, before any work).
+def announce(args, text: str) -> None:
+    """The job's first line of output: what is being run, on stdout, as soon as the flags are read (before
+    casadi, scipy and python-control load and before the checks that need them), so that a job answers at once.
+    Not with ``--json`` (its standard output is the record)."""
+    if not getattr(args, "json", False):
+        print(text, flush=True)
+
+
+def run_line(job: str, args, **more) -> str:
+    """``announce``'s text for a closed-loop job: ``<job>: problem P, road R, V km/h, D s, seed S, theta0 T deg``
+    from the common flags [km/h, s, deg] (as given), then ``more`` as ``key value`` (None left out)."""
+    parts = [f"problem {args.problem}", f"road {args.road}", f"{exact_text(args.speed)} km/h",
+             f"{exact_text(args.duration)} s", f"seed {args.seed}", f"theta0 {exact_text(args.theta0)} deg"]
+    parts += [f"{k.replace('_', ' ')} {v}" for k, v in more.items() if v is not None]
+    return f"{job}: " + ", ".join(parts)
+
+
+def parse_checked(parser: argparse.ArgumentParser, argv, check, header=None):
+    """Parse ``argv``, print ``header(args)`` (``announce``: the first line, before the heavy imports) and run
+    ``check(args)`` (the flags' checks, before any work).
 
     Returns ``(args, check(args))``, or ``(None, 2)`` after printing the one-line error of a bad flag.
     """
     args = parse(parser, argv)
     if args is None:
         return None, EXIT_USAGE
+    if header is not None:
+        announce(args, header(args))
     try:
         checked = check(args)
     except UsageError as exc:

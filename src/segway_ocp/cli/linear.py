@@ -45,7 +45,9 @@ def _check(args):
 @cli.job_main(PROG)
 def main(argv=None) -> int:
     """Parse ``argv``, linearise, write the tables and the pole map, print them (or the JSON record)."""
-    args, checked = cli.parse_checked(_parser(), argv, _check)
+    args, checked = cli.parse_checked(_parser(), argv, _check, header=lambda a: (
+        f"linear: problem {a.problem}, {cli.exact_text(a.speed)} km/h, {a.contact} contact"
+        f"{', no LQR' if a.no_lqr else ''}"))
     if args is None:
         return checked
     from ..linear import markdown, report

@@ -80,7 +80,8 @@ def _check(args):
 @cli.job_main(PROG)
 def main(argv=None) -> int:
     """Parse ``argv``, design, simulate, save and print the design and the run's summary; exit status."""
-    args, checked = cli.parse_checked(_parser(), argv, _check)
+    args, checked = cli.parse_checked(_parser(), argv, _check, header=lambda a: cli.run_line(
+        "lqr", a, design=a.design, dt=f"{cli.exact_text(a.dt)} s"))
     if args is None:
         return checked
     problem, road_cls, road, out, stem = checked

@@ -195,6 +195,8 @@ def main(argv=None) -> int:
     args = cli.parse(parser, argv)
     if args is None:
         return cli.EXIT_USAGE
+    cli.announce(args, cli.run_line("nmpc", args, mode=args.mode, horizon=args.horizon,
+                                    dt=None if args.dt is None else f"{cli.exact_text(args.dt)} s"))
     try:
         problem, args.road = cli.resolve_problem_and_road(args)
         opts = _options(args, problem)

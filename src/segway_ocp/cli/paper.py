@@ -182,7 +182,8 @@ def _check(args):
 @cli.job_main(PROG)
 def main(argv=None) -> int:
     """``python -m segway_ocp.paper [--problem paper] [--out results/paper] [--quick] [--seed 0] [--json]``."""
-    args, checked = cli.parse_checked(build_parser(), argv, _check)
+    args, checked = cli.parse_checked(build_parser(), argv, _check, header=lambda a: (
+        f"paper: problem {a.problem}, {'quick' if a.quick else 'full'} run, seed {a.seed}"))
     if args is None:
         return checked
     problem, out = checked

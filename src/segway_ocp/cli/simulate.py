@@ -45,7 +45,8 @@ def _check(args):
 @cli.job_main(PROG)
 def main(argv=None) -> int:
     """Parse ``argv``, run one simulation, save it and print the summary (or the JSON record); exit status."""
-    args, checked = cli.parse_checked(_parser(), argv, _check)
+    args, checked = cli.parse_checked(_parser(), argv, _check, header=lambda a: cli.run_line(
+        "simulate", a, controller=a.controller, integrator=a.integrator, dt=f"{cli.exact_text(a.dt)} s"))
     if args is None:
         return checked
     problem, road_cls, road, out, stem = checked
