@@ -211,6 +211,33 @@ def test_two_different_runs_never_share_a_name(no_work, monkeypatch, tmp_path):
         assert again == names[1]  # the same run, the same name
 
 
+def test_paper_runs_never_share_a_folder(monkeypatch, capsys, tmp_path):
+    """Cause: paper wrote its figures, REPORT.md and paper.json straight into --out, so a quick run overwrote a full
+    one, and a run of a copied problem the bundled one's. Each run now has a folder named by what was run."""
+    copy = _problem_file(tmp_path, "paper", "copy", lambda t: t.replace("c = 0.01 ", "c = 0.02 "))
+
+    def fake_run(problem, out, *, settings, seed, progress):
+        (out / "fig03_roads.png").write_text(f"{problem.source is not None} {settings.name} {seed}")
+        return {"counts": {"reproduced": 0, "differs": 0}, "files": ["fig03_roads.png"],
+                "numbers": {"problem": {"road_force": "vertical"},
+                            "cross_check": {"y_rms_m": 0.0, "road": "H", "speed_kmh": 30.0, "duration_s": 20.0}}}
+
+    monkeypatch.setattr(cli_paper, "run", fake_run)
+    folders = {}
+    for argv in ([], ["--quick"], ["--seed", "1"], ["--problem", copy], ["--quick", "--problem", copy]):
+        assert cli_paper.main(argv + ["--out", str(tmp_path / "o"), "--json"]) == 0
+        rec = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        folders[tuple(argv)] = Path(rec["folder"])
+        assert rec["files"] == [str(Path(rec["folder"]) / "fig03_roads.png")]
+    assert len(set(folders.values())) == len(folders), folders
+    assert all(f.parent == tmp_path / "o" for f in folders.values())
+    assert (folders[()] / "fig03_roads.png").read_text().endswith("full 0")  # not overwritten by the others
+    assert (folders[("--quick",)] / "fig03_roads.png").read_text().endswith("quick 0")
+    assert cli_paper.main(["--out", str(tmp_path / "o"), "--json"]) == 0  # the same run, the same folder
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["folder"] == str(folders[()])
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == sorted(f.name for f in folders.values())
+
+
 def test_export_c_keeps_the_users_files(no_work, capsys, tmp_path):
     """Cause: --export-c wrote into any folder. A folder with files of the user's own is refused, before the work;
     an earlier export (its README says so) and an empty folder are used."""

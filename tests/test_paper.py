@@ -82,10 +82,18 @@ FLIPS = {
 }
 
 
+def _run_folder(out):
+    """The one folder a paper run wrote into ``out`` (named by what was run)."""
+    (folder,) = [p for p in out.iterdir() if p.is_dir()]
+    assert folder.name.startswith("paper_seed0_mode-") and "_id-" in folder.name
+    return folder
+
+
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper")
     rc = job.main(["--quick", "--out", str(out), "--json"])
+    out = _run_folder(out)
     summary = json.loads((out / "paper.json").read_text(encoding="utf-8"))
     return rc, out, summary
 
@@ -259,6 +267,7 @@ def test_either_road_force_law_runs_and_is_named(tmp_path):
 def test_quick_run_with_the_gradient_law(tmp_path):
     out = tmp_path / "out"
     assert job.main(["--quick", "--problem", str(_gradient_problem_file(tmp_path)), "--out", str(out), "--json"]) == 0
+    (out,) = [p for p in out.iterdir() if p.is_dir()]
     summary = json.loads((out / "paper.json").read_text(encoding="utf-8"))
     assert summary["numbers"]["problem"]["road_force"] == "gradient"
     assert 'road_force = "gradient"' in (out / "REPORT.md").read_text(encoding="utf-8")
@@ -267,8 +276,9 @@ def test_quick_run_with_the_gradient_law(tmp_path):
 @pytest.mark.slow
 def test_full_run(tmp_path):
     assert job.main(["--out", str(tmp_path), "--json"]) == 0
-    summary = json.loads((tmp_path / "paper.json").read_text(encoding="utf-8"))
-    _check_outputs(tmp_path, summary)
+    out = _run_folder(tmp_path)
+    summary = json.loads((out / "paper.json").read_text(encoding="utf-8"))
+    _check_outputs(out, summary)
     assert summary["settings"]["name"] == "full"
     n = summary["numbers"]
     _check_exponents(n)

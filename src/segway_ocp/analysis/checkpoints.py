@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import shutil
 import time
 from pathlib import Path
 
@@ -109,7 +110,8 @@ def remove_own_temporaries(folder) -> list[Path]:
 
 
 def clean_stale_temporaries(folder) -> list[Path]:
-    """Remove the temporary files of ``write_netcdf_atomic`` left in ``folder`` by killed processes.
+    """Remove the temporary files of ``write_netcdf_atomic`` (and the temporary folders of a staged run, the
+    paper's) left in ``folder`` by killed processes.
 
     A file of this host is stale when its process no longer runs; one of another host when it is older than
     ``STALE_AFTER_S``. Live writers' files are left alone. Returns the removed paths.
@@ -130,6 +132,9 @@ def clean_stale_temporaries(folder) -> list[Path]:
                 stale = time.time() - f.stat().st_mtime > STALE_AFTER_S
             if stale and f.is_file():
                 f.unlink()
+                removed.append(f)
+            elif stale and f.is_dir() and not f.is_symlink():
+                shutil.rmtree(f)
                 removed.append(f)
         except OSError:  # gone meanwhile, or not ours to remove
             continue

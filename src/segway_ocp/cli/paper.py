@@ -2,13 +2,22 @@
 
 Runs the stages of ``paper.compute`` on the chosen problem (``--problem``, default ``paper``; every constant comes
 from it, including its tyre-force law ``[contact] road_force``), draws each stage's figures
-(``plots.paper``), judges the seed's claims (``paper.claims``) and writes into ``--out`` (default results/paper):
-``fig03_roads.png`` ... ``fig10b_segway_speed.png``, ``REPORT.md`` and ``paper.json`` (every number, the claims
-with their verdicts and the facts behind them, settings and run times). All writes are atomic.
+(``plots.paper``), judges the seed's claims (``paper.claims``) and writes ``fig03_roads.png`` ...
+``fig10b_segway_speed.png``, ``REPORT.md`` and ``paper.json`` (every number, the claims with their verdicts and
+the facts behind them, settings and run times) into a folder of ``--out`` (default results/paper) named by what
+was run: ``<problem>_seed<seed>_mode-quick|full_id-<digest>`` (``cli.output_stem``: the digest covers the problem
+file's text and every flag), so two different runs never write into one folder.
+
+A run writes into a hidden temporary folder beside it and renames it into place when every file is written: an
+interrupted or failed run leaves nothing of its own behind (its temporary folder is removed; one left by a
+killed process is removed at the next start), and the folder of an earlier identical run stays whole until the
+new one replaces it.
 """
 
 from __future__ import annotations
 
+import os
+import shutil
 import sys
 import time
 from dataclasses import asdict
@@ -164,6 +173,37 @@ def build_parser() -> cli.ArgParser:
     return parser
 
 
+def run_folder(out: Path, problem: Problem, args) -> Path:
+    """The folder of this run inside ``out``, named by what was run (problem identity, seed, quick or full)."""
+    return cli.output_stem(out, problem=problem, seed=args.seed, mode="quick" if args.quick else "full", run=args)
+
+
+def _staged(folder: Path) -> Path:
+    """A new hidden temporary folder beside ``folder`` (``results.temporary_name``), removed whole if the run
+    fails or is interrupted; the stale ones of killed processes are removed first."""
+    from ..analysis.checkpoints import clean_stale_temporaries
+    from ..results import temporary_name
+
+    clean_stale_temporaries(folder.parent)
+    tmp = temporary_name(folder)
+    cli.written().new_dir(tmp)
+    tmp.mkdir()
+    return tmp
+
+
+def _publish(tmp: Path, folder: Path) -> None:
+    """Move the finished temporary folder to ``folder``, replacing an earlier identical run's folder."""
+    from ..results import temporary_name
+
+    old = None
+    if folder.exists():
+        old = temporary_name(folder)
+        os.replace(folder, old)
+    os.replace(tmp, folder)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
 def _check(args):
     """The flags' checks: ``(problem, out folder)``; raises UsageError naming the flag."""
     from ..paper import compute
@@ -186,17 +226,20 @@ def main(argv=None) -> int:
         f"paper: problem {a.problem}, {'quick' if a.quick else 'full'} run, seed {a.seed}"))
     if args is None:
         return checked
-    problem, out = checked
+    problem, base = checked
     from ..paper import compute
 
     t0 = time.perf_counter()
-    summary = run(problem, out, settings=compute.QUICK if args.quick else compute.FULL, seed=args.seed,
+    out = run_folder(base, problem, args)
+    tmp = _staged(out)
+    summary = run(problem, tmp, settings=compute.QUICK if args.quick else compute.FULL, seed=args.seed,
                   progress=not args.json)
+    _publish(tmp, out)
     wall = time.perf_counter() - t0
     x = summary["numbers"]["cross_check"]
     rec = {"problem": problem.name, "quick": bool(args.quick), "seed": args.seed, "counts": summary["counts"],
            "road_force": summary["numbers"]["problem"]["road_force"], "cross_check_y_rms_m": x["y_rms_m"],
-           "files": [str(out / f) for f in summary["files"]], "wall_s": wall}
+           "folder": str(out), "files": [str(out / f) for f in summary["files"]], "wall_s": wall}
     if args.json:
         cli.print_json(rec)
     else:
