@@ -431,6 +431,54 @@ def test_the_summary_says_what_happened(capsys, tmp_path):
     assert lines and "\r" not in err and len(lines) <= 11, err
 
 
+def test_progress_is_lines_to_a_pipe_and_interrupted_starts_its_own_line(monkeypatch, capsys):
+    """Cause: progress was a tqdm bar or nothing: to a file or a pipe the sweeps and runs said nothing for minutes
+    (and tqdm, where it wrote there, piled up '\\r'); on a terminal "interrupted" followed the bar on its line.
+    Now a line per tenth (per stage for paper) to a pipe; on a terminal the message starts a line of its own."""
+    import io
+
+    from segway_ocp.cli import outputs
+
+    with cli_common.Progress(20.0) as bar:
+        for k in range(201):
+            bar.update(0.1 * k)
+    stages = cli_paper._Stages(True)
+    for name in cli_paper.STAGES:
+        stages.start(name)
+    stages.close()
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    assert "\r" not in err and len(lines) == 10 + len(cli_paper.STAGES), err
+    assert lines[0] == "progress: 2 of 20 simulated s (10 %)" and lines[9].endswith("(100 %)"), lines
+    assert lines[10] == "paper: stage 1 of 8: roads" and lines[-1] == "paper: stage 8 of 8: report", lines
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    def interrupted_on_a_terminal(work):
+        term = Terminal()
+        monkeypatch.setattr("sys.stderr", term)
+        failed = []
+        with outputs.guarded_run("job", failed):
+            work()
+        assert failed == [130]
+        return term.getvalue()
+
+    def run():
+        with cli_common.Progress(20.0) as bar:
+            bar.update(3.0)
+            raise KeyboardInterrupt
+
+    def paper_stage():
+        cli_paper._Stages(True).start("roads")
+        raise KeyboardInterrupt
+
+    for work in (run, paper_stage):
+        text = interrupted_on_a_terminal(work)
+        assert "\r" in text and text.endswith("\njob: interrupted\n"), repr(text)
+
+
 def test_nmpc_verdict_in_words():
     base = {"fell": False, "closed_loop_cost": 2.0, "max_abs_theta_deg": 3.0}
     assert cli_nmpc.verdict(base, dict(base, closed_loop_cost=4.0, max_abs_theta_deg=6.0)) == \

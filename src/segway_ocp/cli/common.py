@@ -38,7 +38,7 @@ from ..problem import ProblemError, load_problem
 from . import flags as _flags
 from .flags import EXIT_INTERRUPTED, EXIT_USAGE, MAX_SEED, ArgParser, Limits, UsageError, fail, refuse_unused
 from .outputs import (NAME_ROOM, PRESENTATION_FLAGS, Written, exact_text, guarded_run, noted_interrupts,
-                      os_error_text, path_limits, quiet_finalizers, run_identity, running, written)
+                      os_error_text, path_limits, print_interrupted, quiet_finalizers, run_identity, running, written)
 
 # casadi, scipy, matplotlib and the model are imported inside the functions that need them, so that --help and
 # a bad flag answer at once (the imports take seconds)
@@ -304,33 +304,45 @@ def make_controller(name: str, problem, speed: float, dt: float | None = None):
 
 
 class Progress:
-    """A tqdm bar over simulated seconds, shown on a terminal and silent otherwise."""
+    """Progress over simulated seconds on stderr: a tqdm bar on a terminal; to a file or a pipe one line per tenth
+    of the total (``progress: 4 of 20 simulated s (20 %)``, no '\\r'); nothing when disabled (``--json``)."""
 
     def __init__(self, total: float, *, enabled: bool = True, desc: str = "simulated s"):
         self.total = float(total)
-        self.enabled = enabled and sys.stderr.isatty()
+        self.enabled = enabled
         self.bar = None
         self.desc = desc
         self.last = 0.0
+        self.tenths = 0  # tenths of the total reported as lines
 
     def __enter__(self):
-        if self.enabled:
+        if self.enabled and sys.stderr.isatty():
             from tqdm import tqdm
 
             self.bar = tqdm(total=self.total, desc=self.desc, unit="s", leave=False,
                             bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+            written().midline = True  # the bar's line is open: a message starts a new one
         return self
 
     def update(self, t: float) -> None:
-        """Advance the bar to simulated time ``t`` [s]."""
+        """Advance to simulated time ``t`` [s]."""
+        t = min(float(t), self.total)
         if self.bar is not None:
-            t = min(float(t), self.total)
             self.bar.update(t - self.last)
             self.last = t
+        elif self.enabled and self.total > 0 and math.isfinite(t):
+            tenths = min(10, int(10.0 * t / self.total + 1e-9))
+            if tenths > self.tenths:
+                self.tenths = tenths
+                print(f"progress: {t:.4g} of {self.total:.4g} {self.desc} ({10 * tenths} %)", file=sys.stderr,
+                      flush=True)
 
     def __exit__(self, *exc):
         if self.bar is not None:
             self.bar.close()
+            self.bar = None
+            if exc[0] is None:  # closed in the normal way (leave=False): the bar's line is cleared
+                written().midline = False
         return False
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from .flags import EXIT_INTERRUPTED, EXIT_USAGE, UsageError
 
 __all__ = ["Written", "written", "running", "guarded_run", "os_error_text", "quiet_finalizers", "path_limits",
-           "NAME_ROOM", "exact_text", "run_identity", "PRESENTATION_FLAGS", "noted_interrupts"]
+           "NAME_ROOM", "exact_text", "run_identity", "PRESENTATION_FLAGS", "noted_interrupts", "print_interrupted"]
 
 
 def quiet_finalizers() -> None:
@@ -184,7 +184,7 @@ def guarded_run(prog: str, result: list):
     except KeyboardInterrupt:
         record.remove()
         quiet_finalizers()
-        print(("\n" if record.midline else "") + f"{prog}: interrupted", file=sys.stderr)
+        print_interrupted(prog)
         result.append(EXIT_INTERRUPTED)
     except UsageError as exc:  # a check that could only be made once the work had begun
         record.remove()
@@ -197,6 +197,15 @@ def guarded_run(prog: str, result: list):
         result.append(EXIT_USAGE)
     finally:
         _WRITTEN.reset(token)
+
+
+def print_interrupted(prog: str, detail: str = "") -> None:
+    """``<prog>: interrupted<detail>`` on stderr, on a line of its own: after a newline when a progress line is
+    open (a bar on a terminal, ``Written.midline``) or stderr is a terminal (which echoed ^C on the open line)."""
+    rec = written()
+    fresh = rec.midline or sys.stderr.isatty()
+    rec.midline = False
+    print(("\n" if fresh else "") + f"{prog}: interrupted{detail}", file=sys.stderr, flush=True)
 
 
 def path_limits(p: Path) -> tuple[int, int]:

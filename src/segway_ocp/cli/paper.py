@@ -34,22 +34,26 @@ STAGES = ("roads", "responses", "indicator", "lyapunov", "lorenz", "speed sweep"
 
 
 class _Stages:
-    """Wall time per stage, and a tqdm bar over the stages on a terminal."""
+    """Wall time per stage; a tqdm bar over the stages on a terminal, one line per stage to a file or a pipe."""
 
     def __init__(self, enabled: bool):
         self.bar = None
+        self.lines = enabled and not sys.stderr.isatty()
         self.wall: dict[str, float] = {}
         self._name, self._t = None, 0.0
-        if enabled and sys.stderr.isatty():
+        if enabled and not self.lines:
             from tqdm import tqdm
 
             self.bar = tqdm(total=len(STAGES), desc="paper", unit="stage", leave=False)
+            cli.written().midline = True  # the bar's line is open: a message starts a new one
 
     def start(self, name: str) -> None:
         self._close_stage()
         self._name, self._t = name, time.perf_counter()
         if self.bar is not None:
             self.bar.set_postfix_str(name)
+        elif self.lines:
+            print(f"paper: stage {STAGES.index(name) + 1} of {len(STAGES)}: {name}", file=sys.stderr, flush=True)
 
     def _close_stage(self) -> None:
         if self._name is not None:
@@ -63,6 +67,7 @@ class _Stages:
         if self.bar is not None:
             self.bar.close()
             self.bar = None
+            cli.written().midline = False
 
 
 def _cross_check_road(problem: Problem, seed: int):

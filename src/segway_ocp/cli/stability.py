@@ -372,7 +372,7 @@ def _main(argv) -> int:
     except KeyboardInterrupt:
         cli.quiet_finalizers()
         if args.road is not None:  # the obstacle search keeps no cells
-            print(f"{PROG}: interrupted", file=sys.stderr)
+            cli.print_interrupted(PROG)
             return cli.EXIT_INTERRUPTED
         if where is not None:  # a checkpoint write the interrupt cut short inside h5netcdf
             from ..analysis import checkpoints
@@ -380,7 +380,7 @@ def _main(argv) -> int:
             checkpoints.remove_own_temporaries(where)
         kept = f"; finished cells are checkpointed in {where} (run the same command to resume)" if where else ""
         n = len(cells)
-        print(f"{PROG}: interrupted after {n} cell{'' if n == 1 else 's'} of this run{kept}", file=sys.stderr)
+        cli.print_interrupted(PROG, f" after {n} cell{'' if n == 1 else 's'} of this run{kept}")
         return cli.EXIT_INTERRUPTED
     if args.json:
         cli.print_json(rec)
