@@ -2,9 +2,15 @@
 
 IPOPT relaxes every bound by ``bound_relax_factor`` (1e-8 relative by default) and would return inputs a hair
 outside the torque limits; ``honor_original_bounds`` moves the solution back onto the original bounds, so an
-input at its limit is exactly at it. IPOPT's return status decides the solve's status: anything but
-``Solve_Succeeded`` (or ``Solved_To_Acceptable_Level``) is ``SolveStatus.IPOPT_FAILED``, reported, never
+input at its limit is exactly at it. IPOPT's return status decides the solve's status (``ipopt_status``): only
+``Solve_Succeeded`` (its KKT conditions met to ``tol``) is ``SolveStatus.SUCCESS``; ``Solved_To_Acceptable_Level``
+(met only to the looser ``acceptable_*`` tolerances, which IPOPT itself calls a success) is
+``SolveStatus.IPOPT_ACCEPTABLE``, every other status ``SolveStatus.IPOPT_FAILED``: failures, reported, never
 replaced silently.
+
+What IPOPT reports is named for what it is: ``constraint_violation`` (max |g|, the shooting gaps [SI]) and
+``dual_infeasibility`` (IPOPT's scaled dual infeasibility at its last iterate [-]). Neither is the KKT residual the
+Riccati QP certifies, so the solve's ``kkt`` output is NaN (not computed) for IPOPT.
 """
 
 from __future__ import annotations
@@ -15,9 +21,9 @@ import numpy as np
 from .ocp import NU, NX, OCP
 from .status import SolveStatus
 
-__all__ = ["IpoptSolve", "IPOPT_OK"]
+__all__ = ["IpoptSolve", "IPOPT_OK", "ipopt_status"]
 
-IPOPT_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+IPOPT_OK = ("Solve_Succeeded",)  #: IPOPT's return statuses that count as a solved OCP
 _DEFAULTS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
              "ipopt.max_iter": 300, "ipopt.honor_original_bounds": "yes", "expand": True, "error_on_fail": False}
 
@@ -25,8 +31,10 @@ _DEFAULTS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ip
 class IpoptSolve:
     """A solve with the call signature of the compiled solve Functions: ``(x0, ref, preview, plan, u_prev)``.
 
-    Returns a dict with the outputs of ``sqp.SOLVE_OUTPUTS`` (``kkt`` is IPOPT's max constraint violation,
-    ``sqp_iterations`` its iteration count) plus ``return_status`` (IPOPT's string).
+    Returns a dict with the outputs of ``sqp.SOLVE_OUTPUTS`` (``status`` from ``ipopt_status``, ``kkt`` NaN: not
+    computed, ``sqp_iterations`` IPOPT's iteration count) plus ``return_status`` (IPOPT's string),
+    ``constraint_violation`` (max |g| over the shooting gaps [SI]) and ``dual_infeasibility`` (IPOPT's, at its
+    last iterate [-]).
     """
 
     def __init__(self, ocp: OCP, options: dict | None = None):
@@ -54,13 +62,23 @@ class IpoptSolve:
         st = self.solver.stats()
         w = np.asarray(r["x"]).ravel()
         ret = str(st.get("return_status", "unknown"))
-        if not np.all(np.isfinite(w)):
-            status = SolveStatus.NONFINITE
-        elif ret in IPOPT_OK and st.get("success", False) or ret == "Solved_To_Acceptable_Level":
-            status = SolveStatus.SUCCESS
-        else:
-            status = SolveStatus.IPOPT_FAILED
+        status = ipopt_status(ret, bool(st.get("success", False)), bool(np.all(np.isfinite(w))))
+        inf_du = st.get("iterations", {}).get("inf_du") or [np.nan]
         return {"u0": w[self.n_x:self.n_x + NU].copy(), "plan_out": w, "status": int(status),
-                "objective": float(r["f"]), "kkt": float(np.max(np.abs(np.asarray(r["g"])))),
+                "objective": float(r["f"]), "kkt": np.nan,
+                "constraint_violation": float(np.max(np.abs(np.asarray(r["g"])))),
+                "dual_infeasibility": float(inf_du[-1]),
                 "sqp_iterations": float(st.get("iter_count", 0)), "qp_iterations": 0.0, "step_inf": 0.0,
                 "return_status": ret}
+
+
+def ipopt_status(return_status: str, success: bool, finite: bool) -> SolveStatus:
+    """The solve's status from IPOPT's ``return_status``, CasADi's ``success`` flag and whether the solution is
+    finite: SUCCESS only for ``Solve_Succeeded`` (module notes)."""
+    if not finite:
+        return SolveStatus.NONFINITE
+    if return_status in IPOPT_OK and success:
+        return SolveStatus.SUCCESS
+    if return_status == "Solved_To_Acceptable_Level":
+        return SolveStatus.IPOPT_ACCEPTABLE
+    return SolveStatus.IPOPT_FAILED

@@ -17,6 +17,7 @@ class SolveStatus(enum.IntEnum):
     IPOPT_FAILED = 4
     RAISED = 5
     INJECTED = 6
+    IPOPT_ACCEPTABLE = 7
 
     @property
     def message(self) -> str:
@@ -35,9 +36,11 @@ _SOLVE_MESSAGES = {
     SolveStatus.QP_NOT_CONVERGED: ("not converged: the QP's KKT residual stayed above its tolerance (active-set "
                                    "iterations and the interior-point fallback both at their caps)"),
     SolveStatus.NONFINITE: "failed: a non-finite value in the plan",
-    SolveStatus.IPOPT_FAILED: "failed: IPOPT did not report success (its return status is in the result)",
+    SolveStatus.IPOPT_FAILED: "failed: IPOPT did not return Solve_Succeeded (its return status is in the result)",
     SolveStatus.RAISED: "failed: the solver raised an exception",
     SolveStatus.INJECTED: "failed: a fault injected by the caller",
+    SolveStatus.IPOPT_ACCEPTABLE: ("not converged: IPOPT stopped at its acceptable level "
+                                   "(Solved_To_Acceptable_Level), not at its tolerance"),
 }
 
 
