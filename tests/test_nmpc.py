@@ -170,12 +170,12 @@ def test_a_bump_moves_the_plan_by_the_samples_it_moves_on_the_road(vertical_tran
 def test_injected_failures_replay_the_plan_briefly_then_the_dlqr(paper, rti):
     x0 = start_state(0.0, math.radians(5))
     res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=1.0, nmpc=rti, deadline=None, x0=x0, faults=range(5, 9))
-    assert res.success
+    assert not res.success and not res.fell and "4 failed solves of 50" in res.message  # results.run_success
     assert res.stats["fallbacks"] == 4 and res.stats["fallback_plan"] == 4 and res.stats["solver_failures"] == 4
     assert np.all(res.extra["fallback"][5:9] == Fallback.PLAN) and np.all(res.extra["fallback"][:5] == 0)
     res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=1.0, nmpc=rti, deadline=None, x0=x0, faults=range(2, 50))
     n_replay = rti.options.replay_samples
-    assert res.success
+    assert not res.success and not res.fell
     assert res.stats["fallback_plan"] == n_replay and res.stats["fallback_lqr"] == 48 - n_replay
 
 
@@ -200,7 +200,7 @@ def test_a_solver_that_raises_is_a_counted_failure(paper):
     nm = dataclasses.replace(nmpc.build_nmpc(paper, 0.0, mode="ipopt", horizon=5, jit=False), solve=broken)
     res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=0.4, nmpc=nm, deadline=None,
                         x0=start_state(0.0, math.radians(5)))
-    assert res.success and not res.fell
+    assert not res.success and not res.fell and res.status.name == "COMPLETED"
     assert res.stats["statuses"]["RAISED"] == 20 and res.stats["solver_failures"] == 20
     assert res.stats["fallback_lqr"] == 20
 
@@ -227,7 +227,7 @@ def test_iteration_cap_zero_fails_every_solve_and_the_run_completes(paper):
     nm = nmpc.build_nmpc(paper, 0.0, mode="converged", max_iter=0, jit=False)
     res = nmpc.run_nmpc(paper, Road.flat(50.0), duration=1.0, nmpc=nm, deadline=None,
                         x0=start_state(0.0, math.radians(5)))
-    assert res.success
+    assert not res.success and "50 failed solves of 50" in res.message
     assert res.stats["solver_failures"] == 50 and res.stats["fallbacks"] == 50
     assert np.all(res.extra["status"] == SolveStatus.MAX_ITER)
 

@@ -156,7 +156,8 @@ def test_non_finite_controller_outputs_are_counted(integrator, kind):
     if kind == "python":
         ctrl = (lambda c: (lambda t, x: np.asarray(c(t, x)).ravel()))(ctrl)
     res = simulate(p, Road.flat(20.0), duration=0.06, controller=ctrl, integrator=integrator, jit=False)
-    assert res.success and np.all(np.isfinite(res.x))
+    assert not res.success and res.status is RunStatus.COMPLETED and np.all(np.isfinite(res.x))
+    assert "15 non-finite controller outputs" in res.message  # results.run_success: replaced, so no success
     assert res.stats["controller_bad_outputs"] == 15
     np.testing.assert_array_equal(res.u[:, 20:35], 0.0)
 

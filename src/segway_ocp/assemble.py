@@ -2,7 +2,8 @@
 
 The states after each sample (the start first), the inputs applied, the road and tyre force at each sample's
 start (the final state's evaluated here), the last input held over the final state, the run's status and
-counts, and ``config``: what was run.
+counts, ``success`` (``results.run_success``; the reasons it is false in the message), and ``config``: what was
+run.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import numpy as np
 from ._casadi import BoundedCache, digest
 from .model import contact_force, params
 from .problem import Problem
-from .results import SimResult
+from .results import SimResult, run_success
 from .road import Road
 
 __all__ = ["assemble", "run_config", "scaled_road", "tyre_force"]
@@ -77,7 +78,11 @@ def assemble(loop, tab, b, i: int, duration: float, config: dict | None = None,
     if b.step_ms is not None:
         extra["step_ms"] = b.step_ms[i, :m]
     cfg = dict(run_config(loop, b, run, road, duration), **(config or {}))
+    ok, why = run_success(status, m == n_planned, st)
+    message = status.describe(float(t[-1]), problem.limits.fall_angle_deg)
+    extra_why = [w for w in why if w != status.word]
+    if extra_why:
+        message += "; not a success: " + ", ".join(extra_why)
     return SimResult(t=t, x=x, u=u, road=rd, contact=contact, F_c=F_c, saturated=sat, fell=status.stopped_early,
-                     t_end=float(t[-1]), success=not status.stopped_early and m == n_planned,
-                     message=status.describe(float(t[-1]), problem.limits.fall_angle_deg), config=cfg, stats=st,
-                     status=status, extra=extra)
+                     t_end=float(t[-1]), success=ok, message=message, config=cfg, stats=st, status=status,
+                     extra=extra)

@@ -26,7 +26,7 @@ import numpy as np
 from ._version import __version__
 from .model import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 
-__all__ = ["RunStatus", "SimResult", "closed_loop_record", "save_result", "load_result", "write_atomic",
+__all__ = ["RunStatus", "SimResult", "closed_loop_record", "run_success", "solver_health", "save_result", "load_result", "write_atomic",
            "write_json_atomic", "write_text_atomic", "temporary_name", "temporary_owner", "writer_id",
            "strict_json",
            "json_safe", "versions"]
@@ -70,6 +70,64 @@ class RunStatus(enum.IntEnum):
         """True for every status but COMPLETED (dimensionless flag)."""
         return self is not RunStatus.COMPLETED
 
+    @property
+    def word(self) -> str:
+        """The ``status`` of every closed-loop record, one vocabulary for every controller: ``upright`` (ran its
+        whole duration), ``fell``, ``diverged``, and ``integrator_failed`` (CVODES could not go on)."""
+        return _STATUS_WORDS[self]
+
+
+_STATUS_WORDS = {RunStatus.COMPLETED: "upright", RunStatus.FELL: "fell", RunStatus.DIVERGED: "diverged",
+                 RunStatus.INTEGRATOR_FAILED: "integrator_failed"}
+
+
+def run_success(status: RunStatus, complete: bool, stats: dict) -> tuple[bool, list[str]]:
+    """The rule of ``SimResult.success`` (and of the record's ``success``): whether the run did what was asked
+    with nothing hidden, and the reasons why not.
+
+    ``success`` is true exactly when
+
+    - the run ended ``upright`` after its whole duration (``complete``: every planned sample ran; not fell,
+      diverged or stopped by the integrator), and
+    - every solve of an online controller succeeded (``stats["solver_failures"]`` 0 or absent). A solve counts
+      as a success only when its own check passed: the Riccati QP's KKT residual below its tolerance (and in
+      ``converged`` mode the SQP step below ``tol``), IPOPT's ``Solve_Succeeded``; a failed solve is a sample
+      whose input came from a fallback (the replayed plan or the DLQR), so a run with a fallback is never a
+      success, and
+    - no controller output was non-finite (``controller_bad_outputs`` 0) and no CVODES sample reached its
+      contact-event cap (``event_cap_hits`` 0): nothing was replaced or cut short behind the record.
+
+    Returns
+    -------
+    (bool, list of str)
+        ``success`` and one short reason per rule broken (empty when it holds).
+    """
+    why = []
+    if status is not RunStatus.COMPLETED:
+        why.append(status.word)
+    elif not complete:
+        why.append("ended before its duration")
+    failures = int(stats.get("solver_failures") or 0)
+    if failures:
+        n = stats.get("samples")
+        why.append(f"{failures} failed solve{'s' if failures != 1 else ''}" + (f" of {n}" if n else ""))
+    for key, what in (("controller_bad_outputs", "non-finite controller outputs"),
+                      ("event_cap_hits", "samples beyond the contact-event cap")):
+        if stats.get(key):
+            why.append(f"{int(stats[key])} {what}")
+    return not why, why
+
+
+def solver_health(stats: dict) -> dict:
+    """A run's solver figures from its ``stats``: ``solver_failures`` (samples whose solve failed [-]),
+    ``fallback_fraction`` (share of samples whose input came from a fallback [-]) and ``max_iter_fraction``
+    (share of samples whose solve stopped at its iteration cap [-]); all 0 for a controller without a solver."""
+    n = int(stats.get("samples") or 0)
+    statuses = stats.get("statuses") or {}
+    return {"solver_failures": int(stats.get("solver_failures") or 0),
+            "fallback_fraction": int(stats.get("fallbacks") or 0) / n if n else 0.0,
+            "max_iter_fraction": int(statuses.get("MAX_ITER", 0)) / n if n else 0.0}
+
 
 @dataclass(frozen=True, eq=False)
 class SimResult:
@@ -86,13 +144,14 @@ class SimResult:
     saturated : (2, n) bool, input at its bound
     fell : the body passed the fall angle (or the state diverged); the arrays end at the last valid sample
     t_end : simulated time reached [s]
-    success, message : whether the run completed as asked, and why not
+    success, message : whether the run did what was asked with nothing hidden (``run_success``: upright for its
+        whole duration, every solve succeeded, no controller output replaced, no event cap hit), and why not
     config : what was run (problem, road, speed, seed, integrator, dt, controller, ...)
     stats : how it ran (wall time, steps, compile time, solver statistics, counts of hidden failures:
         ``compiled``, ``controller_bad_outputs``, ``event_cap_hits``)
     extra : job-specific arrays, e.g. solve times (name -> ndarray)
     status : RunStatus or None
-        How the run ended (None: the producer did not say; ``message`` still does)
+        How the run ended (None: the producer did not say; ``message`` still does); in records its ``word``
     """
 
     t: np.ndarray
@@ -160,10 +219,17 @@ def _f(x) -> float | None:
 
 
 def closed_loop_record(res: SimResult, **overrides) -> dict:
-    """The SPEC section 6 JSON record of a closed-loop run."""
+    """The SPEC section 6 JSON record of a closed-loop run.
+
+    ``status`` is the run's ``RunStatus.word`` (``upright``, ``fell``, ``diverged``; never null), ``success``
+    ``SimResult.success`` (the rule of ``run_success``); online controllers add ``fallback_fraction`` and
+    ``max_iter_fraction`` (``solver_health``) beside ``solver_failures``, null for the others.
+    """
     c = res.config
     m = res.metrics()
     st = res.stats
+    online = st.get("solver_failures") is not None
+    health = solver_health(st)
     rec = {
         "problem": c.get("problem"),
         "road": c.get("road"),
@@ -182,6 +248,8 @@ def closed_loop_record(res: SimResult, **overrides) -> dict:
         "solve_ms_p95": st.get("solve_ms_p95"),
         "solve_ms_max": st.get("solve_ms_max"),
         "solver_failures": st.get("solver_failures"),
+        "fallback_fraction": health["fallback_fraction"] if online else None,
+        "max_iter_fraction": health["max_iter_fraction"] if online else None,
         "step_ms_median": st.get("step_ms_median"),
         "step_ms_p99": st.get("step_ms_p99"),
         "fallbacks": st.get("fallbacks"),
@@ -190,7 +258,8 @@ def closed_loop_record(res: SimResult, **overrides) -> dict:
         "compiled": st.get("compiled"),
         "controller_bad_outputs": st.get("controller_bad_outputs", 0),
         "event_cap_hits": st.get("event_cap_hits"),
-        "status": None if res.status is None else res.status.name.lower(),
+        "status": (RunStatus.FELL if res.fell else RunStatus.COMPLETED).word if res.status is None else
+        res.status.word,
         "success": bool(res.success),
         "message": res.message,
         "wall_s": st.get("wall_s"),

@@ -5,8 +5,8 @@ outside the torque limits; ``honor_original_bounds`` moves the solution back ont
 input at its limit is exactly at it. IPOPT's return status decides the solve's status (``ipopt_status``): only
 ``Solve_Succeeded`` (its KKT conditions met to ``tol``) is ``SolveStatus.SUCCESS``; ``Solved_To_Acceptable_Level``
 (met only to the looser ``acceptable_*`` tolerances, which IPOPT itself calls a success) is
-``SolveStatus.IPOPT_ACCEPTABLE``, every other status ``SolveStatus.IPOPT_FAILED``: failures, reported, never
-replaced silently.
+``SolveStatus.IPOPT_ACCEPTABLE``, ``Maximum_Iterations_Exceeded`` ``SolveStatus.MAX_ITER`` (its ``max_iter``, as
+the SQP's cap), every other status ``SolveStatus.IPOPT_FAILED``: failures, reported, never replaced silently.
 
 What IPOPT reports is named for what it is: ``constraint_violation`` (max |g|, the shooting gaps [SI]) and
 ``dual_infeasibility`` (IPOPT's scaled dual infeasibility at its last iterate [-]). Neither is the KKT residual the
@@ -81,4 +81,6 @@ def ipopt_status(return_status: str, success: bool, finite: bool) -> SolveStatus
         return SolveStatus.SUCCESS
     if return_status == "Solved_To_Acceptable_Level":
         return SolveStatus.IPOPT_ACCEPTABLE
+    if return_status == "Maximum_Iterations_Exceeded":
+        return SolveStatus.MAX_ITER
     return SolveStatus.IPOPT_FAILED

@@ -32,7 +32,8 @@ class SolveStatus(enum.IntEnum):
 
 _SOLVE_MESSAGES = {
     SolveStatus.SUCCESS: "solved: the QP's KKT residual below its tolerance (and, in converged mode, the SQP step)",
-    SolveStatus.MAX_ITER: "not converged: the SQP iteration cap was reached before the step fell below tol",
+    SolveStatus.MAX_ITER: ("not converged: the iteration cap was reached (the SQP's max_iter before its step fell "
+                           "below tol, or IPOPT's max_iter)"),
     SolveStatus.QP_NOT_CONVERGED: ("not converged: the QP's KKT residual stayed above its tolerance (active-set "
                                    "iterations and the interior-point fallback both at their caps)"),
     SolveStatus.NONFINITE: "failed: a non-finite value in the plan",
