@@ -101,3 +101,58 @@ def test_a_run_with_failed_solves_is_no_success():
     assert rec["solver_failures"] == 4 and rec["fallback_fraction"] == pytest.approx(4 / 50)
     clean = nmpc.run_nmpc(p, Road.flat(50.0), duration=1.0, nmpc=nm, deadline=None, x0=start_state(0.0, 0.05))
     assert closed_loop_record(clean)["success"] is True and clean.stats["solver_failures"] == 0
+
+
+def _faulty_nmpc(problem, speed, settings):
+    """The NMPC (RTI, N = 5, CasADi's VM) whose solves at samples 10 to 13 are declared failed (the step's ``fault``
+    input, as ``run_nmpc(faults=...)`` injects it): a controller registered for a map."""
+    import dataclasses
+
+    import casadi as ca
+
+    from segway_ocp import registry
+    from segway_ocp._casadi import digest
+    from segway_ocp.nmpc import NMPCOptions
+
+    inner = registry.make("nmpc", problem, speed, options=NMPCOptions.from_problem(problem, horizon=5, jit=False))
+
+    def make_step(cap):
+        step = inner.step(cap)
+        ins = [ca.MX.sym(step.name_in(i), step.sparsity_in(i)) for i in range(step.n_in())]
+        k, fault = ins[step.name_in().index("k")], ins[step.name_in().index("fault")]
+        args = list(ins)
+        args[step.name_in().index("fault")] = ca.logic_or(fault > 0.5, ca.logic_and(k >= 10, k < 14))
+        return ca.Function("faulty_step", ins, step(*args), step.name_in(), step.name_out())
+
+    return dataclasses.replace(inner, name="nmpc-faulty", make_step=make_step, key=digest("faulty", inner.key))
+
+
+def test_a_map_cell_shows_the_failures_of_its_nmpc(monkeypatch, tmp_path):
+    """A map of an NMPC forced to fail four solves per run: its NetCDF holds the failures, the fallback fraction
+    and the run status per run, their sums and means per cell; a law's map holds zeros."""
+    import xarray as xr
+
+    from segway_ocp import registry
+    from segway_ocp.analysis import stability as st
+
+    from .problems import transporter
+
+    monkeypatch.setitem(registry.CONTROLLERS, "nmpc-faulty", registry.Entry("nmpc-faulty", _faulty_nmpc, shared=False))
+    maps = {}
+    for name in ("nmpc-faulty", "pd"):
+        spec = st.SweepSpec(problem=transporter(), controller=name, classes=("C",), speeds_kmh=(10.0,), seeds=(0, 1),
+                            duration=1.5, settle_s=0.5, jit=False)
+        path = tmp_path / f"{name}.nc"
+        st.run_sweep(spec).dataset.to_netcdf(path, engine="h5netcdf")
+        maps[name] = xr.load_dataset(path, engine="h5netcdf")
+    ds, law = maps["nmpc-faulty"], maps["pd"]
+    n = int(round(1.5 / 0.02))  # the NMPC's samples per run
+    assert ds["run_status"].values.ravel().tolist() == [0, 0]  # upright: the fallbacks held it
+    assert ds["solver_failures"].values.ravel().tolist() == [4, 4]
+    np.testing.assert_allclose(ds["fallback_fraction"].values, 4 / n, rtol=1e-12)
+    assert np.all(ds["max_iter_fraction"].values == 0.0)
+    assert int(ds["solver_failures_total"].values[0, 0]) == 8
+    assert float(ds["fallback_fraction_mean"].values[0, 0]) == pytest.approx(4 / n)
+    assert "fallback" in ds["fallback_fraction"].attrs["long_name"]
+    for var in ("solver_failures", "fallback_fraction", "max_iter_fraction", "solver_failures_total"):
+        assert np.all(law[var].values == 0), var

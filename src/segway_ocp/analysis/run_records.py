@@ -26,12 +26,12 @@ from ..controllers import start_state
 from ..model import body_acceleration as model_body_acceleration
 from ..model import contact_force
 from ..problem import Problem
-from ..results import SimResult
+from ..results import RunStatus, SimResult, solver_health
 from ..road import Road
 from ..simulate import plant_step
 from . import comfort
 
-__all__ = ["RUN_VARIABLES", "ComfortStatus", "body_acceleration", "static_load", "run_record",
+__all__ = ["RUN_VARIABLES", "ComfortStatus", "body_acceleration", "static_load", "run_record", "run_health",
            "plant_trajectory", "dtype_of", "undefined_comfort", "Tracks", "batch_run_records"]
 
 #: per-run variables: name -> (unit, description)
@@ -62,8 +62,15 @@ RUN_VARIABLES = {
     "comfort_band": ("-", "index into COMFORT_LABELS of a_v (ISO 2631-1 Annex C); -1 undefined"),
     "comfort_status": ("-", "ComfortStatus: 0 computed, 1 fell, 2 non-finite acceleration, 3 replay mismatch, "
                             "4 sampled below 200 Hz"),
+    "run_status": ("-", "how the run ended (results.RunStatus, the records' status): 0 upright, 1 fell, "
+                        "2 diverged"),
+    "solver_failures": ("-", "samples whose solve failed (its input from a fallback); 0 without a solver"),
+    "fallback_fraction": ("-", "share of samples whose input came from a fallback (plan or DLQR); 0 without a "
+                               "solver"),
+    "max_iter_fraction": ("-", "share of samples whose solve stopped at its iteration cap; 0 without a solver"),
 }
-_INT_VARIABLES = {"lift_offs": np.int32, "comfort_band": np.int8, "comfort_status": np.int8}
+_INT_VARIABLES = {"lift_offs": np.int32, "comfort_band": np.int8, "comfort_status": np.int8, "run_status": np.int8,
+                  "solver_failures": np.int32}
 _COMFORT_KEYS = ("aw_z", "aw_x", "a_v", "vdv_z", "vdv_x", "mtvv_z", "mtvv_x", "crest_z", "crest_x")
 #: lowest sampling rate of a comfort record [Hz] (the weightings reach 80-100 Hz)
 MIN_COMFORT_FS = 199.0
@@ -264,7 +271,15 @@ def run_record(spec, res: SimResult, plant: SimResult | None = None) -> dict:
     src = res if plant is None else plant
     rec["dlc"] = float(np.std(src.F_c) / static_load(spec.problem))
     rec.update(undefined_comfort(ComfortStatus.FELL) if res.fell else _comfort(spec, src))
+    status = res.status or (RunStatus.FELL if res.fell else RunStatus.COMPLETED)
+    rec.update(run_health(status, res.stats))
     return rec
+
+
+def run_health(status: RunStatus, stats: dict) -> dict:
+    """The record's ``run_status`` (``RunStatus`` code) and solver figures (``results.solver_health``: 0 for a
+    controller without a solver) from a run's status and ``stats`` (its counts and ``samples``)."""
+    return {"run_status": int(status), **solver_health(stats)}
 
 
 def undefined_comfort(status: "ComfortStatus") -> dict:
@@ -446,7 +461,7 @@ def _rows(t: Tracks | None, part: slice) -> Tracks | None:
                   n=np.asarray(t.n)[part], dt=t.dt)
 
 
-def _slice_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None, replayed) -> list[dict]:
+def _slice_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None, replayed, health) -> list[dict]:
     """``batch_run_records`` of some runs, in this thread."""
     m = _track_metrics(res, speed)
     dlc = _track_dlc(spec.problem, res)
@@ -465,12 +480,14 @@ def _slice_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None, 
                    t_fall_s=float(t_end[i]) if fell[i] else math.nan, dlc=float(dlc[i]))
         rec.update(undefined_comfort(ComfortStatus.FELL) if fell[i] else
                    comforts[i] if ok[i] else undefined_comfort(ComfortStatus.REPLAY_MISMATCH))
+        rec.update(health[i] if health is not None else run_health(
+            RunStatus.FELL if fell[i] else RunStatus.COMPLETED, {}))
         recs.append(rec)
     return recs
 
 
 def batch_run_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None = None,
-                      replayed=None) -> list[dict]:
+                      replayed=None, health=None) -> list[dict]:
     """The ``RUN_VARIABLES`` of every run of a batch at once: ``run_record`` of each run, the same numbers.
 
     Parameters
@@ -490,6 +507,8 @@ def batch_run_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | Non
     replayed : array_like of bool (runs,), optional
         With ``plant``: the runs whose plant replay matched their record; the other runs that did not fall get
         ``ComfortStatus.REPLAY_MISMATCH`` (their DLC from ``res``).
+    health : list of dict, optional
+        Per run its ``run_health`` (status and solver figures); default: ``fell`` read as FELL, no solver.
 
     Returns
     -------
@@ -507,7 +526,7 @@ def batch_run_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | Non
 
     def one(part):
         return _slice_records(spec, _rows(res, part), fell[part], t_end[part], speed[part], _rows(plant, part),
-                              None if replayed is None else replayed[part])
+                              None if replayed is None else replayed[part], None if health is None else health[part])
 
     if len(parts) < 2:
         return [r for part in parts for r in one(part)]

@@ -18,9 +18,9 @@ import numpy as np
 from .. import registry
 from ..loop import NX, RoadTable
 from ..sample import Loop, LoopBatch, scaled_road, tyre_force
-from .run_records import Tracks, batch_run_records
+from .run_records import Tracks, batch_run_records, run_health
 
-__all__ = ["loop_for", "batch_records", "tracks", "plant_tracks"]
+__all__ = ["loop_for", "batch_records", "batch_health", "tracks", "plant_tracks"]
 
 
 def loop_for(spec, capacity: int, speed: float) -> Loop:
@@ -94,6 +94,13 @@ def batch_records(spec, loop: Loop, tab: RoadTable, runs: list, duration: float,
     t_end = np.asarray(b.samples, int) * b.sample_time
     speed = np.array([r.speed for r in b.runs], float)
     res = tracks(loop, tab, b)
+    health = batch_health(b)
     if loop.n_steps == 1:
-        return batch_run_records(spec, res, fell, t_end, speed), b
-    return batch_run_records(spec, res, fell, t_end, speed, plant_tracks(loop, res, b), ~fell), b
+        return batch_run_records(spec, res, fell, t_end, speed, health=health), b
+    return batch_run_records(spec, res, fell, t_end, speed, plant_tracks(loop, res, b), ~fell, health=health), b
+
+
+def batch_health(b: LoopBatch) -> list:
+    """Every run's ``run_records.run_health``: its status and its solver figures from its counts (the NMPC's
+    failures, fallbacks and iteration caps; 0 for a law)."""
+    return [run_health(b.status[i], {**b.counts(i), "samples": int(b.samples[i])}) for i in range(len(b.runs))]

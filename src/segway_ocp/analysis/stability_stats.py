@@ -5,7 +5,9 @@ A map is an ``xarray.Dataset`` of per-run variables over (class, speed [km/h], s
 
 - P(fall) = falls / runs per cell, with the Wilson score 95 % interval;
 - the critical speed of a class: the lowest speed of the sweep with P(fall) > ``threshold`` (NaN when none is);
-- means over the runs of a cell; the comfort means over the runs whose comfort was computed (upright runs).
+- means over the runs of a cell; the comfort means over the runs whose comfort was computed (upright runs);
+- the solver's health: failed solves summed over the cell's runs, the fallback and iteration-cap fractions
+  averaged, and the runs that diverged.
 """
 
 from __future__ import annotations
@@ -41,6 +43,10 @@ CELL_VARIABLES = {
     "aw_x_mean": ("m/s^2", "mean a_w fore-aft (Wd) over upright runs"),
     "a_v_mean": ("m/s^2", "mean vibration total value over upright runs"),
     "comfort_band_of_mean": ("-", "index into COMFORT_LABELS of a_v_mean; -1 undefined"),
+    "n_diverged": ("-", "runs that diverged (counted in n_fell too)"),
+    "solver_failures_total": ("-", "failed solves of all runs of the cell; 0 without a solver"),
+    "fallback_fraction_mean": ("-", "mean share of samples whose input came from a fallback"),
+    "max_iter_fraction_mean": ("-", "mean share of samples whose solve stopped at its iteration cap"),
 }
 
 
@@ -128,8 +134,10 @@ def summarize(ds, threshold: float = 0.05):
     cell = {"n_runs": n, "n_fell": k, "p_fall": k / n, "p_fall_lo": lo, "p_fall_hi": hi,
             "t_fall_median_s": _nanmedian(ds["t_fall_s"].values, 2)}
     for name in ("max_abs_theta_deg", "rms_tau", "rms_tau_w", "saturated_fraction", "flight_fraction",
-                 "lift_offs", "dlc", "aw_z", "aw_x", "a_v"):
+                 "lift_offs", "dlc", "aw_z", "aw_x", "a_v", "fallback_fraction", "max_iter_fraction"):
         cell[f"{name}_mean"] = _nanmean(ds[name].values, 2)
+    cell["n_diverged"] = (ds["run_status"].values == 2).sum(axis=2).astype(np.int32)
+    cell["solver_failures_total"] = ds["solver_failures"].values.sum(axis=2).astype(np.int64)
     av = cell["a_v_mean"]
     band = np.full(av.shape, -1, dtype=np.int8)
     ok = np.isfinite(av)
