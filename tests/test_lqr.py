@@ -186,7 +186,6 @@ def test_recovers_from_10deg_and_rides_class_c_at_20kmh(name):
     p = load_problem(name)
     v = 20 / 3.6
     runs, results = _batch(p, (0, 1, 2), speed=v, theta0_deg=10.0, duration=10.0)
-    lim = np.array([[p.limits.tau_max], [p.limits.tau_w_max]])
     for run, res in zip(runs, results):
         assert not res.fell and res.success, (run, res.message)
         assert abs(math.degrees(res.x[2, -1])) < 0.2  # back upright after 10 s

@@ -21,15 +21,13 @@ Every job's ``main`` follows the same steps::
 from __future__ import annotations
 
 import argparse
-import contextlib
 import functools
 import math
 import os
 import re
-import signal
 import sys
-import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,17 +35,21 @@ from ..registry import CONTROLLERS as _REGISTRY
 from ..problem import ProblemError, load_problem
 from . import flags as _flags
 from .flags import EXIT_INTERRUPTED, EXIT_USAGE, MAX_SEED, ArgParser, Limits, UsageError, fail, refuse_unused
-from .outputs import (NAME_ROOM, PRESENTATION_FLAGS, Written, exact_text, guarded_run, noted_interrupts,
-                      os_error_text, path_limits, print_interrupted, quiet_finalizers, run_identity, running, written)
+from .outputs import (NAME_ROOM, exact_text, guarded_run, noted_interrupts, path_limits, print_interrupted,
+                      quiet_finalizers, run_identity, running, written)
+
+if TYPE_CHECKING:
+    from ..road import Road
 
 # casadi, scipy, matplotlib and the model are imported inside the functions that need them, so that --help and
 # a bad flag answer at once (the imports take seconds)
 
-__all__ = ["UsageError", "ArgParser", "add_common", "parse", "announce", "run_line", "fail", "resolve_problem_and_road", "make_road",
+__all__ = ["UsageError", "ArgParser", "add_common", "parse", "announce", "run_line", "sweep_line", "fail", "resolve_problem_and_road", "make_road",
            "add_dt", "check_dt", "check_theta0", "check_run_length", "check_out", "initial_state",
            "make_controller", "Progress", "output_stem", "job_main", "finish", "print_table",
            "print_json", "status_line", "CONTROLLERS", "DEFAULT_CONTROLLER", "MAX_ROAD_LENGTH", "EXIT_USAGE",
-           "EXIT_INTERRUPTED", "noted_interrupts"]
+           "EXIT_INTERRUPTED", "noted_interrupts", "print_interrupted", "quiet_finalizers", "refuse_unused", "written",
+           "guarded_run", "exact_text", "Limits", "MAX_SEED", "SEED_LIMITS", "SPEED_LIMITS", "THETA0_LIMITS"]
 
 #: names accepted by ``--controller`` of simulate: the registry's static laws
 CONTROLLERS = tuple(name for name, entry in _REGISTRY.items() if entry.shared)
@@ -112,6 +114,15 @@ def run_line(job: str, args, **more) -> str:
              f"{exact_text(args.duration)} s", f"seed {args.seed}", f"theta0 {exact_text(args.theta0)} deg"]
     parts += [f"{k.replace('_', ' ')} {v}" for k, v in more.items() if v is not None]
     return f"{job}: " + ", ".join(parts)
+
+
+def sweep_line(args) -> str:
+    """``announce``'s text for the stability job, from its flags as given (before the analysis is imported)."""
+    head = f"stability: problem {args.problem}, controller {args.controller}"
+    if args.road is not None:
+        return f"{head}, obstacle {args.road}, speeds {args.speeds or 'default'} km/h"
+    return (f"{head}, classes {args.classes or 'all'}, speeds {args.speeds or '5:40:5'} km/h, {args.seeds} seeds x "
+            f"{exact_text(args.duration)} s")
 
 
 def parse_checked(parser: argparse.ArgumentParser, argv, check, header=None):

@@ -6,10 +6,15 @@ import math
 import sys
 import time
 
+from typing import TYPE_CHECKING
+
 from ..problem import NMPC_DT_RANGE, NMPC_HORIZON_RANGE
 from . import common as cli
 from .export import (add_animate, add_export_c, check_animate, check_export_c, export_nmpc_from_args, nmpc_overlays,
                      write_animation)
+
+if TYPE_CHECKING:
+    from ..nmpc import NMPCOptions
 
 __all__ = ["main"]
 

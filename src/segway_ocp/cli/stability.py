@@ -352,7 +352,7 @@ def _main(argv) -> int:
         return 2
     cells: list = []
     where = None
-    cli.announce(args, _first_line(args))
+    cli.announce(args, cli.sweep_line(args))
     try:
         args.controllers = _controllers(args.controller)
         if args.road is not None:
@@ -390,15 +390,6 @@ def _main(argv) -> int:
         print(f"cells computed {rec['cells_computed']}, resumed {rec['cells_resumed']}; wall {rec['wall_s']:.1f} s")
         print("files: " + ", ".join(rec["files"]))
     return 0
-
-
-def _first_line(args) -> str:
-    """What is being run, from the flags as given (``cli.announce``: before the analysis is imported)."""
-    head = f"stability: problem {args.problem}, controller {args.controller}"
-    if args.road is not None:
-        return f"{head}, obstacle {args.road}, speeds {args.speeds or 'default'} km/h"
-    return (f"{head}, classes {args.classes or 'all'}, speeds {args.speeds or '5:40:5'} km/h, {args.seeds} seeds x "
-            f"{cli.exact_text(args.duration)} s")
 
 
 def _controllers(text: str) -> tuple:
