@@ -479,7 +479,8 @@ def finish(res, stem: Path, args, *, title: str, record_overrides: dict | None =
     if rec.get("compiled") is False and res.stats.get("jit_requested"):
         _say(args, "warning: the JIT build failed; the run used CasADi's virtual machine (5-10x slower)")
     if not args.json:
-        rows = [("fell", rec["fell"]), ("t_end [s]", rec["t_end_s"]),
+        rows = [("status", rec["status"]), ("success", rec["success"]), ("fell", rec["fell"]),
+                ("t_end [s]", rec["t_end_s"]),
                 ("max |theta| [deg]", rec["max_abs_theta_deg"]), ("rms theta [deg]", rec["rms_theta_deg"]),
                 ("speed rms error [km/h]", rec["speed_rms_error_kmh"]), ("max |tau| [N m]", rec["max_abs_tau"]),
                 ("max |tau_w| [N m]", rec["max_abs_tau_w"]), ("saturated fraction", rec["saturated_fraction"]),

@@ -93,13 +93,15 @@ def _compare(problem, road, nm, v, x0, args):
     return rec
 
 
-_ROWS = (("fell", "fell"), ("t_end [s]", "t_end_s"), ("max |theta| [deg]", "max_abs_theta_deg"),
+_ROWS = (("status", "status"), ("success", "success"), ("fell", "fell"), ("t_end [s]", "t_end_s"), ("max |theta| [deg]", "max_abs_theta_deg"),
          ("rms theta [deg]", "rms_theta_deg"), ("speed rms error [km/h]", "speed_rms_error_kmh"),
          ("max |tau| [N m]", "max_abs_tau"), ("max |tau_w| [N m]", "max_abs_tau_w"),
          ("saturated fraction", "saturated_fraction"), ("flight fraction", "flight_fraction"),
          ("closed-loop cost", "closed_loop_cost"), ("solve median [ms]", "solve_ms_median"),
          ("solve p95 [ms]", "solve_ms_p95"), ("step median [ms]", "step_ms_median"), ("step p99 [ms]", "step_ms_p99"),
-         ("solver failures", "solver_failures"), ("fallbacks", "fallbacks"), ("overruns", "overruns"),
+         ("solver failures", "solver_failures"), ("fallbacks", "fallbacks"),
+         ("fallback fraction", "fallback_fraction"), ("iteration-cap fraction", "max_iter_fraction"),
+         ("overruns", "overruns"),
          ("compiled (JIT)", "compiled"), ("wall, the run alone [s]", "wall_s"),
          ("compile or load, once [s]", "setup_s"))
 

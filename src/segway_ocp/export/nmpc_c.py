@@ -81,8 +81,9 @@ def _docs(nm) -> dict:
             "u_prev": "input applied over the previous sample [N m] (zeros at the first)",
             "u0": "input to apply now [tau, tau_w] [N m]",
             "plan_out": "the new plan; " + plan,
-            "status": "0 solved, 1 not converged within the iteration cap, 2 garbage (non-finite or outside "
-                      "the bounds): apply a fallback (e.g. u = clip(-K (x - x_ref)) with SEGWAY_K)",
+            "status": "0 solved (the QP's KKT residual below its tolerance); otherwise failed (segway_ocp's "
+                      "SolveStatus: 1 iteration cap, 2 QP not converged, 3 non-finite): apply a fallback (e.g. "
+                      "u = clip(-K (x - x_ref)) with SEGWAY_K)",
             "info": "[objective, max |QP step u| / limit, projected-gradient norm, SQP iterations]",
             "objective": "objective at the linearisation point [-]",
             "kkt": "KKT residual of the last QP [-]",
