@@ -229,7 +229,7 @@ def test_failed_jit_build_is_reported(tmp_path, capsys, monkeypatch):
     """A JIT build that falls back to CasADi's VM says so: ``compiled`` false in --json, a warning line and
     "CasADi VM" in the summary."""
     from segway_ocp import sample
-    from segway_ocp import simulate as sim
+    from segway_ocp.simulate import runs as sim  # the module simulate() reads jit_options from
 
     # a failed gcc gives the Functions uncompiled
     monkeypatch.setattr(sample, "compile_entries", lambda fns, **kw: (list(fns), False, [None] * len(fns)))

@@ -28,7 +28,7 @@ MAIN = {"simulate": cli_simulate.main, "lqr": cli_lqr.main, "linear": cli_linear
         "paper": cli_paper.main, "stability": cli_stability.main}
 PARSERS = {"simulate": cli_simulate._parser, "lqr": cli_lqr._parser, "linear": cli_linear._parser,
            "nmpc": cli_nmpc._parser, "paper": cli_paper.build_parser, "stability": cli_stability._parser}
-HEAVY = ("casadi", "scipy", "xarray", "dask")
+HEAVY = ("casadi", "scipy", "xarray", "dask", "control")
 
 
 class Reached(Exception):
@@ -335,6 +335,8 @@ def _python(code: str, timeout=300):
 def test_help_and_bad_flags_do_not_import_the_numerics():
     """Cause: the command lines imported the whole package (casadi, scipy, xarray, dask) before reading a flag."""
     code = ("import sys\n"
+            "import segway_ocp.simulate, segway_ocp.lqr, segway_ocp.linear, segway_ocp.nmpc, segway_ocp.paper\n"
+            "import segway_ocp.stability  # what python -m segway_ocp.<job> imports before cli.<job>.main\n"
             "from segway_ocp.cli import simulate, lqr, linear, nmpc, paper, stability\n"
             "for m in (simulate, lqr, linear, nmpc, paper, stability):\n"
             "    try:\n"
@@ -493,7 +495,7 @@ def test_the_dlqr_wall_time_leaves_out_its_compile(monkeypatch):
     import time
     from types import SimpleNamespace
 
-    import segway_ocp.simulate as sim
+    import segway_ocp.simulate.runs as sim  # the module simulate() reads build_loop from
     from segway_ocp import Road, load_problem
     from segway_ocp.controllers import start_state
     from segway_ocp.lqr import design_dlqr
