@@ -41,7 +41,6 @@ CODEGEN = "segway_codegen"  #: stem of CasADi's generated source and header
 DRIVER = "driver"  #: the driver executable built by the Makefile
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _CFLAGS = "-Wall -Werror -O2 -std=c99"
-Y_U = 6  #: the loop's y starts with the state (6), then the input applied (2): the offset of u in y
 REFERENCE = "u_python.bin"  #: the inputs the Python run applied, (samples, 2) raw float64, for ``make run``
 #: ``make run``'s tolerance on max |u_C - u_Python| relative to max(1, max |u_Python|) (rounding only) [-]
 REFERENCE_RTOL = 1e-9
@@ -311,7 +310,7 @@ static double now_ns(void) {
 """
 
 
-def _driver(fn, loop) -> str:
+def _driver(fn, loop, u_offset: int = 6) -> str:
     step = _call("segway_controller_step", fn, "in_buf", "out_buf")
     lines = [_DRIVER_HEAD,
              "static int replay(FILE *in, FILE *out, long n) {",
@@ -344,13 +343,13 @@ def _driver(fn, loop) -> str:
                   "        memcpy(lin, lout, sizeof(double) * SEGWAY_LOOP_IN_Z_LEN);",
                   "        if (fwrite(lout + SEGWAY_LOOP_OUT_Z_NEXT_LEN, sizeof(double), SEGWAY_LOOP_OUT_Y_LEN, out)"
                   " != SEGWAY_LOOP_OUT_Y_LEN) return fail(\"write failed\");",
-                  "    }", "    return 0;", "}", ""] + _compare_source()
+                  "    }", "    return 0;", "}", ""] + _compare_source(u_offset)
     lines += _driver_main(loop is not None)
     return "\n".join(lines)
 
 
-def _compare_source() -> list[str]:
-    """C of ``./driver compare Y REF TOL``: the loop's inputs (y at ``Y_U``) against the recorded ones, sample by
+def _compare_source(u_offset: int) -> list[str]:
+    """C of ``./driver compare Y REF TOL``: the loop's inputs (y at ``u_offset``) against the recorded ones, sample by
     sample while REF lasts; prints the largest difference [N m], the first sample beyond TOL and pass or FAIL."""
     return [
         "static double y_rec[SEGWAY_LOOP_OUT_Y_LEN];", "static double u_ref[2];", "",
@@ -360,7 +359,7 @@ def _compare_source() -> list[str]:
         "        if (fread(y_rec, sizeof(double), SEGWAY_LOOP_OUT_Y_LEN, y) != SEGWAY_LOOP_OUT_Y_LEN)",
         "            return fail(\"the loop's output holds fewer samples than the recorded inputs\");",
         "        for (j = 0; j < 2; ++j) {",
-        f"            d = fabs(y_rec[{Y_U} + j] - u_ref[j]);",
+        f"            d = fabs(y_rec[{int(u_offset)} + j] - u_ref[j]);",
         "            if (d != d) finite = 0; else if (d > worst) worst = d;",
         "            if (first < 0 && !(d <= tol)) first = n;",
         "        }",
@@ -468,7 +467,7 @@ def _generate(functions) -> tuple[str, str]:
 
 
 def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | None = None,
-             extra=(), z0=None, samples: int | None = None, reference=None) -> Path:
+             extra=(), z0=None, samples: int | None = None, reference=None, u_offset: int = 6) -> Path:
     """Write ``fn`` (and optionally helpers and a closed-loop sample) as standalone C into ``out_dir``.
 
     Parameters
@@ -494,6 +493,8 @@ def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | 
         The inputs [N m] a Python run of the same loop applied at its first n samples (n <= ``samples``;
         ``SimResult.u[:, :n].T``), written to ``u_python.bin``: ``make run`` then prints max |u_C - u_Python|
         [N m] and passes within ``REFERENCE_RTOL`` x max(1, max |u_Python|) (the Makefile's ``TOL``).
+    u_offset : int
+        Where the applied input starts in the loop's ``y``: after the plant's state (6, or 7 with slip).
 
     Returns
     -------
@@ -511,14 +512,14 @@ def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | 
         raise ValueError(f"meta.u_max = {meta.u_max!r} is not allowed; expected 2 bounds [N m]")
     if z0 is not None and (loop is None or np.size(z0) != loop.numel_in(0)):
         raise ValueError(f"z0 has {np.size(z0)} entries; expected a loop and as many entries as its state z")
-    ref, tol = _reference(reference, loop, z0, samples)
+    ref, tol = _reference(reference, loop, z0, samples, u_offset)
     entries = _entries(fn, loop, extra)
     src, hdr = _generate([e[2] for e in entries])
     work = {f.name(): _work_sizes(hdr, f.name()) for _, _, f in entries}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = {f"{CODEGEN}.c": src, f"{CODEGEN}.h": hdr, HEADER: _header(entries, meta, work),
-             "segway_controller.c": _wrapper(entries), f"{DRIVER}.c": _driver(fn, loop),
+             "segway_controller.c": _wrapper(entries), f"{DRIVER}.c": _driver(fn, loop, u_offset),
              "Makefile": _makefile(samples if (loop is not None and z0 is not None) else None, tol),
              "README.txt": _readme(entries, loop, ref is not None)}
     for name, text in files.items():
@@ -530,12 +531,12 @@ def export_c(fn: ca.Function, out_dir, *, meta: ExportMeta, loop: ca.Function | 
     return out
 
 
-def _reference(reference, loop, z0, samples):
+def _reference(reference, loop, z0, samples, u_offset: int):
     """The recorded inputs (n, 2) [N m] checked, and ``make run``'s tolerance on them [N m]; (None, None)."""
     if reference is None:
         return None, None
     ref = np.asarray(reference, dtype=float)
-    if loop is None or z0 is None or samples is None or loop.numel_out(1) < Y_U + 2:
+    if loop is None or z0 is None or samples is None or loop.numel_out(1) < u_offset + 2:
         raise ValueError("reference needs a loop whose y holds the state and the input, z0 and samples")
     if ref.ndim != 2 or ref.shape[1] != 2 or not 0 < ref.shape[0] <= samples or not np.all(np.isfinite(ref)):
         raise ValueError(f"reference of shape {ref.shape} is not allowed; expected (n, 2) finite inputs [N m], "

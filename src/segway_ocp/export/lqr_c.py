@@ -104,4 +104,4 @@ def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road
         loop_doc=f"z = the simulator's loop state; the plant integrates {n_sub} RK4 step(s) of {dt / n_sub:g} s "
                  f"per sample on road {road.label!r}; start from [0, 0, theta0, v, 0, 0] = start_state(v, theta0).")
     return export_c(step, out_dir, meta=meta, loop=loop, z0=sample.start(run), samples=int(round(duration / dt)),
-                    reference=reference)
+                    reference=reference, u_offset=sample.nx)

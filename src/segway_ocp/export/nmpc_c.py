@@ -22,6 +22,7 @@ import numpy as np
 
 from ..controllers import Run
 from ..loop import road_table
+from ..model import n_state
 from ..road import Road
 from .codegen import ExportMeta, export_c
 
@@ -147,4 +148,4 @@ def export_nmpc(nm, out_dir, *, road: Road, speed: float, x0=None, duration: flo
         loop_doc=(f"One closed-loop sample on road {road.label!r} at {speed:g} m/s, the plant RK4 at "
                   f"{plant_dt:g} s, the fallbacks of the Python loop included."))
     return export_c(fns["solve"], out_dir, meta=meta, loop=loop, extra=extra, z0=z0,
-                    samples=int(round(duration / nm.dt)), reference=reference)
+                    samples=int(round(duration / nm.dt)), reference=reference, u_offset=n_state(nm.problem))
