@@ -158,10 +158,9 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     Returns
     -------
     SimResult
-        With ``status`` (``RunStatus``) and ``stats`` holding ``compiled``, ``controller_bad_outputs``,
-        ``wall_s`` (the whole call [s]), ``setup_s`` (the part of it spent building or loading the compiled
-        loop: a one-off compile, near zero once the loop is cached [s]) and, for CVODES, ``events`` and
-        ``event_cap_hits``.
+        With ``status`` (``RunStatus``) and ``stats`` holding ``compiled``, ``controller_bad_outputs``, ``wall_s``
+        (the call [s]) with its part ``setup_s`` (building or loading the compiled loop [s]) and, for CVODES,
+        ``events`` and ``event_cap_hits``.
     """
     n = _check_run_args(duration, dt, n_sub, speed, integrator, compute_delay)
     if integrator == "cvodes" and contact != "switching":
@@ -179,7 +178,7 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     wall0 = time.perf_counter()
     loop = build_loop(problem, ctrl, capacity=tab.capacity, plant_dt=dt, n_steps=n_sub, fall=fall, contact=contact,
                       smoothing=smoothing, jit=jit and integrator == "rk4")
-    setup_s = time.perf_counter() - wall0  # the one-off compile (or the load of its cached library) of this call
+    setup_s = time.perf_counter() - wall0  # this call's one-off compile, or the load of the cached library
     inputs = {"u_ff": None if u_ff is None else u_ff[None], "delay": compute_delay}
     if integrator == "cvodes":
         b, stats = _run_cvodes(loop, road, tab, run, n, rtol, atol, progress, inputs)
@@ -189,8 +188,7 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
         stats = {"steps": int(b.samples[0]) * n_sub, "jit_requested": bool(jit and jit_options())}
     cfg = {"integrator": integrator, **(config or {})}
     res = assemble(loop, tab, b, 0, duration, cfg, stats)
-    res.stats["wall_s"] = time.perf_counter() - wall0
-    res.stats["setup_s"] = setup_s
+    res.stats.update(wall_s=time.perf_counter() - wall0, setup_s=setup_s)
     return res
 
 
