@@ -536,3 +536,8 @@ def test_make_run_says_how_well_the_c_loop_agrees(tmp_path, capsys):
     ref.tofile(out / "u_python.bin")
     run = subprocess.run(["make", "-s", "-C", str(out), "run"], capture_output=True, text=True)
     assert run.returncode != 0 and "FAIL" in run.stdout and "at sample 100" in run.stdout, run.stdout
+    slip = tmp_path / "slip"  # 7 states: the input follows the wheel's spin rate in y
+    assert cli_lqr.main(["--problem", "transporter_slip", "--road", "D", "--speed", "15", "--duration", "0.3",
+                         "--export-c", str(slip), "--out", str(tmp_path / "run"), "--json"]) == 0
+    run = subprocess.run(["make", "-s", "-C", str(slip), "run"], capture_output=True, text=True)
+    assert run.returncode == 0 and run.stdout.rstrip().endswith("pass"), run.stdout + run.stderr

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..controllers import Run
 from ..loop import road_table
+from ..model import n_state
 from ..lqr import LQRDesign, design_dlqr, design_lqr
 from ..problem import Problem
 from ..road import Road
@@ -32,11 +33,13 @@ def u_max(problem: Problem) -> np.ndarray:
 
 
 def lqr_step_function(problem: Problem, design: LQRDesign) -> ca.Function:
-    """``lqr_step(t, x[6]) -> u[2]``: the design's feedback at x_ref(t) (its speed), clipped at the bounds."""
+    """``lqr_step(t, x[nx]) -> u[2]``: the design's feedback at x_ref(t) (its speed), clipped at the bounds; nx the
+    plant's state size (6, or 7 with slip: x_ref then carries the rolling wheel's spin rate v / r)."""
     ctrl = design.controller()
     t = ca.SX.sym("t")
-    x = ca.SX.sym("x", 6)
-    u_raw = ctrl.fn(x, reference(t, float(design.speed)), ctrl.c)
+    nx = n_state(problem)
+    x = ca.SX.sym("x", nx)
+    u_raw = ctrl.fn(x, reference(t, float(design.speed), r=problem.vehicle.r if nx > 6 else None), ctrl.c)
     u = input_rule(problem)(u_raw, ca.DM.zeros(2), ca.DM.zeros(2), 0)[0]
     return ca.Function("lqr_step", [t, x], [u], ["t", "x"], ["u"])
 
