@@ -28,7 +28,7 @@ MAIN = {"simulate": cli_simulate.main, "lqr": cli_lqr.main, "linear": cli_linear
         "paper": cli_paper.main, "stability": cli_stability.main}
 PARSERS = {"simulate": cli_simulate._parser, "lqr": cli_lqr._parser, "linear": cli_linear._parser,
            "nmpc": cli_nmpc._parser, "paper": cli_paper.build_parser, "stability": cli_stability._parser}
-HEAVY = ("casadi", "scipy", "xarray", "dask")
+HEAVY = ("casadi", "scipy", "xarray", "dask", "control")
 
 
 class Reached(Exception):
@@ -211,6 +211,33 @@ def test_two_different_runs_never_share_a_name(no_work, monkeypatch, tmp_path):
         assert again == names[1]  # the same run, the same name
 
 
+def test_paper_runs_never_share_a_folder(monkeypatch, capsys, tmp_path):
+    """Cause: paper wrote its figures, REPORT.md and paper.json straight into --out, so a quick run overwrote a full
+    one, and a run of a copied problem the bundled one's. Each run now has a folder named by what was run."""
+    copy = _problem_file(tmp_path, "paper", "copy", lambda t: t.replace("c = 0.01 ", "c = 0.02 "))
+
+    def fake_run(problem, out, *, settings, seed, progress):
+        (out / "fig03_roads.png").write_text(f"{problem.source is not None} {settings.name} {seed}")
+        return {"counts": {"reproduced": 0, "differs": 0}, "files": ["fig03_roads.png"],
+                "numbers": {"problem": {"road_force": "vertical"},
+                            "cross_check": {"y_rms_m": 0.0, "road": "H", "speed_kmh": 30.0, "duration_s": 20.0}}}
+
+    monkeypatch.setattr(cli_paper, "run", fake_run)
+    folders = {}
+    for argv in ([], ["--quick"], ["--seed", "1"], ["--problem", copy], ["--quick", "--problem", copy]):
+        assert cli_paper.main(argv + ["--out", str(tmp_path / "o"), "--json"]) == 0
+        rec = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        folders[tuple(argv)] = Path(rec["folder"])
+        assert rec["files"] == [str(Path(rec["folder"]) / "fig03_roads.png")]
+    assert len(set(folders.values())) == len(folders), folders
+    assert all(f.parent == tmp_path / "o" for f in folders.values())
+    assert (folders[()] / "fig03_roads.png").read_text().endswith("full 0")  # not overwritten by the others
+    assert (folders[("--quick",)] / "fig03_roads.png").read_text().endswith("quick 0")
+    assert cli_paper.main(["--out", str(tmp_path / "o"), "--json"]) == 0  # the same run, the same folder
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["folder"] == str(folders[()])
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == sorted(f.name for f in folders.values())
+
+
 def test_export_c_keeps_the_users_files(no_work, capsys, tmp_path):
     """Cause: --export-c wrote into any folder. A folder with files of the user's own is refused, before the work;
     an earlier export (its README says so) and an empty folder are used."""
@@ -308,6 +335,8 @@ def _python(code: str, timeout=300):
 def test_help_and_bad_flags_do_not_import_the_numerics():
     """Cause: the command lines imported the whole package (casadi, scipy, xarray, dask) before reading a flag."""
     code = ("import sys\n"
+            "import segway_ocp.simulate, segway_ocp.lqr, segway_ocp.linear, segway_ocp.nmpc, segway_ocp.paper\n"
+            "import segway_ocp.stability  # what python -m segway_ocp.<job> imports before cli.<job>.main\n"
             "from segway_ocp.cli import simulate, lqr, linear, nmpc, paper, stability\n"
             "for m in (simulate, lqr, linear, nmpc, paper, stability):\n"
             "    try:\n"
@@ -336,8 +365,35 @@ def test_ctrl_c_while_starting_is_one_line_and_130(tmp_path):
             f"print(stability.main(['--classes', 'A', '--out', {str(tmp_path)!r}]))\n")
     r = _python(code)
     assert r.returncode == 0, r.stderr
-    assert r.stdout.split() == ["130", "130"], (r.stdout, r.stderr)
+    assert [x for x in r.stdout.splitlines() if not x.startswith(("simulate: ", "stability: "))] == ["130", "130"], \
+        (r.stdout, r.stderr)
     assert r.stderr.count("\n") == 2 and "Traceback" not in r.stderr and "interrupted" in r.stderr, r.stderr
+
+
+def test_a_job_says_what_it_runs_before_the_numerics_load(tmp_path):
+    """Cause: a job printed nothing until casadi, scipy and python-control had loaded and its checks (an LQR
+    design) had run: seconds of silence. Its first line now comes from the flags alone. Here casadi cannot be
+    imported at all (a Ctrl-C when it is asked for): every job has said what it runs before that."""
+    code = ("import sys\n"
+            "class Interrupt:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name == 'casadi':\n"
+            "            raise KeyboardInterrupt\n"
+            "sys.meta_path.insert(0, Interrupt())\n"
+            "from segway_ocp.cli import simulate, lqr, linear, nmpc, paper, stability\n"
+            f"out = ['--out', {str(tmp_path)!r}]\n"
+            "for m, argv in ((simulate, []), (lqr, ['--speed', '12']), (linear, []), (nmpc, ['--mode', 'converged']),\n"
+            "                (paper, ['--quick']), (stability, ['--classes', 'A']), (stability, ['--road', 'curb'])):\n"
+            "    print('exit', m.main(argv + out), flush=True)\n")
+    r = _python(code)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    jobs = ("simulate", "lqr", "linear", "nmpc", "paper", "stability", "stability")
+    assert len(lines) == 2 * len(jobs), r.stdout
+    for job, first, last in zip(jobs, lines[::2], lines[1::2]):
+        assert first.startswith(f"{job}: problem ") and last == "exit 130", (first, last)
+    assert "lqr: problem paper, road H, 12 km/h" in lines[2] and "mode converged" in lines[6], lines
+    assert "obstacle curb" in lines[12], lines
 
 
 def test_lazy_copies_of_library_constants_agree():
@@ -377,9 +433,111 @@ def test_the_summary_says_what_happened(capsys, tmp_path):
     assert lines and "\r" not in err and len(lines) <= 11, err
 
 
+def test_progress_is_lines_to_a_pipe_and_interrupted_starts_its_own_line(monkeypatch, capsys):
+    """Cause: progress was a tqdm bar or nothing: to a file or a pipe the sweeps and runs said nothing for minutes
+    (and tqdm, where it wrote there, piled up '\\r'); on a terminal "interrupted" followed the bar on its line.
+    Now a line per tenth (per stage for paper) to a pipe; on a terminal the message starts a line of its own."""
+    import io
+
+    from segway_ocp.cli import outputs
+
+    with cli_common.Progress(20.0) as bar:
+        for k in range(201):
+            bar.update(0.1 * k)
+    stages = cli_paper._Stages(True)
+    for name in cli_paper.STAGES:
+        stages.start(name)
+    stages.close()
+    err = capsys.readouterr().err
+    lines = err.splitlines()
+    assert "\r" not in err and len(lines) == 10 + len(cli_paper.STAGES), err
+    assert lines[0] == "progress: 2 of 20 simulated s (10 %)" and lines[9].endswith("(100 %)"), lines
+    assert lines[10] == "paper: stage 1 of 8: roads" and lines[-1] == "paper: stage 8 of 8: report", lines
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    def interrupted_on_a_terminal(work):
+        term = Terminal()
+        monkeypatch.setattr("sys.stderr", term)
+        failed = []
+        with outputs.guarded_run("job", failed):
+            work()
+        assert failed == [130]
+        return term.getvalue()
+
+    def run():
+        with cli_common.Progress(20.0) as bar:
+            bar.update(3.0)
+            raise KeyboardInterrupt
+
+    def paper_stage():
+        cli_paper._Stages(True).start("roads")
+        raise KeyboardInterrupt
+
+    for work in (run, paper_stage):
+        text = interrupted_on_a_terminal(work)
+        assert "\r" in text and text.endswith("\njob: interrupted\n"), repr(text)
+
+
 def test_nmpc_verdict_in_words():
     base = {"fell": False, "closed_loop_cost": 2.0, "max_abs_theta_deg": 3.0}
     assert cli_nmpc.verdict(base, dict(base, closed_loop_cost=4.0, max_abs_theta_deg=6.0)) == \
         "neither fell; closed-loop cost 0.5 x the DLQR's; max pitch 3 deg against 6 deg"
     assert cli_nmpc.verdict(base, dict(base, fell=True)).startswith("the NMPC kept the vehicle upright and the DLQR")
     assert cli_nmpc.verdict(dict(base, fell=True), base).startswith("the NMPC fell and the DLQR did not")
+
+
+def test_the_dlqr_wall_time_leaves_out_its_compile(monkeypatch):
+    """Cause: the DLQR beside the NMPC was timed with the build of its compiled loop (a gcc run the first time).
+    The build is made to take 1000 s of a fake clock: the run's wall time leaves it out, the set-up row has it."""
+    import time
+    from types import SimpleNamespace
+
+    import segway_ocp.simulate.runs as sim  # the module simulate() reads build_loop from
+    from segway_ocp import Road, load_problem
+    from segway_ocp.controllers import start_state
+    from segway_ocp.lqr import design_dlqr
+
+    real_clock, real_build, offset = time.perf_counter, sim.build_loop, [0.0]
+
+    def slow_build(*args, **kwargs):
+        offset[0] += 1000.0
+        return real_build(*args, **kwargs)
+
+    monkeypatch.setattr(time, "perf_counter", lambda: real_clock() + offset[0])
+    monkeypatch.setattr(sim, "build_loop", slow_build)
+    p, v = load_problem("paper"), 10 / 3.6
+    nm = SimpleNamespace(K=design_dlqr(p, 0.02, v).K, dt=0.02)
+    args = SimpleNamespace(duration=0.2, compute_delay=0, road="A", seed=0, speed=10.0)
+    rec = cli_nmpc._compare(p, Road.flat(30.0), nm, v, start_state(v, 0.05), args)
+    assert rec["setup_s"] >= 1000.0 > rec["wall_s"] >= 0.0
+
+
+@pytest.mark.skipif(__import__("shutil").which("gcc") is None or __import__("shutil").which("make") is None,
+                    reason="gcc and make build the export")
+def test_make_run_says_how_well_the_c_loop_agrees(tmp_path, capsys):
+    """Cause: ``make run`` wrote y.bin and said nothing; the user had to compare it with the run by hand. Now it
+    prints max |u_C - u_Python| against a stated tolerance, and fails beyond it (here: a recorded input moved)."""
+    import numpy as np
+
+    out = tmp_path / "c"
+    assert cli_lqr.main(["--problem", "transporter", "--road", "D", "--speed", "15", "--duration", "0.3",
+                         "--compute-delay", "1", "--export-c", str(out), "--out", str(tmp_path / "run"),
+                         "--json"]) == 0
+    capsys.readouterr()
+    run = subprocess.run(["make", "-s", "-C", str(out), "run"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "max |u_C - u_Python| = " in run.stdout and "over 300 samples" in run.stdout, run.stdout
+    assert "tolerance" in run.stdout and run.stdout.rstrip().endswith("pass"), run.stdout
+    ref = np.fromfile(out / "u_python.bin").reshape(-1, 2)
+    ref[100, 1] += 1.0
+    ref.tofile(out / "u_python.bin")
+    run = subprocess.run(["make", "-s", "-C", str(out), "run"], capture_output=True, text=True)
+    assert run.returncode != 0 and "FAIL" in run.stdout and "at sample 100" in run.stdout, run.stdout
+    slip = tmp_path / "slip"  # 7 states: the input follows the wheel's spin rate in y
+    assert cli_lqr.main(["--problem", "transporter_slip", "--road", "D", "--speed", "15", "--duration", "0.3",
+                         "--export-c", str(slip), "--out", str(tmp_path / "run"), "--json"]) == 0
+    run = subprocess.run(["make", "-s", "-C", str(slip), "run"], capture_output=True, text=True)
+    assert run.returncode == 0 and run.stdout.rstrip().endswith("pass"), run.stdout + run.stderr

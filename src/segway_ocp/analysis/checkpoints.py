@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import shutil
 import time
 from pathlib import Path
 
@@ -40,7 +41,7 @@ __all__ = ["FORMAT", "ENGINE", "code_digest", "cell_path", "write_netcdf_atomic"
            "clean_stale_temporaries", "load_map"]
 
 #: version of the cell layout; part of the key
-FORMAT = 2
+FORMAT = 3  # 3: the records' run_status and solver figures
 #: the NetCDF engine (NetCDF4 through h5py, a dependency)
 ENGINE = "h5netcdf"
 #: age after which a temporary file of another host counts as abandoned [s]
@@ -109,7 +110,8 @@ def remove_own_temporaries(folder) -> list[Path]:
 
 
 def clean_stale_temporaries(folder) -> list[Path]:
-    """Remove the temporary files of ``write_netcdf_atomic`` left in ``folder`` by killed processes.
+    """Remove the temporary files of ``write_netcdf_atomic`` (and the temporary folders of a staged run, the
+    paper's) left in ``folder`` by killed processes.
 
     A file of this host is stale when its process no longer runs; one of another host when it is older than
     ``STALE_AFTER_S``. Live writers' files are left alone. Returns the removed paths.
@@ -130,6 +132,9 @@ def clean_stale_temporaries(folder) -> list[Path]:
                 stale = time.time() - f.stat().st_mtime > STALE_AFTER_S
             if stale and f.is_file():
                 f.unlink()
+                removed.append(f)
+            elif stale and f.is_dir() and not f.is_symlink():
+                shutil.rmtree(f)
                 removed.append(f)
         except OSError:  # gone meanwhile, or not ours to remove
             continue

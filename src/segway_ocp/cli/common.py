@@ -21,15 +21,13 @@ Every job's ``main`` follows the same steps::
 from __future__ import annotations
 
 import argparse
-import contextlib
 import functools
 import math
 import os
 import re
-import signal
 import sys
-import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,17 +35,21 @@ from ..registry import CONTROLLERS as _REGISTRY
 from ..problem import ProblemError, load_problem
 from . import flags as _flags
 from .flags import EXIT_INTERRUPTED, EXIT_USAGE, MAX_SEED, ArgParser, Limits, UsageError, fail, refuse_unused
-from .outputs import (NAME_ROOM, PRESENTATION_FLAGS, Written, exact_text, guarded_run, noted_interrupts,
-                      os_error_text, path_limits, quiet_finalizers, run_identity, running, written)
+from .outputs import (NAME_ROOM, exact_text, guarded_run, noted_interrupts, path_limits, print_interrupted,
+                      quiet_finalizers, run_identity, running, written)
+
+if TYPE_CHECKING:
+    from ..road import Road
 
 # casadi, scipy, matplotlib and the model are imported inside the functions that need them, so that --help and
 # a bad flag answer at once (the imports take seconds)
 
-__all__ = ["UsageError", "ArgParser", "add_common", "parse", "fail", "resolve_problem_and_road", "make_road",
+__all__ = ["UsageError", "ArgParser", "add_common", "parse", "announce", "run_line", "sweep_line", "fail", "resolve_problem_and_road", "make_road",
            "add_dt", "check_dt", "check_theta0", "check_run_length", "check_out", "initial_state",
            "make_controller", "Progress", "output_stem", "job_main", "finish", "print_table",
            "print_json", "status_line", "CONTROLLERS", "DEFAULT_CONTROLLER", "MAX_ROAD_LENGTH", "EXIT_USAGE",
-           "EXIT_INTERRUPTED", "noted_interrupts"]
+           "EXIT_INTERRUPTED", "noted_interrupts", "print_interrupted", "quiet_finalizers", "refuse_unused", "written",
+           "guarded_run", "exact_text", "Limits", "MAX_SEED", "SEED_LIMITS", "SPEED_LIMITS", "THETA0_LIMITS"]
 
 #: names accepted by ``--controller`` of simulate: the registry's static laws
 CONTROLLERS = tuple(name for name, entry in _REGISTRY.items() if entry.shared)
@@ -97,14 +99,43 @@ def work_starts() -> None:
         written().note_interrupts()
 
 
-def parse_checked(parser: argparse.ArgumentParser, argv, check):
-    """Parse ``argv`` and run ``check(args)`` (the flags' checks, before any work).
+def announce(args, text: str) -> None:
+    """The job's first line of output: what is being run, on stdout, as soon as the flags are read (before
+    casadi, scipy and python-control load and before the checks that need them), so that a job answers at once.
+    Not with ``--json`` (its standard output is the record)."""
+    if not getattr(args, "json", False):
+        print(text, flush=True)
+
+
+def run_line(job: str, args, **more) -> str:
+    """``announce``'s text for a closed-loop job: ``<job>: problem P, road R, V km/h, D s, seed S, theta0 T deg``
+    from the common flags [km/h, s, deg] (as given), then ``more`` as ``key value`` (None left out)."""
+    parts = [f"problem {args.problem}", f"road {args.road}", f"{exact_text(args.speed)} km/h",
+             f"{exact_text(args.duration)} s", f"seed {args.seed}", f"theta0 {exact_text(args.theta0)} deg"]
+    parts += [f"{k.replace('_', ' ')} {v}" for k, v in more.items() if v is not None]
+    return f"{job}: " + ", ".join(parts)
+
+
+def sweep_line(args) -> str:
+    """``announce``'s text for the stability job, from its flags as given (before the analysis is imported)."""
+    head = f"stability: problem {args.problem}, controller {args.controller}"
+    if args.road is not None:
+        return f"{head}, obstacle {args.road}, speeds {args.speeds or 'default'} km/h"
+    return (f"{head}, classes {args.classes or 'all'}, speeds {args.speeds or '5:40:5'} km/h, {args.seeds} seeds x "
+            f"{exact_text(args.duration)} s")
+
+
+def parse_checked(parser: argparse.ArgumentParser, argv, check, header=None):
+    """Parse ``argv``, print ``header(args)`` (``announce``: the first line, before the heavy imports) and run
+    ``check(args)`` (the flags' checks, before any work).
 
     Returns ``(args, check(args))``, or ``(None, 2)`` after printing the one-line error of a bad flag.
     """
     args = parse(parser, argv)
     if args is None:
         return None, EXIT_USAGE
+    if header is not None:
+        announce(args, header(args))
     try:
         checked = check(args)
     except UsageError as exc:
@@ -284,33 +315,45 @@ def make_controller(name: str, problem, speed: float, dt: float | None = None):
 
 
 class Progress:
-    """A tqdm bar over simulated seconds, shown on a terminal and silent otherwise."""
+    """Progress over simulated seconds on stderr: a tqdm bar on a terminal; to a file or a pipe one line per tenth
+    of the total (``progress: 4 of 20 simulated s (20 %)``, no '\\r'); nothing when disabled (``--json``)."""
 
     def __init__(self, total: float, *, enabled: bool = True, desc: str = "simulated s"):
         self.total = float(total)
-        self.enabled = enabled and sys.stderr.isatty()
+        self.enabled = enabled
         self.bar = None
         self.desc = desc
         self.last = 0.0
+        self.tenths = 0  # tenths of the total reported as lines
 
     def __enter__(self):
-        if self.enabled:
+        if self.enabled and sys.stderr.isatty():
             from tqdm import tqdm
 
             self.bar = tqdm(total=self.total, desc=self.desc, unit="s", leave=False,
                             bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+            written().midline = True  # the bar's line is open: a message starts a new one
         return self
 
     def update(self, t: float) -> None:
-        """Advance the bar to simulated time ``t`` [s]."""
+        """Advance to simulated time ``t`` [s]."""
+        t = min(float(t), self.total)
         if self.bar is not None:
-            t = min(float(t), self.total)
             self.bar.update(t - self.last)
             self.last = t
+        elif self.enabled and self.total > 0 and math.isfinite(t):
+            tenths = min(10, int(10.0 * t / self.total + 1e-9))
+            if tenths > self.tenths:
+                self.tenths = tenths
+                print(f"progress: {t:.4g} of {self.total:.4g} {self.desc} ({10 * tenths} %)", file=sys.stderr,
+                      flush=True)
 
     def __exit__(self, *exc):
         if self.bar is not None:
             self.bar.close()
+            self.bar = None
+            if exc[0] is None:  # closed in the normal way (leave=False): the bar's line is cleared
+                written().midline = False
         return False
 
 
@@ -436,7 +479,8 @@ def finish(res, stem: Path, args, *, title: str, record_overrides: dict | None =
     if rec.get("compiled") is False and res.stats.get("jit_requested"):
         _say(args, "warning: the JIT build failed; the run used CasADi's virtual machine (5-10x slower)")
     if not args.json:
-        rows = [("fell", rec["fell"]), ("t_end [s]", rec["t_end_s"]),
+        rows = [("status", rec["status"]), ("success", rec["success"]), ("fell", rec["fell"]),
+                ("t_end [s]", rec["t_end_s"]),
                 ("max |theta| [deg]", rec["max_abs_theta_deg"]), ("rms theta [deg]", rec["rms_theta_deg"]),
                 ("speed rms error [km/h]", rec["speed_rms_error_kmh"]), ("max |tau| [N m]", rec["max_abs_tau"]),
                 ("max |tau_w| [N m]", rec["max_abs_tau_w"]), ("saturated fraction", rec["saturated_fraction"]),

@@ -80,7 +80,8 @@ def _check(args):
 @cli.job_main(PROG)
 def main(argv=None) -> int:
     """Parse ``argv``, design, simulate, save and print the design and the run's summary; exit status."""
-    args, checked = cli.parse_checked(_parser(), argv, _check)
+    args, checked = cli.parse_checked(_parser(), argv, _check, header=lambda a: cli.run_line(
+        "lqr", a, design=a.design, dt=f"{cli.exact_text(a.dt)} s"))
     if args is None:
         return checked
     problem, road_cls, road, out, stem = checked
@@ -109,6 +110,7 @@ def main(argv=None) -> int:
     if args.animate is not None:
         overrides["animation"] = str(write_animation(res, args, stem, problem=problem, road=road, title=title))
     if args.export_c is not None:
-        overrides["export_c"] = str(export_lqr_from_args(args, problem, road, d, x0=cli.initial_state(args)))
+        overrides["export_c"] = str(export_lqr_from_args(args, problem, road, d, x0=cli.initial_state(args),
+                                                         res=res))
     cli.finish(res, stem, args, title=title, record_overrides=overrides)
     return 0
