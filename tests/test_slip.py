@@ -218,7 +218,7 @@ def test_an_lqr_of_the_rolling_model_reads_the_first_six_states_of_a_slip_plant(
     assert a.success and c.success and np.max(np.abs(c.x[2])) < 0.1
 
 
-@pytest.mark.parametrize("controller", ["lqr", "nmpc"])
+@pytest.mark.parametrize("controller", ["lqr", pytest.param("nmpc", marks=pytest.mark.slow)])
 def test_a_map_on_the_slip_plant_equals_its_runs(controller):
     """A stability map on the slip plant (7 states; the NMPC predicts with the rolling wheel) runs every cell, and
     (LQR) its peak pitches differ from the rolling plant's map: the map's plant is the slip plant."""
