@@ -5,20 +5,11 @@ from there on first use, so ``python -m segway_ocp.linear --help`` and a bad fla
 python-control. The command line is ``segway_ocp.cli.linear`` (``python -m segway_ocp.linear``).
 """
 
+from .._lazy import lazy_getattr
+
 __all__ = ["Linearization", "Mode", "linearize", "natural_modes", "closed_loop_modes", "critical_speed",
            "excitation_band", "seed_claim", "controllability", "report", "markdown", "SEED_CRITICAL_SPEED",
            "COORDINATES"]
 
 
-def __getattr__(name):
-    """The package's names, imported from ``linear.analysis`` on first use (a submodule reached as an attribute too)."""
-    import importlib
-
-    if name in __all__:
-        value = getattr(importlib.import_module(".analysis", __name__), name)
-        globals()[name] = value
-        return value
-    try:
-        return importlib.import_module(f".{name}", __name__)
-    except ModuleNotFoundError:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+__getattr__ = lazy_getattr(__name__, dict.fromkeys(__all__, 'analysis'), globals())

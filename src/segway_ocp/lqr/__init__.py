@@ -5,19 +5,10 @@ from there on first use, so ``python -m segway_ocp.lqr --help`` and a bad flag i
 python-control. The command line is ``segway_ocp.cli.lqr`` (``python -m segway_ocp.lqr``).
 """
 
+from .._lazy import lazy_getattr
+
 __all__ = ["LQRDesign", "LoopMargin", "design_lqr", "design_dlqr", "lqr_controller", "lqr_gain", "dlqr_gain",
            "riccati_residual", "GAIN_MARGIN_RTOL"]
 
 
-def __getattr__(name):
-    """The package's names, imported from ``lqr.design`` on first use (a submodule reached as an attribute too)."""
-    import importlib
-
-    if name in __all__:
-        value = getattr(importlib.import_module(".design", __name__), name)
-        globals()[name] = value
-        return value
-    try:
-        return importlib.import_module(f".{name}", __name__)
-    except ModuleNotFoundError:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+__getattr__ = lazy_getattr(__name__, dict.fromkeys(__all__, 'design'), globals())

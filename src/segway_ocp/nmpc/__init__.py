@@ -18,6 +18,8 @@ SI units inside, km/h on the command line).
 The command line is ``segway_ocp.cli.nmpc`` (``python -m segway_ocp.nmpc``).
 """
 
+from .._lazy import lazy_getattr
+
 __all__ = ["MODES", "NMPC", "NMPCOptions", "build_nmpc", "run_nmpc", "closed_loop_cost", "quality_metrics",
            "dlqr", "stage_functions", "stage_cost", "SolveStatus", "Fallback", "cache_dir", "FunctionSolve",
            "DEFAULT_N_SUB", "nmpc_loop", "nmpc_controller"]
@@ -29,19 +31,11 @@ _LAZY = {"NMPC": "build", "FunctionSolve": "build", "build_nmpc": "build", "cach
          "dlqr": "ocp", "stage_cost": "ocp", "stage_functions": "ocp", "Fallback": "status", "SolveStatus": "status"}
 
 
+_lazy = lazy_getattr(__name__, _LAZY, globals())
+
+
 def __getattr__(name):
-    """The package's names, imported from their modules on first use."""
-    import importlib
-
+    """The package's names, imported from their modules on first use (``DEFAULT_N_SUB``: NMPCOptions' default)."""
     if name == "DEFAULT_N_SUB":
-        return importlib.import_module(".ocp", __name__).NMPCOptions().n_sub
-    if name in _LAZY:
-        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    try:  # a submodule (``nmpc.build``, ...) reached as an attribute before its import
-        import importlib
-
-        return importlib.import_module(f".{name}", __name__)
-    except ModuleNotFoundError:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+        return _lazy("NMPCOptions")().n_sub
+    return _lazy(name)

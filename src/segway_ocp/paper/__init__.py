@@ -9,6 +9,8 @@ Figures are drawn by ``segway_ocp.plots.paper``; the job (``python -m segway_ocp
 --quick --seed --json``) is ``segway_ocp.cli.paper.main``, which writes everything into ``--out``.
 """
 
+from .._lazy import lazy_getattr
+
 __all__ = ["SEED", "CITATION", "DOI", "Settings", "FULL", "QUICK", "collect_numbers", "Check", "CHECKS",
            "evaluate", "markdown"]
 
@@ -18,17 +20,4 @@ _LAZY = {"CHECKS": "claims", "Check": "claims", "evaluate": "claims", "FULL": "c
          "DOI": "seed", "SEED": "seed"}
 
 
-def __getattr__(name):
-    """The package's names, imported from their modules on first use."""
-    if name in _LAZY:
-        import importlib
-
-        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    try:  # a submodule (``nmpc.build``, ...) reached as an attribute before its import
-        import importlib
-
-        return importlib.import_module(f".{name}", __name__)
-    except ModuleNotFoundError:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+__getattr__ = lazy_getattr(__name__, _LAZY, globals())
