@@ -541,3 +541,40 @@ def test_make_run_says_how_well_the_c_loop_agrees(tmp_path, capsys):
                          "--export-c", str(slip), "--out", str(tmp_path / "run"), "--json"]) == 0
     run = subprocess.run(["make", "-s", "-C", str(slip), "run"], capture_output=True, text=True)
     assert run.returncode == 0 and run.stdout.rstrip().endswith("pass"), run.stdout + run.stderr
+
+
+def test_a_folder_made_by_a_check_goes_when_a_later_check_fails(tmp_path, capsys, no_work, monkeypatch):
+    """--out is created by its check; a flag refused after it (an --animate path under a file, an --export-c
+    naming a file) leaves no new folder behind, and an existing --out stays."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "f").write_text("")
+    _refused("simulate", ["--animate", "f/x.gif", "--out", "new/s"], capsys, "--animate")
+    _refused("lqr", ["--export-c", "f", "--out", "new/l"], capsys, "--export-c")
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "keep").mkdir()
+    _refused("lqr", ["--export-c", "f", "--out", "keep"], capsys, "--export-c")
+    assert (tmp_path / "keep").is_dir()
+
+
+def test_paper_refuses_a_vehicle_outside_the_seed_model(tmp_path, capsys, no_work):
+    """The seed's analyses are defined on its rolling wheel without a motor envelope: a slip or motor problem is
+    one line before the work (it crashed a minute in)."""
+    _refused("paper", ["--problem", "transporter_slip", "--quick", "--out", str(tmp_path)], capsys, "slip")
+    text = (ROOT / "problems" / "transporter.toml").read_text()
+    path = tmp_path / "m.toml"
+    path.write_text(text + "\n[motor]\nstall_torque = 200.0\nno_load_speed = 32.0\n")
+    _refused("paper", ["--problem", str(path), "--quick", "--out", str(tmp_path)], capsys, "[motor]")
+
+
+def test_stability_default_settle_fits_a_short_duration(capsys, no_work):
+    """--duration 2 is allowed (1-3600 s): the default settle time is at most duration - 1; one given is checked."""
+    with pytest.raises(Reached):
+        MAIN["stability"](["--duration", "2", "--classes", "A", "--speeds", "5", "--seeds", "1"])
+    _refused("stability", ["--duration", "2", "--settle", "3"], capsys, "--settle")
+
+
+def test_linear_report_of_a_slip_vehicle_names_its_seven_states(tmp_path, capsys):
+    """The report of a 7-state (slip) vehicle says so: its operating point, 'of 7', and that A depends on v."""
+    assert MAIN["linear"](["--problem", "transporter_slip", "--speed", "15", "--out", str(tmp_path)]) == 0
+    md = next(tmp_path.glob("*.md")).read_text()
+    assert "[0, 0, 0, v, 0, 0, v / r]" in md and " of 7;" in md and "A depends on v" in md

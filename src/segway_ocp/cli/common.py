@@ -139,6 +139,7 @@ def parse_checked(parser: argparse.ArgumentParser, argv, check, header=None):
     try:
         checked = check(args)
     except UsageError as exc:
+        written().remove()  # a folder a check created (--out) goes again when a later check fails
         return None, fail(parser, exc)
     work_starts()
     return args, checked
@@ -375,10 +376,16 @@ def check_out(args, job: str) -> Path:
     if p.exists() and not p.is_dir():
         raise UsageError(f"{flag} is not allowed; it exists and is not a folder (expected a folder to write "
                          "results into)")
+    top = p
+    while not top.parent.exists() and top.parent != top:
+        top = top.parent
     try:
+        created = not p.exists()
         p.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UsageError(f"{flag} is not allowed; it cannot be created ({exc.strerror or exc})") from None
+    if created:
+        written().made_chain(top, p)
     if not os.access(p, os.W_OK | os.X_OK):
         raise UsageError(f"{flag} is not allowed; the folder is not writable")
     written().folder(p)

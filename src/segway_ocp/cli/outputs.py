@@ -86,6 +86,7 @@ class Written:
         self.folders: dict[Path, dict] = {}
         self.paths: dict[Path, tuple | None] = {}
         self.new_dirs: list[Path] = []
+        self.made: list[tuple[Path, Path]] = []  # (top, leaf) of folder chains this run created: removed if empty
         self.stack = contextlib.ExitStack()  # closed when the run ends
         self.noting = False
         self.midline = False  # a progress line on the terminal is not finished: a message starts a new one
@@ -130,6 +131,22 @@ class Written:
         else:
             self.folder(Path(path))
 
+    def made_chain(self, top: Path, leaf: Path) -> None:
+        """The folders from ``top`` down to ``leaf`` were created by this run (``--out``): each is removed on a
+        failure when it is left empty."""
+        self.made.append((Path(top), Path(leaf)))
+
+    def _remove_empty_chains(self, gone: list) -> None:
+        for top, leaf in self.made:
+            d = leaf
+            while True:
+                with contextlib.suppress(OSError):
+                    d.rmdir()  # only an empty folder goes
+                    gone.append(d)
+                if d == top or d == d.parent:
+                    break
+                d = d.parent
+
     def remove(self) -> list[Path]:
         """Remove what the run wrote; returns the removed paths (best effort: errors are ignored)."""
         gone = []
@@ -147,6 +164,7 @@ class Written:
             if d.is_dir():
                 shutil.rmtree(d, ignore_errors=True)
                 gone.append(d)
+        self._remove_empty_chains(gone)
         return gone
 
 

@@ -214,6 +214,10 @@ def _check(args):
     from ..paper import compute
 
     problem = cli.problem_from_args(args)
+    if problem.contact.slip or problem.motor is not None:  # the seed's analyses: a rolling wheel, no envelope
+        what = "traction = 'slip'" if problem.contact.slip else "a [motor] envelope"
+        raise cli.UsageError(f"--problem {args.problem}: has {what}; the seed paper's analyses are defined on its "
+                             "rolling-wheel model without a motor envelope (use --problem paper or transporter)")
     c = compute.CROSS_CHECK
     try:  # the lqr cross-check drives on one of the problem's classes: said now, not after a minute of work
         _cross_check_road(problem, args.seed)

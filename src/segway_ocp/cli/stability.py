@@ -161,8 +161,9 @@ def _parser():
                              "(default 0.001)")
     parser.add_argument("--theta0", type=float, default=None, limits=cli.THETA0_LIMITS,
                         help="initial pitch [deg] (default 5 for the ISO maps, 0 with --road)")
-    parser.add_argument("--settle", type=float, default=3.0, limits=cli.Limits(0, 3600, unit="s"),
-                        help="start of each run left out of the comfort measures [s] (default 3)")
+    parser.add_argument("--settle", type=float, default=None, limits=cli.Limits(0, 3600, unit="s"),
+                        help="start of each run left out of the comfort measures [s] (default 3, at most "
+                             "duration - 1)")
     parser.add_argument("--threshold", type=float, default=0.05, limits=cli.Limits(0, 1, open_hi=True),
                         help="P(fall) above which a speed is critical (default 0.05)")
     parser.add_argument("--scheduler", default=None,
@@ -216,7 +217,8 @@ def _spec_from_args(args):
     try:
         spec = SweepSpec(problem=problem, controller=args.controllers[0], classes=classes, speeds_kmh=speeds,
                          seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
-                         duration=args.duration, dt=args.dt, theta0_deg=5.0 if args.theta0 is None else args.theta0, settle_s=args.settle,
+                         duration=args.duration, dt=args.dt, theta0_deg=5.0 if args.theta0 is None else args.theta0,
+                         settle_s=min(3.0, args.duration - 1.0) if args.settle is None else args.settle,
                          threshold=args.threshold)
         compare_specs(spec, args.controllers)  # every controller's spec is valid before any work
     except ValueError as exc:

@@ -438,13 +438,18 @@ def markdown(problem: Problem, lin: Linearization, design=None) -> str:
     claim = seed_claim(problem)
     pitch = [md for md in lin.modes if md.label == "theta"]
     vert = [md for md in lin.modes if md.label == "y"]
+    n = lin.A.shape[0]
+    slip = n == 7
+    x_op = "[0, 0, 0, v, 0, 0, v / r]" if slip else "[0, 0, 0, v, 0, 0]"
+    speed_note = ("With slip A depends on v (the friction's stiffness C_kappa F_c / max(|v|, v_low)): the slip "
+                  "mode is fastest at rest." if slip else "A and B do not depend on v; only E does.")
     lines = [f"# Linear analysis: problem `{problem.name}`", "",
-             f"Upright operating point x_op = [0, 0, 0, v, 0, 0], v = {lin.speed:.4g} m/s "
+             f"Upright operating point x_op = {x_op}, v = {lin.speed:.4g} m/s "
              f"({3.6 * lin.speed:.4g} km/h), u_op = 0, flat road, {lin.contact} contact "
-             f"(equilibrium residual {lin.residual:.2g}). A and B do not depend on v; only E does.", "",
+             f"(equilibrium residual {lin.residual:.2g}). {speed_note}", "",
              "## Eigenvalues of A [1/s]", "",
              ", ".join(_c(z) for z in lin.eigenvalues), "",
-             f"Controllability rank {lin.controllable_rank} of 6; uncontrollable: "
+             f"Controllability rank {lin.controllable_rank} of {n}; uncontrollable: "
              f"{', '.join(lin.uncontrollable_states) or 'none'} (the y-theta coupling vanishes at theta = 0); "
              f"stabilisable: {'yes' if lin.stabilizable else 'no'}.", "",
              "## Natural modes, det(K - w^2 M) = 0, and critical speeds v_cri = |w| / (2 pi n0), "
