@@ -63,7 +63,7 @@ def test_caches_are_named_listed_and_cleared(cache):
 
 
 def test_the_package_caches_are_all_registered():
-    import segway_ocp.nmpc  # noqa: F401 - imports the modules that hold caches
+    import segway_ocp.nmpc.build  # noqa: F401 - imports the modules that hold caches (the package loads lazily)
     import segway_ocp.analysis.stability  # noqa: F401
 
     names = set(segway_ocp.caches())
@@ -202,7 +202,7 @@ def test_ctrl_c_during_a_jobs_compile_exits_130_in_one_line(cache, tmp_path, mon
     assert main(argv) == 130
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.strip().endswith("interrupted") and "Traceback" not in err
-    assert not list(cache.glob("*.so")) and not list((tmp_path / "out").iterdir())
+    assert not list(cache.glob("*.so")) and not (tmp_path / "out").exists()  # the folder it made went too
 
 
 def test_a_function_without_c_code_runs_on_the_vm():

@@ -162,8 +162,7 @@ def _parser():
     parser.add_argument("--theta0", type=float, default=None, limits=cli.THETA0_LIMITS,
                         help="initial pitch [deg] (default 5 for the ISO maps, 0 with --road)")
     parser.add_argument("--settle", type=float, default=None, limits=cli.Limits(0, 3600, unit="s"),
-                        help="start of each run left out of the comfort measures [s] (default 3, at most "
-                             "duration - 1)")
+                        help="start of each run left out of the comfort measures [s] (default min(3, duration - 1))")
     parser.add_argument("--threshold", type=float, default=0.05, limits=cli.Limits(0, 1, open_hi=True),
                         help="P(fall) above which a speed is critical (default 0.05)")
     parser.add_argument("--scheduler", default=None,
