@@ -578,3 +578,17 @@ def test_linear_report_of_a_slip_vehicle_names_its_seven_states(tmp_path, capsys
     assert MAIN["linear"](["--problem", "transporter_slip", "--speed", "15", "--out", str(tmp_path)]) == 0
     md = next(tmp_path.glob("*.md")).read_text()
     assert "[0, 0, 0, v, 0, 0, v / r]" in md and " of 7;" in md and "A depends on v" in md
+
+
+@pytest.mark.parametrize("field, key", [("traction", "contact.traction"), ("motor", "motor.no_load_speed")])
+def test_a_bad_slip_or_motor_field_is_one_line_before_the_work(tmp_path, capsys, no_work, field, key):
+    """The grip and motor fields of a problem file (issue 19) are refused by every job in one line."""
+    text = (ROOT / "problems" / "transporter.toml").read_text()
+    if field == "traction":
+        text = text.replace('road_force = "gradient"', 'road_force = "gradient"\ntraction = "grip"')
+    else:
+        text += "\n[motor]\nstall_torque = 200.0\n"
+    path = tmp_path / "p.toml"
+    path.write_text(text)
+    for job in ("simulate", "lqr", "linear"):
+        _refused(job, ["--problem", str(path), "--out", str(tmp_path / "o")], capsys, key)

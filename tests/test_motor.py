@@ -64,6 +64,9 @@ def test_motor_table_is_checked(tmp_path):
     path.write_text(text + "\n[motor]\nstall_torque = -1.0\nno_load_speed = 35.0\n")
     with pytest.raises(ProblemError, match="motor.stall_torque"):
         load_problem(path)
+    path.write_text(text + "\n[motor]\nstall_torque = 180.0\nno_load_speed = nan\n")
+    with pytest.raises(ProblemError, match="motor.no_load_speed"):
+        load_problem(path)
     path.write_text(text + "\n[motor]\nstall_torque = 180.0\n")
     with pytest.raises(ProblemError, match="motor.no_load_speed"):
         load_problem(path)

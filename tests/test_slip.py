@@ -83,7 +83,8 @@ def test_problem_file_keys_of_the_slip_law(tmp_path):
     p = load_problem(path)
     assert p.contact.slip and p.contact.mu == 0.5 and n_state(p) == 7 and params(p).size == 11
     for bad, key in (('traction = "grip"', "contact.traction"), ('traction = "slip"\nmu = 0', "contact.mu"),
-                     ('traction = "slip"\nv_low = -1', "contact.v_low")):
+                     ('traction = "slip"\nv_low = -1', "contact.v_low"),
+                     ('traction = "slip"\nslip_stiffness = 1e6', "contact.slip_stiffness")):
         path.write_text(text.replace('road_force = "gradient"', f'road_force = "gradient"\n{bad}'))
         with pytest.raises(ProblemError, match=key):
             load_problem(path)
