@@ -53,8 +53,8 @@ from .assemble import assemble, run_config, scaled_road, tyre_force
 
 __all__ = ["LoopController", "Loop", "LoopBatch", "build_loop", "reference", "THETA", "COMMON_OUTPUTS",
            "STEP_INPUTS", "STEP_OUTPUTS", "PLANT_OUTPUTS", "DIVERGENCE_BOUND", "STOPPED", "S_BASE", "NX", "NU",
-           "assemble", "run_config", "scaled_road", "samples_of", "s_base", "plant_start", "input_rule", "guard_rule",
-           "plant_steps",
+           "assemble", "run_config", "scaled_road", "samples_of", "s_base", "plant_start", "reference_radius", "input_rule",
+           "guard_rule", "plant_steps",
            "tyre_force"]
 
 THETA = ("v", "s0", "scale", "road", "preview", "delay")  #: the run's parameters before the controller's c
@@ -76,6 +76,12 @@ def reference(t, v, s0=0.0, r=None):
     if r is not None:
         return ca.vertcat(s0 + v * t, 0, 0, v, 0, 0, v * (1 / r))
     return ca.vertcat(s0 + v * t, 0, 0, v, 0, 0)
+
+
+def reference_radius(problem: Problem):
+    """The wheel radius [m] ``reference`` takes for ``problem``'s plant: r with slip (x_ref holds the rolling wheel's
+    spin rate v / r), None for the rolling 6-state plant."""
+    return problem.vehicle.r if problem.contact.slip else None
 
 
 def s_base(nx: int) -> int:
@@ -233,7 +239,7 @@ def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: in
     s, k, w = ca.MX.sym("s", sb + nz), ca.MX.sym("k"), ca.MX.sym("w", 3)
     th, T, G = ca.MX.sym("theta", len(THETA) + max(1, nc)), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
     x, alive, u_last, u_pend, z = s[:nx], s[nx], s[nx + 1:nx + 3], s[nx + 3:nx + 5], s[sb:]
-    xref = reference(k * h, th[0], th[1], problem.vehicle.r if nx == 7 else None)
+    xref = reference(k * h, th[0], th[1], reference_radius(problem))
     step = ctrl.step(cap)
     nxc = step.size1_in(1)  # a controller of the rolling model (6) reads the first six: their meaning is the same
     if nxc not in (6, nx):

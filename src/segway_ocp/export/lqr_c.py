@@ -19,7 +19,7 @@ from ..model import n_state
 from ..lqr import LQRDesign, design_dlqr, design_lqr
 from ..problem import Problem
 from ..road import Road
-from ..sample import build_loop, input_rule, reference
+from ..sample import build_loop, input_rule, reference, reference_radius
 from .codegen import ExportMeta, export_c
 
 __all__ = ["export_lqr", "lqr_step_function", "u_max"]
@@ -39,7 +39,7 @@ def lqr_step_function(problem: Problem, design: LQRDesign) -> ca.Function:
     t = ca.SX.sym("t")
     nx = n_state(problem)
     x = ca.SX.sym("x", nx)
-    u_raw = ctrl.fn(x, reference(t, float(design.speed), r=problem.vehicle.r if nx > 6 else None), ctrl.c)
+    u_raw = ctrl.fn(x, reference(t, float(design.speed), r=reference_radius(problem)), ctrl.c)
     u = input_rule(problem)(u_raw, ca.DM.zeros(2), ca.DM.zeros(2), 0, x)[0]
     return ca.Function("lqr_step", [t, x], [u], ["t", "x"], ["u"])
 

@@ -49,7 +49,7 @@ from ..results import RunStatus, SimResult
 from ..road import Road
 from ..model import n_state
 from ..sample import NX, NU, THETA, LoopBatch, assemble, build_loop, guard_rule, input_rule, plant_start, \
-    plant_steps, reference, samples_of, tyre_force
+    plant_steps, reference, reference_radius, samples_of, tyre_force
 
 __all__ = ["simulate", "simulate_batch", "batch_runs", "plant_step", "check_run_length", "INTEGRATORS",
            "MAX_SAMPLES", "MAX_STEPS", "EVENT_CAP"]
@@ -199,7 +199,7 @@ def _run_cvodes(loop, road: Road, tab, run: Run, n: int, rtol, atol, progress, i
     step_fn = loop.controller.step(tab.capacity)
     step, nxc, nx = dense_call(step_fn), step_fn.size1_in(1), loop.nx
     rule, guard = dense_call(input_rule(problem)), dense_call(guard_rule(loop.fall, nx))
-    r_w = problem.vehicle.r if nx > NX else None
+    r_w = reference_radius(problem)
     force = tyre_force(problem, loop.contact, loop.smoothing)
     ctrl = loop.controller
     th = np.zeros(loop.sample.size1_in(3))
