@@ -44,7 +44,8 @@ def no_work(monkeypatch):
     """Every job's work replaced by ``Reached`` (the checks before it run for real)."""
     for module, name in ((cli_simulate, "simulate"), (cli_lqr, "design_lqr"), (cli_lqr, "design_dlqr"),
                          (cli_linear, "linearize"), (cli_nmpc, "_run"), (cli_paper, "run"), (cli_stability, "_run"),
-                         (cli_stability, "_compare_main"), (cli_stability, "_obstacle_main")):
+                         (cli_stability, "_compare_main"), (cli_stability, "_obstacle_main"),
+                         (cli_stability, "_vary_main")):
         monkeypatch.setattr(module, name, _reached)
 
 

@@ -73,6 +73,9 @@ class Run:
     start : ndarray or None
         Another start state (6,) [SI] than ``start_state(speed, theta0)`` ((7,) on a slip plant; 6 entries there
         start the wheel rolling without slip).
+    plant : ndarray or None
+        This run's plant parameters (``model.params`` order, SI); None: the problem's. Only a loop built with
+        ``plant_parameters`` takes them (``sample.build_loop``).
     """
 
     speed: float
@@ -82,6 +85,7 @@ class Run:
     c: np.ndarray | None = None
     config: dict = field(default_factory=dict)
     start: np.ndarray | None = None
+    plant: np.ndarray | None = None
 
     def __post_init__(self):
         for name in ("speed", "theta0", "scale"):

@@ -112,23 +112,26 @@ def spline(c, t, ds, a):
 # ----------------------------------------------------------------------------------------------------------------
 # plant: RK4 steps on the switching contact, the road read from the table
 
-def stages(problem: Problem, dt: float, contact: str = "switching", smoothing: float | None = None) -> tuple:
+def stages(problem: Problem, dt: float, contact: str = "switching", smoothing: float | None = None, *,
+           parametric: bool = False) -> tuple:
     """The four RK4 stages of a ``dt`` [s] step as SX Functions ``(x0, xs, acc, u, c, t, grid, rd) -> (xn, acc,
     idx, t)``: each evaluates ``model.ode`` (tyre law ``contact``) at its state with the road from the
     coefficients c at t, and locates the next stage's state in the table (the last stage: the next step's
-    start). The closed loop's only RK4 (``sample``)."""
-    f = ode(problem, contact, smoothing=smoothing)
+    start). The closed loop's only RK4 (``sample``). ``parametric``: the plant's parameters ``p``
+    (``model.params``) are a last input instead of numbers in the graph (a run's own vehicle)."""
+    f = ode(problem, contact, smoothing=smoothing, parametric=parametric)
     nx = f.size1_in(0)  # 6, or 7 with slip
     grid, rd = ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
     x0, xs, acc, u = ca.SX.sym("x0", nx), ca.SX.sym("xs", nx), ca.SX.sym("acc", nx), ca.SX.sym("u", NU)
     c, t = ca.SX.sym("c", 4), ca.SX.sym("t")
+    p = [ca.SX.sym("p", f.size1_in(3))] if parametric else []
     stages = []
     for st, (w, h) in enumerate(zip((1, 2, 2, 1), (0.5 * dt, 0.5 * dt, dt, None))):
-        k = f(xs, u, spline(c, t, grid[1], rd[1]))
+        k = f(xs, u, spline(c, t, grid[1], rd[1]), *p)
         accn = k if st == 0 else acc + w * k
         xn = x0 + h * k if h is not None else x0 + (dt / 6.0) * accn
         idx, tn = locate(xn[0], grid, rd[0])
-        stages.append(ca.Function(f"rk4_stage{st}", [x0, xs, acc, u, c, t, grid, rd], [xn, accn, idx, tn]))
+        stages.append(ca.Function(f"rk4_stage{st}", [x0, xs, acc, u, c, t, grid, rd, *p], [xn, accn, idx, tn]))
     return tuple(stages)
 
 

@@ -548,13 +548,13 @@ def contact_force(problem: Problem, contact: str = "switching", *, parametric: b
 
 
 def body_acceleration(problem: Problem, contact: str = "switching", smoothing: float | None = None, *,
-                      road_force: str | None = None) -> ca.Function:
+                      road_force: str | None = None, parametric: bool = False) -> ca.Function:
     """Acceleration of the body point mass: ``body_acceleration(x[6], u[2], road[2]) -> a_body[2]`` [m/s^2].
 
     The body position pb(q) = (x + L sin th, y + L cos th) is differentiated by ``casadi.jtimes``: its
     velocity is (dpb/dq) qd, its acceleration d/dt of that along the state derivative of ``ode`` (same
     ``contact``, ``smoothing`` and ``road_force``). Output order: horizontal, vertical (positive up; gravity
-    not included, i.e. what an accelerometer reads minus g).
+    not included, i.e. what an accelerometer reads minus g). ``parametric``: a fourth input ``p`` as ``ode``'s.
     """
     _check_contact(contact)
     rf = _road_force_of(problem, road_force)
@@ -566,4 +566,4 @@ def body_acceleration(problem: Problem, contact: str = "switching", smoothing: f
     vb = ca.jtimes(pb, q, qd)
     ab = ca.jtimes(vb, x, mech["xdot"])
     return _finish("body_acceleration", [x, u, road, p], ["x", "u", "road", "p"], [ab], ["a_body"], problem,
-                   False)
+                   parametric)

@@ -95,6 +95,10 @@ __all__ = [
     "load_problem",
     "problem_dir",
     "available_problems",
+    "NUMERIC_PARAMETERS",
+    "PLANT_PARAMETERS",
+    "with_parameter",
+    "parameter_value",
 ]
 
 
@@ -488,3 +492,51 @@ def load_problem(name_or_path: str | Path) -> Problem:
         raise ProblemError(f"{path.name}: not valid TOML: {type(exc).__name__}: "
                            f"{' '.join(str(exc).split())[:200]}") from None
     return _parse(data, path.name, text)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# one parameter by its dotted name (the maps' --vary and --perturb)
+
+#: the scalar numbers of a problem file by dotted name (``with_parameter``; vectors and tables are not scalars)
+NUMERIC_PARAMETERS = tuple(f"{t}.{k}" for t in ("vehicle", "limits", "road") for k in _SCHEMA[t]) + (
+    "nmpc.horizon", "nmpc.dt", "nmpc.theta_soft_deg", "nmpc.slack_weight", "contact.mu", "contact.slip_stiffness",
+    "contact.v_low", "motor.stall_torque", "motor.no_load_speed")
+#: the plant's own parameters (``model.params``): the compiled loop takes them per run (``--perturb``)
+PLANT_PARAMETERS = tuple(f"vehicle.{k}" for k in _SCHEMA["vehicle"]) + ("contact.mu", "contact.slip_stiffness",
+                                                                       "contact.v_low")
+
+
+def _check_name(name: str, what: str) -> tuple[str, str]:
+    if name not in NUMERIC_PARAMETERS:
+        raise ProblemError(f"{what} {name!r} is not allowed; expected one of {', '.join(NUMERIC_PARAMETERS)}")
+    return tuple(name.split("."))
+
+
+def parameter_value(problem: Problem, name: str, what: str = "parameter"):
+    """The value of the scalar ``name`` (dotted, ``NUMERIC_PARAMETERS``) in ``problem``; a ProblemError naming
+    ``what`` if the name is not a scalar of a problem, or its table is absent (no ``[motor]``) or unused."""
+    table, key = _check_name(name, what)
+    if table == "contact" and not problem.contact.slip:
+        raise ProblemError(f"{what} {name!r} is not allowed for problem {problem.name!r}: its contact.traction is "
+                           "'rolling', which has no friction parameters")
+    obj = getattr(problem, table)
+    if obj is None:
+        raise ProblemError(f"{what} {name!r} is not allowed for problem {problem.name!r}: it has no [{table}] table")
+    return getattr(obj, key)
+
+
+def with_parameter(problem: Problem, name: str, value, what: str = "parameter") -> Problem:
+    """A copy of ``problem`` with the scalar ``name`` (dotted, e.g. ``"contact.mu"``) set to ``value``.
+
+    The new value passes the problem file's own checks (``BOUNDS``, the tables' rules): a value the file could
+    not hold is a ProblemError naming ``what``, the name, the value and what is allowed. The copy's ``source``
+    is the file's text with the override noted, so every digest of the problem tells the two apart.
+    """
+    parameter_value(problem, name, what)
+    table, key = name.split(".")
+    data = tomllib.loads(problem.source) if problem.source else None
+    if data is None:
+        raise ProblemError(f"{what} {name!r}: problem {problem.name!r} has no source text to re-check")
+    data.setdefault(table, {})[key] = value
+    text = problem.source + f"\n# {what}: {name} = {value!r}\n"
+    return _parse(data, what, text)

@@ -43,9 +43,9 @@ import casadi as ca
 import numpy as np
 
 from ._casadi import BoundedCache, compile_entries, dense_call, digest, usable_cores
-from .loop import NU, NX, STATE, STOP, STOPPED, ChunkBatch, RoadTable, locate, road_table, run_chunks, spline, \
-    stages, unroll
-from .model import contact_force, n_state, params, rk4_substeps
+from .loop import NU, NX, STATE, STOP, STOPPED, ChunkBatch, RoadTable, road_table, run_chunks, unroll
+from .model import n_state, params
+from .plant import plant_block, plant_steps
 from .motor import motor_bounds
 from .problem import Problem
 from .results import RunStatus, SimResult
@@ -89,13 +89,14 @@ def s_base(nx: int) -> int:
     return nx + 1 + 2 * NU
 
 
-def plant_start(problem: Problem, x0) -> np.ndarray:
+def plant_start(problem: Problem, x0, r: float | None = None) -> np.ndarray:
     """A run's start state x0 [SI: m, rad, m/s, rad/s] for ``problem``'s plant: the 6 entries of ``start_state``
-    (or a full state) and, on a 7-state (slip) plant given 6, the wheel rolling without slip (omega = xdot / r)."""
+    (or a full state) and, on a 7-state (slip) plant given 6, the wheel rolling without slip (omega = xdot / r;
+    ``r`` [m] a run's own wheel radius, default the problem's)."""
     x0 = np.asarray(x0, dtype=float).ravel()
     nx = n_state(problem)
     if x0.size == 6 and nx == 7:
-        return np.append(x0, x0[3] / problem.vehicle.r)
+        return np.append(x0, x0[3] / (problem.vehicle.r if r is None else r))
     if x0.size != nx:
         raise ValueError(f"a start state of {x0.size} entries is not allowed for problem {problem.name!r}; "
                          f"expected {nx} (or the 6 of start_state)")
@@ -191,53 +192,16 @@ def guard_rule(fall: float, nx: int = NX) -> ca.Function:
                        ["x_rec", "alive_next", "live", "status"])
 
 
-def _plant(problem: Problem, dt: float, n_steps: int, cap: int, contact: str, smoothing, record: bool):
-    """``n_steps`` RK4 steps (MX) from x under u: (x_end, road at the start, F_c at the start, per-step records).
-
-    On a slip plant each step of ``dt`` is ``model.rk4_substeps`` RK4 steps (the slip mode is fast)."""
-    n_in = rk4_substeps(problem, dt)
-    st = stages(problem, dt / n_in, contact, smoothing)
-    nx = n_state(problem)
-    x0s, grid, rd = ca.SX.sym("x0", nx), ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
-    loc = ca.Function("road_locate", [x0s, grid, rd], list(locate(x0s[0], grid, rd[0])))
-    c0, t0 = ca.SX.sym("c0", 4), ca.SX.sym("t0")
-    rds = spline(c0, t0, grid[1], rd[1])
-    at = ca.Function("road_force_at", [x0s, c0, t0, grid, rd], [rds, contact_force(problem, contact,
-                                                                                    smoothing=smoothing)(x0s, rds)])
-
-    def steps(x, u, T, G, R):
-        idx, t = loc(x, G, R)
-        xs_rec, rd_rec, fc_rec = [], [], []
-        for _ in range(n_steps):
-            c = T[idx]
-            if record or not rd_rec:
-                r, f = at(x, c, t, G, R)
-                rd_rec.append(r)
-                fc_rec.append(f)
-            for i in range(n_in):
-                xs, acc = x, ca.MX.zeros(nx)
-                for j, stage in enumerate(st):
-                    xs, acc, idx, t = stage(x, xs, acc, u, c if i == j == 0 else T[idx], t, G, R)
-                x = xs
-            xs_rec.append(x)
-        return x, rd_rec[0], fc_rec[0], (ca.vertcat(*xs_rec), ca.vertcat(*rd_rec), ca.vertcat(*fc_rec))
-
-    return steps
-
-
-def plant_steps(problem: Problem, dt: float, n_steps: int, cap: int, contact: str = "switching", smoothing=None):
-    """``steps(x, u, table, grid, rd=[j, a]) -> x_end`` (MX): the closed loop's ``n_steps`` RK4 steps of ``dt``."""
-    steps = _plant(problem, dt, n_steps, cap, contact, smoothing, False)
-    return lambda x, u, T, G, R: steps(x, u, T, G, R)[0]
-
-
 def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: int, cap: int, fall: float,
-            contact: str, smoothing, record: bool) -> ca.Function:
-    """The one sample Function (module notes)."""
+            contact: str, smoothing, record: bool, substeps: int | None = None,
+            parametric: bool = False) -> ca.Function:
+    """The one sample Function (module notes); ``parametric``: theta ends with the run's plant parameters."""
     nz, nc, nx = ctrl.z0.size, ctrl.c.size, n_state(problem)
     h, sb = plant_dt * n_steps, s_base(nx)
     s, k, w = ca.MX.sym("s", sb + nz), ca.MX.sym("k"), ca.MX.sym("w", 3)
-    th, T, G = ca.MX.sym("theta", len(THETA) + max(1, nc)), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
+    n_th, n_p = len(THETA) + max(1, nc), len(params(problem)) if parametric else 0
+    thp, T, G = ca.MX.sym("theta", n_th + n_p), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
+    th, p = (thp[:n_th], thp[n_th:]) if parametric else (thp, None)
     x, alive, u_last, u_pend, z = s[:nx], s[nx], s[nx + 1:nx + 3], s[nx + 3:nx + 5], s[sb:]
     xref = reference(k * h, th[0], th[1], reference_radius(problem))
     step = ctrl.step(cap)
@@ -246,8 +210,8 @@ def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: in
         raise ValueError(f"controller {ctrl.name!r} reads {nxc} states; the plant of {problem.name!r} has {nx}")
     z1, u_raw, rec = step(z, x[:nxc], xref[:nxc], u_last, k, k * h, w[0], th, T, G, alive)
     u, u_new, bad, sat = input_rule(problem)(u_raw, w[1:3], u_pend, th[5], x)
-    xn, rd, fc, steps = _plant(problem, plant_dt, n_steps, cap, contact, smoothing, record)(
-        x, u, T, G, ca.vertcat(th[3], th[2]))
+    xn, rd, fc, steps = plant_block(problem, plant_dt, n_steps, contact, smoothing, record, substeps, parametric)(
+        x, u, T, G, ca.vertcat(th[3], th[2]), p)
     x_rec, alive_next, live, status = guard_rule(fall, nx)(x, xn, alive)
     s_next = ca.vertcat(x_rec, alive_next, ca.if_else(live, u, u_last), ca.if_else(live, u_new, u_pend),
                         ca.if_else(live, z1, z))
@@ -257,7 +221,7 @@ def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: in
     if record:
         outs += list(steps)
         names += list(PLANT_OUTPUTS)
-    return ca.Function("sample", [s, k, w, th, T, G], outs, ["s", "k", "w", "theta", "table", "grid"],
+    return ca.Function("sample", [s, k, w, thp, T, G], outs, ["s", "k", "w", "theta", "table", "grid"],
                        ["s_next", *names])
 
 
@@ -336,6 +300,7 @@ class Loop:
     fall: float = math.inf
     entry: object = None
     single_entry: object = None
+    parametric: bool = False  #: the plant's parameters are per run (``Run.plant``), the last rows of theta
 
     name = property(lambda self: self.controller.name)
     sample_time = property(lambda self: self.plant_dt * self.n_steps)
@@ -369,8 +334,16 @@ class Loop:
         nx, sb = self.nx, self.s_base
         S = np.zeros((nr, sb + ctrl.z0.size))
         TH = np.zeros((nr, self.sample.size1_in(3)))
+        p_nom = params(self.problem)
         for i, r in enumerate(runs):
-            S[i, :nx] = plant_start(self.problem, r.x0)
+            p = p_nom if r.plant is None else np.asarray(r.plant, float).ravel()
+            if r.plant is not None and (not self.parametric or p.shape != p_nom.shape):
+                raise ValueError(f"Run.plant has {p.size} entries; " + (
+                    f"expected {p_nom.size} (model.params)" if self.parametric else
+                    "this loop takes the problem's own plant (build_loop(..., plant_parameters=True) takes one per run)"))
+            if self.parametric:
+                TH[i, -p.size:] = p
+            S[i, :nx] = plant_start(self.problem, r.x0, p[3])
             S[i, nx] = 1.0
             S[i, sb:] = ctrl.z0
             TH[i, :len(THETA)] = [r.speed, 0.0, r.scale, 0.0, float(preview), float(delay)]
@@ -557,7 +530,7 @@ def samples_of(duration: float, sample_time: float) -> int:
 def build_loop(problem: Problem, controller: LoopController, *, capacity: int, plant_dt: float = 1e-3,
                n_steps: int = 1, fall: float | None = None, contact: str = "switching",
                smoothing: float | None = None, record_steps: bool = False, jit: bool = True,
-               on_compile=None) -> Loop:
+               on_compile=None, plant_parameters: bool = False, substeps: int | None = None) -> Loop:
     """The closed loop of ``controller`` on ``problem``'s plant (built once per graph, cached in memory and on disk).
 
     Parameters
@@ -576,14 +549,22 @@ def build_loop(problem: Problem, controller: LoopController, *, capacity: int, p
         Compile with gcc (a failed build runs on CasADi's VM and says so: ``compiled`` False).
     on_compile : callable, optional
         Called just before gcc runs.
+    plant_parameters : bool
+        The plant's parameters (``model.params``) are an input of every run (``Run.plant``; default the
+        problem's) instead of numbers compiled into the loop: riders and tyres that differ, on one library.
+    substeps : int, optional
+        RK4 steps per plant step (default ``model.rk4_substeps`` of the problem; per-run parameters that make
+        the slip mode faster than the problem's need more).
     """
     fall = problem.limits.fall_angle if fall is None else float(fall)
     key = digest("loop", params(problem), problem.contact, problem.limits, problem.motor, controller.key, capacity,
-                 plant_dt, n_steps, fall, contact, smoothing, record_steps, jit and controller.compilable)
+                 plant_dt, n_steps, fall, contact, smoothing, record_steps, jit and controller.compilable,
+                 *(("plant parameters", substeps) if plant_parameters or substeps is not None else ()))
 
     def build() -> Loop:
         t0 = time.perf_counter()
-        sample = _sample(problem, controller, plant_dt, n_steps, capacity, fall, contact, smoothing, record_steps)
+        sample = _sample(problem, controller, plant_dt, n_steps, capacity, fall, contact, smoothing, record_steps,
+                         substeps, plant_parameters)
         m1, m2 = BLOCK if controller.sample_time else LAW_BLOCK
         chunk = unroll(unroll(sample, m1, "sample_block"), m2, "sample_chunk")
         (fn, single), compiled, (entry, single_entry) = compile_entries(
@@ -592,7 +573,7 @@ def build_loop(problem: Problem, controller: LoopController, *, capacity: int, p
         return Loop(problem=problem, controller=controller, sample=sample, chunk=fn, single=single,
                     plant_dt=plant_dt, n_steps=n_steps, capacity=capacity, compiled=compiled,
                     build_s=time.perf_counter() - t0, contact=contact, smoothing=smoothing, fall=fall, entry=entry,
-                    single_entry=single_entry)
+                    single_entry=single_entry, parametric=plant_parameters)
 
     loop = _LOOPS.get(key, build)
     return loop if loop.controller is controller else loop.replaced(controller)

@@ -110,18 +110,23 @@ def _acceleration_function(problem: Problem, contact: str) -> ca.Function:
     return _acceleration_library(problem, contact)[0]
 
 
-def _acceleration_library(problem: Problem, contact: str) -> tuple:
-    """(``_acceleration_function``, its ``_casadi.CEntry`` or None when not compiled), built once per problem."""
+def _acceleration_library(problem: Problem, contact: str, parametric: bool = False) -> tuple:
+    """(``_acceleration_function``, its ``_casadi.CEntry`` or None when not compiled), built once per problem.
+
+    ``parametric``: a fourth input, the plant's parameters p (``model.params``) per sample (runs whose vehicle
+    is drawn per run: one library for all of them)."""
 
     def build():
-        f = model_body_acceleration(problem, contact)
+        f = model_body_acceleration(problem, contact, parametric=parametric)
         x, u, rd = ca.SX.sym("x", f.size1_in(0)), ca.SX.sym("u", 2), ca.SX.sym("road", 2)
-        one = ca.Function("body_acceleration", [x, u, rd], [f(x, u, rd)], ["x", "u", "road"], ["a_body"])
+        p = [ca.SX.sym("p", f.size1_in(3))] if parametric else []
+        one = ca.Function("body_acceleration", [x, u, rd, *p], [f(x, u, rd, *p)], ["x", "u", "road", "p"][:3 + len(p)],
+                          ["a_body"])
         (fn,), _, (entry,) = compile_entries([one.map("body_acceleration_block", "serial", _ACC_BLOCK, [], [])],
                                              prefix="body_acceleration")
         return fn, entry
 
-    return _ACCELERATION.get(digest(repr(problem), contact), build)
+    return _ACCELERATION.get(digest(repr(problem), contact, *(("parametric",) if parametric else ())), build)
 
 
 def body_acceleration(problem: Problem, res: SimResult, *, contact: str = "switching") -> np.ndarray:
@@ -149,16 +154,19 @@ def body_acceleration(problem: Problem, res: SimResult, *, contact: str = "switc
     return _acceleration_columns(problem, res.x, res.u, res.road, contact)
 
 
-def _acceleration_of_runs(problem: Problem, x, u, road, n, runs) -> dict:
+def _acceleration_of_runs(problem: Problem, x, u, road, n, runs, vehicles=None) -> dict:
     """``model.body_acceleration`` over the first ``n[i]`` columns of x[i] (6, N), u[i], road[i] (2, N) for each
-    run i in ``runs``: {i: (2, n[i])} [m/s^2], in blocks of ``_ACC_BLOCK`` columns.
+    run i in ``runs``: {i: (2, n[i])} [m/s^2], in blocks of ``_ACC_BLOCK`` columns; ``vehicles`` (runs, n_p):
+    each run's own plant parameters (``model.params``), None: the problem's.
 
     The compiled block is called through its C entry (``_casadi.CEntry``: the GIL released, so threads with
     their own call of this function run in parallel) on sample-major buffers, CasADi's layout; not compiled, it
     is called through ``dense_call``."""
-    fn, entry = _acceleration_library(problem, "switching")
+    fn, entry = _acceleration_library(problem, "switching", vehicles is not None)
     B = _ACC_BLOCK
     ins = [np.zeros((B, fn.size1_in(0))), np.zeros((B, 2)), np.zeros((B, 2))]
+    if vehicles is not None:
+        ins.append(np.zeros((B, fn.size1_in(3))))
     res = np.empty((B, 2))
     if entry is not None:
         ws = entry.workspace()
@@ -181,6 +189,8 @@ def _acceleration_of_runs(problem: Problem, x, u, road, n, runs) -> dict:
             for dst, a in zip(ins, (x, u, road)):
                 dst[:m] = a[i][:, k:k + m].T
                 dst[m:] = 0.0
+            if vehicles is not None:
+                ins[3][:] = vehicles[i]
             acc[:, k:k + m] = call()[:m].T
         out[i] = acc
     return out
@@ -215,8 +225,12 @@ def _acceleration_rows(problem: Problem, x, u, road, contact: str = "switching")
 _STATIC = BoundedCache(8)
 
 
-def static_load(problem: Problem) -> float:
-    """The tyre force at the flat-road equilibrium [N] (``model.contact_force`` at ``start_state()``)."""
+def static_load(problem: Problem, p=None) -> float:
+    """The tyre force at the flat-road equilibrium [N] (``model.contact_force`` at ``start_state()``); ``p`` the
+    plant's parameters (``model.params``) of a run's own vehicle, default the problem's."""
+    if p is not None:
+        return float(contact_force(problem, "switching", parametric=True)(
+            plant_start(problem, start_state(0.0, 0.0)), np.zeros(2), np.asarray(p, float)))
     return _STATIC.get(repr(problem), lambda: float(contact_force(problem, "switching")(
         plant_start(problem, start_state(0.0, 0.0)), np.zeros(2))))
 
@@ -405,19 +419,28 @@ def _track_metrics(t: Tracks, speed: np.ndarray) -> dict:
     return out
 
 
-def _track_dlc(problem: Problem, t: Tracks) -> np.ndarray:
+def _static_loads(problem: Problem, vehicles, n: int) -> np.ndarray:
+    """F_static of each of n runs [N]: the problem's, or each run's own vehicle's (``vehicles`` (n, n_p))."""
+    if vehicles is None:
+        return np.full(n, static_load(problem))
+    return np.array([static_load(problem, v) for v in vehicles])
+
+
+def _track_dlc(problem: Problem, t: Tracks, vehicles=None) -> np.ndarray:
     """std(F_c) / F_static of every run of ``t`` (numpy's std: the mean of the squared deviations)."""
     valid, n = t.valid, np.asarray(t.n)
     full = bool(np.all(valid))
     mu = np.sum(t.F_c if full else np.where(valid, t.F_c, 0.0), axis=-1) / n
     dev = t.F_c - mu[:, None] if full else np.where(valid, t.F_c - mu[:, None], 0.0)
-    return np.sqrt(np.sum(dev * dev, axis=-1) / n) / static_load(problem)
+    if vehicles is None:
+        return np.sqrt(np.sum(dev * dev, axis=-1) / n) / static_load(problem)
+    return np.sqrt(np.sum(dev * dev, axis=-1) / n) / _static_loads(problem, vehicles, len(n))
 
 
-def _comfort_of_runs(spec, t: Tracks, runs) -> dict:
+def _comfort_of_runs(spec, t: Tracks, runs, vehicles=None) -> dict:
     """{i: comfort entries} of the runs ``runs`` of ``t``: their body accelerations, then one weighting pass per
     record length (``comfort.weighted_measures`` on a (runs, time) array)."""
-    accs = _acceleration_of_runs(spec.problem, t.x, t.u, t.road, t.n, runs)
+    accs = _acceleration_of_runs(spec.problem, t.x, t.u, t.road, t.n, runs, vehicles)
     out, groups = {}, {}
     for i in runs:
         if np.all(np.isfinite(accs[i])):
@@ -439,7 +462,7 @@ def _comfort_of_runs(spec, t: Tracks, runs) -> dict:
     return out
 
 
-def _track_comfort(spec, t: Tracks, todo: np.ndarray) -> list:
+def _track_comfort(spec, t: Tracks, todo: np.ndarray, vehicles=None) -> list:
     """The comfort entries of the runs ``todo`` (bool (runs,)) of ``t`` (None for the others)."""
     out = [None] * len(t.n)
     idx = np.flatnonzero(todo)
@@ -449,7 +472,7 @@ def _track_comfort(spec, t: Tracks, todo: np.ndarray) -> list:
         for i in idx:
             out[i] = undefined_comfort(ComfortStatus.LOW_RATE)
         return out
-    for i, rec in _comfort_of_runs(spec, t, idx).items():
+    for i, rec in _comfort_of_runs(spec, t, idx, vehicles).items():
         out[i] = rec
     return out
 
@@ -462,18 +485,20 @@ def _rows(t: Tracks | None, part: slice) -> Tracks | None:
                   n=np.asarray(t.n)[part], dt=t.dt)
 
 
-def _slice_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None, replayed, health) -> list[dict]:
+def _slice_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None, replayed, health,
+                   vehicles=None) -> list[dict]:
     """``batch_run_records`` of some runs, in this thread."""
     m = _track_metrics(res, speed)
-    dlc = _track_dlc(spec.problem, res)
+    dlc = _track_dlc(spec.problem, res, vehicles)
     if plant is None:
         src, ok = res, ~fell
     else:
         ok = replayed & ~fell
-        F0 = static_load(spec.problem)
-        dlc = np.array([float(np.std(plant.F_c[i][:plant.n[i]]) / F0) if ok[i] else d for i, d in enumerate(dlc)])
+        F0 = _static_loads(spec.problem, vehicles, len(fell))
+        dlc = np.array([float(np.std(plant.F_c[i][:plant.n[i]]) / F0[i]) if ok[i] else d
+                        for i, d in enumerate(dlc)])
         src = plant
-    comforts = _track_comfort(spec, src, ok)
+    comforts = _track_comfort(spec, src, ok, vehicles)
     recs = []
     for i in range(len(fell)):
         rec = {k: float(m[k][i]) for k in m if k != "lift_offs"}
@@ -488,7 +513,7 @@ def _slice_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None, 
 
 
 def batch_run_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None = None,
-                      replayed=None, health=None) -> list[dict]:
+                      replayed=None, health=None, vehicles=None) -> list[dict]:
     """The ``RUN_VARIABLES`` of every run of a batch at once: ``run_record`` of each run, the same numbers.
 
     Parameters
@@ -510,6 +535,9 @@ def batch_run_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | Non
         ``ComfortStatus.REPLAY_MISMATCH`` (their DLC from ``res``).
     health : list of dict, optional
         Per run its ``run_health`` (status and solver figures); default: ``fell`` read as FELL, no solver.
+    vehicles : array_like (runs, n_p), optional
+        Each run's own plant parameters (``model.params``; the runs of a ``--perturb`` map): its comfort and
+        DLC are computed on its own vehicle. Default: the problem's.
 
     Returns
     -------
@@ -521,13 +549,16 @@ def batch_run_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | Non
     R = len(fell)
     # the runs in one contiguous part per usable core (views, no copies): each thread's numpy reductions and
     # compiled body-acceleration calls release the GIL; every record depends on its own run only
-    threads = usable_cores() if _acceleration_library(spec.problem, "switching")[1] is not None else 1
+    vehicles = None if vehicles is None else np.asarray(vehicles, float)
+    threads = usable_cores() if _acceleration_library(spec.problem, "switching",
+                                                      vehicles is not None)[1] is not None else 1
     cuts = np.linspace(0, R, max(1, min(threads, R)) + 1).round().astype(int)
     parts = [slice(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
 
     def one(part):
         return _slice_records(spec, _rows(res, part), fell[part], t_end[part], speed[part], _rows(plant, part),
-                              None if replayed is None else replayed[part], None if health is None else health[part])
+                              None if replayed is None else replayed[part], None if health is None else health[part],
+                              None if vehicles is None else vehicles[part])
 
     if len(parts) < 2:
         return [r for part in parts for r in one(part)]

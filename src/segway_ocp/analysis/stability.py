@@ -74,7 +74,7 @@ from ..loop import RoadTable, road_table
 from ..model import ode
 from ..problem import Problem
 from ..road import Road, class_table
-from . import checkpoints, comfort
+from . import checkpoints, comfort, variation
 from . import stability_loop as _sl
 from .cluster import WORKER_ENVIRON, connect, local_client, submit_tasks
 from .run_records import _acceleration_function as body_acceleration_function
@@ -186,6 +186,11 @@ class SweepSpec:
         P(fall) above which a speed is critical [-].
     jit : bool
         JIT-compile the simulation loops and the NMPC (False: CasADi's virtual machine, for quick tests).
+    perturb : tuple of variation.Perturbation
+        Plant parameters drawn per road seed (``analysis.variation``): each run's plant on its own vehicle.
+    redesign : bool
+        With ``perturb``: the controller designed on each run's drawn vehicle (a law with run gains only);
+        False: on the nominal problem (mismatch).
     """
 
     problem: Problem
@@ -199,10 +204,18 @@ class SweepSpec:
     settle_s: float = 3.0
     threshold: float = 0.05
     jit: bool = True
+    perturb: tuple = ()
+    redesign: bool = False
 
     def __post_init__(self):
         classes, speeds, seeds = _check_grid(self)
         _check_times(self)
+        object.__setattr__(self, "perturb", tuple(self.perturb))
+        if self.redesign and not self.perturb:
+            raise ValueError("redesign = True is not allowed without perturb; expected a parameter drawn per run")
+        if self.redesign and not _shared(self.controller):
+            raise ValueError(f"redesign = True is not allowed with controller {self.controller!r}: its design is one "
+                             "compiled graph, not a run parameter; expected a law with run gains (lqr, pd)")
         object.__setattr__(self, "classes", classes)
         object.__setattr__(self, "speeds_kmh", speeds)
         object.__setattr__(self, "seeds", seeds)
@@ -235,7 +248,8 @@ class SweepSpec:
         parts = (checkpoints.FORMAT, __version__, checkpoints.code_digest(self.controller),
                  digest(ode(self.problem, "switching").serialize()), _controller_setup(self), repr(self.problem),
                  self.controller, float(self.duration), float(self.dt), float(self.theta0_deg),
-                 float(self.settle_s), round(self.road_length, 9), self.seeds, self.ref_class, bool(self.jit))
+                 float(self.settle_s), round(self.road_length, 9), self.seeds, self.ref_class, bool(self.jit),
+                 *((tuple(p.text() for p in self.perturb), bool(self.redesign)) if self.perturb else ()))
         return digest(*parts)[:16]
 
     def key(self) -> str:
@@ -249,6 +263,7 @@ class SweepSpec:
                 "speeds_kmh": list(self.speeds_kmh), "seeds": list(self.seeds), "duration_s": self.duration,
                 "dt_s": self.dt, "theta0_deg": self.theta0_deg, "settle_s": self.settle_s,
                 "threshold": self.threshold, "ref_class": self.ref_class, "road_length_m": self.road_length,
+                **({"perturb": [p.text() for p in self.perturb], "redesign": self.redesign} if self.perturb else {}),
                 "key": self.key()}
 
 
@@ -385,12 +400,14 @@ def prepare_loops(spec: SweepSpec) -> float:
 
 
 def _task_runs(spec: SweepSpec, task: Task, where: dict) -> list:
-    """The runs of one cell (``controllers.batch_runs``: the one start state), each on its (class, seed) column."""
+    """The runs of one cell (``controllers.batch_runs``: the one start state), each on its (class, seed) column;
+    with ``spec.perturb`` each on its seed's drawn vehicle (``Run.plant``; with ``redesign`` its gains too)."""
     cfg = {"road": task.road_class, "problem": spec.problem.name, "controller": spec.controller}
     cols = [where[(task.road_class, s)] for s in task.seeds]
-    return batch_runs([task.speed_kmh / 3.6] * len(task.seeds), theta0=math.radians(spec.theta0_deg),
+    runs = batch_runs([task.speed_kmh / 3.6] * len(task.seeds), theta0=math.radians(spec.theta0_deg),
                       road=[c[0] for c in cols],
                       scale=[c[1] for c in cols], config=[dict(cfg, seed=s) for s in task.seeds])
+    return variation.perturbed_runs(spec, runs, task.seeds) if spec.perturb else runs
 
 
 def _cell_records(spec: SweepSpec, task: Task, progress) -> list[dict]:
@@ -438,6 +455,9 @@ def _empty_dataset(spec: SweepSpec):
     coords = {"class": ("class", np.array(spec.classes, dtype=object)),
               "speed": ("speed", np.array(spec.speeds_kmh, dtype=float), {"units": "km/h"}),
               "seed": ("seed", np.array(spec.seeds, dtype=np.int64))}
+    for p in spec.perturb:  # each seed's drawn value: a coordinate along seed named after the parameter
+        coords[p.name] = ("seed", np.array([variation.draw(p, s) for s in spec.seeds]),
+                          {"long_name": f"drawn per seed: {p.text()}", "redesign": int(spec.redesign)})
     ds = xr.Dataset(data, coords=coords)
     ds.attrs.update({"title": f"stability map: {spec.problem.name}, controller {spec.controller}",
                      "spec": json.dumps(spec.describe()),

@@ -19,9 +19,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from . import variation
 from .stability import CONTROLLERS, SweepSpec, run_sweep
 
-__all__ = ["CompareResult", "compare_specs", "parse_controllers", "run_maps", "stack_maps"]
+__all__ = ["CompareResult", "compare_specs", "parse_controllers", "run_maps", "stack_maps", "VaryResult", "run_varied"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,3 +109,61 @@ def run_maps(spec: SweepSpec, controllers, **sweep_options) -> CompareResult:
         done += s.n_runs * s.duration
     ds = stack_maps({c: r.dataset for c, r in results.items()})
     return CompareResult(dataset=ds, results=results, wall_s=time.perf_counter() - t0)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# maps along a varied parameter (--vary)
+
+
+@dataclass(frozen=True, eq=False)
+class VaryResult:
+    """The maps of one spec at every value of a parameter (``run_varied``).
+
+    Attributes
+    ----------
+    dataset : xarray.Dataset
+        The maps stacked along a dimension named after the parameter (its values the coordinate).
+    results : tuple
+        Per value its ``SweepResult`` (one controller) or ``CompareResult`` (several).
+    specs : tuple of SweepSpec
+        The spec of each value (its problem with the value set).
+    wall_s : float
+        Wall time [s].
+    """
+
+    dataset: object
+    results: tuple
+    specs: tuple
+    wall_s: float
+
+
+def run_varied(spec, controllers, name: str, values, **sweep_options) -> VaryResult:
+    """The map of ``spec`` for ``controllers`` at each value of the parameter ``name`` (dotted), one after another.
+
+    Each value is a problem of its own (``problem.with_parameter``): its roads, its controllers' designs and its
+    checkpoints (the sweep key covers the problem). ``sweep_options`` go to ``run_sweep`` / ``run_maps``;
+    ``progress`` receives the simulated seconds done over all values, ``on_cell`` (value, ...cell).
+    """
+    import xarray as xr
+
+    t0 = time.perf_counter()
+    progress, on_cell = sweep_options.pop("progress", None), sweep_options.pop("on_cell", None)
+    results, specs, sets, done = [], [], [], 0.0
+    for v in values:
+        sp = replace(spec, problem=variation.with_parameter(spec.problem, name, v, "--vary"))
+        prog = None if progress is None else (lambda t, b=done: progress(b + t))
+        cell = None if on_cell is None else (lambda *c, val=v: on_cell(val, *c))
+        if len(controllers) > 1:
+            res = run_maps(sp, controllers, progress=prog, on_cell=cell, **sweep_options)
+        else:
+            res = run_sweep(replace(sp, controller=controllers[0]), progress=prog, on_cell=cell, **sweep_options)
+        done += sp.n_runs * sp.duration * len(controllers)
+        results.append(res)
+        specs.append(sp)
+        ds = res.dataset
+        sets.append(ds.expand_dims({name: [float(v)]}))
+    ds = xr.concat(sets, dim=name, combine_attrs="drop_conflicts")
+    ds[name].attrs.update({"long_name": f"problem parameter {name}, one map per value (--vary)"})
+    ds.attrs.update({"vary": name, "specs": json.dumps([s.describe() for s in specs])})
+    ds.attrs.pop("spec", None)
+    return VaryResult(dataset=ds, results=tuple(results), specs=tuple(specs), wall_s=time.perf_counter() - t0)

@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import registry
 from ..loop import RoadTable
+from ..model import params
 from ..sample import Loop, LoopBatch, scaled_road, tyre_force
 from .run_records import Tracks, batch_run_records, run_health
 
@@ -25,9 +26,15 @@ __all__ = ["loop_for", "batch_records", "batch_health", "tracks", "plant_tracks"
 
 def loop_for(spec, capacity: int, speed: float) -> Loop:
     """The compiled loop of ``spec.controller`` (a ``registry`` name) at ``speed`` [m/s] for road tables of
-    ``capacity``; ``spec.problem``, ``spec.dt`` [s] (the plant step) and ``spec.jit`` are read."""
+    ``capacity``; ``spec.problem``, ``spec.dt`` [s] (the plant step) and ``spec.jit`` are read. A spec with
+    ``perturb`` (``analysis.variation``) gets the loop that takes each run's plant parameters."""
+    per_run = {}
+    if getattr(spec, "perturb", ()):
+        from .variation import loop_substeps  # noqa: PLC0415
+
+        per_run = {"plant_parameters": True, "substeps": loop_substeps(spec.problem, spec.perturb, spec.dt)}
     return registry.loop(spec.controller, spec.problem, speed, capacity=capacity, plant_dt=spec.dt, jit=spec.jit,
-                         record_steps=True)
+                         record_steps=True, **per_run)
 
 
 def _held(a: np.ndarray, m: np.ndarray, N: int) -> np.ndarray:
@@ -58,7 +65,14 @@ def tracks(loop: Loop, tab: RoadTable, b: LoopBatch) -> Tracks:
     road[idx, :, m] = rd_end
     F_c = _held(o["F_c"], m, N)[:, 0]
     force = tyre_force(loop.problem, loop.contact, loop.smoothing)
-    F_c[idx, m] = [float(force(xe[i], rd_end[i])) for i in idx]
+    if any(r.plant is not None for r in b.runs):  # each run's own vehicle (a perturbed map)
+        from ..model import contact_force  # noqa: PLC0415
+
+        own = contact_force(loop.problem, loop.contact, smoothing=loop.smoothing, parametric=True)
+        F_c[idx, m] = [float(force(xe[i], rd_end[i]) if r.plant is None else own(xe[i], rd_end[i], r.plant))
+                       for i, r in zip(idx, b.runs)]
+    else:
+        F_c[idx, m] = [float(force(xe[i], rd_end[i])) for i in idx]
     return Tracks(x=x, u=_held(o["u"], m, N), road=road, F_c=F_c, saturated=_held(o["saturated"] > 0.5, m, N),
                   n=m + 1, dt=b.sample_time)
 
@@ -95,9 +109,12 @@ def batch_records(spec, loop: Loop, tab: RoadTable, runs: list, duration: float,
     speed = np.array([r.speed for r in b.runs], float)
     res = tracks(loop, tab, b)
     health = batch_health(b)
+    vehicles = None if all(r.plant is None for r in b.runs) else np.array([
+        r.plant if r.plant is not None else params(loop.problem) for r in b.runs])
     if loop.n_steps == 1:
-        return batch_run_records(spec, res, fell, t_end, speed, health=health), b
-    return batch_run_records(spec, res, fell, t_end, speed, plant_tracks(loop, res, b), ~fell, health=health), b
+        return batch_run_records(spec, res, fell, t_end, speed, health=health, vehicles=vehicles), b
+    return batch_run_records(spec, res, fell, t_end, speed, plant_tracks(loop, res, b), ~fell, health=health,
+                             vehicles=vehicles), b
 
 
 def batch_health(b: LoopBatch) -> list:

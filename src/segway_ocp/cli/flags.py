@@ -140,8 +140,10 @@ def parse(parser: argparse.ArgumentParser, argv):
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         _refuse_empty(parser, argv)
+        # a repeatable flag (action "append") collects into a list of its own: it starts as None
         args = parser.parse_args(argv, namespace=argparse.Namespace(
-            **{a.dest: _UNSET for a in parser._actions if a.dest != argparse.SUPPRESS}))
+            **{a.dest: None if isinstance(a, argparse._AppendAction) else _UNSET for a in parser._actions
+               if a.dest != argparse.SUPPRESS}))
     except UsageError as exc:
         fail(parser, exc)
         return None
@@ -149,7 +151,7 @@ def parse(parser: argparse.ArgumentParser, argv):
     for a in parser._actions:
         if a.dest == argparse.SUPPRESS:
             continue
-        if getattr(args, a.dest) is _UNSET:
+        if getattr(args, a.dest) is _UNSET or (isinstance(a, argparse._AppendAction) and getattr(args, a.dest) is None):
             setattr(args, a.dest, a.default)
         else:
             given.add(a.dest)

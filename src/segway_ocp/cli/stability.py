@@ -24,89 +24,32 @@ import sys
 
 import numpy as np
 
-from ..problem import Problem, ProblemError, load_problem
+from ..problem import ProblemError, load_problem
 from ..registry import CONTROLLERS  # the one registry (it imports no numerics)
 from . import common as cli
+from .stability_obstacles import obstacle_main as _obstacle_main, obstacle_specs as _obstacle_specs
+from .sweep_args import PROG, exact_number, parse_classes, parse_speeds, variation_args
 
 # the analysis (casadi, scipy, xarray, dask) is imported inside the functions: --help and a bad flag answer at once
 
 __all__ = ["parse_speeds", "parse_classes", "output_stem", "main", "MAX_SEEDS", "MAX_RUN_SECONDS_PER_CELL"]
 
-PROG = "python -m segway_ocp.stability"
 MAX_SEEDS = 200  # road seeds per cell (one batch of runs on the compiled loop, a road table column each)
 MAX_RUN_SECONDS_PER_CELL = 4000.0  # seeds x duration [s]: a cell's trajectories are held in memory at once
 #: flags only the ISO map uses, and only the obstacle map (``--road``) uses (dests): the other refuses them
 ISO_ONLY = ("classes", "seeds", "first_seed", "duration", "settle", "threshold", "scheduler", "workers", "timeout",
-            "fresh")
+            "fresh", "vary", "perturb", "redesign")
 OBSTACLE_ONLY = ("resolution", "h_max", "after")
 
 
-def exact_number(x) -> str:
-    """``analysis.stability_stats.exact_number`` (imported on first use)."""
-    from ..analysis.stability_stats import exact_number as exact
-
-    return exact(x)
-
-
-def parse_speeds(text: str) -> tuple:
-    """``start:stop:step`` (stop included), ``a,b,c`` or one value, in km/h, each in [0, 200], increasing."""
-    allowed = "expected START:STOP:STEP (stop included) or a comma list, in km/h within [0, 200], increasing"
-    if not str(text).isascii():  # float() reads other scripts' digits
-        raise cli.UsageError(f"--speeds {text!r} is not allowed; {allowed}, with digits 0-9")
-    try:
-        if ":" in text:
-            parts = [float(x) for x in text.split(":")]
-            if len(parts) != 3:
-                raise ValueError
-            a, b, st = parts
-            if not (all(math.isfinite(x) for x in parts) and st > 0 and b >= a):
-                raise ValueError
-            n = int(math.floor((b - a) / st + 1e-9)) + 1
-            if n > 1000:
-                raise ValueError
-            values = tuple(round(a + k * st, 9) for k in range(n))
-        else:
-            values = tuple(float(x) for x in text.split(","))
-    except ValueError:
-        raise cli.UsageError(f"--speeds {text!r} is not allowed; {allowed}") from None
-    if not values or not all(math.isfinite(v) and 0 <= v <= 200 for v in values) or any(
-            b <= a for a, b in zip(values, values[1:])):
-        raise cli.UsageError(f"--speeds {text!r} is not allowed; {allowed}")
-    return values
-
-
-def parse_classes(text: str | None, problem: Problem) -> tuple:
-    """``A-H`` (the problem's classes in that range), ``A,C,H`` or a mix; None: all of the problem's classes."""
-    from ..road import class_table
-
-    table = class_table(problem)
-    allowed = sorted(table)
-    if text is None:
-        return tuple(allowed)
-    chosen = []
-    for item in str(text).upper().replace(" ", "").split(","):
-        if len(item) == 3 and item[1] == "-" and item[0] in "ABCDEFGH" and item[2] in "ABCDEFGH" \
-                and item[0] <= item[2]:
-            picked = [c for c in allowed if item[0] <= c <= item[2]]
-            if not picked:
-                raise cli.UsageError(f"--classes {text!r}: problem {problem.name!r} has no class in {item}; it "
-                                     f"has {', '.join(allowed)}")
-        elif item in table:
-            picked = [item]
-        else:
-            raise cli.UsageError(f"--classes {text!r} is not allowed; expected classes of problem "
-                                 f"{problem.name!r} ({', '.join(allowed)}) as a range like A-H or a list like A,C,H")
-        chosen.extend(c for c in picked if c not in chosen)
-    return tuple(sorted(chosen))
-
-
-def output_stem(out, spec, controller: str | None = None):
+def output_stem(out, spec, controller: str | None = None, vary: tuple | None = None):
     """The outputs' path stem in ``out``: what was run, and a digest of every setting (two sweeps, two names).
 
     ``cli.common.output_stem`` with the classes (a range like ``A-H`` when contiguous), the speed range, the
     seeds and a 10-digit digest of ``spec.describe()`` (exact speeds, seeds, theta0, settle, threshold), e.g.
     ``transporter_lqr_20s_dt0p001_classes-A-H_speeds-5-40kmh_seeds-0-19_id-1a2b3c4d5e``; ``controller``
-    replaces the spec's (maps of several controllers: ``lqr-nmpc-nmpc-nopreview``). The name's digest
+    replaces the spec's (maps of several controllers: ``lqr-nmpc-nmpc-nopreview``). ``vary`` (name, values) and
+    the spec's perturbations add ``vary-<name>-<values>`` and ``perturb-<name>``. The name's digest
     (``cli.output_stem``) covers the problem's file text too: a copy that kept the bundled name is another map.
     """
     from ..road import class_table
@@ -121,10 +64,16 @@ def output_stem(out, spec, controller: str | None = None):
     seeds = f"{s[0]}-{s[-1]}" if s == tuple(range(s[0], s[-1] + 1)) else f"{len(s)}of{s[0]}-{s[-1]}"
     what = {k: val for k, val in spec.describe().items() if k != "key"}
     what["controller"] = controller or spec.controller
+    extra = {}
+    if vary is not None:
+        what["vary"] = [vary[0], list(vary[1])]
+        extra["vary"] = vary[0] + "-" + "-".join(exact_number(v) for v in vary[1])
+    if spec.perturb:
+        extra["perturb"] = "-".join(p.name for p in spec.perturb) + ("-redesign" if spec.redesign else "")
     return cli.output_stem(out, problem=spec.problem, controller=controller or spec.controller,
                            duration_s=spec.duration,
                            dt_s=spec.dt, classes=classes, speeds=speeds.replace(".", "p") + "kmh", seeds=seeds,
-                           run=what)
+                           **extra, run=what)
 
 
 def _parser():
@@ -172,6 +121,14 @@ def _parser():
                         help="worker processes of --scheduler local, one thread each (default: one per core)")
     parser.add_argument("--timeout", type=float, default=5.0, limits=cli.Limits(0, 3600, open_lo=True, unit="s"),
                         help="seconds to wait for --scheduler ADDRESS (default 5)")
+    parser.add_argument("--vary", default=None, metavar="NAME=V1,V2,...",
+                        help="a map axis over one problem parameter by its dotted name, e.g. contact.mu=0.2,0.5,0.8 "
+                             "(each value a problem of its own: every controller designed on it)")
+    parser.add_argument("--perturb", default=None, action="append", metavar="NAME=uniform:LO:HI",
+                        help="a plant parameter drawn per road seed, e.g. vehicle.m=uniform:65:135 (repeatable); "
+                             "the controllers keep their nominal design (mismatch)")
+    parser.add_argument("--redesign", action="store_true",
+                        help="with --perturb: design each run's controller on its drawn vehicle (lqr, pd only)")
     parser.add_argument("--out", default=None, help="output folder (default results/stability/)")
     parser.add_argument("--fresh", action="store_true",
                         help="compute every cell anew, not reading the checkpoints of earlier runs (nothing is "
@@ -182,7 +139,7 @@ def _parser():
 
 
 _SPEC_FLAGS = {"duration": "--duration", "dt": "--dt", "theta0_deg": "--theta0", "settle_s": "--settle",
-               "threshold": "--threshold"}
+               "threshold": "--threshold", "redesign": "--redesign"}
 
 
 def _check_counts(args) -> None:
@@ -213,12 +170,13 @@ def _spec_from_args(args):
     classes = parse_classes(args.classes, problem)
     speeds = parse_speeds("5:40:5" if args.speeds is None else args.speeds)
     _check_counts(args)
+    perturb, args.vary_values = variation_args(args, problem)
     try:
         spec = SweepSpec(problem=problem, controller=args.controllers[0], classes=classes, speeds_kmh=speeds,
                          seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
                          duration=args.duration, dt=args.dt, theta0_deg=5.0 if args.theta0 is None else args.theta0,
                          settle_s=min(3.0, args.duration - 1.0) if args.settle is None else args.settle,
-                         threshold=args.threshold)
+                         threshold=args.threshold, perturb=perturb, redesign=args.redesign)
         compare_specs(spec, args.controllers)  # every controller's spec is valid before any work
     except ValueError as exc:
         msg = str(exc)
@@ -364,6 +322,8 @@ def _main(argv) -> int:
         out = cli.check_out(args, "stability")
         cli.work_starts()
         where = out / "checkpoints"
+        if args.vary_values is not None:
+            return _vary_main(spec, args, out, cells)
         if len(args.controllers) > 1:
             return _compare_main(spec, args, out, cells)
         where = where / spec.key()
@@ -406,6 +366,62 @@ def _controllers(text: str) -> tuple:
         return parse_controllers(text)
     except ValueError as exc:
         raise cli.UsageError("--" + str(exc).replace(" =", "", 1)) from None
+
+
+def _vary_main(spec, args, out, cells: list) -> int:
+    """``--vary NAME=V1,...``: the map (one controller or several) at each value, stacked along NAME."""
+    from ..analysis import checkpoints
+    from ..analysis.stability_stats import summary_csv
+    from ..analysis.stability_compare import run_varied
+    from ..plots.stability import plot_vary
+    from ..results import write_json_atomic, write_text_atomic
+
+    name, values = args.vary_values
+    for f in checkpoints.clean_stale_temporaries(out):
+        print(f"{PROG}: removed {f}, a temporary file left by an interrupted write", file=sys.stderr)
+    client = _client(args)
+    n = len(args.controllers)
+    try:
+        with cli.Progress(spec.n_runs * spec.duration * n * len(values), enabled=not args.json) as bar:
+            vr = run_varied(spec, args.controllers, name, values, client=client, checkpoint=out / "checkpoints",
+                            resume=not args.fresh, progress=bar.update, on_cell=lambda *cell: cells.append(cell),
+                            on_message=lambda msg: print(f"{PROG}: {msg}", file=sys.stderr))
+    finally:
+        _close(client, args)
+    ds, label = vr.dataset, "-".join(args.controllers)
+    stem = output_stem(out, spec, controller=label, vary=(name, values))
+    nc, csv, png, js = (stem.parent / f"{stem.name}{end}" for end in (".nc", "_summary.csv", ".png", ".json"))
+    checkpoints.write_netcdf_atomic(ds, nc)
+    rows, crit = [], {}
+    for v in values:
+        for c in args.controllers:
+            d = ds.sel({name: float(v)})
+            d = d.sel(controller=c) if n > 1 else d
+            lines = summary_csv(d).splitlines()
+            rows += ([f"{name},controller," + lines[0]] if not rows else []) + [
+                f"{exact_number(v)},{c}," + x for x in lines[1:]]
+            crit.setdefault(c, {})[exact_number(v)] = {
+                str(k): (float(s) if math.isfinite(s) else None)
+                for k, s in zip(d["class"].values, d["critical_speed_kmh"].values)}
+    write_text_atomic(csv, "\n".join(rows) + "\n")
+    plot_vary(ds, name, png, title=_title(spec).replace(f", {spec.controller},", f", {label}, {name} varied,"))
+    rec = {**{k: v for k, v in spec.describe().items() if k not in ("key", "controller")}, "controllers":
+           list(args.controllers), "vary": name, "values": list(values), "critical_speed_kmh": crit,
+           "keys": [s.key() for s in vr.specs], "wall_s": vr.wall_s, "files": [str(nc), str(csv), str(png)]}
+    write_json_atomic(js, rec)
+    if args.json:
+        cli.print_json(rec)
+        return 0
+    speeds = ds["speed"].values
+    print(f"critical speed [km/h] per class against {name} ('>{exact_number(speeds[-1])}': none in the sweep):")
+    print(f"  {'class':<6}{'controller':<16}" + "".join(f"{exact_number(v):>10}" for v in values))
+    for k in ds["class"].values:
+        for c in args.controllers:
+            cells_ = [crit[c][exact_number(v)][str(k)] for v in values]
+            print(f"  {str(k):<6}{c:<16}" + "".join(
+                f"{exact_number(x) if x is not None else '>' + exact_number(speeds[-1]):>10}" for x in cells_))
+    print(f"wall {vr.wall_s:.1f} s; files: " + ", ".join(rec["files"]))
+    return 0
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -495,106 +511,3 @@ def _compare_main(spec, args, out, cells: list) -> int:
                                                    for c, m in rec["maps"].items()))
     print(f"wall {rec['wall_s']:.1f} s; files: " + ", ".join(rec["files"]))
     return 0
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# obstacle maps
-
-
-def _obstacle_specs(args) -> list:
-    from ..analysis.obstacles import ObstacleSpec
-
-    text = str(args.road).strip().lower()
-    kind, length = (text if text == "curb" and text.isascii() else None), None
-    if text.startswith("bump:") and text.isascii():  # float() reads other scripts' digits too
-        kind = "bump"
-        try:
-            length = float(text.split(":", 1)[1])
-        except ValueError:
-            length = math.nan
-    if kind is None or (length is not None and not (math.isfinite(length) and 0.05 <= length <= 50)):
-        raise cli.UsageError(f"--road {args.road!r} is not allowed; expected 'curb' or 'bump:L' with L in "
-                             "[0.05, 50] m (the heights are swept)")
-    try:
-        problem = load_problem(args.problem)
-    except ProblemError as exc:
-        raise cli.UsageError(f"--problem: {exc}") from None
-    speeds = parse_speeds("5:20:5" if args.speeds is None else args.speeds)
-    if any(c not in ("pd", "open") for c in args.controllers):
-        cli.check_lqr(args, problem, speeds)
-    try:
-        return [ObstacleSpec(problem=problem, controller=c, kind=kind, length=length, speeds_kmh=speeds,
-                             after_s=args.after, dt=args.dt, theta0_deg=0.0 if args.theta0 is None else args.theta0,
-                             resolution=args.resolution, h_max=args.h_max) for c in args.controllers]
-    except ValueError as exc:
-        msg = str(exc)
-        for field, flag in {"after_s": "--after", "h_max": "--h-max", "speeds_kmh": "--speeds",
-                            "controller": "--controller", "resolution": "--resolution", "dt": "--dt"}.items():
-            if msg.startswith(field + " ="):
-                msg = flag + msg[len(field) + 2:]
-        raise cli.UsageError(re.sub(r"with controller '([a-z-]+)'", r"with --controller \1", msg)) from None
-
-
-def _obstacle_main(args, specs) -> int:
-    """``--road curb|bump:L``: the highest obstacle survived per speed and controller (a table, CSV, JSON, PNG)."""
-    import time
-
-    from ..analysis.obstacles import obstacle_limits
-
-    out = cli.check_out(args, "stability")
-    cli.work_starts()
-    t0 = time.perf_counter()
-    limits = {}
-    for sp in specs:
-        limits[sp.controller] = obstacle_limits(sp, progress=None if args.json else (
-            lambda v, b, c=sp.controller: print(f"{PROG}: {c} {exact_number(v)} km/h: {b.highest:g} m "
-                                                f"({b.status.message})", file=sys.stderr)))
-    rec = _write_obstacles(specs, limits, out, time.perf_counter() - t0)
-    if args.json:
-        cli.print_json(rec)
-        return 0
-    sp = specs[0]
-    print(f"highest {sp.kind}{'' if sp.length is None else f' ({sp.length:g} m long)'} survived [m], "
-          f"{sp.problem.name} ({sp.problem.contact.road_force} law), theta0 {sp.theta0_deg:g} deg, "
-          f"{sp.after_s:g} s after the obstacle, resolution {sp.resolution:g} m:")
-    print("  km/h " + "".join(f"{s.controller:>16}" for s in specs))
-    for v in sp.speeds_kmh:
-        print(f"  {exact_number(v):<4} " + "".join(f"{_limit_text(limits[s.controller][v]):>16}" for s in specs))
-    print(f"wall {rec['wall_s']:.1f} s; files: " + ", ".join(rec["files"]))
-    return 0
-
-
-def _limit_text(b) -> str:
-    return f">={b.highest:g}" if b.status.name == "ABOVE_RANGE" else f"{b.highest:g}"
-
-
-def _write_obstacles(specs, limits, out, wall) -> dict:
-    from ..plots.stability import plot_obstacle_limits
-    from ..results import write_json_atomic, write_text_atomic
-
-    sp = specs[0]
-    label = "-".join(s.controller for s in specs)
-    road = sp.kind if sp.length is None else f"bump-L{cli.exact_text(sp.length)}"
-    what = [s.describe() for s in specs]
-    stem = cli.output_stem(out, problem=sp.problem, road=road, controller=label, dt_s=sp.dt,
-                           after=f"{cli.exact_text(sp.after_s)}s", res=sp.resolution, run=what)
-    csv, png, js = (stem.parent / f"{stem.name}{end}" for end in (".csv", ".png", ".json"))
-    lines = ["controller,speed_kmh,highest_survived_m,lowest_failed_m,status,runs"]
-    table = {}
-    for s in specs:
-        table[s.controller] = {}
-        for v, b in limits[s.controller].items():
-            lines.append(f"{s.controller},{exact_number(v)},{b.highest:g},"
-                         f"{'' if not math.isfinite(b.lowest_failing) else f'{b.lowest_failing:g}'},"
-                         f"{b.status.name.lower()},{len(b.evaluations)}")
-            table[s.controller][exact_number(v)] = {
-                "highest_survived_m": b.highest, "status": b.status.name.lower(),
-                "lowest_failed_m": b.lowest_failing if math.isfinite(b.lowest_failing) else None,
-                "evaluations": {f"{h:g}": ok for h, ok in sorted(b.evaluations.items())}}
-    write_text_atomic(csv, "\n".join(lines) + "\n")
-    plot_obstacle_limits(limits, png, title=f"highest {road} survived: {sp.problem.name} "
-                                            f"({sp.problem.contact.road_force} law), theta0 {sp.theta0_deg:g} deg")
-    rec = {"specs": [s.describe() for s in specs], "limits": table, "wall_s": wall,
-           "files": [str(csv), str(png)]}
-    write_json_atomic(js, rec)
-    return rec

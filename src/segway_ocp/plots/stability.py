@@ -11,7 +11,7 @@ from matplotlib.colors import LogNorm
 from ..analysis.comfort import COMFORT_LIMITS
 from .common import STYLE, plt, save_figure
 
-__all__ = ["plot_map", "plot_compare", "plot_obstacle_limits"]
+__all__ = ["plot_map", "plot_compare", "plot_obstacle_limits", "plot_vary"]
 
 
 def _p_fall_panel(ax, fig, ds, speeds, thr) -> None:
@@ -185,5 +185,31 @@ def plot_obstacle_limits(limits: dict, path, *, title: str = "") -> Path:
         ax.legend()
         if title:
             ax.set_title(title)
+        fig.tight_layout()
+        return save_figure(fig, path)
+
+
+def plot_vary(ds, name: str, path, *, title: str = "") -> Path:
+    """The critical speed per class against a varied parameter (``--vary``), one panel per controller (a
+    triangle: none up to the sweep's fastest speed). ``ds`` has a dimension ``name``; returns ``path``."""
+    ctrls = [str(c) for c in ds["controller"].values] if "controller" in ds.dims else [None]
+    top = float(ds["speed"].values[-1])
+    x = ds[name].values
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(1, len(ctrls), figsize=(5.5 * len(ctrls), 4.2), squeeze=False, sharey=True)
+        for ax, c in zip(axes[0], ctrls):
+            d = ds if c is None else ds.sel(controller=c)
+            for k, cls in enumerate(d["class"].values):
+                v = d["critical_speed_kmh"].sel({"class": cls}).values
+                ok = np.isfinite(v)
+                ax.plot(x, np.where(ok, v, top), "-", color=f"C{k}", alpha=0.5)
+                ax.plot(x[ok], v[ok], "o", color=f"C{k}", label=f"class {cls}")
+                ax.plot(x[~ok], np.full((~ok).sum(), top), "^", color=f"C{k}", mfc="none", ms=8)
+            ax.set_xlabel(name)
+            ax.set_title(c or str(ds.attrs.get("title", "")))
+        axes[0, 0].set_ylabel("critical speed [km/h] (triangle: none in the sweep)")
+        axes[0, -1].legend(fontsize=7)
+        if title:
+            fig.suptitle(title)
         fig.tight_layout()
         return save_figure(fig, path)

@@ -287,6 +287,6 @@ def plant_step(problem: Problem, road: Road, dt: float, n_sub: int = 1, *,
     """
     tab = road_table([road])
     x0, u = ca.MX.sym("x0", n_state(problem)), ca.MX.sym("u", NU)
-    xf = plant_steps(problem, dt, n_sub, tab.capacity, contact, None)(x0, u, ca.MX(ca.DM(tab.table[:, 0])),
+    xf = plant_steps(problem, dt, n_sub, contact, None)(x0, u, ca.MX(ca.DM(tab.table[:, 0])),
                                                                      ca.MX(ca.DM(tab.grid)), ca.MX(ca.DM([0.0, 1.0])))
     return ca.Function("plant_step", [x0, u], [xf], ["x0", "u"], ["xf"])
