@@ -134,18 +134,20 @@ def test_slip_substeps_cover_the_heaviest_rider():
 
 def test_vary_stacks_the_maps_of_the_varied_problems(tmp_path, capsys):
     out = tmp_path / "out"
-    argv = ["--problem", "transporter", "--controller", "lqr", "--classes", "E", "--speeds", "20", "--seeds",
+    argv = ["--problem", "transporter", "--controller", "lqr,pd", "--classes", "E", "--speeds", "20", "--seeds",
             "2", "--duration", "3", "--settle", "2", "--vary", "vehicle.m=60,110", "--out", str(out)]
     assert cli_st.main(argv) == 0
     import xarray as xr
 
     (nc,) = out.glob("*vary-vehicle-m*.nc")
     ds = xr.load_dataset(nc)
-    assert ds["vehicle.m"].values.tolist() == [60.0, 110.0]
+    assert ds["vehicle.m"].values.tolist() == [60.0, 110.0] and ds["controller"].values.tolist() == ["lqr", "pd"]
     for m in (60.0, 110.0):
-        one = run_task(_spec(with_parameter(transporter(), "vehicle.m", m), seeds=(0, 1), duration=3.0),
-                       Task("E", 20.0, (0, 1)))
-        np.testing.assert_allclose(ds["rms_tau"].sel({"vehicle.m": m}).values.ravel(), one["rms_tau"], rtol=1e-12)
+        for c in ("lqr", "pd"):
+            one = run_task(_spec(with_parameter(transporter(), "vehicle.m", m), controller=c, seeds=(0, 1),
+                                 duration=3.0), Task("E", 20.0, (0, 1)))
+            np.testing.assert_allclose(ds["rms_tau"].sel({"vehicle.m": m, "controller": c}).values.ravel(),
+                                       one["rms_tau"], rtol=1e-12)
     assert "critical speed [km/h] per class against vehicle.m" in capsys.readouterr().out
 
 
