@@ -101,7 +101,7 @@ def _lqr(problem: Problem, speed: float, settings) -> LoopController:
     dt = settings.get("dt")
     key = (repr(problem), speed, dt)
     if key not in _GAINS:
-        if len(_GAINS) >= 64:
+        if len(_GAINS) >= 4096:  # a --perturb --redesign map: one design per (seed, speed)
             _GAINS.pop(next(iter(_GAINS)))
         _GAINS[key] = (design_lqr(problem, speed) if dt is None else design_dlqr(problem, dt, speed)).K
     name = "LQR" if dt is None else f"DLQR (dt = {dt:g} s)"
