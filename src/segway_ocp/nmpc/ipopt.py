@@ -8,7 +8,11 @@ input at its limit is exactly at it. IPOPT's return status decides the solve's s
 ``SolveStatus.IPOPT_ACCEPTABLE``, ``Maximum_Iterations_Exceeded`` ``SolveStatus.MAX_ITER`` (its ``max_iter``, as
 the SQP's cap), every other status ``SolveStatus.IPOPT_FAILED``: failures, reported, never replaced silently.
 
-What IPOPT reports is named for what it is: ``constraint_violation`` (max |g|, the shooting gaps [SI]) and
+With ``problem.motor`` the motor's envelope (``ocp`` module notes) is in g too, after the shooting gaps:
+C x_k + D u_k - d <= 0 at every stage, the same rows as the Riccati QP's.
+
+What IPOPT reports is named for what it is: ``constraint_violation`` (max |g| over the shooting gaps and the
+envelope's violation [SI]) and
 ``dual_infeasibility`` (IPOPT's scaled dual infeasibility at its last iterate [-]). Neither is the KKT residual the
 Riccati QP certifies, so the solve's ``kkt`` output is NaN (not computed) for IPOPT.
 """
@@ -46,9 +50,15 @@ class IpoptSolve:
         p = ca.MX.sym("p", NX + 2 + npv + NU)
         ppv = ca.reshape(p[NX + 2:NX + 2 + npv], preview.shape)
         f, gaps = ocp.objective_and_gaps(p[NX:NX + 2], ppv, w, p[-NU:])
+        g = ca.vec(gaps)
+        self.n_gap, self.n_rows = g.numel(), 0
+        rows = ocp.envelope_rows(*ocp.unpack(w))
+        if rows is not None:  # the motor's envelope: C x_k + D u_k - d <= 0 at every stage k < N
+            g = ca.vertcat(g, ca.vec(rows))
+            self.n_rows = rows.numel()
         opts = dict(_DEFAULTS)
         opts.update(options or {})
-        self.solver = ca.nlpsol("nmpc_ipopt", "ipopt", {"x": w, "p": p, "f": f, "g": ca.vec(gaps)}, opts)
+        self.solver = ca.nlpsol("nmpc_ipopt", "ipopt", {"x": w, "p": p, "f": f, "g": g}, opts)
         self.lim = np.tile(ocp.lim, N)
         self.n_x = NX * (N + 1)
 
@@ -58,7 +68,9 @@ class IpoptSolve:
         lbx = np.concatenate([x0, -inf, -self.lim])
         ubx = np.concatenate([x0, inf, self.lim])
         par = np.concatenate([x0, np.ravel(ref), np.ravel(np.asarray(preview), order="F"), np.ravel(u_prev)])
-        r = self.solver(x0=np.ravel(plan), p=par, lbx=lbx, ubx=ubx, lbg=0, ubg=0)
+        ubg = np.concatenate([np.zeros(self.n_gap), np.zeros(self.n_rows)])
+        lbg = np.concatenate([np.zeros(self.n_gap), np.full(self.n_rows, -np.inf)])
+        r = self.solver(x0=np.ravel(plan), p=par, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
         st = self.solver.stats()
         w = np.asarray(r["x"]).ravel()
         ret = str(st.get("return_status", "unknown"))
@@ -66,10 +78,15 @@ class IpoptSolve:
         inf_du = st.get("iterations", {}).get("inf_du") or [np.nan]
         return {"u0": w[self.n_x:self.n_x + NU].copy(), "plan_out": w, "status": int(status),
                 "objective": float(r["f"]), "kkt": np.nan,
-                "constraint_violation": float(np.max(np.abs(np.asarray(r["g"])))),
+                "constraint_violation": _violation(np.asarray(r["g"]).ravel(), self.n_gap),
                 "dual_infeasibility": float(inf_du[-1]),
                 "sqp_iterations": float(st.get("iter_count", 0)), "qp_iterations": 0.0, "step_inf": 0.0,
                 "return_status": ret}
+
+
+def _violation(g, n_gap: int) -> float:
+    """max |gap| over the shooting gaps and max(0, row) over the motor's rows (after the gaps) [SI]."""
+    return float(max(np.max(np.abs(g[:n_gap])), np.max(g[n_gap:], initial=0.0)))
 
 
 def ipopt_status(return_status: str, success: bool, finite: bool) -> SolveStatus:

@@ -12,8 +12,17 @@ Multiple shooting over N intervals of dt, each ``n_sub`` steps of ``_casadi.rk4`
 the DLQR of the shooting map linearised at the moving upright equilibrium (``casadi.jacobian``), so near
 equilibrium with inactive bounds and ``R_rate = 0`` the first move is the DLQR's ``-K x0``.
 
+With ``problem.motor`` (SPEC section 2b) every stage k = 0 .. N-1 also carries the motor's envelope, two rows
+linear in (x_k, u_k) with the motor speed w_m = xdot / r - thetadot (the rolling form: the prediction model is
+the rolling one even on a slip plant, ``build.prediction_problem``), k_m = tau_s / w_0::
+
+    tau_w,k + k_m w_m(x_k) <= tau_s,   -tau_w,k - k_m w_m(x_k) <= tau_s,   |tau_w,k| <= min(tau_w_max, tau_s)
+
+(stage 0's state is x(t): there the rows bound tau_w at today's speed; later they are state-dependent).
+
 The Gauss-Newton QP in the step (dx, du) has the augmented stage state z_k = (dx_k, du_{k-1}) (the input rate
-couples neighbouring stages) and is handed to ``riccati_qp`` as a generic stage-wise QP.
+couples neighbouring stages) and is handed to ``riccati_qp`` as a generic stage-wise QP; the envelope's rows
+are its general rows (exact: they are linear), C dz + D du <= tau_s - (C x_plan + D u_plan).
 """
 
 from __future__ import annotations
@@ -219,6 +228,10 @@ class OCP:
         self.Q, self.R, self.Rr = np.diag(s.q), np.diag(s.r), np.diag(s.r_rate)
         self.P, self.K = lq["P"], lq["K"]
         self.lim = np.asarray(problem.limits.u_max, dtype=float)
+        self.motor = problem.motor
+        if self.motor is not None:  # the stall box
+            self.lim[1] = min(self.lim[1], self.motor.stall_torque)
+        self.nc = 0 if self.motor is None else 2
         self.F, self.Fj = stage_functions(problem, opts.dt, opts.n_sub, smoothing=opts.smoothing)
         self.t_nodes = opts.dt * np.arange(self.N + 1)
         self._stage_pieces()
@@ -247,6 +260,27 @@ class OCP:
         self.term = ca.Function("lin_term", [x, xr], [ca.diagcat(2 * P + phN, ca.SX(NU, NU)),
                                                       ca.vertcat(2 * P @ (x - xr) + pgN, ca.SX(NU, 1)),
                                                       ca.bilin(P, x - xr, x - xr) + penN])
+
+    def envelope(self):
+        """The motor's rows ``C x + D u <= d`` on (x (6), u (2)) as DM (C (2, 6), D (2, 2), d (2)), or None
+        without ``problem.motor`` (module notes: the rolling motor speed xdot / r - thetadot)."""
+        m = self.motor
+        if m is None:
+            return None
+        km = m.stall_torque / m.no_load_speed  # back-EMF slope [N m s/rad]
+        wm = np.zeros(NX)
+        wm[3], wm[5] = 1.0 / self.problem.vehicle.r, -1.0  # d w_m / dx
+        C = ca.sparsify(ca.DM(np.vstack([km * wm, -km * wm])))
+        D = ca.sparsify(ca.DM([[0.0, 1.0], [0.0, -1.0]]))
+        return C, D, ca.DM([m.stall_torque, m.stall_torque])
+
+    def envelope_rows(self, X, U):
+        """C x_k + D u_k - d (2, N) at the stages k < N of (X, U) (<= 0 inside the envelope); None without motor."""
+        env = self.envelope()
+        if env is None:
+            return None
+        C, D, d = env
+        return C @ X[:, :self.N] + D @ U - ca.repmat(d, 1, self.N)
 
     # -- MX graphs ------------------------------------------------------------------------------------------
 
@@ -302,7 +336,19 @@ class OCP:
         data = {"x0": ca.vertcat(x0 - X[:, 0], ca.MX.zeros(NU)), "A": A, "B": B,
                 "c": ca.vertcat(Xn - X[:, 1:], ca.MX.zeros(NU, N)), "Q": Qz, "S": Sz, "R": Rz, "q": qz, "r": rz,
                 "QN": QN, "qN": qN, "lb": -lim - U, "ub": lim - U, "u_init": ca.MX.zeros(NU, N)}
+        if self.motor is not None:  # the rows in the deltas: C_z = [C, 0] on z = (dx, du_prev)
+            C, D, _ = self.envelope()
+            Cz = ca.horzcat(C, ca.DM(2, NU))
+            data.update({"C": ca.repmat(Cz, 1, N), "D": ca.repmat(D, 1, N), "d": -self.envelope_rows(X, U)})
         return data, X, U, ca.sum2(ell) + ellN
+
+    def qp_patterns(self) -> tuple:
+        """The stage blocks' sparsity for ``riccati_qp.QPDims`` (with the envelope's C and D)."""
+        pats = tuple((k, self.lin.sparsity_out(i)) for k, i in (("A", 1), ("B", 2), ("Q", 3), ("S", 4), ("R", 5)))
+        if self.motor is not None:
+            C, D, _ = self.envelope()
+            pats += (("C", ca.horzcat(C, ca.DM(2, NU)).sparsity()), ("D", D.sparsity()))
+        return pats
 
     def dlqr_roll(self):
         """One closed-loop DLQR interval: (x, xr, road) -> (x_next, u), u through the loop's input rule (clipped)."""

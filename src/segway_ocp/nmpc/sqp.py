@@ -8,7 +8,9 @@
 Every QP is solved by ``riccati_qp`` to its KKT residual: primal-dual active-set iterations warm-started from
 the plan's inputs at their bounds (the previous solution's active set, shifted), the interior-point method
 when they do not certify; a QP that is not certified by either makes the solve's status ``QP_NOT_CONVERGED``.
-``qp_iterations`` counts both (Riccati factorisations).
+``qp_iterations`` counts both (Riccati factorisations). With ``problem.motor`` the QP carries the motor's
+envelope as general rows (``ocp`` module notes), so a plan that satisfies the rows at the QP's tolerance is what
+a converged solve returns; the rows are not clipped afterwards (only the box's round-off is).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from __future__ import annotations
 import casadi as ca
 
 from .ocp import NU, NX, OCP
-from .riccati_qp import QP_INPUTS, QPDims, qp_solver
+from .riccati_qp import QPDims, qp_solver
 from .status import SolveStatus
 
 __all__ = ["SOLVE_INPUTS", "SOLVE_OUTPUTS", "sqp_function"]
@@ -31,7 +33,7 @@ def _sqp_step(ocp: OCP, qp: ca.Function) -> ca.Function:
     N = ocp.N
     syms = ocp.symbols()
     data, X, U, obj = ocp.qp_data(*syms)
-    sol = qp.call({k: data[k] for k in QP_INPUTS})
+    sol = qp.call({k: data[k] for k in qp.name_in()})
     lim = ca.repmat(ca.DM(ocp.lim), 1, N)
     DU, DX = sol["u"], sol["x"][:NX, :]
     Un = ca.fmin(ca.fmax(U + DU, -lim), lim)  # the QP keeps U + DU inside; this only removes round-off
@@ -63,9 +65,8 @@ def sqp_function(ocp: OCP, name: str, *, max_iter: int | None, tol: float, qp_it
         linearisation point), ``kkt`` (the last QP's KKT residual), ``sqp_iterations``, ``qp_iterations``
         (of the last QP) and ``step_inf`` (the last step, max |du| / u_max and |dx|).
     """
-    pats = tuple((k, ocp.lin.sparsity_out(i)) for k, i in (("A", 1), ("B", 2), ("Q", 3), ("S", 4), ("R", 5)))
-    qp = qp_solver(QPDims(NX + NU, NU, ocp.N, pats), max_iter=qp_iter, tol=qp_tol, as_iter=ocp.opts.qp_as_iter,
-                   name="riccati_qp")
+    qp = qp_solver(QPDims(NX + NU, NU, ocp.N, ocp.qp_patterns(), nc=ocp.nc), max_iter=qp_iter, tol=qp_tol,
+                   as_iter=ocp.opts.qp_as_iter, name="riccati_qp")
     step = _sqp_step(ocp, qp)
     x0, ref, preview, plan, u_prev = syms = ocp.symbols()
     if max_iter is None:
