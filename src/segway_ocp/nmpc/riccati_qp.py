@@ -126,6 +126,18 @@ def _upper_mirrored(M):
     return ca.triu(M) + ca.triu(M, False).T
 
 
+def _riccati_step(P, A, B, Q, S, R, D):
+    """One step of the Riccati factorisation (SX) -> [P_k, K_k, (R + diag(D) + B' P B)^-1, P_{k+1}] (vectors)."""
+    nx = A.shape[1]
+    Pm = ca.reshape(P, nx, nx)
+    Ruu = R + ca.diag(D) + B.T @ Pm @ B
+    Rux = S + B.T @ Pm @ A
+    Ri = ca.inv(Ruu)
+    K = -Ri @ Rux
+    Pn = _upper_mirrored(Q + A.T @ Pm @ A + Rux.T @ K)
+    return [ca.vec(Pn), ca.vec(K), ca.vec(Ri), P]
+
+
 class _Stages:
     """The SX stage functions of the recursions."""
 
@@ -149,26 +161,7 @@ class _Stages:
         P = ca.SX.sym("P", nx * nx)
         D = ca.SX.sym("D", nu)
         Pm = ca.reshape(P, nx, nx)
-
-        def riccati(Qm, Sm, Rm):  # one step of the recursion -> (P_k, K_k, inverse of R + D + B' P B, P_{k+1})
-            Ruu = Rm + ca.diag(D) + B.T @ Pm @ B
-            Rux = Sm + B.T @ Pm @ A
-            Ri = ca.inv(Ruu)
-            K = -Ri @ Rux
-            Pn = _upper_mirrored(Qm + A.T @ Pm @ A + Rux.T @ K)
-            return [ca.vec(Pn), ca.vec(K), ca.vec(Ri), P]
-
-        self.factor = ca.Function("qp_factor", [P, A, B, Q, S, R, D], riccati(Q, S, R))
-        if d.nc:
-            # the general rows C x + D u <= d: residual, transposed products, and the barrier Hessian
-            # (sig = lam_c / t_c) added to the stage's Q, S, R in the factorisation (HPIPM's form)
-            C, Dc = ca.SX.sym("C", d.pattern("C")), ca.SX.sym("Dc", d.pattern("D"))
-            dd, v = ca.SX.sym("d", d.nc), ca.SX.sym("v", d.nc)
-            self.rows = ca.Function("qp_rows", [x, u, C, Dc, dd], [C @ x + Dc @ u - dd])
-            self.rows_T = ca.Function("qp_rows_T", [C, Dc, v], [C.T @ v, Dc.T @ v])
-            Sg = ca.diag(v)
-            self.factor_rows = ca.Function("qp_factor_rows", [P, A, B, Q, S, R, D, C, Dc, v],
-                                           riccati(Q + C.T @ Sg @ C, S + Dc.T @ Sg @ C, R + Dc.T @ Sg @ Dc))
+        self.factor = ca.Function("qp_factor", [P, A, B, Q, S, R, D], _riccati_step(P, A, B, Q, S, R, D))
         # backward solve for the linear terms (q, r) and defects c on the factors (P_{k+1} given)
         p = ca.SX.sym("p", nx)
         Kv, Riv = ca.SX.sym("K", nu * nx), ca.SX.sym("Ri", nu * nu)
@@ -196,26 +189,45 @@ class _Stages:
         self.fixed_sweep = ca.Function("qp_fixed_sweep", [P, p, A, B, c, Q, S, R, q, r, m, b],
                                        [ca.vec(_upper_mirrored(Pa)), pa, ca.vec(Ka), ka, P, p])
         if d.nc:
-            # with rows: the rows in mc hold as equalities D u = d - C x too; the stage's KKT system in
-            # (du, nu_c), the inactive rows' multipliers set to 0 (the identity on them), gives du = Ka x + ka
-            # and the rows' multipliers nu_c = Kn x + kn, both affine in the stage's state
-            mc = ca.SX.sym("mc", d.nc)
-            # a row on fixed inputs alone is not the stage's to hold (it stays out; its violation, if any, is in
-            # the feasibility): at rest the motor's row and tau_w's box coincide at stage 0
-            Mc = ca.diag(mc * (ca.sum2(ca.fabs(Dc @ Fm)) > 0))
-            H = ca.blockcat([[Fm @ Ruu @ Fm + Mm, Fm @ Dc.T @ Mc], [Mc @ Dc @ Fm, Mc - ca.SX.eye(d.nc)]])
-            Hi = ca.inv(H)
-            G = Hi @ ca.vertcat(-Fm @ Rux, -Mc @ C)
-            g = Hi @ ca.vertcat(Mm @ b - Fm @ (ru + Ruu @ Mm @ b), Mc @ (dd - Dc @ Mm @ b))
-            Ka, ka = G[:nu, :], g[:nu]
-            # cost-to-go of the policy (its value: the constraints hold by construction)
-            Pa = Q + A.T @ Pm @ A + Rux.T @ Ka + Ka.T @ Rux + Ka.T @ Ruu @ Ka
-            pa = q + A.T @ pc + Rux.T @ ka + Ka.T @ (ru + Ruu @ ka)
-            self.fixed_sweep_rows = ca.Function(
-                "qp_fixed_sweep_rows", [P, p, A, B, c, Q, S, R, q, r, m, b, mc, C, Dc, dd],
-                [ca.vec(_upper_mirrored(Pa)), pa, ca.vec(Ka), ka, P, p, ca.vec(G[nu:, :]), g[nu:]])
-            Knv, knv = ca.SX.sym("Kn", d.nc * nx), ca.SX.sym("kn", d.nc)
-            self.row_mult = ca.Function("qp_row_mult", [dx, Knv, knv], [ca.reshape(Knv, d.nc, nx) @ dx + knv])
+            self._row_stages(d)
+
+    def _row_stages(self, d: QPDims):
+        """The general rows' stage functions: residual C x + D u - d, transposed products, the factorisation
+        with the barrier Hessian (sig = lam_c / t_c: C' sig C, D' sig C, D' sig D on Q, S, R; HPIPM's form),
+        and the active-set sweep with the rows in ``mc`` held as equalities D u = d - C x."""
+        nx, nu, nc = d.nx, d.nu, d.nc
+        x, u, dx, c = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("dx", nx), ca.SX.sym("c", nx)
+        A, B = ca.SX.sym("A", d.pattern("A")), ca.SX.sym("B", d.pattern("B"))
+        Q, S, R = ca.SX.sym("Q", d.pattern("Q")), ca.SX.sym("S", d.pattern("S")), ca.SX.sym("R", d.pattern("R"))
+        C, Dc = ca.SX.sym("C", d.pattern("C")), ca.SX.sym("Dc", d.pattern("D"))
+        q, r, dd, v = ca.SX.sym("q", nx), ca.SX.sym("r", nu), ca.SX.sym("d", nc), ca.SX.sym("v", nc)
+        P, p, D = ca.SX.sym("P", nx * nx), ca.SX.sym("p", nx), ca.SX.sym("D", nu)
+        self.rows = ca.Function("qp_rows", [x, u, C, Dc, dd], [C @ x + Dc @ u - dd])
+        self.rows_T = ca.Function("qp_rows_T", [C, Dc, v], [C.T @ v, Dc.T @ v])
+        Sg = ca.diag(v)
+        self.factor_rows = ca.Function("qp_factor_rows", [P, A, B, Q, S, R, D, C, Dc, v], _riccati_step(
+            P, A, B, Q + C.T @ Sg @ C, S + Dc.T @ Sg @ C, R + Dc.T @ Sg @ Dc, D))
+        # the active-set sweep: the stage's KKT system in (du, nu_c) (the inactive rows' multipliers 0: the
+        # identity on them) gives du = Ka x + ka and the rows' multipliers nu_c = Kn x + kn, affine in x
+        m, b, mc = ca.SX.sym("m", nu), ca.SX.sym("b", nu), ca.SX.sym("mc", nc)
+        Fm, Mm, Pm = ca.diag(1 - m), ca.diag(m), ca.reshape(P, nx, nx)
+        Ruu, Rux, pc = R + B.T @ Pm @ B, S + B.T @ Pm @ A, p + Pm @ c
+        ru = r + B.T @ pc
+        # a row on fixed inputs alone is not the stage's to hold (it stays out; its violation, if any, is in
+        # the feasibility): at rest the motor's row and tau_w's box coincide at stage 0
+        Mc = ca.diag(mc * (ca.sum2(ca.fabs(Dc @ Fm)) > 0))
+        Hi = ca.inv(ca.blockcat([[Fm @ Ruu @ Fm + Mm, Fm @ Dc.T @ Mc], [Mc @ Dc @ Fm, Mc - ca.SX.eye(nc)]]))
+        G = Hi @ ca.vertcat(-Fm @ Rux, -Mc @ C)
+        g = Hi @ ca.vertcat(Mm @ b - Fm @ (ru + Ruu @ Mm @ b), Mc @ (dd - Dc @ Mm @ b))
+        Ka, ka = G[:nu, :], g[:nu]
+        # cost-to-go of the policy (its value: the constraints hold by construction)
+        Pa = Q + A.T @ Pm @ A + Rux.T @ Ka + Ka.T @ Rux + Ka.T @ Ruu @ Ka
+        pa = q + A.T @ pc + Rux.T @ ka + Ka.T @ (ru + Ruu @ ka)
+        self.fixed_sweep_rows = ca.Function(
+            "qp_fixed_sweep_rows", [P, p, A, B, c, Q, S, R, q, r, m, b, mc, C, Dc, dd],
+            [ca.vec(_upper_mirrored(Pa)), pa, ca.vec(Ka), ka, P, p, ca.vec(G[nu:, :]), g[nu:]])
+        Knv, knv = ca.SX.sym("Kn", nc * nx), ca.SX.sym("kn", nc)
+        self.row_mult = ca.Function("qp_row_mult", [dx, Knv, knv], [ca.reshape(Knv, nc, nx) @ dx + knv])
 
 
 class _IPM:
@@ -576,9 +588,10 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, as_iter: i
     Parameters
     ----------
     dims : QPDims
-        ``nx``, ``nu``, ``N``.
+        ``nx``, ``nu``, ``N`` and ``nc`` (general rows per stage).
     max_iter : int
-        Interior-point iterations at most; once the KKT residual is below ``tol`` the rest pass through.
+        Interior-point iterations at most; once the KKT residual is below ``tol`` the rest pass through (with
+        rows, up to two polishing active-set iterations follow an uncertified result).
     tol : float
         Tolerance on the stationarity, complementarity and feasibility [the QP's own units], but not
         below 1e4 machine epsilons times the largest entry of Q, R, Q_N, q, r, q_N (round-off: a QP with a
@@ -590,18 +603,22 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, as_iter: i
     Returns
     -------
     casadi.Function
-        Inputs ``QP_INPUTS`` (shapes ``dims.shapes()``; stage matrices side by side, e.g. A is
+        Inputs ``dims.inputs()`` (``QP_INPUTS``, with rows C, D, d before ``u_init``; shapes ``dims.shapes()``;
+        stage matrices side by side, e.g. A is
         (nx, nx N); ``u_init`` a guess of the inputs: its inputs at a bound (to 1e-9 of the box width) are the
-        first working set, and the interior-point start is it pushed inside the box), outputs ``QP_OUTPUTS``:
+        first working set, with the rows active at X = [x_0, 0], U = u_init, and the interior-point start is it
+        pushed inside the box), outputs ``dims.outputs()`` (``QP_OUTPUTS``, then ``lam_c`` with rows):
         ``u`` (nu, N), ``x`` (nx, N + 1), ``lam`` (nu, N) = lam_ub - lam_lb (the bound multipliers, positive
         at an active upper bound), ``objective``, ``stationarity`` (max |dL/du|, |dL/dx|), ``complementarity``
-        (max s lam), ``feasibility`` (max dynamics defect and bound violation), ``iterations`` (active-set plus
-        interior-point), ``converged`` (1 when all three residuals are below ``tol``), ``as_iterations`` and
-        ``ipm_iterations``.
+        (max s lam), ``feasibility`` (max dynamics defect, bound and row violation), ``iterations`` (active-set
+        plus interior-point), ``converged`` (1 when all three residuals are below ``tol``), ``as_iterations``,
+        ``ipm_iterations`` (with the polish) and ``lam_c`` (nc, N) >= 0 the rows' multipliers.
 
     Notes
     -----
-    The bounds must satisfy lb < ub componentwise (a fixed input is not supported).
+    The bounds must satisfy lb < ub componentwise (a fixed input is not supported). The active-set phase needs
+    each stage's active rows and fixed inputs linearly independent (a row on fixed inputs alone is left out);
+    where they are not, it does not certify and the interior-point method solves.
     """
     if not (isinstance(max_iter, int) and max_iter >= 1):
         raise ValueError(f"max_iter = {max_iter!r} is not allowed; expected an integer >= 1")
