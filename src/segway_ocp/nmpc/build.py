@@ -199,7 +199,9 @@ def prediction_problem(problem: Problem) -> Problem:
     """The problem the NMPC predicts with: ``problem`` itself, or on a slip plant (``traction = "slip"``) the same
     vehicle with a rolling wheel. The slip law is not yet in the OCP (its 7th state, the wheel's spin rate): on
     a slip plant the NMPC reads the first six states and its prediction is the rolling model (a model mismatch,
-    stated in ``NMPC.meta``)."""
+    stated in ``NMPC.meta``). ``problem.motor`` is kept: the OCP's envelope rows use the rolling motor speed
+    xdot / r - thetadot on either plant (``ocp`` module notes); the plant itself holds tau_w inside the envelope
+    at its own state (``sample.input_rule``), the DLQR fallback's input included."""
     if not problem.contact.slip:
         return problem
     return problem.replace(contact=dataclasses.replace(problem.contact, traction="rolling"))
