@@ -7,13 +7,9 @@ Nothing here knows the vehicle. The QP (stage k = 0 .. N-1, states x_k in R^nx, 
          + 1/2 x_N' Q_N x_N + q_N' x_N
     s.t. x_0 given,  x_{k+1} = A_k x_k + B_k u_k + c_k,  lb_k <= u_k <= ub_k,  C_k x_k + D_k u_k <= d_k
 
-with ``QPDims.nc`` rows per stage (nc = 0: no rows, and the solve is the box-only one, graph for graph).
-With rows, (1) the working set also holds rows as equalities D_k u_k = d_k - C_k x_k (u_k affine in x_k: each
-stage's small KKT system in the Riccati sweep; the rows' multipliers from it), (2) the interior-point iterate
-also carries each row's multiplier lam_c >= 0 and slack t_c > 0 (HPIPM's form: sig = lam_c / t_c puts
-C' sig C, D' sig C, D' sig D on Q, S, R), and (3) an interior-point result that is not certified is polished
-by up to two active-set iterations from its working set. The residual also has C' lam_c, D' lam_c in the
-stationarity, max |lam_c (d - C x - D u)| in the complementarity and max(C x + D u - d) in the feasibility.
+with ``QPDims.nc`` general rows per stage (nc = 0: none, and the solve is the box-only one, graph for graph).
+With rows the working set also holds rows as equalities, the interior-point iterate their multipliers and
+slacks, and an uncertified interior-point result is polished by active-set iterations (below).
 
 Two phases, both certified by the same KKT residual, never by a short step:
 
@@ -23,7 +19,9 @@ Two phases, both certified by the same KKT residual, never by a short step:
    exactly: one Riccati sweep (factorisation and linear terms at once, the free inputs' block of
    R + B' P B inverted) and a forward sweep. The multipliers of the fixed inputs come from the stationarity;
    a fixed input with a wrong-sign multiplier is freed and a free input outside its box is fixed. With the
-   right working set (the usual case in real-time iteration) one iteration certifies.
+   right working set (the usual case in real-time iteration) one iteration certifies. An active row fixes
+   D_k u_k = d_k - C_k x_k, affine in x_k: each stage's KKT system in (u_k, nu_k) keeps the policy and the
+   rows' multipliers nu_k affine in x_k; a row with nu_k < 0 leaves, a violated row joins.
 2. **Interior point** (Mehrotra's predictor-corrector, as in HPIPM's Riccati IPM), from ``u_init``, only
    when the active-set iterations do not certify. The iterate is the states X, the inputs U, the costates Pi
    of the dynamics, the bound multipliers lam_lb, lam_ub >= 0 and the slacks s_lb = u - lb, s_ub = ub - u > 0.
@@ -32,16 +30,19 @@ Two phases, both certified by the same KKT residual, never by a short step:
    the barrier Hessian D = lam_lb / s_lb + lam_ub / s_ub is added to R_k and the Riccati recursion is
    factored once; the affine (predictor) step, then the corrector (centring sigma = (mu_aff / mu)^3 and the
    second-order term Ds_aff Dlam_aff) by a second backward sweep on the same factors; one step length
-   (fraction to the boundary 0.995).
+   (fraction to the boundary 0.995). Each row has a multiplier lam_c >= 0 and a slack t_c > 0 (HPIPM's
+   form): sig = lam_c / t_c puts C' sig C, D' sig C, D' sig D on Q, S, R. Their conditioning on the states
+   limits the last digits, so an uncertified result gets up to two active-set iterations from its working set.
 
 The KKT residual: the stationarity ``max |r_k + B_k' pi_{k+1} - lam_lb + lam_ub|`` and
-``max |q_k + A_k' pi_{k+1} - pi_k|`` (r, q the stage gradients at the iterate, lam >= 0), the complementarity
-``max(s lam)`` and the feasibility (the dynamics defect and the bound violation). Iterations stop
+``max |q_k + A_k' pi_{k+1} - pi_k|`` (r, q the stage gradients at the iterate, lam >= 0; with rows plus D_k' lam_c,
+C_k' lam_c), the complementarity ``max(s lam)`` (and ``max |lam_c (d - C x - D u)|``) and the feasibility (the
+dynamics defect, the bound violation and ``max(C x + D u - d)``). Iterations stop
 (``Function.conditional``: the remaining ones pass the iterate through, the interior-point phase is skipped
 entirely) once all are below ``tol`` (not below round-off: see ``qp_solver``).
 
-The solver is one CasADi Function of MX graphs around small SX stage functions (``mapaccum`` over the stages),
-so it embeds in a larger graph (the SQP) and JIT-compiles with it.
+The solver is one CasADi Function of MX graphs around small SX stage functions (``_riccati_stages``; ``map``
+and ``mapaccum`` over the stages), so it embeds in a larger graph (the SQP) and JIT-compiles with it.
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
+
+from ._riccati_stages import Stages
 
 __all__ = ["QPDims", "qp_solver", "QP_INPUTS", "QP_OUTPUTS", "ROW_INPUTS"]
 
@@ -97,13 +100,10 @@ class QPDims:
     def shapes(self) -> dict:
         """Shape of every input of the solve Function: block rows of stage matrices side by side."""
         nx, nu, N, nc = self.nx, self.nu, self.N, self.nc
-        sh = {"x0": (nx, 1), "A": (nx, nx * N), "B": (nx, nu * N), "c": (nx, N), "Q": (nx, nx * N),
-              "S": (nu, nx * N), "R": (nu, nu * N), "q": (nx, N), "r": (nu, N), "QN": (nx, nx), "qN": (nx, 1),
-              "lb": (nu, N), "ub": (nu, N)}
-        if nc:
-            sh.update({"C": (nc, nx * N), "D": (nc, nu * N), "d": (nc, N)})
-        sh["u_init"] = (nu, N)
-        return sh
+        rows = {"C": (nc, nx * N), "D": (nc, nu * N), "d": (nc, N)} if nc else {}
+        return {"x0": (nx, 1), "A": (nx, nx * N), "B": (nx, nu * N), "c": (nx, N), "Q": (nx, nx * N),
+                "S": (nu, nx * N), "R": (nu, nu * N), "q": (nx, N), "r": (nu, N), "QN": (nx, nx), "qN": (nx, 1),
+                "lb": (nu, N), "ub": (nu, N), **rows, "u_init": (nu, N)}
 
     def inputs(self) -> tuple:
         """Names of the solve Function's inputs, in order: ``QP_INPUTS``, with ``ROW_INPUTS`` before ``u_init``."""
@@ -120,129 +120,18 @@ def _rev(M, blk: int):
     return M[:, [b * blk + j for b in reversed(range(n)) for j in range(blk)]]
 
 
-def _upper_mirrored(M):
-    """The symmetric matrix with the upper triangle of M (SX): the entries below the diagonal of M, equal to
-    those above in exact arithmetic, are never computed (the Riccati recursion's P is symmetric)."""
-    return ca.triu(M) + ca.triu(M, False).T
-
-
-def _riccati_step(P, A, B, Q, S, R, D):
-    """One step of the Riccati factorisation (SX) -> [P_k, K_k, (R + diag(D) + B' P B)^-1, P_{k+1}] (vectors)."""
-    nx = A.shape[1]
-    Pm = ca.reshape(P, nx, nx)
-    Ruu = R + ca.diag(D) + B.T @ Pm @ B
-    Rux = S + B.T @ Pm @ A
-    Ri = ca.inv(Ruu)
-    K = -Ri @ Rux
-    Pn = _upper_mirrored(Q + A.T @ Pm @ A + Rux.T @ K)
-    return [ca.vec(Pn), ca.vec(K), ca.vec(Ri), P]
-
-
-class _Stages:
-    """The SX stage functions of the recursions."""
-
-    def __init__(self, d: QPDims):
-        nx, nu = d.nx, d.nu
-        x, xn, dx = ca.SX.sym("x", nx), ca.SX.sym("xn", nx), ca.SX.sym("dx", nx)
-        u = ca.SX.sym("u", nu)
-        A, B, c = ca.SX.sym("A", d.pattern("A")), ca.SX.sym("B", d.pattern("B")), ca.SX.sym("c", nx)
-        Q, S, R = ca.SX.sym("Q", d.pattern("Q")), ca.SX.sym("S", d.pattern("S")), ca.SX.sym("R", d.pattern("R"))
-        q, r = ca.SX.sym("q", nx), ca.SX.sym("r", nu)
-        # gradients, defect and objective of a stage at the iterate
-        gq = Q @ x + S.T @ u + q
-        gr = S @ x + R @ u + r
-        val = 0.5 * ca.bilin(Q, x, x) + ca.dot(u, S @ x) + 0.5 * ca.bilin(R, u, u) + ca.dot(q, x) + ca.dot(r, u)
-        self.grad = ca.Function("qp_grad", [x, u, xn, A, B, c, Q, S, R, q, r], [gq, gr, A @ x + B @ u + c - xn, val])
-        self.value = ca.Function("qp_value", [x, u, Q, S, R, q, r], [val])
-        # stationarity of a stage: d/du and d/dx of the Lagrangian with costates pi_k, pi_{k+1}
-        pi, pin = ca.SX.sym("pi", nx), ca.SX.sym("pin", nx)
-        self.stat = ca.Function("qp_stat", [A, B, q, r, pi, pin], [r + B.T @ pin, q + A.T @ pin - pi])
-        # Riccati factorisation (backward) with the barrier Hessian D added to R
-        P = ca.SX.sym("P", nx * nx)
-        D = ca.SX.sym("D", nu)
-        Pm = ca.reshape(P, nx, nx)
-        self.factor = ca.Function("qp_factor", [P, A, B, Q, S, R, D], _riccati_step(P, A, B, Q, S, R, D))
-        # backward solve for the linear terms (q, r) and defects c on the factors (P_{k+1} given)
-        p = ca.SX.sym("p", nx)
-        Kv, Riv = ca.SX.sym("K", nu * nx), ca.SX.sym("Ri", nu * nu)
-        Km, Rim = ca.reshape(Kv, nu, nx), ca.reshape(Riv, nu, nu)
-        pc = p + Pm @ c
-        ru = r + B.T @ pc
-        self.backsolve = ca.Function("qp_backsolve", [p, A, B, c, P, Kv, Riv, q, r],
-                                     [q + A.T @ pc + Km.T @ ru, -Rim @ ru, p])
-        # forward sweep of the step (dx_0 = 0) and the new costates pi_{k+1} = P_{k+1} dx_{k+1} + p_{k+1}
-        kff = ca.SX.sym("kff", nu)
-        du = Km @ dx + kff
-        dxn = A @ dx + B @ du + c
-        self.forward = ca.Function("qp_forward", [dx, A, B, c, Kv, kff, P, p], [dxn, du, Pm @ dxn + p])
-        # active-set sweep: factor and solve at once with the inputs m_i = 1 fixed at du_i = b_i
-        m, b = ca.SX.sym("m", nu), ca.SX.sym("b", nu)
-        Fm, Mm = ca.diag(1 - m), ca.diag(m)
-        Ruu, Rux = R + B.T @ Pm @ B, S + B.T @ Pm @ A
-        Hi = ca.inv(Fm @ Ruu @ Fm + Mm)  # block-diagonal in (free, fixed): the free block's inverse and I
-        Ka = -Hi @ Fm @ Rux
-        ka = -Hi @ (Fm @ (ru + Ruu @ Mm @ b) - Mm @ b)
-        # cost-to-go of the policy du = Ka dx + ka: the terms Ka' (Ruu Ka + Rux) and Ka' (Ruu ka + ru) vanish
-        # (the free rows of the brackets are the stationarity, the fixed rows of Ka are zero)
-        Pa = Q + A.T @ Pm @ A + Rux.T @ Ka
-        pa = q + A.T @ pc + Rux.T @ ka
-        self.fixed_sweep = ca.Function("qp_fixed_sweep", [P, p, A, B, c, Q, S, R, q, r, m, b],
-                                       [ca.vec(_upper_mirrored(Pa)), pa, ca.vec(Ka), ka, P, p])
-        if d.nc:
-            self._row_stages(d)
-
-    def _row_stages(self, d: QPDims):
-        """The general rows' stage functions: residual C x + D u - d, transposed products, the factorisation
-        with the barrier Hessian (sig = lam_c / t_c: C' sig C, D' sig C, D' sig D on Q, S, R; HPIPM's form),
-        and the active-set sweep with the rows in ``mc`` held as equalities D u = d - C x."""
-        nx, nu, nc = d.nx, d.nu, d.nc
-        x, u, dx, c = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("dx", nx), ca.SX.sym("c", nx)
-        A, B = ca.SX.sym("A", d.pattern("A")), ca.SX.sym("B", d.pattern("B"))
-        Q, S, R = ca.SX.sym("Q", d.pattern("Q")), ca.SX.sym("S", d.pattern("S")), ca.SX.sym("R", d.pattern("R"))
-        C, Dc = ca.SX.sym("C", d.pattern("C")), ca.SX.sym("Dc", d.pattern("D"))
-        q, r, dd, v = ca.SX.sym("q", nx), ca.SX.sym("r", nu), ca.SX.sym("d", nc), ca.SX.sym("v", nc)
-        P, p, D = ca.SX.sym("P", nx * nx), ca.SX.sym("p", nx), ca.SX.sym("D", nu)
-        self.rows = ca.Function("qp_rows", [x, u, C, Dc, dd], [C @ x + Dc @ u - dd])
-        self.rows_T = ca.Function("qp_rows_T", [C, Dc, v], [C.T @ v, Dc.T @ v])
-        Sg = ca.diag(v)
-        self.factor_rows = ca.Function("qp_factor_rows", [P, A, B, Q, S, R, D, C, Dc, v], _riccati_step(
-            P, A, B, Q + C.T @ Sg @ C, S + Dc.T @ Sg @ C, R + Dc.T @ Sg @ Dc, D))
-        # the active-set sweep: the stage's KKT system in (du, nu_c) (the inactive rows' multipliers 0: the
-        # identity on them) gives du = Ka x + ka and the rows' multipliers nu_c = Kn x + kn, affine in x
-        m, b, mc = ca.SX.sym("m", nu), ca.SX.sym("b", nu), ca.SX.sym("mc", nc)
-        Fm, Mm, Pm = ca.diag(1 - m), ca.diag(m), ca.reshape(P, nx, nx)
-        Ruu, Rux, pc = R + B.T @ Pm @ B, S + B.T @ Pm @ A, p + Pm @ c
-        ru = r + B.T @ pc
-        # a row on fixed inputs alone is not the stage's to hold (it stays out; its violation, if any, is in
-        # the feasibility): at rest the motor's row and tau_w's box coincide at stage 0
-        Mc = ca.diag(mc * (ca.sum2(ca.fabs(Dc @ Fm)) > 0))
-        Hi = ca.inv(ca.blockcat([[Fm @ Ruu @ Fm + Mm, Fm @ Dc.T @ Mc], [Mc @ Dc @ Fm, Mc - ca.SX.eye(nc)]]))
-        G = Hi @ ca.vertcat(-Fm @ Rux, -Mc @ C)
-        g = Hi @ ca.vertcat(Mm @ b - Fm @ (ru + Ruu @ Mm @ b), Mc @ (dd - Dc @ Mm @ b))
-        Ka, ka = G[:nu, :], g[:nu]
-        # cost-to-go of the policy (its value: the constraints hold by construction)
-        Pa = Q + A.T @ Pm @ A + Rux.T @ Ka + Ka.T @ Rux + Ka.T @ Ruu @ Ka
-        pa = q + A.T @ pc + Rux.T @ ka + Ka.T @ (ru + Ruu @ ka)
-        self.fixed_sweep_rows = ca.Function(
-            "qp_fixed_sweep_rows", [P, p, A, B, c, Q, S, R, q, r, m, b, mc, C, Dc, dd],
-            [ca.vec(_upper_mirrored(Pa)), pa, ca.vec(Ka), ka, P, p, ca.vec(G[nu:, :]), g[nu:]])
-        Knv, knv = ca.SX.sym("Kn", nc * nx), ca.SX.sym("kn", nc)
-        self.row_mult = ca.Function("qp_row_mult", [dx, Knv, knv], [ca.reshape(Knv, nc, nx) @ dx + knv])
-
-
 class _IPM:
     """MX graphs of one interior-point iteration on symbolic QP data; the iterate is (X, U, Pi, lam_lb, lam_ub)
     and, with general rows, their multipliers lam_c and slacks t_c (``iterate_symbols``).
 
     The states are iterates too (the dynamics are constraints with costates Pi, as in HPIPM), so the long,
     open-loop unstable horizons stay well conditioned: nothing is rolled out through the open-loop dynamics.
-    The rows' slacks are iterates as well (t_c > 0, the residual C x + D u + t_c - d driven to 0 by the Newton
-    steps): the start need not satisfy the rows, only t_c > 0.
+    So are the rows' slacks (C x + D u + t_c - d driven to 0): the start need not satisfy the rows.
     """
 
     def __init__(self, d: QPDims):
         self.d = d
-        self.st = _Stages(d)
+        self.st = Stages(d)
         self.data = {k: d.symbol(k) for k in d.shapes() if k != "u_init"}
 
     def iterate_symbols(self) -> list:
@@ -270,15 +159,13 @@ class _IPM:
         return ca.sum2(val) + 0.5 * ca.bilin(D["QN"], xN, xN) + ca.dot(D["qN"], xN)
 
     def rows(self, X, U, d=None):
-        """C_k x_k + D_k u_k - d_k (nc, N) for the stages k < N (<= 0 where the rows hold); ``d`` 0: the
-        products alone (of a step)."""
+        """C_k x_k + D_k u_k - d_k (nc, N), k < N (<= 0 where the rows hold); ``d`` 0: the products of a step."""
         D, N = self.data, self.d.N
         return self.st.rows.map(N)(X[:, :N], U, D["C"], D["D"], D["d"] if d is None else d)
 
     def rows_T(self, v):
         """(C_k' v_k (nx, N), D_k' v_k (nu, N)) for v (nc, N)."""
-        D = self.data
-        return self.st.rows_T.map(self.d.N)(D["C"], D["D"], v)
+        return self.st.rows_T.map(self.d.N)(self.data["C"], self.data["D"], v)
 
     def kkt_parts(self, X, U, Pi, lc=None):
         """dL/du without the bound multipliers (nu, N), max |dL/dx|, max bound (and row) violation and defect,
@@ -293,20 +180,16 @@ class _IPM:
         su, sx = self.st.stat.map(N)(D["A"], D["B"], gq, gr, Pin[:, :N], Pi)
         statx = ca.fmax(ca.mmax(ca.fabs(sx[:, 1:])), ca.mmax(ca.fabs(gN - Pi[:, N - 1])))
         viol = ca.fmax(ca.mmax(D["lb"] - U), ca.mmax(U - D["ub"]))
-        g = None
-        if self.d.nc:
-            g = self.rows(X, U)
+        g = self.rows(X, U) if self.d.nc else None
+        if g is not None:
             viol = ca.fmax(viol, ca.mmax(g))
         return su, statx, ca.fmax(ca.mmax(ca.fabs(dfc)), viol), obj, g
 
     def residuals(self, X, U, Pi, ll, lu, *rows, parts=None):
         """(stationarity, complementarity, feasibility, objective) at an iterate (multipliers ll, lu >= 0; with
-        rows ``(lam_c, t_c)``, lam_c >= 0).
+        rows ``(lam_c, t_c)``, lam_c >= 0; their complementarity at the primal point, not at the slack t_c).
 
-        The feasibility is the largest of the dynamics defect, the bound violation and the row violation
-        max(C x + D u - d); the rows' complementarity is max |lam_c (d - C x - D u)| at the iterate's own
-        primal point (not at its slack t_c).
-        """
+        The feasibility is the largest of the dynamics defect, the bound and the row violation."""
         D = self.data
         lc = rows[0] if rows else None
         su, statx, feas, obj, g = self.kkt_parts(X, U, Pi, lc) if parts is None else parts
@@ -321,16 +204,13 @@ class _IPM:
         return stat, comp, feas, obj
 
     def _factor(self, Dg, sig=None):
-        """The Riccati factors with the box's barrier Hessian Dg on R (and the rows' sig: C' sig C on Q,
-        D' sig C on S, D' sig D on R)."""
+        """The Riccati factors with the box's barrier Hessian Dg on R (and the rows' sig, ``factor_rows``)."""
         D, N, nx, nu = self.data, self.d.N, self.d.nx, self.d.nu
         args = [ca.vec(D["QN"]), _rev(D["A"], nx), _rev(D["B"], nu), _rev(D["Q"], nx), _rev(D["S"], nx),
                 _rev(D["R"], nu), _rev(Dg, 1)]
-        if sig is None:
-            _, Ks, Ris, Ps = self.st.factor.mapaccum("qp_factor", N)(*args)
-        else:
-            _, Ks, Ris, Ps = self.st.factor_rows.mapaccum("qp_factor_rows", N)(
-                *args, _rev(D["C"], nx), _rev(D["D"], nu), _rev(sig, 1))
+        fac = self.st.factor.mapaccum("qp_factor", N) if sig is None else \
+            self.st.factor_rows.mapaccum("qp_factor_rows", N)
+        _, Ks, Ris, Ps = fac(*args, *([] if sig is None else [_rev(D["C"], nx), _rev(D["D"], nu), _rev(sig, 1)]))
         return Ks, Ris, Ps  # in backward order; Ps[:, j] is P_{k+1} of the j-th stage from the end
 
     def _solve(self, fac, gq, gr, gN, dfc):
@@ -356,8 +236,7 @@ class _IPM:
                        ca.fmin(self._max_step(ll, dll), self._max_step(lu, dlu)))
 
     def _row_step(self, rc, sig, lc, w_t, dX, du):
-        """The rows' slack and multiplier steps of a primal step (dX, du): dt = -rc - C dX - D du and
-        dlam = w / t - lam - sig dt (w_t = w / t, the complementarity targets over the slacks)."""
+        """The rows' steps dt = -rc - C dX - D du, dlam = w_t - lam - sig dt (w_t: the targets w over t)."""
         dtc = -rc - self.rows(dX, du, ca.MX.zeros(rc.shape))
         return dtc, w_t - lc - sig * dtc
 
@@ -365,9 +244,8 @@ class _IPM:
         """One predictor-corrector iteration -> the next iterate (X, U, Pi, lam_lb, lam_ub[, lam_c, t_c]).
 
         With rows, lam_c + dlam_c = w / t_c + sig (rc + C dx + D du) (sig = lam_c / t_c, rc = C x + D u + t_c - d,
-        w the complementarity target): the barrier terms C' sig C, D' sig C, D' sig D join Q, S, R in the
-        factorisation and C' (w / t_c + sig rc), D' (...) the linear terms q, r. With rows the targets are
-        not below ``tol`` / 10 (a symbol: the solve's tolerance).
+        w the target): C' sig C, D' sig C, D' sig D join Q, S, R and C' (w / t_c + sig rc), D' (...) q, r. The
+        targets are then at least ``tol`` / 10 (smaller ones only worsen the conditioning of C' sig C).
         """
         D = self.data
         gq, gr, gN, dfc, _ = self.local(X, U)
@@ -383,11 +261,9 @@ class _IPM:
         mu = pairs / m
         fac = self._factor(ll / sl + lu / su, sig if rows else None)
 
-        def linear(gq_, gr_, w_t):  # the rows' linear terms for targets w / t
-            if not rows:
-                return gq_, gr_
-            cq, cr = self.rows_T(w_t + sig * rc)
-            return gq_ + cq, gr_ + cr
+        def linear(gq_, gr_, w_t):  # with the rows' linear terms for targets w / t
+            cq, cr = self.rows_T(w_t + sig * rc) if rows else (0, 0)
+            return (gq_ + cq, gr_ + cr) if rows else (gq_, gr_)
 
         # predictor (affine scaling)
         dX_a, du_a, _ = self._solve(fac, *linear(gq, gr, 0), gN, dfc)
@@ -402,8 +278,7 @@ class _IPM:
         mu_a = pairs_a / m
         sigma = ca.fmin(1.0, (mu_a / ca.fmax(mu, 1e-300)) ** 3)
 
-        def target():  # with rows, products below a tenth of the tolerance are not asked for: smaller ones make
-            # the barrier Hessian on the states (C' sig C) ill-conditioned without end
+        def target():  # a new node per use (the box-only graph unchanged)
             return ca.fmax(sigma * mu, 0.1 * tol) if rows else sigma * mu
 
         # corrector: complementarity targets sigma mu minus the predictor's second-order term
@@ -426,7 +301,7 @@ class _IPM:
 
     def start(self, u_init):
         """A strictly interior start: u_init pushed 1 % of the box inside, states x_0 then 0, costates 0; with
-        rows the slacks t_c = d - C x - D u there, raised to at least 1 % of (1 + their size), lam_c = mu_0 / t_c."""
+        rows t_c = d - C x - D u there, at least 1 % of 1 + |t_c|, and lam_c = mu_0 / t_c."""
         D, N, nx = self.data, self.d.N, self.d.nx
         lb, ub = D["lb"], D["ub"]
         w = ub - lb
@@ -435,11 +310,8 @@ class _IPM:
         gq, gr, _, _, _ = self.local(X, U)
         mu0 = ca.fmax(1e-6, ca.fmax(ca.mmax(ca.fabs(gr)), ca.mmax(ca.fabs(gq))) * 0.01 * ca.mmax(w))
         it = (X, U, ca.MX.zeros(nx, N), mu0 / (U - lb), mu0 / (ub - U))
-        if not self.d.nc:
-            return it
-        g = -self.rows(X, U)
-        tc = ca.fmax(g, 0.01 * (1 + ca.fabs(g)))
-        return it + (mu0 / tc, tc)
+        tc = ca.fmax(-self.rows(X, U), 0.01 * (1 + ca.fabs(self.rows(X, U)))) if self.d.nc else None
+        return it if tc is None else it + (mu0 / tc, tc)
 
 
 class _ActiveSet:
@@ -452,12 +324,8 @@ class _ActiveSet:
     box. The iterate is certified by the KKT residual alone (``_IPM.residuals``: a wrong-sign multiplier is
     clipped to 0 and stays in the stationarity, an input outside the box is in the feasibility).
 
-    With general rows the working set has a third mask, ``mc``, of rows held as equalities: an active row fixes
-    D_k u_k = d_k - C_k x_k, an affine function of the stage's state, so the sweep solves each stage's KKT system
-    in (u_k, nu_k) and the policy and the rows' multipliers stay affine in x_k (``fixed_sweep_rows``). A row
-    whose multiplier is negative leaves the set, a violated row joins it. The active rows and fixed inputs of a
-    stage must be linearly independent (at most nu of them): otherwise the stage's system is singular, the
-    iterate is not finite and does not certify.
+    With rows a third mask, ``mc``, holds rows as equalities (``fixed_sweep_rows``, module notes). A stage's
+    active rows and fixed inputs must be linearly independent: else its system is singular and nothing certifies.
     """
 
     def __init__(self, ipm: _IPM):
@@ -467,7 +335,7 @@ class _ActiveSet:
         """The stage gradients and defects (gq, gr, gN, dfc) at the step's origin (X = [x_0, 0], U = 0): the
         same for every working set, so computed once per solve and passed to ``solve``. Only stage 0 has a
         nonzero state there: gq = q + [Q_0 x_0, 0], gr = r + [S_0 x_0, 0], gN = q_N, dfc = c + [A_0 x_0, 0]
-        (with rows also d - [C_0 x_0, 0])."""
+        (and d - [C_0 x_0, 0])."""
         D, N, nx = self.ipm.data, self.ipm.d.N, self.ipm.d.nx
         x0 = D["x0"]
 
@@ -480,10 +348,7 @@ class _ActiveSet:
 
     def solve(self, ml, mu, origin, mc=None):
         """(ml', mu'[, mc'], X, U, Pi, lam_lb, lam_ub[, lam_c], stationarity, complementarity, feasibility) for
-        working set ml, mu (and the rows' mc).
-
-        ``origin`` are ``origin()``'s values (symbols of the iteration's Function).
-        """
+        working set ml, mu[, mc]; ``origin`` are ``origin()``'s values (symbols of the iteration's Function)."""
         ipm, D, N, nx, nu = self.ipm, self.ipm.data, self.ipm.d.N, self.ipm.d.nx, self.ipm.d.nu
         st = ipm.st
         X0 = ca.horzcat(D["x0"], ca.MX.zeros(nx, N))
@@ -563,10 +428,8 @@ def _ipm_fallback(ipm: _IPM, u_init, inner, tol_s, max_iter: int, name: str, as_
 
 
 def _polish(ipm: _IPM, as_step: ca.Function, ip_cur, ip_its, inner, tol_s, name: str):
-    """Up to two active-set iterations (with rows) from the interior-point result's working set (the bounds and
-    rows whose multiplier exceeds their slack), when that result is not certified: the exact solve of the
-    equality-constrained LQ problem certifies what the barrier's conditioning (C' sig C on the states) leaves
-    a few digits short. Kept only when it certifies; otherwise the interior-point result stands."""
+    """Up to two active-set iterations from an uncertified interior-point result's working set (multiplier
+    above slack): kept when they certify, else the interior-point result stands."""
     D = ipm.data
     X, U, Pi, ll, lu, lc, tc, *res = ip_cur
     cur = [ll > U - D["lb"], lu > D["ub"] - U, lc > tc, X, U, Pi, ll, lu, lc, *res]
@@ -576,71 +439,15 @@ def _polish(ipm: _IPM, as_step: ca.Function, ip_cur, ip_its, inner, tol_s, name:
     return out, ip_its + pol_its, pol_done
 
 
-def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, as_iter: int = 8,
-              name: str = "riccati_qp") -> ca.Function:
-    """The solve of the stage-wise QP as one CasADi Function (not compiled: embed or compile it).
-
-    First up to ``as_iter`` primal-dual active-set iterations from the working set of ``u_init`` (the inputs
-    at their bounds), each one Riccati factorisation and solve; when their KKT residual is not below ``tol``,
-    the interior-point method from ``u_init`` (up to ``max_iter`` iterations). Both are evaluated lazily
-    (``Function.conditional``): only the iterations that run cost time.
-
-    Parameters
-    ----------
-    dims : QPDims
-        ``nx``, ``nu``, ``N`` and ``nc`` (general rows per stage).
-    max_iter : int
-        Interior-point iterations at most; once the KKT residual is below ``tol`` the rest pass through (with
-        rows, up to two polishing active-set iterations follow an uncertified result).
-    tol : float
-        Tolerance on the stationarity, complementarity and feasibility [the QP's own units], but not
-        below 1e4 machine epsilons times the largest entry of Q, R, Q_N, q, r, q_N (round-off: a QP with a
-        1e5 penalty weight cannot reach 1e-8 absolute).
-    as_iter : int
-        Active-set iterations at most (0: the interior-point method alone).
-    name : str
-
-    Returns
-    -------
-    casadi.Function
-        Inputs ``dims.inputs()`` (``QP_INPUTS``, with rows C, D, d before ``u_init``; shapes ``dims.shapes()``;
-        stage matrices side by side, e.g. A is
-        (nx, nx N); ``u_init`` a guess of the inputs: its inputs at a bound (to 1e-9 of the box width) are the
-        first working set, with the rows active at X = [x_0, 0], U = u_init, and the interior-point start is it
-        pushed inside the box), outputs ``dims.outputs()`` (``QP_OUTPUTS``, then ``lam_c`` with rows):
-        ``u`` (nu, N), ``x`` (nx, N + 1), ``lam`` (nu, N) = lam_ub - lam_lb (the bound multipliers, positive
-        at an active upper bound), ``objective``, ``stationarity`` (max |dL/du|, |dL/dx|), ``complementarity``
-        (max s lam), ``feasibility`` (max dynamics defect, bound and row violation), ``iterations`` (active-set
-        plus interior-point), ``converged`` (1 when all three residuals are below ``tol``), ``as_iterations``,
-        ``ipm_iterations`` (with the polish) and ``lam_c`` (nc, N) >= 0 the rows' multipliers.
-
-    Notes
-    -----
-    The bounds must satisfy lb < ub componentwise (a fixed input is not supported). The active-set phase needs
-    each stage's active rows and fixed inputs linearly independent (a row on fixed inputs alone is left out);
-    where they are not, it does not certify and the interior-point method solves.
-    """
-    if not (isinstance(max_iter, int) and max_iter >= 1):
-        raise ValueError(f"max_iter = {max_iter!r} is not allowed; expected an integer >= 1")
-    if not (isinstance(as_iter, int) and as_iter >= 0):
-        raise ValueError(f"as_iter = {as_iter!r} is not allowed; expected an integer >= 0")
-    ipm = _IPM(dims)
-    names = [k for k in dims.inputs() if k != "u_init"]
-    D = ipm.data
-    data = [D[k] for k in names]
-    nx, nu, N, nc = dims.nx, dims.nu, dims.N, dims.nc
-    scale = ca.fmax(1.0, ca.mmax(ca.vertcat(*[ca.mmax(ca.fabs(D[k])) for k in ("Q", "R", "QN", "q", "r", "qN")])))
-    tol_s = ca.MX.sym("tol")
-    tol_eff = ca.fmax(tol, _FLOOR * scale)  # nothing below round-off of the QP's own numbers is asked for
-    inner, outer = data + [tol_s], data + [tol_eff]
-
-    u_init = ca.MX.sym("u_init", nu, N)
+def _active_set_phase(ipm: _IPM, u_init, inner, outer, tol_eff, as_iter: int, name: str):
+    """Up to ``as_iter`` active-set iterations (lazily) from the working set of ``u_init`` (its inputs at a bound,
+    with rows also the rows active at X = [x_0, 0], U = u_init) -> (carried values, iterations, done, step)."""
+    D, nx, nu, N, nc = ipm.data, ipm.d.nx, ipm.d.nu, ipm.d.N, ipm.d.nc
     lb, ub = D["lb"], D["ub"]
     ui = ca.fmin(ca.fmax(u_init, lb), ub)
-    # active-set phase from the working set of u_init
     z = [ca.MX.zeros(nx, N + 1), ca.MX.zeros(nu, N), ca.MX.zeros(nx, N), ca.MX.zeros(nu, N), ca.MX.zeros(nu, N)]
     ws = [ui <= lb + 1e-9 * (ub - lb), ui >= ub - 1e-9 * (ub - lb)]
-    if nc:  # and the rows active at the step's origin (X = [x_0, 0], U = u_init)
+    if nc:
         X0 = ca.horzcat(D["x0"], ca.MX.zeros(nx, N))
         ws.append(ipm.rows(X0, ui) >= -1e-9 * (1 + ca.fabs(D["d"])))
         z = z + [ca.MX.zeros(nc, N)]
@@ -653,14 +460,69 @@ def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, as_iter: i
                           list(aset.solve(it[0], it[1], o_syms, *([it[2]] if nc else []))))
     cur, as_its, as_done = _lazy_loop(name + "_as", as_step, as_iter, cur, outer + list(origin),
                                       lambda c: _certified(c, tol_eff))
+    return cur, as_its, as_done, as_step
+
+
+def qp_solver(dims: QPDims, *, max_iter: int = 30, tol: float = 1e-9, as_iter: int = 8,
+              name: str = "riccati_qp") -> ca.Function:
+    """The solve of the stage-wise QP as one CasADi Function (not compiled: embed or compile it).
+
+    First up to ``as_iter`` primal-dual active-set iterations from the working set of ``u_init``, each one
+    Riccati sweep; when their KKT residual is not below ``tol``, the interior-point method from ``u_init`` (up
+    to ``max_iter`` iterations; with rows then the polish). All lazily (``Function.conditional``): only the
+    iterations that run cost time.
+
+    Parameters
+    ----------
+    dims : QPDims
+        ``nx``, ``nu``, ``N`` and ``nc`` (general rows per stage).
+    max_iter : int
+        Interior-point iterations at most; once the KKT residual is below ``tol`` the rest pass through.
+    tol : float
+        Tolerance on the stationarity, complementarity and feasibility [the QP's own units], but not
+        below 1e4 machine epsilons times the largest entry of Q, R, Q_N, q, r, q_N (round-off: a QP with a
+        1e5 penalty weight cannot reach 1e-8 absolute).
+    as_iter : int
+        Active-set iterations at most (0: the interior-point method alone).
+    name : str
+
+    Returns
+    -------
+    casadi.Function
+        Inputs ``dims.inputs()`` (shapes ``dims.shapes()``: stage matrices side by side, e.g. A (nx, nx N);
+        ``u_init`` a guess of the inputs: its inputs at a bound (to 1e-9 of the box width) are the first
+        working set, with the rows active at X = [x_0, 0], U = u_init; the interior-point start is it pushed
+        inside the box), outputs ``dims.outputs()``: ``u`` (nu, N), ``x`` (nx, N + 1), ``lam`` (nu, N) =
+        lam_ub - lam_lb (positive at an active upper bound), ``objective``, ``stationarity``, ``complementarity``,
+        ``feasibility`` (module notes), ``iterations`` (active-set plus interior-point), ``converged`` (1 when
+        all three residuals are below ``tol``), ``as_iterations``, ``ipm_iterations`` (with the polish) and,
+        with rows, ``lam_c`` (nc, N) >= 0.
+
+    Notes
+    -----
+    The bounds must satisfy lb < ub componentwise (a fixed input is not supported).
+    """
+    if not (isinstance(max_iter, int) and max_iter >= 1):
+        raise ValueError(f"max_iter = {max_iter!r} is not allowed; expected an integer >= 1")
+    if not (isinstance(as_iter, int) and as_iter >= 0):
+        raise ValueError(f"as_iter = {as_iter!r} is not allowed; expected an integer >= 0")
+    ipm = _IPM(dims)
+    names = [k for k in dims.inputs() if k != "u_init"]
+    D = ipm.data
+    data = [D[k] for k in names]
+    nu, N, nc = dims.nu, dims.N, dims.nc
+    scale = ca.fmax(1.0, ca.mmax(ca.vertcat(*[ca.mmax(ca.fabs(D[k])) for k in ("Q", "R", "QN", "q", "r", "qN")])))
+    tol_s = ca.MX.sym("tol")
+    tol_eff = ca.fmax(tol, _FLOOR * scale)  # nothing below round-off of the QP's own numbers is asked for
+    inner, outer = data + [tol_s], data + [tol_eff]
+    u_init = ca.MX.sym("u_init", nu, N)
+    cur, as_its, as_done, as_step = _active_set_phase(ipm, u_init, inner, outer, tol_eff, as_iter, name)
     fallback = _ipm_fallback(ipm, u_init, inner, tol_s, max_iter, name, as_step if nc else None)
     if nc:  # (X, U, Pi, ll, lu, lc) of the active-set phase, its t_c not used (zeros)
         X, U, _, ll, lu, lam_c, _, *res, ip_its, done = fallback(as_done, u_init, *cur[3:9], ca.MX.zeros(nc, N),
                                                                  *cur[-3:], *outer)
-        lam_c = [lam_c]
     else:
         X, U, _, ll, lu, *res, ip_its, done = fallback(as_done, u_init, *cur[2:], *outer)
-        lam_c = []
     obj = ipm.objective(X, U)
     return ca.Function(name, data + [u_init], [U, X, lu - ll, obj, *res, as_its + ip_its, done, as_its, ip_its]
-                       + lam_c, list(names) + ["u_init"], list(dims.outputs()))
+                       + ([lam_c] if nc else []), list(names) + ["u_init"], list(dims.outputs()))
