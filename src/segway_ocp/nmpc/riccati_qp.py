@@ -418,8 +418,11 @@ def _ipm_fallback(ipm: _IPM, u_init, inner, tol_s, max_iter: int, name: str, as_
     ip_step = ca.Function(name + "_step", it + inner, list(nxt) + list(ipm.residuals(*nxt)[:3]))
     start = list(ipm.start(u_init))
     start = start + list(ipm.residuals(*start)[:3])
-    ip_cur, ip_its, ip_done = _lazy_loop(name + "_ipm", ip_step, max_iter, start, inner,
-                                         lambda c: _certified(c, tol_s))
+    # with rows the iterations stop once complementarity and feasibility are below tol (the working set is
+    # known; at the targets' floor more iterations only move the multipliers by round-off), for the polish
+    stop = (lambda c: _certified(c, tol_s)) if as_step is None else \
+        (lambda c: ca.logic_or(_certified(c, tol_s), ca.logic_and(c[-2] <= tol_s, c[-1] <= tol_s)))
+    ip_cur, ip_its, ip_done = _lazy_loop(name + "_ipm", ip_step, max_iter, start, inner, stop)
     if as_step is not None:
         ip_cur, ip_its, ip_done = _polish(ipm, as_step, ip_cur, ip_its, inner, tol_s, name)
     ipm_fn = ca.Function(name + "_ipm", [u_init] + it + inner, list(ip_cur) + [ip_its, ip_done])
