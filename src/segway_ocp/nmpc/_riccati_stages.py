@@ -105,15 +105,19 @@ class Stages:
         # a row on fixed inputs alone is not the stage's to hold (it stays out; its violation, if any, is in
         # the feasibility): at rest the motor's row and tau_w's box coincide at stage 0
         Mc = ca.diag(mc * (ca.sum2(ca.fabs(Dc @ Fm)) > 0))
-        Hi = ca.inv(ca.blockcat([[Fm @ Ruu @ Fm + Mm, Fm @ Dc.T @ Mc], [Mc @ Dc @ Fm, Mc - ca.SX.eye(nc)]]))
-        G = Hi @ ca.vertcat(-Fm @ Rux, -Mc @ C)
-        g = Hi @ ca.vertcat(Mm @ b - Fm @ (ru + Ruu @ Mm @ b), Mc @ (dd - Dc @ Mm @ b))
-        Ka, ka = G[:nu, :], g[:nu]
-        # cost-to-go of the policy (its value: the constraints hold by construction)
-        Pa = Q + A.T @ Pm @ A + Rux.T @ Ka + Ka.T @ Rux + Ka.T @ Ruu @ Ka
-        pa = q + A.T @ pc + Rux.T @ ka + Ka.T @ (ru + Ruu @ ka)
+        # [[H, E'], [E, -(I - Mc)]] [du; nu_c] = [r1; r2] by its Schur complement (two small inverses)
+        Hi, E = ca.inv(Fm @ Ruu @ Fm + Mm), Mc @ Dc @ Fm
+        Si = ca.inv(E @ Hi @ E.T + ca.SX.eye(nc) - Mc)
+        r1x, r1 = -Fm @ Rux, Mm @ b - Fm @ (ru + Ruu @ Mm @ b)  # r1 = r1x x + r1, r2 = r2x x + r2
+        r2x, r2 = -Mc @ C, Mc @ (dd - Dc @ Mm @ b)
+        Kn, kn = Si @ (E @ Hi @ r1x - r2x), Si @ (E @ Hi @ r1 - r2)
+        Ka, ka = Hi @ (r1x - E.T @ Kn), Hi @ (r1 - E.T @ kn)
+        # cost-to-go of the policy: Ka' (Ruu Ka + Rux) = -(E Ka)' Kn = C' Mc Kn (the free rows of the bracket are
+        # -D' Mc Kn by the stationarity, the fixed rows of Ka are zero, E Ka = -Mc C), likewise for the constants
+        Pa = Q + A.T @ Pm @ A + Rux.T @ Ka + C.T @ Mc @ Kn
+        pa = q + A.T @ pc + Rux.T @ ka + C.T @ Mc @ kn
         self.fixed_sweep_rows = ca.Function(
             "qp_fixed_sweep_rows", [P, p, A, B, c, Q, S, R, q, r, m, b, mc, C, Dc, dd],
-            [ca.vec(upper_mirrored(Pa)), pa, ca.vec(Ka), ka, P, p, ca.vec(G[nu:, :]), g[nu:]])
+            [ca.vec(upper_mirrored(Pa)), pa, ca.vec(Ka), ka, P, p, ca.vec(Kn), kn])
         Knv, knv = ca.SX.sym("Kn", nc * nx), ca.SX.sym("kn", nc)
         self.row_mult = ca.Function("qp_row_mult", [dx, Knv, knv], [ca.reshape(Knv, nc, nx) @ dx + knv])
