@@ -93,3 +93,19 @@ def test_closed_loop_where_the_envelope_binds(motored):
     line = res.u[1] + STALL / NO_LOAD * wm
     assert np.all(np.abs(line) <= STALL + 1e-8)
     assert np.sum(np.abs(line - STALL) <= 1e-6) >= 5
+
+
+def test_on_a_slip_plant_the_rows_use_the_rolling_motor_speed(motored):
+    """A slip plant (7 states): the NMPC predicts with the rolling wheel, the motor kept, so its rows use
+    xdot / r - thetadot (build.prediction_problem); every solve of a short run converges."""
+    import dataclasses
+
+    from segway_ocp.nmpc.build import prediction_problem
+
+    slip = motored.replace(contact=dataclasses.replace(motored.contact, traction="slip"))
+    model = prediction_problem(slip)
+    assert model.motor == slip.motor and not model.contact.slip
+    nm = nmpc.build_nmpc(slip, V, mode="rti", jit=False, horizon=H)
+    res = nmpc.run_nmpc(slip, Road.flat(100.0), duration=0.6, speed=V, nmpc=nm, deadline=None)
+    assert not res.fell and res.x.shape[0] == 7
+    assert np.all(res.extra["status"] == SolveStatus.SUCCESS), res.stats["statuses"]
