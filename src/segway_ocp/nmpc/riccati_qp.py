@@ -32,7 +32,8 @@ Two phases, both certified by the same KKT residual, never by a short step:
    second-order term Ds_aff Dlam_aff) by a second backward sweep on the same factors; one step length
    (fraction to the boundary 0.995). Each row has a multiplier lam_c >= 0 and a slack t_c > 0 (HPIPM's
    form): sig = lam_c / t_c puts C' sig C, D' sig C, D' sig D on Q, S, R. Their conditioning on the states
-   limits the last digits, so an uncertified result gets up to two active-set iterations from its working set.
+   limits the last digits: the iterations stop once complementarity and feasibility are below ``tol`` and an
+   uncertified result gets up to two active-set iterations from its working set (the polish).
 
 The KKT residual: the stationarity ``max |r_k + B_k' pi_{k+1} - lam_lb + lam_ub|`` and
 ``max |q_k + A_k' pi_{k+1} - pi_k|`` (r, q the stage gradients at the iterate, lam >= 0; with rows plus D_k' lam_c,
