@@ -263,3 +263,16 @@ def test_rows_far_away_change_nothing():
     assert float(out["converged"]) == 1 and np.abs(np.asarray(out["lam_c"])).max() == 0
     u, u_ref = np.asarray(out["u"]), np.asarray(ref["u"])
     assert np.abs(u - u_ref).max() <= 1e-10 * np.abs(u_ref).max()
+
+
+@pytest.mark.parametrize("bad", ["q", "A"])
+def test_a_non_finite_iterate_is_never_certified(bad):
+    """CasADi's fmax drops NaN, so residuals taken as maxima over a NaN iterate read -inf: a QP whose data holds a
+    NaN (a linearisation of a diverged plan) came back converged after one iteration with a NaN solution. It must
+    come back not converged, its reported residuals above tol (the iterate it keeps is a finite one)."""
+    d = _random_qp(2)
+    d[bad] = np.array(d[bad], dtype=float)
+    d[bad][0, 1] = np.nan
+    out = qp_solver(QPDims(NX, NU, N), tol=1e-10).call({k: d[k] for k in QP_INPUTS})
+    kkt = [float(out[k]) for k in ("stationarity", "complementarity", "feasibility")]
+    assert float(out["converged"]) == 0 and max(kkt) > 1e-10 and min(kkt) > -np.inf

@@ -198,10 +198,10 @@ class _IPM:
         comp = ca.fmax(ca.mmax((U - D["lb"]) * ll), ca.mmax((D["ub"] - U) * lu))
         if self.d.nc:
             comp = ca.fmax(comp, ca.mmax(ca.fabs(lc * g))) if lc is not None else comp
-            # fmax ignores NaN: a non-finite iterate (a singular stage system of the active-set phase) must not
-            # read as certified
-            fin = ca.sum1(ca.sum2(ca.fabs(ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(Pi))))) < ca.inf
-            stat, comp, feas = (ca.if_else(fin, v, ca.inf) for v in (stat, comp, feas))
+        # fmax ignores NaN: a non-finite iterate (a singular stage system, with or without rows) must not read as
+        # certified (the sum of magnitudes is NaN or inf then, and NaN < inf is false)
+        fin = ca.sum1(ca.sum2(ca.fabs(ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(Pi))))) < ca.inf
+        stat, comp, feas = (ca.if_else(fin, v, ca.inf) for v in (stat, comp, feas))
         return stat, comp, feas, obj
 
     def _factor(self, Dg, sig=None):
