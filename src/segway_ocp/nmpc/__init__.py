@@ -5,8 +5,9 @@ SI units inside, km/h on the command line).
 
 - ``ocp``: the optimal control problem (cost, shooting map, DLQR terminal cost) and ``NMPCOptions`` (how it is
   solved: N, dt, n_sub, mode, iteration caps and tolerances; the problem file keeps the defaults of N and dt);
-- ``riccati_qp``: a generic stage-wise QP with input boxes: a warm-started primal-dual active-set method
-  (one Riccati sweep per iteration) with a Riccati interior-point fallback (no vehicle in it);
+- ``riccati_qp``: a generic stage-wise QP with input boxes and general stage rows C x + D u <= d (the motor's
+  envelope): a warm-started primal-dual active-set method (one Riccati sweep per iteration) with a Riccati
+  interior-point fallback (no vehicle in it; ``_riccati_stages`` holds its SX stage functions);
 - ``sqp``: Gauss-Newton SQP (``rti``: one step per sample; ``converged``: to tolerance);
 - ``ipopt``: the same OCP on IPOPT, the reference, its return status checked;
 - ``build``: ``build_nmpc`` -> ``NMPC`` (compiled code cached in memory and on disk);
