@@ -220,7 +220,7 @@ def _build(problem, speed, opts: NMPCOptions, lq: dict, ipopt_options, on_compil
     qp = {"qp_iter": opts.qp_iter, "qp_tol": opts.qp_tol}
     if opts.mode != "ipopt":
         fns.insert(0, sqp_function(ocp, "nmpc_" + opts.mode, max_iter=None if opts.mode == "rti" else
-                                   opts.max_iter, tol=opts.tol, **qp))
+                                   opts.max_iter, tol=opts.tol, line_search=opts.mode == "converged", **qp))
         if opts.mode == "rti":
             fns.insert(1, sqp_function(ocp, "nmpc_first", max_iter=opts.max_iter, tol=opts.tol, **qp))
     raw = {f.name(): f for f in fns}  # uncompiled, for the closed loop's own library (nmpc.controller)
