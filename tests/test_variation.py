@@ -169,3 +169,29 @@ def test_bad_variation_flags_are_refused_in_one_line(tmp_path, capsys, flags, ma
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) <= 2 and match in err[-1] and "Traceback" not in "".join(err)
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("flags, match", [
+    (["--vary", "vehicle.m=50,60", "--vary", "vehicle.mw=10,20"], "expected one --vary"),
+    (["--vary", "vehicle.m=\u0665\u0660,\u0666\u0660"], "digits 0-9"),
+    (["--perturb", "vehicle.m=uniform:\u0666\u0665:135"], "digits 0-9"),
+    (["--vary", "nmpc.horizon=20,30"], "only the NMPC reads"),
+    (["--controller", "open", "--perturb", MASS, "--redesign"], "no design"),
+    (["--vary", "=1,2"], "expected NAME=V1,V2"),
+])
+def test_more_bad_variation_flags_found_by_a_first_use(tmp_path, capsys, flags, match):
+    argv = ["--problem", "transporter", "--classes", "F", "--speeds", "15", "--seeds", "2", "--duration", "2",
+            "--out", str(tmp_path / "o"), *flags]
+    assert cli_st.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert match in err[-1] and "Traceback" not in "".join(err)
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_resumed_vary_map_says_so(tmp_path, capsys):
+    argv = ["--problem", "transporter", "--controller", "lqr", "--classes", "F", "--speeds", "15", "--seeds", "2",
+            "--duration", "2", "--settle", "1", "--vary", "vehicle.m=60,110", "--out", str(tmp_path / "o")]
+    assert cli_st.main(argv) == 0
+    assert "per value: 60 1 / 0, 110 1 / 0" in capsys.readouterr().out
+    assert cli_st.main(argv) == 0
+    assert "per value: 60 0 / 1, 110 0 / 1" in capsys.readouterr().out

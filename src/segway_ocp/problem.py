@@ -518,7 +518,8 @@ def parameter_value(problem: Problem, name: str, what: str = "parameter"):
     table, key = _check_name(name, what)
     if table == "contact" and not problem.contact.slip:
         raise ProblemError(f"{what} {name!r} is not allowed for problem {problem.name!r}: its contact.traction is "
-                           "'rolling', which has no friction parameters")
+                           "'rolling', which has no friction parameters (a slip problem has them, e.g. "
+                           "transporter_slip)")
     obj = getattr(problem, table)
     if obj is None:
         raise ProblemError(f"{what} {name!r} is not allowed for problem {problem.name!r}: it has no [{table}] table")

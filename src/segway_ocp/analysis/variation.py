@@ -57,8 +57,8 @@ def parse_perturbation(text: str, problem: Problem, flag: str = "--perturb") -> 
     plant parameter, a distribution not offered, or a range outside the parameter's physical bounds."""
     name, sep, dist = str(text).partition("=")
     name = name.strip()
-    if not sep:
-        raise ProblemError(f"{flag} {text!r} is not allowed; expected NAME=uniform:LO:HI, e.g. "
+    if not sep or not name or not str(text).isascii():  # float() reads other scripts' digits too
+        raise ProblemError(f"{flag} {text!r} is not allowed; expected NAME=uniform:LO:HI with digits 0-9, e.g. "
                            "vehicle.m=uniform:65:135")
     if name not in PLANT_PARAMETERS:
         raise ProblemError(f"{flag} {name!r} is not allowed; expected a plant parameter drawn per run, one of "
@@ -90,8 +90,9 @@ def parse_vary(text: str, problem: Problem, flag: str = "--vary") -> tuple[str, 
     a problem the file's checks accept). A ProblemError (one line) otherwise."""
     name, sep, vals = str(text).partition("=")
     name = name.strip()
-    if not sep or not vals.strip():
-        raise ProblemError(f"{flag} {text!r} is not allowed; expected NAME=V1,V2,..., e.g. contact.mu=0.2,0.5,0.8")
+    if not sep or not name or not vals.strip() or not str(text).isascii():  # float() reads other scripts' digits
+        raise ProblemError(f"{flag} {text!r} is not allowed; expected NAME=V1,V2,... with digits 0-9, e.g. "
+                           "contact.mu=0.2,0.5,0.8")
     parameter_value(problem, name, flag)
     items = [v.strip() for v in vals.split(",")]
     values = []

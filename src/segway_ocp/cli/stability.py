@@ -121,7 +121,7 @@ def _parser():
                         help="worker processes of --scheduler local, one thread each (default: one per core)")
     parser.add_argument("--timeout", type=float, default=5.0, limits=cli.Limits(0, 3600, open_lo=True, unit="s"),
                         help="seconds to wait for --scheduler ADDRESS (default 5)")
-    parser.add_argument("--vary", default=None, metavar="NAME=V1,V2,...",
+    parser.add_argument("--vary", default=None, action="append", metavar="NAME=V1,V2,...",
                         help="a map axis over one problem parameter by its dotted name, e.g. contact.mu=0.2,0.5,0.8 "
                              "(each value a problem of its own: every controller designed on it)")
     parser.add_argument("--perturb", default=None, action="append", metavar="NAME=uniform:LO:HI",
@@ -405,21 +405,27 @@ def _vary_main(spec, args, out, cells: list) -> int:
                 for k, s in zip(d["class"].values, d["critical_speed_kmh"].values)}
     write_text_atomic(csv, "\n".join(rows) + "\n")
     plot_vary(ds, name, png, title=_title(spec).replace(f", {spec.controller},", f", {label}, {name} varied,"))
+    sweeps = [list(r.results.values()) if n > 1 else [r] for r in vr.results]  # per value, per controller
+    counts = {exact_number(v): {"computed": sum(len(r.computed) for r in rs),
+                                "resumed": sum(len(r.resumed) for r in rs)} for v, rs in zip(values, sweeps)}
     rec = {**{k: v for k, v in spec.describe().items() if k not in ("key", "controller")}, "controllers":
            list(args.controllers), "vary": name, "values": list(values), "critical_speed_kmh": crit,
-           "keys": [s.key() for s in vr.specs], "wall_s": vr.wall_s, "files": [str(nc), str(csv), str(png)]}
+           "cells": counts, "keys": [s.key() for s in vr.specs], "wall_s": vr.wall_s,
+           "files": [str(nc), str(csv), str(png), str(js)]}
     write_json_atomic(js, rec)
     if args.json:
         cli.print_json(rec)
         return 0
     speeds = ds["speed"].values
     print(f"critical speed [km/h] per class against {name} ('>{exact_number(speeds[-1])}': none in the sweep):")
-    print(f"  {'class':<6}{'controller':<16}" + "".join(f"{exact_number(v):>10}" for v in values))
+    print(f"  {'class':<6}{'controller':<16}" + "".join(f" {exact_number(v):>9}" for v in values))
     for k in ds["class"].values:
         for c in args.controllers:
             cells_ = [crit[c][exact_number(v)][str(k)] for v in values]
             print(f"  {str(k):<6}{c:<16}" + "".join(
-                f"{exact_number(x) if x is not None else '>' + exact_number(speeds[-1]):>10}" for x in cells_))
+                f" {exact_number(x) if x is not None else '>' + exact_number(speeds[-1]):>9}" for x in cells_))
+    print("cells computed / resumed per value: " + ", ".join(f"{v} {c['computed']} / {c['resumed']}"
+                                                            for v, c in counts.items()))
     print(f"wall {vr.wall_s:.1f} s; files: " + ", ".join(rec["files"]))
     return 0
 

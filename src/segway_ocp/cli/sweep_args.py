@@ -76,14 +76,21 @@ def variation_args(args, problem) -> tuple:
     """(perturbations, (name, values) or None) of ``--perturb`` and ``--vary``, checked before any work."""
     from ..analysis import variation
 
+    if args.vary is not None and len(args.vary) > 1:
+        raise cli.UsageError(f"--vary {' --vary '.join(args.vary)} is not allowed; expected one --vary (one map "
+                             "axis; the other parameters can be drawn per run with --perturb)")
     try:
         perturb = tuple(variation.parse_perturbation(t, problem) for t in (args.perturb or ()))
-        vary = None if args.vary is None else variation.parse_vary(args.vary, problem)
+        vary = None if args.vary is None else variation.parse_vary(args.vary[0], problem)
     except ProblemError as exc:
         raise cli.UsageError(str(exc)) from None
     names = [p.name for p in perturb]
     if len(set(names)) != len(names):
-        raise cli.UsageError(f"--perturb {names} is not allowed; each parameter at most once")
+        raise cli.UsageError(f"--perturb {', '.join(names)} is not allowed; each parameter at most once")
+    controllers = getattr(args, "controllers", ())
+    if vary is not None and vary[0].startswith("nmpc.") and not any(c.startswith("nmpc") for c in controllers):
+        raise cli.UsageError(f"--vary {vary[0]} is not allowed with --controller {','.join(controllers)}: only the "
+                             "NMPC reads [nmpc]; expected an nmpc controller among them")
     if vary is not None and vary[0] in names:
         raise cli.UsageError(f"--vary {vary[0]} is not allowed together with --perturb {vary[0]}; expected another "
                              "parameter")
@@ -91,8 +98,10 @@ def variation_args(args, problem) -> tuple:
         raise cli.UsageError("--redesign is not allowed without --perturb; expected a parameter drawn per run")
     from ..registry import CONTROLLERS  # noqa: PLC0415
 
-    fixed = [c for c in getattr(args, "controllers", ()) if args.redesign and not CONTROLLERS[c].shared]
+    fixed = [c for c in controllers if args.redesign and (not CONTROLLERS[c].shared or c == "open")]
     if fixed:
-        raise cli.UsageError(f"--redesign is not allowed with --controller {fixed[0]}: its design is one compiled "
-                             "graph, not a run parameter; expected laws with run gains (lqr, pd)")
+        raise cli.UsageError(f"--redesign is not allowed with --controller {fixed[0]}: its design is "
+                             + ("no design (zero torques)" if fixed[0] == "open" else
+                                "one compiled graph, not a run parameter")
+                             + "; expected laws with run gains designed on the problem (lqr, pd)")
     return perturb, vary
