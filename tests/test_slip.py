@@ -233,3 +233,32 @@ def test_a_map_on_the_slip_plant_equals_its_runs(controller):
     if controller == "lqr":
         rolling = st.run_sweep(dataclasses.replace(spec, problem=transporter())).dataset
         assert not np.allclose(ds["max_abs_theta_deg"].values, rolling["max_abs_theta_deg"].values, rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_the_maps_count_the_steps_outside_rk4s_region():
+    """``slip_rk4_outside``: on class G at 5 km/h hard landings push the slip pole outside RK4's interval on some
+    plant steps (the substeps hold only up to SLIP_LOAD_FACTOR x the static load); the record equals a step-by-step
+    count with ``model.slip_pole`` on the same run's plant trajectory; on class A it is 0."""
+    from segway_ocp.analysis import stability as st
+
+    p = load_problem("transporter_slip")
+    spec = st.SweepSpec(problem=p, controller="lqr", classes=("A", "G"), speeds_kmh=(5.0,), seeds=(0,),
+                        duration=8.0, theta0_deg=5.0, settle_s=1.0)  # the road table of the map test above
+    rec = {c: st.run_task(spec, st.Task(c, 5.0, (0,))) for c in ("A", "G")}
+    assert rec["A"]["slip_rk4_outside"][0] == 0.0
+    share = rec["G"]["slip_rk4_outside"][0]
+    assert 0.0 < share < 0.2
+    # the same run on the map's own compiled loop, counted step by step from its per-sample outputs
+    from segway_ocp.analysis import stability_loop
+
+    tab, where = st.sweep_table(spec, ("G",))
+    loop = stability_loop.loop_for(spec, tab.capacity, 5 / 3.6)
+    b = loop.run(tab, st._task_runs(spec, st.Task("G", 5.0, (0,)), where), duration=8.0)
+    n = int(b.samples[0])
+    road, s_end = st.sweep_roads(spec, "G")[0][0], b.x[0, 0, n]
+    F_end = float(contact_force(p, "switching")(b.x[0, :, n], [float(road.height(s_end)), float(road.slope(s_end))]))
+    F, xd = np.append(b.outputs["F_c"][0, 0, :n], F_end), b.x[0, 3, :n + 1]
+    h = 1e-3 / rk4_substeps(p, 1e-3)
+    outside = [abs(slip_pole(p, max(float(f), 0.0), float(x))) * h > RK4_REAL_LIMIT for f, x in zip(F, xd)]
+    assert share == pytest.approx(np.mean(outside), abs=1e-12)

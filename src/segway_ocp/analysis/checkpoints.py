@@ -41,7 +41,7 @@ __all__ = ["FORMAT", "ENGINE", "code_digest", "cell_path", "write_netcdf_atomic"
            "clean_stale_temporaries", "load_map"]
 
 #: version of the cell layout; part of the key
-FORMAT = 3  # 3: the records' run_status and solver figures
+FORMAT = 4  # 3: the records' run_status and solver figures; 4: slip_rk4_outside
 #: the NetCDF engine (NetCDF4 through h5py, a dependency)
 ENGINE = "h5netcdf"
 #: age after which a temporary file of another host counts as abandoned [s]

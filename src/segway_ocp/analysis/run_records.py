@@ -26,6 +26,7 @@ from ..controllers import start_state
 from ..model import body_acceleration as model_body_acceleration
 from ..model import contact_force
 from ..problem import Problem
+from .rk4_bound import outside_share, plant_substep
 from ..results import RunStatus, SimResult, solver_health
 from ..sample import plant_start
 from ..road import Road
@@ -69,6 +70,8 @@ RUN_VARIABLES = {
     "fallback_fraction": ("-", "share of samples whose input came from a fallback (plan or DLQR); 0 without a "
                                "solver"),
     "max_iter_fraction": ("-", "share of samples whose solve stopped at its iteration cap; 0 without a solver"),
+    "slip_rk4_outside": ("-", "share of plant steps whose slip pole (tyre load, speed) times the RK4 substep lies "
+                              "outside RK4's stability interval (analysis.rk4_bound); 0 without slip"),
 }
 _INT_VARIABLES = {"lift_offs": np.int32, "comfort_band": np.int8, "comfort_status": np.int8, "run_status": np.int8,
                   "solver_failures": np.int32}
@@ -285,6 +288,7 @@ def run_record(spec, res: SimResult, plant: SimResult | None = None) -> dict:
     rec["t_fall_s"] = float(res.t_end) if res.fell else math.nan
     src = res if plant is None else plant
     rec["dlc"] = float(np.std(src.F_c) / static_load(spec.problem))
+    rec["slip_rk4_outside"] = outside_share(spec.problem, src.x[3], src.F_c, plant_substep(spec))
     rec.update(undefined_comfort(ComfortStatus.FELL) if res.fell else _comfort(spec, src))
     status = res.status or (RunStatus.FELL if res.fell else RunStatus.COMPLETED)
     rec.update(run_health(status, res.stats))
@@ -499,11 +503,13 @@ def _slice_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None, 
                         for i, d in enumerate(dlc)])
         src = plant
     comforts = _track_comfort(spec, src, ok, vehicles)
+    h = plant_substep(spec)
     recs = []
     for i in range(len(fell)):
         rec = {k: float(m[k][i]) for k in m if k != "lift_offs"}
         rec.update(lift_offs=int(m["lift_offs"][i]), fell=bool(fell[i]), t_end_s=float(t_end[i]),
-                   t_fall_s=float(t_end[i]) if fell[i] else math.nan, dlc=float(dlc[i]))
+                   t_fall_s=float(t_end[i]) if fell[i] else math.nan, dlc=float(dlc[i]),
+                   slip_rk4_outside=outside_share(spec.problem, src.x[i][3, :src.n[i]], src.F_c[i][:src.n[i]], h))
         rec.update(undefined_comfort(ComfortStatus.FELL) if fell[i] else
                    comforts[i] if ok[i] else undefined_comfort(ComfortStatus.REPLAY_MISMATCH))
         rec.update(health[i] if health is not None else run_health(
