@@ -28,7 +28,7 @@ from .. import registry
 from ..model import params, rk4_substeps
 from ..problem import BOUNDS, PLANT_PARAMETERS, Problem, ProblemError, parameter_value, with_parameter
 
-__all__ = ["perturbed_runs", "Perturbation", "parse_perturbation", "parse_vary", "draw", "drawn_problem", "plant_vector",
+__all__ = ["perturbed_runs", "Perturbation", "parse_perturbation", "parse_vary", "draw", "drawn_problem",
            "loop_substeps", "DISTRIBUTIONS", "with_parameter"]
 
 DISTRIBUTIONS = ("uniform",)  #: the draws ``--perturb`` offers (bounded: every value physical)
@@ -121,11 +121,6 @@ def drawn_problem(problem: Problem, perturbations, seed: int) -> Problem:
     for p in perturbations:
         problem = with_parameter(problem, p.name, draw(p, seed), "--perturb")
     return problem
-
-
-def plant_vector(problem: Problem, perturbations, seed: int) -> np.ndarray:
-    """The plant's parameters (``model.params``) of the run on road seed ``seed``."""
-    return params(drawn_problem(problem, perturbations, seed))
 
 
 def loop_substeps(problem: Problem, perturbations, dt: float) -> int:
