@@ -453,6 +453,9 @@ def test_progress_is_lines_to_a_pipe_and_interrupted_starts_its_own_line(monkeyp
     lines = err.splitlines()
     assert "\r" not in err and len(lines) == 10 + len(cli_paper.STAGES), err
     assert lines[0] == "progress: 2 of 20 simulated s (10 %)" and lines[9].endswith("(100 %)"), lines
+    with cli_common.Progress(24.0) as bar:  # a jump across a tenth reports the share reached, not the tenth
+        bar.update(4.0)
+    assert capsys.readouterr().err.strip() == "progress: 4 of 24 simulated s (17 %)"
     assert lines[10] == "paper: stage 1 of 8: roads" and lines[-1] == "paper: stage 8 of 8: report", lines
 
     class Terminal(io.StringIO):

@@ -317,7 +317,8 @@ def make_controller(name: str, problem, speed: float, dt: float | None = None):
 
 class Progress:
     """Progress over simulated seconds on stderr: a tqdm bar on a terminal; to a file or a pipe one line per tenth
-    of the total (``progress: 4 of 20 simulated s (20 %)``, no '\\r'); nothing when disabled (``--json``)."""
+    of the total crossed, with the share reached (``progress: 4 of 20 simulated s (20 %)``, no '\\r'); nothing when
+    disabled (``--json``)."""
 
     def __init__(self, total: float, *, enabled: bool = True, desc: str = "simulated s"):
         self.total = float(total)
@@ -346,8 +347,9 @@ class Progress:
             tenths = min(10, int(10.0 * t / self.total + 1e-9))
             if tenths > self.tenths:
                 self.tenths = tenths
-                print(f"progress: {t:.4g} of {self.total:.4g} {self.desc} ({10 * tenths} %)", file=sys.stderr,
-                      flush=True)
+                # the share reached (a batch can cross several tenths at once: 4 of 24 s is 17 %, not 10 %)
+                print(f"progress: {t:.4g} of {self.total:.4g} {self.desc} ({100 * t / self.total:.0f} %)",
+                      file=sys.stderr, flush=True)
 
     def __exit__(self, *exc):
         if self.bar is not None:
