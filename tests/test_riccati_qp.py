@@ -29,8 +29,8 @@ def _random_qp(seed: int, bound: float = 0.6) -> dict:
             "u_init": np.zeros((NU, N))}
 
 
-def _condense(d: dict):
-    """The QP in the inputs alone: 1/2 u' H u + g' u + c0, states x = Phi x0 + Gam u + e (written out densely)."""
+def _states(d: dict):
+    """The states in the inputs: x = Gam u + xc, xc = Phi x0 + e (written out densely); (Gam, xc)."""
     nX = NX * (N + 1)
     Phi, Gam, e = np.zeros((nX, NX)), np.zeros((nX, NU * N)), np.zeros(nX)
     Phi[:NX] = np.eye(NX)
@@ -41,6 +41,13 @@ def _condense(d: dict):
         Gam[rows] = Ak @ Gam[prev]
         Gam[rows, k * NU:(k + 1) * NU] += Bk
         e[rows] = Ak @ e[prev] + d["c"][:, k]
+    return Gam, Phi @ d["x0"].ravel() + e
+
+
+def _condense(d: dict):
+    """The QP in the inputs alone: 1/2 u' H u + g' u + c0, the states eliminated (``_states``)."""
+    nX = NX * (N + 1)
+    Gam, xc = _states(d)
     Hx, Hxu, Hu = np.zeros((nX, nX)), np.zeros((nX, NU * N)), np.zeros((NU * N, NU * N))
     gx, gu = np.zeros(nX), np.zeros(NU * N)
     for k in range(N):
@@ -51,7 +58,6 @@ def _condense(d: dict):
         gx[xs], gu[us] = d["q"][:, k], d["r"][:, k]
     Hx[N * NX:, N * NX:] = d["QN"]
     gx[N * NX:] = d["qN"].ravel()
-    xc = Phi @ d["x0"].ravel() + e
     H = Gam.T @ Hx @ Gam + Gam.T @ Hxu + Hxu.T @ Gam + Hu
     return H, Gam.T @ (Hx @ xc + gx) + Hxu.T @ xc + gu, 0.5 * xc @ Hx @ xc + gx @ xc
 
@@ -167,17 +173,8 @@ def _rows_qp(seed: int, fraction: float = 0.4, margin: float = 0.3) -> tuple:
 
 
 def _condensed_rows(d: dict):
-    """The rows in the inputs alone: G u <= h (written out densely, the states eliminated as in ``_condense``)."""
-    nX = NX * (N + 1)
-    Phi, Gam, e = np.zeros((nX, NX)), np.zeros((nX, NU * N)), np.zeros(nX)
-    Phi[:NX] = np.eye(NX)
-    for k in range(N):
-        Ak, Bk = d["A"][:, k * NX:(k + 1) * NX], d["B"][:, k * NU:(k + 1) * NU]
-        rows, prev = slice((k + 1) * NX, (k + 2) * NX), slice(k * NX, (k + 1) * NX)
-        Phi[rows], Gam[rows] = Ak @ Phi[prev], Ak @ Gam[prev]
-        Gam[rows, k * NU:(k + 1) * NU] += Bk
-        e[rows] = Ak @ e[prev] + d["c"][:, k]
-    xc = Phi @ d["x0"].ravel() + e
+    """The rows in the inputs alone: G u <= h (written out densely, the states eliminated by ``_states``)."""
+    Gam, xc = _states(d)
     G, h = np.zeros((NC * N, NU * N)), np.zeros(NC * N)
     for k in range(N):
         Ck, Dk, rk = d["C"][:, k * NX:(k + 1) * NX], d["D"][:, k * NU:(k + 1) * NU], slice(k * NC, (k + 1) * NC)

@@ -430,15 +430,14 @@ def _static_loads(problem: Problem, vehicles, n: int) -> np.ndarray:
     return np.array([static_load(problem, v) for v in vehicles])
 
 
-def _track_dlc(problem: Problem, t: Tracks, vehicles=None) -> np.ndarray:
-    """std(F_c) / F_static of every run of ``t`` (numpy's std: the mean of the squared deviations)."""
+def _track_dlc(t: Tracks, F0: np.ndarray) -> np.ndarray:
+    """std(F_c) / F_static of every run of ``t`` (numpy's std: the mean of the squared deviations); F0 (runs,) [N]
+    each run's static load (``_static_loads``)."""
     valid, n = t.valid, np.asarray(t.n)
     full = bool(np.all(valid))
     mu = np.sum(t.F_c if full else np.where(valid, t.F_c, 0.0), axis=-1) / n
     dev = t.F_c - mu[:, None] if full else np.where(valid, t.F_c - mu[:, None], 0.0)
-    if vehicles is None:
-        return np.sqrt(np.sum(dev * dev, axis=-1) / n) / static_load(problem)
-    return np.sqrt(np.sum(dev * dev, axis=-1) / n) / _static_loads(problem, vehicles, len(n))
+    return np.sqrt(np.sum(dev * dev, axis=-1) / n) / F0
 
 
 def _comfort_of_runs(spec, t: Tracks, runs, vehicles=None) -> dict:
@@ -493,12 +492,12 @@ def _slice_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None, 
                    vehicles=None) -> list[dict]:
     """``batch_run_records`` of some runs, in this thread."""
     m = _track_metrics(res, speed)
-    dlc = _track_dlc(spec.problem, res, vehicles)
+    F0 = _static_loads(spec.problem, vehicles, len(fell))  # once per part: a drawn vehicle's takes a Function
+    dlc = _track_dlc(res, F0)
     if plant is None:
         src, ok = res, ~fell
     else:
         ok = replayed & ~fell
-        F0 = _static_loads(spec.problem, vehicles, len(fell))
         dlc = np.array([float(np.std(plant.F_c[i][:plant.n[i]]) / F0[i]) if ok[i] else d
                         for i, d in enumerate(dlc)])
         src = plant
