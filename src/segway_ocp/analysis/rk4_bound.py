@@ -15,7 +15,7 @@ import numpy as np
 from ..model import RK4_REAL_LIMIT, rk4_substeps, slip_pole
 from ..problem import Problem
 
-__all__ = ["plant_substep", "outside_share"]
+__all__ = ["plant_substep", "pole_per_load", "outside_share"]
 
 
 def plant_substep(spec) -> float:
@@ -28,15 +28,23 @@ def plant_substep(spec) -> float:
     return spec.dt / rk4_substeps(spec.problem, spec.dt)
 
 
-def outside_share(problem: Problem, xdot, F_c, h: float) -> float:
+def pole_per_load(problem: Problem) -> float:
+    """|lambda| max(|xdot|, v_low) / F_c [1/(s N) m/s]: the slip pole per unit load and inverse speed (0 without
+    slip). It builds a CasADi Function (``model.slip_pole``): call it once, outside threads (CasADi's graph
+    construction is not thread-safe)."""
+    if not problem.contact.slip:
+        return 0.0
+    return abs(slip_pole(problem, 1.0, 0.0)) * problem.contact.v_low
+
+
+def outside_share(problem: Problem, xdot, F_c, h: float, per_load: float) -> float:
     """The share of the steps (arrays xdot [m/s] and F_c [N] of one run) whose slip pole times the substep ``h``
-    [s] lies outside RK4's real stability interval; 0.0 on a rolling plant (no slip mode) or an empty run."""
+    [s] lies outside RK4's real stability interval (``per_load`` from ``pole_per_load``); 0.0 on a rolling plant
+    (no slip mode) or an empty run. NumPy only: safe in the records' threads."""
     if not problem.contact.slip:
         return 0.0
     xdot, F_c = np.asarray(xdot, float).ravel(), np.asarray(F_c, float).ravel()
     if not xdot.size:
         return 0.0
-    v_low = problem.contact.v_low
-    per_load = abs(slip_pole(problem, 1.0, 0.0)) * v_low  # |lambda| = per_load F_c / max(|xdot|, v_low)
-    lam = per_load * np.maximum(F_c, 0.0) / np.maximum(np.abs(xdot), v_low)
+    lam = per_load * np.maximum(F_c, 0.0) / np.maximum(np.abs(xdot), problem.contact.v_low)
     return float(np.mean(lam * h > RK4_REAL_LIMIT))

@@ -26,7 +26,7 @@ from ..controllers import start_state
 from ..model import body_acceleration as model_body_acceleration
 from ..model import contact_force
 from ..problem import Problem
-from .rk4_bound import outside_share, plant_substep
+from .rk4_bound import outside_share, plant_substep, pole_per_load
 from ..results import RunStatus, SimResult, solver_health
 from ..sample import plant_start
 from ..road import Road
@@ -288,7 +288,8 @@ def run_record(spec, res: SimResult, plant: SimResult | None = None) -> dict:
     rec["t_fall_s"] = float(res.t_end) if res.fell else math.nan
     src = res if plant is None else plant
     rec["dlc"] = float(np.std(src.F_c) / static_load(spec.problem))
-    rec["slip_rk4_outside"] = outside_share(spec.problem, src.x[3], src.F_c, plant_substep(spec))
+    rec["slip_rk4_outside"] = outside_share(spec.problem, src.x[3], src.F_c, plant_substep(spec),
+                                            pole_per_load(spec.problem))
     rec.update(undefined_comfort(ComfortStatus.FELL) if res.fell else _comfort(spec, src))
     status = res.status or (RunStatus.FELL if res.fell else RunStatus.COMPLETED)
     rec.update(run_health(status, res.stats))
@@ -489,10 +490,10 @@ def _rows(t: Tracks | None, part: slice) -> Tracks | None:
 
 
 def _slice_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None, replayed, health,
-                   vehicles=None) -> list[dict]:
-    """``batch_run_records`` of some runs, in this thread."""
+                   vehicles, F0, rk4) -> list[dict]:
+    """``batch_run_records`` of some runs, in this thread: NumPy and compiled calls only (F0 the runs' static
+    loads [N], rk4 = (h, per_load) of ``rk4_bound``: both built before the threads start)."""
     m = _track_metrics(res, speed)
-    F0 = _static_loads(spec.problem, vehicles, len(fell))  # once per part: a drawn vehicle's takes a Function
     dlc = _track_dlc(res, F0)
     if plant is None:
         src, ok = res, ~fell
@@ -502,13 +503,13 @@ def _slice_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | None, 
                         for i, d in enumerate(dlc)])
         src = plant
     comforts = _track_comfort(spec, src, ok, vehicles)
-    h = plant_substep(spec)
     recs = []
     for i in range(len(fell)):
         rec = {k: float(m[k][i]) for k in m if k != "lift_offs"}
         rec.update(lift_offs=int(m["lift_offs"][i]), fell=bool(fell[i]), t_end_s=float(t_end[i]),
                    t_fall_s=float(t_end[i]) if fell[i] else math.nan, dlc=float(dlc[i]),
-                   slip_rk4_outside=outside_share(spec.problem, src.x[i][3, :src.n[i]], src.F_c[i][:src.n[i]], h))
+                   slip_rk4_outside=outside_share(spec.problem, src.x[i][3, :src.n[i]], src.F_c[i][:src.n[i]],
+                                                  *rk4))
         rec.update(undefined_comfort(ComfortStatus.FELL) if fell[i] else
                    comforts[i] if ok[i] else undefined_comfort(ComfortStatus.REPLAY_MISMATCH))
         rec.update(health[i] if health is not None else run_health(
@@ -555,6 +556,10 @@ def batch_run_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | Non
     # the runs in one contiguous part per usable core (views, no copies): each thread's numpy reductions and
     # compiled body-acceleration calls release the GIL; every record depends on its own run only
     vehicles = None if vehicles is None else np.asarray(vehicles, float)
+    # what builds CasADi Functions happens here, before the threads (CasADi's graph construction is not
+    # thread-safe: building them in the threads corrupted the heap now and then)
+    F0 = _static_loads(spec.problem, vehicles, R)
+    rk4 = (plant_substep(spec), pole_per_load(spec.problem))
     threads = usable_cores() if _acceleration_library(spec.problem, "switching",
                                                       vehicles is not None)[1] is not None else 1
     cuts = np.linspace(0, R, max(1, min(threads, R)) + 1).round().astype(int)
@@ -563,7 +568,7 @@ def batch_run_records(spec, res: Tracks, fell, t_end, speed, plant: Tracks | Non
     def one(part):
         return _slice_records(spec, _rows(res, part), fell[part], t_end[part], speed[part], _rows(plant, part),
                               None if replayed is None else replayed[part], None if health is None else health[part],
-                              None if vehicles is None else vehicles[part])
+                              None if vehicles is None else vehicles[part], F0[part], rk4)
 
     if len(parts) < 2:
         return [r for part in parts for r in one(part)]
