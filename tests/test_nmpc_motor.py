@@ -95,17 +95,24 @@ def test_closed_loop_where_the_envelope_binds(motored):
     assert np.sum(np.abs(line - STALL) <= 1e-6) >= 5
 
 
-def test_on_a_slip_plant_the_rows_use_the_rolling_motor_speed(motored):
-    """A slip plant (7 states): the NMPC predicts with the rolling wheel, the motor kept, so its rows use
-    xdot / r - thetadot (build.prediction_problem); every solve of a short run converges."""
+@pytest.mark.parametrize("prediction", ["model", "rolling"])
+def test_on_a_slip_plant_the_rows_use_the_predicted_motor_speed(motored, prediction):
+    """A slip plant (7 states). Predicting with its own model the NMPC's rows use omega - thetadot (the 7th state),
+    predicting with the rolling wheel (``prediction="rolling"``, 6 states) xdot / r - thetadot; the plan keeps
+    inside the envelope and every solve of a short run converges."""
     import dataclasses
 
     from segway_ocp.nmpc.build import prediction_problem
 
     slip = motored.replace(contact=dataclasses.replace(motored.contact, traction="slip"))
-    model = prediction_problem(slip)
-    assert model.motor == slip.motor and not model.contact.slip
-    nm = nmpc.build_nmpc(slip, V, mode="rti", jit=False, horizon=H)
+    model = prediction_problem(slip, prediction)
+    assert model.motor == slip.motor and model.contact.slip == (prediction == "model")
+    nm = nmpc.build_nmpc(slip, V, mode="rti", jit=False, horizon=H, prediction=prediction)
+    assert nm.nx == (7 if prediction == "model" else 6)
     res = nmpc.run_nmpc(slip, Road.flat(100.0), duration=0.6, speed=V, nmpc=nm, deadline=None)
     assert not res.fell and res.x.shape[0] == 7
     assert np.all(res.extra["status"] == SolveStatus.SUCCESS), res.stats["statuses"]
+    X, U = nm.states(res.extra["plan"][-1]), nm.inputs(res.extra["plan"][-1])
+    w_m = X[6, :H] - X[5, :H] if nm.nx == 7 else X[3, :H] / slip.vehicle.r - X[5, :H]
+    line = U[1] + STALL / NO_LOAD * w_m
+    assert np.max(np.abs(line)) <= STALL * (1 + 1e-6)

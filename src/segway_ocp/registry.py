@@ -121,15 +121,16 @@ def _open(problem: Problem, speed: float, settings) -> LoopController:
     return linear_feedback([[0.0] * 6] * 2, name="open loop").loop_controller()
 
 
-def _nmpc(preview: bool):
+def _nmpc(preview: bool, prediction: str = "model", name: str = "nmpc"):
     def make_nmpc(problem: Problem, speed: float, settings) -> LoopController:
         from .nmpc import NMPCOptions, build_nmpc  # noqa: PLC0415 - the NMPC sits above this module
         from .nmpc.controller import nmpc_controller  # noqa: PLC0415
 
         opts = settings.get("options") or NMPCOptions.from_problem(problem, mode="rti",
                                                                    jit=settings.get("jit", True))
-        nm = build_nmpc(problem, speed, options=opts, on_compile=settings.get("on_compile"))
-        ctrl = nmpc_controller(nm, name="nmpc" if preview else "nmpc-nopreview")
+        nm = build_nmpc(problem, speed, options=opts.replace(prediction=prediction),
+                        on_compile=settings.get("on_compile"))
+        ctrl = nmpc_controller(nm, name=name)
         if not preview:
             ctrl = dataclasses.replace(ctrl, meta={**ctrl.meta, "preview": False})
         return ctrl
@@ -141,5 +142,8 @@ register("lqr", _lqr, description="continuous-time LQR about upright at the run'
 register("pd", _pd, description="PD balance of the pitch, proportional speed hold")
 register("open", _open, description="zero torques")
 register("nmpc", _nmpc(True), shared=False, description="the NMPC (RTI) with the road previewed")
-register("nmpc-nopreview", _nmpc(False), shared=False,
+register("nmpc-nopreview", _nmpc(False, name="nmpc-nopreview"), shared=False,
          description="the same NMPC told that the road ahead is flat at the height under the wheel")
+register("nmpc-rolling", _nmpc(True, "rolling", "nmpc-rolling"), shared=False,
+         description="the NMPC predicting with a rolling wheel (on a slip plant: 6 states, no slip law; "
+                     "on a rolling plant the same as nmpc)")

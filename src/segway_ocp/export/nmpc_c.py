@@ -71,11 +71,14 @@ def nmpc_loop_function(nm, road: Road, speed: float, *, x0=None, plant_dt: float
 
 
 def _docs(nm) -> dict:
-    N, nw = nm.horizon, nm.n_plan
-    plan = (f"plan [{nw}]: states x_0..x_N (6 x {N + 1}, column-major: x_j at 6 j) then inputs u_0..u_{{N-1}} "
-            f"(2 x {N}, at {6 * (N + 1)} + 2 j) [SI]")
-    return {"x0": "measured state [x, y, theta, xdot, ydot, thetadot] (m, m, rad, m/s, m/s, rad/s)",
-            "ref": "[s_ref, v]: reference position now [m] and speed [m/s]; x_ref(t) = [s_ref + v t, 0, 0, v, 0, 0]",
+    N, nw, nx, npl = nm.horizon, nm.n_plan, nm.nx, n_state(nm.problem)  # predicted, plant states
+    plan = (f"plan [{nw}]: states x_0..x_N ({nx} x {N + 1}, column-major: x_j at {nx} j) then inputs "
+            f"u_0..u_{{N-1}} (2 x {N}, at {nx * (N + 1)} + 2 j) [SI]")
+    slip = nx > 6
+    return {"x0": "measured state [x, y, theta, xdot, ydot, thetadot" + (", omega" if slip else "") +
+                  "] (m, m, rad, m/s, m/s, rad/s" + (", rad/s: the wheel's spin rate" if slip else "") + ")",
+            "ref": "[s_ref, v]: reference position now [m] and speed [m/s]; x_ref(t) = [s_ref + v t, 0, 0, v, 0, 0"
+                   + (", v / r" if slip else "") + "]",
             "preview": PREVIEW_DOC,
             "plan": "warm start aligned to now: segway_shift(previous plan_out) (segway_initial at the first "
                     "sample); " + plan,
@@ -90,9 +93,9 @@ def _docs(nm) -> dict:
             "kkt": "KKT residual of the last QP [-]",
             "sqp_iterations": "SQP iterations taken [-]", "qp_iterations": "QP iterations taken [-]",
             "step_inf": "max |step| of the last SQP iteration [SI]",
-            "z": f"loop state [x (6), alive, u_last (2), u_pending (2), plan ({nw}), has_plan, streak]",
+            "z": f"loop state [x ({npl}), alive, u_last (2), u_pending (2), plan ({nw}), has_plan, streak]",
             "k": "sample index; t = k SEGWAY_DT", "z_next": "z one sample later",
-            "y": "[x_k (6), u_k (2), solve status, fallback (0 the solve, 1 the shifted plan, 2 the DLQR), "
+            "y": f"[x_k ({npl}), u_k (2), solve status, fallback (0 the solve, 1 the shifted plan, 2 the DLQR), "
                  "objective, kkt, SQP iterations, QP iterations]: the state at the sample, the input applied, "
                  "how the solve went"}
 

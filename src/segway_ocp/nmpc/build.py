@@ -21,11 +21,12 @@ import casadi as ca
 import numpy as np
 
 from .._casadi import BoundedCache, cache_dir, compile_library, dense_call, digest
-from ..model import params
+from ..model import n_state, params
 from ..problem import Problem
 from ..road import Road
+from ..sample import plant_start
 from .ipopt import IpoptSolve
-from .ocp import NU, NX, OCP, NMPCOptions, dlqr
+from .ocp import NU, OCP, NMPCOptions, dlqr
 from .sqp import SOLVE_OUTPUTS, sqp_function
 
 __all__ = ["NMPC", "build_nmpc", "cache_dir", "FunctionSolve"]
@@ -74,7 +75,7 @@ class NMPC:
     initial : casadi.Function
         ``initial(x0, ref, preview) -> plan``: a DLQR rollout from x0 (the guess of the first sample).
     K, P : ndarray
-        DLQR gain (2x6) and terminal cost (6x6).
+        DLQR gain (2 x nx) and terminal cost (nx x nx).
     limits : ndarray
         Torque limits [tau_max, tau_w_max] [N m].
     compiled : bool
@@ -108,11 +109,17 @@ class NMPC:
     horizon = property(lambda self: self.options.horizon)
     dt = property(lambda self: self.options.dt)
     n_sub = property(lambda self: self.options.n_sub)
+    n_micro = property(lambda self: int(self.extra.get("n_micro", 1)))  #: RK4 steps per prediction step
+
+    @property
+    def nx(self) -> int:
+        """The predicted state's size (``model.n_state`` of the prediction: 6 rolling, 7 with slip)."""
+        return n_state(prediction_problem(self.problem, self.options.prediction))
 
     @property
     def n_plan(self) -> int:
-        """Length of the plan vector: states 6 x (N + 1) then inputs 2 x N, column-major."""
-        return NX * (self.horizon + 1) + NU * self.horizon
+        """Length of the plan vector: states nx x (N + 1) then inputs 2 x N, column-major."""
+        return self.nx * (self.horizon + 1) + NU * self.horizon
 
     @property
     def n_preview(self) -> int:
@@ -129,23 +136,25 @@ class NMPC:
         return np.vstack([road.height(s), road.slope(s)])
 
     def states(self, plan) -> np.ndarray:
-        """Planned states (6, N + 1)."""
-        return np.asarray(plan, dtype=float).ravel()[:NX * (self.horizon + 1)].reshape(self.horizon + 1, NX).T
+        """Planned states (nx, N + 1)."""
+        nx = self.nx
+        return np.asarray(plan, dtype=float).ravel()[:nx * (self.horizon + 1)].reshape(self.horizon + 1, nx).T
 
     def inputs(self, plan) -> np.ndarray:
         """Planned inputs (2, N) [N m]."""
-        return np.asarray(plan, dtype=float).ravel()[NX * (self.horizon + 1):].reshape(self.horizon, NU).T
+        return np.asarray(plan, dtype=float).ravel()[self.nx * (self.horizon + 1):].reshape(self.horizon, NU).T
 
     def first_move(self, x0, *, road: Road | None = None, speed: float = 0.0, u_prev=(0.0, 0.0),
                    converged: bool = True, guess=None) -> dict:
-        """Solve once from the state x0 (6, SI: m, rad, m/s, rad/s) at t = 0 (reference position 0 m), speed [m/s].
+        """Solve once from the state x0 (nx, or the 6 of ``start_state`` on a slip problem: the wheel then rolls;
+        SI: m, rad, m/s, rad/s) at t = 0 (reference position 0 m), speed [m/s].
 
         Returns the solve's named outputs (numpy) plus ``plan``.
 
         ``converged`` uses the first-sample solver (``converged`` for ``rti``); ``guess`` a plan (default
         the DLQR rollout).
         """
-        x0 = np.asarray(x0, dtype=float)
+        x0 = plant_start(self.problem, np.asarray(x0, dtype=float))[:self.nx]
         ref = np.array([0.0, speed])
         pv = self.preview(road, x0[0], speed) if road is not None else np.zeros((2, self.n_preview))
         if guess is None:
@@ -184,10 +193,10 @@ def build_nmpc(problem: Problem, speed: float = 0.0, *, options: NMPCOptions | N
     opts = options if options is not None else NMPCOptions.from_problem(problem)
     if changes:
         opts = opts.replace(**{k: (float(v) if k == "dt" else v) for k, v in changes.items() if v is not None})
-    model = prediction_problem(problem)
+    model = prediction_problem(problem, opts.prediction)
     lq = _design(model, float(speed), opts)
     key = digest(params(problem), problem.contact, problem.limits, problem.motor, problem.nmpc, opts, lq["K"],
-                 lq["P"], repr(sorted((ipopt_options or {}).items())))
+                 lq["P"], lq["n_micro"], repr(sorted((ipopt_options or {}).items())))
     nm = _BUILT.get(key, lambda: dataclasses.replace(
         _build(model, float(speed), opts, lq, ipopt_options, on_compile, key), problem=problem))
     if nm.design_speed != float(speed):  # the same graphs (equal DLQR design), another design speed
@@ -195,14 +204,12 @@ def build_nmpc(problem: Problem, speed: float = 0.0, *, options: NMPCOptions | N
     return nm
 
 
-def prediction_problem(problem: Problem) -> Problem:
-    """The problem the NMPC predicts with: ``problem`` itself, or on a slip plant (``traction = "slip"``) the same
-    vehicle with a rolling wheel. The slip law is not yet in the OCP (its 7th state, the wheel's spin rate): on
-    a slip plant the NMPC reads the first six states and its prediction is the rolling model (a model mismatch,
-    stated in ``NMPC.meta``). ``problem.motor`` is kept: the OCP's envelope rows use the rolling motor speed
-    xdot / r - thetadot on either plant (``ocp`` module notes); the plant itself holds tau_w inside the envelope
-    at its own state (``sample.input_rule``), the DLQR fallback's input included."""
-    if not problem.contact.slip:
+def prediction_problem(problem: Problem, prediction: str = "model") -> Problem:
+    """The problem the NMPC predicts with: ``problem`` itself, its traction included (on a slip plant the OCP has
+    the slip law and the wheel's spin rate as its 7th state, ``ocp`` module notes), or with ``prediction =
+    "rolling"`` on a slip plant the same vehicle with a rolling wheel: the NMPC then reads the first six states
+    (a model mismatch, stated in the controller's meta ``prediction_traction``). ``problem.motor`` is kept."""
+    if prediction == "model" or not problem.contact.slip:
         return problem
     return problem.replace(contact=dataclasses.replace(problem.contact, traction="rolling"))
 
@@ -235,4 +242,4 @@ def _build(problem, speed, opts: NMPCOptions, lq: dict, ipopt_options, on_compil
         shift, initial = fns[-2:]
     return NMPC(problem=problem, options=opts, solve=solve, first=first, shift=shift, initial=initial, K=lq["K"],
                 P=lq["P"], limits=ocp.lim.copy(), compiled=compiled, build_s=time.perf_counter() - t0,
-                design_speed=speed, extra={"functions": raw}, graph_key=key)
+                design_speed=speed, extra={"functions": raw, "n_micro": ocp.n_micro}, graph_key=key)

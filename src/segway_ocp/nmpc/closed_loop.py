@@ -24,7 +24,7 @@ from ..loop import road_table
 from ..problem import Problem
 from ..results import SimResult
 from ..road import Road
-from ..sample import S_BASE, assemble, build_loop, reference
+from ..sample import assemble, build_loop, reference, reference_radius
 from .build import NMPC, build_nmpc
 from .controller import nmpc_controller
 from .ocp import stage_cost
@@ -142,7 +142,8 @@ def _nmpc_stats(res: SimResult, b, nm: NMPC, loop, deadline, solve_ms: list) -> 
     step = ex["step_ms"]
     steady = step[1:] if m > 1 else step
     if b.meta.get("s") is not None:
-        plans = b.meta["s"][:, S_BASE:S_BASE + nm.n_plan].copy()
+        sb = loop.s_base  # the plant's rows first (7 on a slip plant)
+        plans = b.meta["s"][:, sb:sb + nm.n_plan].copy()
         plans[ex["fallback"] != 0] = np.nan
         ex["plan"] = plans
     if solve_ms:
@@ -185,10 +186,11 @@ def closed_loop_cost(res: SimResult, problem: Problem, *, speed: float | None = 
         return 0.0
     h = float(res.t[1] - res.t[0])
     t = ca.SX.sym("t")
-    xr = np.asarray(ca.Function("x_ref", [t], [reference(t, v)]).map(n)(res.t[None, :n]))
+    xr = np.asarray(ca.Function("x_ref", [t], [reference(t, v, 0.0, reference_radius(problem))]).map(n)(
+        res.t[None, :n]))
     u = res.u[:, :n]
     up = np.hstack([np.zeros((2, 1)), u[:, :-1]])
-    ell = np.asarray(stage_cost(problem).map(n)(res.x[:6, :n], up, u, xr)).ravel()  # slip: omega not weighed
+    ell = np.asarray(stage_cost(problem).map(n)(res.x[:xr.shape[0], :n], up, u, xr)).ravel()  # omega: weight 0
     return float(h * np.sum(ell))
 
 

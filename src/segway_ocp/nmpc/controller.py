@@ -25,7 +25,7 @@ from .._casadi import digest
 from ..loop import locate, spline
 from ..sample import STEP_INPUTS, STEP_OUTPUTS, THETA, LoopController
 from .build import NMPC
-from .ocp import NU, NX
+from .ocp import NU
 from .sqp import SOLVE_OUTPUTS
 from .status import Fallback, SolveStatus
 
@@ -68,7 +68,7 @@ class _IpoptCallback(ca.Callback):
 
     def get_sparsity_in(self, i):
         nm = self.nm
-        return ca.Sparsity.dense([(NX, 1), (2, 1), (2, nm.n_preview), (nm.n_plan, 1), (NU, 1)][i])
+        return ca.Sparsity.dense([(nm.nx, 1), (2, 1), (2, nm.n_preview), (nm.n_plan, 1), (NU, 1)][i])
 
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense([(NU, 1), (self.nm.n_plan, 1)][i] if i < 2 else (1, 1))
@@ -96,7 +96,7 @@ def _solver_switch(nm: NMPC, solve: ca.Function, first: ca.Function) -> ca.Funct
 
 def _guess_switch(nm: NMPC) -> ca.Function:
     """``guess(has_plan, plan, x0, ref, preview)``: the DLQR rollout (no plan) or the shifted plan."""
-    plan, x0, ref = ca.MX.sym("plan", nm.n_plan), ca.MX.sym("x0", NX), ca.MX.sym("ref", 2)
+    plan, x0, ref = ca.MX.sym("plan", nm.n_plan), ca.MX.sym("x0", nm.nx), ca.MX.sym("ref", 2)
     pv = ca.MX.sym("preview", 2, nm.n_preview)
     fns = nm.extra["functions"]  # the uncompiled graphs: the loop's own library holds them
     init = ca.Function("guess_initial", [plan, x0, ref, pv], [fns["initial"](x0, ref, pv)])
@@ -105,7 +105,7 @@ def _guess_switch(nm: NMPC) -> ca.Function:
 
 
 def _step(nm: NMPC, cap: int, solve: ca.Function, first: ca.Function) -> ca.Function:
-    ins = [ca.MX.sym("z", nm.n_plan + 2), ca.MX.sym("x", NX), ca.MX.sym("x_ref", NX), ca.MX.sym("u_last", NU),
+    ins = [ca.MX.sym("z", nm.n_plan + 2), ca.MX.sym("x", nm.nx), ca.MX.sym("x_ref", nm.nx), ca.MX.sym("u_last", NU),
            ca.MX.sym("k"), ca.MX.sym("t"), ca.MX.sym("fault"), ca.MX.sym("theta", len(THETA) + 1),
            ca.MX.sym("table", cap), ca.MX.sym("grid", 2), ca.MX.sym("active")]
     z, x, xr, u_prev, k, _, fault, th, T, G, active = ins
@@ -126,7 +126,7 @@ def _step(nm: NMPC, cap: int, solve: ca.Function, first: ca.Function) -> ca.Func
     for i, tol in enumerate(nm.options.replay_tol):
         close = ca.logic_and(close, ca.fabs(x[i] - guess[i]) <= tol)
     replay = ca.logic_and(ca.logic_and(has > 0.5, streak < nm.options.replay_samples), close)
-    u_plan = guess[NX * (nm.horizon + 1):NX * (nm.horizon + 1) + NU]
+    u_plan = guess[nm.nx * (nm.horizon + 1):nm.nx * (nm.horizon + 1) + NU]
     u = ca.if_else(ok, u0, ca.if_else(replay, u_plan, -ca.mtimes(ca.DM(nm.K), x - xr)))
     fb = ca.if_else(ok, int(Fallback.NONE), ca.if_else(replay, int(Fallback.PLAN), int(Fallback.LQR)))
     z_next = ca.vertcat(ca.if_else(ok, plan_out, guess), ca.logic_or(ok, replay), ca.if_else(ok, 0, streak + 1))
@@ -161,7 +161,7 @@ def nmpc_controller(nm: NMPC, *, name: str = "nmpc") -> LoopController:
         first = fns.get("nmpc_first", solve)
     meta = {"horizon": nm.horizon, "mode": nm.mode, "nmpc_dt_s": nm.dt, "n_sub": nm.n_sub,
             "prediction_contact": "smooth", "design_speed": nm.design_speed, "preview": True,
-            "prediction_traction": "rolling"}  # a slip plant's NMPC predicts with the rolling wheel (build.py)
+            "prediction_traction": "slip" if nm.nx > 6 else "rolling", "prediction_micro_steps": nm.n_micro}
     return LoopController(name=name, make_step=lambda cap: _step(nm, cap, solve, first),
                           z0=np.zeros(nm.n_plan + 2), c=np.zeros(1), key=digest("nmpc", nm.graph_key, nm.mode, None if keep is None else id(keep)),
                           outputs=NMPC_RECORDS, sample_time=nm.dt, meta=meta, counts=solve_counts,

@@ -22,7 +22,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .ocp import NU, NX, OCP
+from .ocp import NU, OCP
 from .status import SolveStatus
 
 __all__ = ["IpoptSolve", "IPOPT_OK", "ipopt_status"]
@@ -47,9 +47,10 @@ class IpoptSolve:
         x0, ref, preview, plan, u_prev = ocp.symbols()
         w = ca.MX.sym("w", plan.shape[0])
         npv = preview.numel()
-        p = ca.MX.sym("p", NX + 2 + npv + NU)
-        ppv = ca.reshape(p[NX + 2:NX + 2 + npv], preview.shape)
-        f, gaps = ocp.objective_and_gaps(p[NX:NX + 2], ppv, w, p[-NU:])
+        nx = self.nx = ocp.nx
+        p = ca.MX.sym("p", nx + 2 + npv + NU)
+        ppv = ca.reshape(p[nx + 2:nx + 2 + npv], preview.shape)
+        f, gaps = ocp.objective_and_gaps(p[nx:nx + 2], ppv, w, p[-NU:])
         g = ca.vec(gaps)
         self.n_gap, self.n_rows = g.numel(), 0
         rows = ocp.envelope_rows(*ocp.unpack(w))
@@ -60,11 +61,11 @@ class IpoptSolve:
         opts.update(options or {})
         self.solver = ca.nlpsol("nmpc_ipopt", "ipopt", {"x": w, "p": p, "f": f, "g": g}, opts)
         self.lim = np.tile(ocp.lim, N)
-        self.n_x = NX * (N + 1)
+        self.n_x = nx * (N + 1)
 
     def __call__(self, x0, ref, preview, plan, u_prev) -> dict:
         x0 = np.asarray(x0, float).ravel()
-        inf = np.full(NX * self.N, np.inf)
+        inf = np.full(self.nx * self.N, np.inf)
         lbx = np.concatenate([x0, -inf, -self.lim])
         ubx = np.concatenate([x0, inf, self.lim])
         par = np.concatenate([x0, np.ravel(ref), np.ravel(np.asarray(preview), order="F"), np.ravel(u_prev)])

@@ -12,9 +12,16 @@ Multiple shooting over N intervals of dt, each ``n_sub`` steps of ``_casadi.rk4`
 the DLQR of the shooting map linearised at the moving upright equilibrium (``casadi.jacobian``), so near
 equilibrium with inactive bounds and ``R_rate = 0`` the first move is the DLQR's ``-K x0``.
 
+On a slip problem (``traction = "slip"``) the prediction is the slip model itself: the state has the wheel's
+spin rate omega as a 7th entry (``model.n_state``), weighed by nothing (Q's row is zero: its mode is fast and
+stable), referenced to v / r, and each of the n_sub steps is ``n_micro`` RK4 steps (``micro_steps``), enough to
+keep the slip mode's pole inside RK4's stability region at rest under the model's bounding load
+(``model.rk4_substeps``); the micro step is one called Function (``never_inline``), so the generated code
+stays the size of one step.
+
 With ``problem.motor`` (SPEC section 2b) every stage k = 0 .. N-1 also carries the motor's envelope, two rows
-linear in (x_k, u_k) with the motor speed w_m = xdot / r - thetadot (the rolling form: the prediction model is
-the rolling one even on a slip plant, ``build.prediction_problem``), k_m = tau_s / w_0::
+linear in (x_k, u_k) with the motor speed w_m = omega - thetadot (rolling: xdot / r - thetadot), k_m = tau_s /
+w_0::
 
     tau_w,k + k_m w_m(x_k) <= tau_s,   -tau_w,k - k_m w_m(x_k) <= tau_s,   |tau_w,k| <= min(tau_w_max, tau_s)
 
@@ -36,15 +43,15 @@ import numpy as np
 
 from .._casadi import rk4
 from ..lqr import dlqr_gain
-from ..model import ode, ode_jacobian
+from ..model import n_state, ode, ode_jacobian, rk4_substeps
 from ..problem import Problem
-from ..sample import input_rule, reference
+from ..sample import input_rule, reference, reference_radius
 
-__all__ = ["NMPCOptions", "MODES", "OCP", "stage_functions", "stage_cost", "dlqr", "NX", "NU"]
+__all__ = ["NMPCOptions", "MODES", "OCP", "stage_functions", "stage_cost", "dlqr", "micro_steps", "NX", "NU"]
 
 MODES = ("rti", "converged", "ipopt")
-NX, NU = 6, 2
-_NA = NX + NU  # augmented stage state (dx, du_prev)
+PREDICTIONS = ("model", "rolling")  #: the problem's own traction, or the rolling wheel on a slip plant
+NX, NU = 6, 2  # the rolling model's state and the inputs; a problem's own state size is ``model.n_state``
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -78,7 +85,10 @@ class NMPCOptions:
     replay_samples : int
         At most this many consecutive samples replay the shifted plan after a failed solve; then the DLQR.
     replay_tol : tuple of 6 floats
-        The plan is replayed only while |x - x_planned| <= replay_tol componentwise [SI].
+        The plan is replayed only while |x - x_planned| <= replay_tol componentwise on the first six states [SI].
+    prediction : {"model", "rolling"}
+        The model the OCP predicts with: the problem's own (its traction) or, on a slip problem, the same
+        vehicle with a rolling wheel (6 states, ``build.prediction_problem``; a stated model mismatch).
     """
 
     horizon: int = 40
@@ -94,9 +104,11 @@ class NMPCOptions:
     jit: bool = True
     replay_samples: int = 5
     replay_tol: tuple = (math.inf, 0.05, math.radians(2.0), 0.5, 0.5, math.radians(20.0))
+    prediction: str = "model"
 
     def __post_init__(self):
         checks = [("mode", self.mode in MODES, f"one of {', '.join(MODES)}"),
+                  ("prediction", self.prediction in PREDICTIONS, f"one of {', '.join(PREDICTIONS)}"),
                   ("horizon", isinstance(self.horizon, int) and 2 <= self.horizon <= 400, "an integer in [2, 400]"),
                   ("dt", isinstance(self.dt, float) and math.isfinite(self.dt) and 0 < self.dt <= 0.2,
                    "a sample time in (0, 0.2] s"),
@@ -126,8 +138,30 @@ class NMPCOptions:
         return dataclasses.replace(self, **changes)
 
 
-def _rk4_variational(fj: ca.Function, h: float, x, u, roads):
-    """End state and Jacobians d x_n / d x, d x_n / d u of ``roads.shape[1]`` RK4 steps of ``h`` [s].
+def _rk4_var_step(fj: ca.Function, h: float, x, Sx, Su, u, road):
+    """One RK4 step of ``h`` [s] with its variational equations: (x, Sx, Su) -> (x_next, Sx_next, Su_next)."""
+    k, dkx, dku, sums = None, None, None, []
+    for c, w in ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):
+        xa = x if k is None else x + c * h * k
+        ax, au = (Sx, Su) if k is None else (Sx + c * h * dkx, Su + c * h * dku)
+        k, Jx, Ju = fj(xa, u, road)
+        dkx, dku = Jx @ ax, Jx @ au + Ju
+        sums.append((w, k, dkx, dku))
+    return (x + (h / 6.0) * sum(w * kk for w, kk, _, _ in sums), Sx + (h / 6.0) * sum(w * d for w, _, d, _ in sums),
+            Su + (h / 6.0) * sum(w * d for w, _, _, d in sums))
+
+
+def _called(name: str, fn, shapes) -> ca.Function:
+    """``fn`` on SX symbols of ``shapes`` as a Function that stays a call in the graphs it is used in."""
+    syms = [ca.SX.sym(f"a{i}", *sh) for i, sh in enumerate(shapes)]
+    outs = fn(*syms)
+    return ca.Function(name, syms, list(outs) if isinstance(outs, tuple) else [outs],
+                       {"cse": True, "never_inline": True})
+
+
+def _rk4_variational(fj: ca.Function, h: float, x, u, roads, n_micro: int = 1):
+    """End state and Jacobians d x_n / d x, d x_n / d u of ``roads.shape[1]`` RK4 steps of ``h`` [s], each
+    ``n_micro`` RK4 steps of ``h / n_micro`` (one called Function, ``_called``, when n_micro > 1).
 
     ``fj(x, u, road) -> (xdot, A, B)`` is the ODE with its Jacobians (``model.ode_jacobian``). The variational
     equations of the same RK4 stages (the stage Jacobians propagated through the stage sums): the exact
@@ -136,43 +170,64 @@ def _rk4_variational(fj: ca.Function, h: float, x, u, roads):
     """
     nx, nu = x.numel(), u.numel()
     Sx, Su = ca.SX.eye(nx), ca.SX.zeros(nx, nu)
+    if n_micro == 1:
+        step = lambda *a: _rk4_var_step(fj, h, *a)  # noqa: E731 - inlined: the rolling graphs as before
+    else:
+        step = _called("rk4_var_micro", lambda *a: _rk4_var_step(fj, h / n_micro, *a),
+                       [(nx, 1), (nx, nx), (nx, nu), (nu, 1), (2, 1)])
     for i in range(roads.shape[1]):
-        k, dkx, dku, sums = None, None, None, []
-        for c, w in ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):
-            xa = x if k is None else x + c * h * k
-            ax, au = (Sx, Su) if k is None else (Sx + c * h * dkx, Su + c * h * dku)
-            k, Jx, Ju = fj(xa, u, roads[:, i])
-            dkx, dku = Jx @ ax, Jx @ au + Ju
-            sums.append((w, k, dkx, dku))
-        x = x + (h / 6.0) * sum(w * kk for w, kk, _, _ in sums)
-        Sx = Sx + (h / 6.0) * sum(w * d for w, _, d, _ in sums)
-        Su = Su + (h / 6.0) * sum(w * d for w, _, _, d in sums)
+        for _ in range(n_micro):
+            x, Sx, Su = step(x, Sx, Su, u, roads[:, i])
     return x, Sx, Su
 
 
-def stage_functions(problem: Problem, dt: float, n_sub: int = 4, *, smoothing: float | None = None):
+def micro_steps(problem: Problem, dt: float, n_sub: int = 4) -> int:
+    """RK4 steps per prediction step ``dt / n_sub`` [s]: 1 on a rolling problem; with slip the plant's rule
+    (``model.rk4_substeps``: the slip mode's pole at rest under ``model.SLIP_LOAD_FACTOR`` times the static load
+    inside RK4's region, the bound at every speed). Fewer, from the pole at the design speed, were tried: the
+    plans' landings then left the region and 1-5 % of the QPs failed on classes F and G (module notes)."""
+    return rk4_substeps(problem, dt / n_sub)
+
+
+def stage_functions(problem: Problem, dt: float, n_sub: int = 4, *, smoothing: float | None = None,
+                    n_micro: int = 1):
     """The shooting map and its exact Jacobians.
 
     Returns
     -------
     F : casadi.Function
-        ``F(x[6], u[2], road[2 x n_sub]) -> xn[6]``: ``n_sub`` RK4 steps of ``dt / n_sub`` [s] on the
-        smooth-contact ``model.ode``, column i of ``road`` ([yr, yr'] at the midpoint of step i) held over step i.
+        ``F(x[nx], u[2], road[2 x n_sub]) -> xn[nx]``: ``n_sub`` steps of ``dt / n_sub`` [s], each ``n_micro``
+        RK4 steps, on the smooth-contact ``model.ode``, column i of ``road`` ([yr, yr'] at the midpoint of step
+        i) held over step i. nx = ``model.n_state(problem)``.
     Fj : casadi.Function
-        ``Fj(x, u, road) -> (xn, A[6x6], B[6x2])``, A = dxn/dx and B = dxn/du (the variational equations of
-        the RK4 steps on ``model.ode_jacobian``, exact to round-off; xn equals F's to round-off).
+        ``Fj(x, u, road) -> (xn, A[nx x nx], B[nx x 2])``, A = dxn/dx and B = dxn/du (the variational equations
+        of the RK4 steps on ``model.ode_jacobian``, exact to round-off; xn equals F's to round-off).
     """
+    nx = n_state(problem)
     f = ode(problem, "smooth", smoothing=smoothing)
-    step = rk4(f, dt / n_sub, 1)
-    x, u, rd = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("road", 2, n_sub)
+    h = dt / n_sub
+    step = rk4(f, h, 1) if n_micro == 1 else _called("rk4_micro", rk4(f, h / n_micro, n_micro), [(nx, 1), (NU, 1),
+                                                                                                   (2, 1)])
+    x, u, rd = ca.SX.sym("x", nx), ca.SX.sym("u", NU), ca.SX.sym("road", 2, n_sub)
     xn = x
     for i in range(n_sub):
         xn = step(xn, u, rd[:, i])
     F = ca.Function("shoot", [x, u, rd], [xn], ["x", "u", "road"], ["xn"])
     fj = ode_jacobian(problem, "smooth", smoothing=smoothing)
-    xj, A, B = _rk4_variational(fj, dt / n_sub, x, u, rd)
+    xj, A, B = _rk4_variational(fj, h, x, u, rd, n_micro)
     Fj = ca.Function("shoot_jac", [x, u, rd], [xj, A, B], ["x", "u", "road"], ["xn", "A", "B"], {"cse": True})
     return F, Fj
+
+
+def _weights(problem: Problem):
+    """Q (nx x nx: the problem's six weights, zero on a slip state's wheel spin rate), R and R_rate."""
+    s, nx = problem.nmpc, n_state(problem)
+    return np.diag(np.r_[s.q, np.zeros(nx - NX)]), np.diag(s.r), np.diag(s.r_rate)
+
+
+def _equilibrium(problem: Problem, speed: float) -> np.ndarray:
+    """The moving upright equilibrium at ``speed`` [m/s] on a flat road (slip: the wheel rolling, omega = v / r)."""
+    return np.array(reference(0.0, speed, 0.0, reference_radius(problem))).ravel()
 
 
 def dlqr(problem: Problem, speed: float = 0.0, *, dt: float | None = None, n_sub: int = 4, Q=None, R=None,
@@ -187,16 +242,18 @@ def dlqr(problem: Problem, speed: float = 0.0, *, dt: float | None = None, n_sub
 
     Returns
     -------
-    dict with ``K`` (2x6, u = -K (x - x_ref)), ``P`` (6x6 cost-to-go), ``Ad``, ``Bd``, ``Q``, ``R``.
+    dict with ``K`` (2 x nx, u = -K (x - x_ref)), ``P`` (nx x nx cost-to-go), ``Ad``, ``Bd``, ``Q``, ``R`` and
+    ``n_micro`` (``micro_steps``: the OCP's shooting map uses the same).
     """
     dt = problem.nmpc.dt if dt is None else dt
-    Q = np.diag(problem.nmpc.q) if Q is None else np.asarray(Q, float)
+    Q = _weights(problem)[0] if Q is None else np.asarray(Q, float)
     R = np.diag(problem.nmpc.r) if R is None else np.asarray(R, float)
-    _, Fj = stage_functions(problem, dt, n_sub, smoothing=smoothing)
-    _, A, B = Fj(np.array([0.0, 0.0, 0.0, speed, 0.0, 0.0]), np.zeros(2), np.zeros((2, n_sub)))
+    n_micro = micro_steps(problem, dt, n_sub)
+    _, Fj = stage_functions(problem, dt, n_sub, smoothing=smoothing, n_micro=n_micro)
+    _, A, B = Fj(_equilibrium(problem, speed), np.zeros(2), np.zeros((2, n_sub)))
     A, B = np.array(A), np.array(B)
     K, P = dlqr_gain(A, B, Q, R)
-    return {"K": K, "P": 0.5 * (P + P.T), "Ad": A, "Bd": B, "Q": Q, "R": R}
+    return {"K": K, "P": 0.5 * (P + P.T), "Ad": A, "Bd": B, "Q": Q, "R": R, "n_micro": n_micro}
 
 
 def _penalty(problem: Problem, x):
@@ -210,9 +267,9 @@ def _penalty(problem: Problem, x):
 
 def stage_cost(problem: Problem) -> ca.Function:
     """The NMPC's stage cost ``stage_cost(x, u_prev, u, x_ref) -> l`` (module notes; weights of the problem)."""
-    s = problem.nmpc
-    Q, R, Rr = np.diag(s.q), np.diag(s.r), np.diag(s.r_rate)
-    x, up, u, xr = ca.SX.sym("x", NX), ca.SX.sym("up", NU), ca.SX.sym("u", NU), ca.SX.sym("xr", NX)
+    Q, R, Rr = _weights(problem)
+    nx = Q.shape[0]
+    x, up, u, xr = ca.SX.sym("x", nx), ca.SX.sym("up", NU), ca.SX.sym("u", NU), ca.SX.sym("xr", nx)
     ex, du = x - xr, u - up
     ell = ca.bilin(Q, ex, ex) + ca.bilin(R, u, u) + ca.bilin(Rr, du, du) + _penalty(problem, x)[0]
     return ca.Function("stage_cost", [x, up, u, xr], [ell], ["x", "u_prev", "u", "x_ref"], ["l"])
@@ -224,15 +281,17 @@ class OCP:
     def __init__(self, problem: Problem, opts: NMPCOptions, lq: dict):
         self.problem, self.opts = problem, opts
         self.N, self.dt, self.n_sub = opts.horizon, opts.dt, opts.n_sub
-        s = problem.nmpc
-        self.Q, self.R, self.Rr = np.diag(s.q), np.diag(s.r), np.diag(s.r_rate)
+        self.nx = n_state(problem)
+        self.n_micro = int(lq.get("n_micro", 1))
+        self.Q, self.R, self.Rr = _weights(problem)
         self.P, self.K = lq["P"], lq["K"]
         self.lim = np.asarray(problem.limits.u_max, dtype=float)
         self.motor = problem.motor
         if self.motor is not None:  # the stall box
             self.lim[1] = min(self.lim[1], self.motor.stall_torque)
         self.nc = 0 if self.motor is None else 2
-        self.F, self.Fj = stage_functions(problem, opts.dt, opts.n_sub, smoothing=opts.smoothing)
+        self.F, self.Fj = stage_functions(problem, opts.dt, opts.n_sub, smoothing=opts.smoothing,
+                                          n_micro=self.n_micro)
         self.t_nodes = opts.dt * np.arange(self.N + 1)
         self._stage_pieces()
 
@@ -240,8 +299,9 @@ class OCP:
 
     def _stage_pieces(self):
         Q, R, Rr, P = (ca.sparsify(ca.DM(M)) for M in (self.Q, self.R, self.Rr, self.P))  # structural zeros
-        x, up, u = ca.SX.sym("x", NX), ca.SX.sym("up", NU), ca.SX.sym("u", NU)
-        rdm, xr = ca.SX.sym("rdm", 2, self.n_sub), ca.SX.sym("xr", NX)
+        nx = self.nx
+        x, up, u = ca.SX.sym("x", nx), ca.SX.sym("up", NU), ca.SX.sym("u", NU)
+        rdm, xr = ca.SX.sym("rdm", 2, self.n_sub), ca.SX.sym("xr", nx)
         xn, A, B = self.Fj(x, u, rdm)
         _, pg, ph = _penalty(self.problem, x)
         ex, du = x - xr, u - up
@@ -251,7 +311,7 @@ class OCP:
         Az = ca.diagcat(A, ca.SX(NU, NU))
         Bz = ca.vertcat(B, ca.SX.eye(NU))
         Qz = ca.diagcat(2 * Q + ph, 2 * Rr)
-        Sz = ca.horzcat(ca.SX(NU, NX), -2 * Rr)
+        Sz = ca.horzcat(ca.SX(NU, nx), -2 * Rr)
         Rz = 2 * (R + Rr)
         qz = ca.vertcat(2 * Q @ ex + pg, -2 * Rr @ du)
         rz = 2 * R @ u + 2 * Rr @ du
@@ -262,14 +322,18 @@ class OCP:
                                                       ca.bilin(P, x - xr, x - xr) + penN])
 
     def envelope(self):
-        """The motor's rows ``C x + D u <= d`` on (x (6), u (2)) as DM (C (2, 6), D (2, 2), d (2)), or None
-        without ``problem.motor`` (module notes: the rolling motor speed xdot / r - thetadot)."""
+        """The motor's rows ``C x + D u <= d`` on (x (nx), u (2)) as DM (C (2, nx), D (2, 2), d (2)), or None
+        without ``problem.motor`` (module notes: w_m = omega - thetadot; rolling xdot / r - thetadot)."""
         m = self.motor
         if m is None:
             return None
         km = m.stall_torque / m.no_load_speed  # back-EMF slope [N m s/rad]
-        wm = np.zeros(NX)
-        wm[3], wm[5] = 1.0 / self.problem.vehicle.r, -1.0  # d w_m / dx
+        wm = np.zeros(self.nx)
+        wm[5] = -1.0  # d w_m / dx
+        if self.nx > NX:
+            wm[6] = 1.0
+        else:
+            wm[3] = 1.0 / self.problem.vehicle.r
         C = ca.sparsify(ca.DM(np.vstack([km * wm, -km * wm])))
         D = ca.sparsify(ca.DM([[0.0, 1.0], [0.0, -1.0]]))
         return C, D, ca.DM([m.stall_torque, m.stall_torque])
@@ -287,13 +351,14 @@ class OCP:
     def symbols(self):
         """Symbols of the solve Function's inputs: x0, ref = [s_ref, v], preview, plan, u_prev."""
         N = self.N
-        return (ca.MX.sym("x0", NX), ca.MX.sym("ref", 2), ca.MX.sym("preview", 2, 2 * self.n_sub * N + 1),
-                ca.MX.sym("plan", NX * (N + 1) + NU * N), ca.MX.sym("u_prev", NU))
+        N, nx = self.N, self.nx
+        return (ca.MX.sym("x0", nx), ca.MX.sym("ref", 2), ca.MX.sym("preview", 2, 2 * self.n_sub * N + 1),
+                ca.MX.sym("plan", nx * (N + 1) + NU * N), ca.MX.sym("u_prev", NU))
 
     def unpack(self, plan):
-        """States (6, N + 1) and inputs (2, N) of a plan vector."""
-        N = self.N
-        return ca.reshape(plan[:NX * (N + 1)], NX, N + 1), ca.reshape(plan[NX * (N + 1):], NU, N)
+        """States (nx, N + 1) and inputs (2, N) of a plan vector."""
+        N, nx = self.N, self.nx
+        return ca.reshape(plan[:nx * (N + 1)], nx, N + 1), ca.reshape(plan[nx * (N + 1):], NU, N)
 
     @staticmethod
     def pack(X, U):
@@ -305,12 +370,13 @@ class OCP:
         return preview[:, 1::2]
 
     def refs(self, ref):
-        """Reference states (6, N + 1) at the nodes: the closed loop's x_ref (``sample.reference``) from ref[0] m at
-        ref[1] m/s."""
-        return ca.horzcat(*[reference(float(t), ref[1], ref[0]) for t in np.ravel(self.t_nodes)])
+        """Reference states (nx, N + 1) at the nodes: the closed loop's x_ref (``sample.reference``) from ref[0] m
+        at ref[1] m/s."""
+        r = reference_radius(self.problem)
+        return ca.horzcat(*[reference(float(t), ref[1], ref[0], r) for t in np.ravel(self.t_nodes)])
 
     def objective_and_gaps(self, ref, preview, plan, u_prev):
-        """NLP objective and shooting gaps (6, N) of a plan (the IPOPT reference's functions)."""
+        """NLP objective and shooting gaps (nx, N) of a plan (the IPOPT reference's functions)."""
         N = self.N
         X, U = self.unpack(plan)
         XR = self.refs(ref)
@@ -323,7 +389,7 @@ class OCP:
     def qp_data(self, x0, ref, preview, plan, u_prev):
         """The Gauss-Newton QP at a plan as ``riccati_qp`` data (dict), with the plan's X, U and objective.
 
-        Symbolic arguments of the solve: the state x0 (6) [m, rad, m/s, rad/s], ref = [s_ref [m], v [m/s]],
+        Symbolic arguments of the solve: the state x0 (nx) [m, rad, m/s, rad/s], ref = [s_ref [m], v [m/s]],
         the preview, the plan and u_prev [N m].
         """
         N = self.N
@@ -352,7 +418,7 @@ class OCP:
 
     def dlqr_roll(self):
         """One closed-loop DLQR interval: (x, xr, road) -> (x_next, u), u through the loop's input rule (clipped)."""
-        x, xr, rd = ca.SX.sym("x", NX), ca.SX.sym("xr", NX), ca.SX.sym("rd", 2, self.n_sub)
+        x, xr, rd = ca.SX.sym("x", self.nx), ca.SX.sym("xr", self.nx), ca.SX.sym("rd", 2, self.n_sub)
         u = input_rule(self.problem)(-ca.mtimes(ca.DM(self.K), x - xr), ca.DM.zeros(NU), ca.DM.zeros(NU), 0, x)[0]
         return ca.Function("dlqr_roll", [x, xr, rd], [self.F(x, u, rd), u])
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-from .ocp import NU, NX, OCP
+from .ocp import NU, OCP
 from .riccati_qp import QPDims, qp_solver
 from .status import SolveStatus
 
@@ -80,7 +80,7 @@ def _sqp_step(ocp: OCP, qp: ca.Function, line_search: bool = False) -> ca.Functi
     data, X, U, obj = ocp.qp_data(*syms)
     sol = qp.call({k: data[k] for k in qp.name_in()})
     lim = ca.repmat(ca.DM(ocp.lim), 1, N)
-    DU, DX = sol["u"], sol["x"][:NX, :]
+    DU, DX = sol["u"], sol["x"][:ocp.nx, :]
     step = ca.fmax(ca.mmax(ca.fabs(DU) / lim), ca.mmax(ca.fabs(DX[:, 1:])))
     kkt = ca.fmax(ca.fmax(sol["stationarity"], sol["complementarity"]), sol["feasibility"])
     alpha, rho, nlp_ok, D = ca.MX(1), rho_in, ca.MX(0), ca.MX(0)
@@ -132,7 +132,7 @@ def sqp_function(ocp: OCP, name: str, *, max_iter: int | None, tol: float, qp_it
         linearisation point), ``kkt`` (the last QP's KKT residual), ``sqp_iterations``, ``qp_iterations``
         (of the last QP) and ``step_inf`` (the last step, max |du| / u_max and |dx|).
     """
-    qp = qp_solver(QPDims(NX + NU, NU, ocp.N, ocp.qp_patterns(), nc=ocp.nc), max_iter=qp_iter, tol=qp_tol,
+    qp = qp_solver(QPDims(ocp.nx + NU, NU, ocp.N, ocp.qp_patterns(), nc=ocp.nc), max_iter=qp_iter, tol=qp_tol,
                    as_iter=ocp.opts.qp_as_iter, name="riccati_qp")
     step = _sqp_step(ocp, qp, line_search=line_search and max_iter is not None)
     x0, ref, preview, plan, u_prev = syms = ocp.symbols()
@@ -158,6 +158,6 @@ def sqp_function(ocp: OCP, name: str, *, max_iter: int | None, tol: float, qp_it
             done = ca.if_else(ran, ca.logic_or(ca.logic_or(out[5] < tol, out[8]), 1 - out[3]), done)
         sqp_ok = ca.logic_and(done, ca.logic_or(dstep < tol, nlp_ok))
     status = _status(ocp, w, qp_ok, sqp_ok)
-    u0 = w[NX * (ocp.N + 1):NX * (ocp.N + 1) + NU]
+    u0 = w[ocp.nx * (ocp.N + 1):ocp.nx * (ocp.N + 1) + NU]
     return ca.Function(name, list(syms), [u0, w, status, obj, kkt, iters, qp_it, dstep],
                        list(SOLVE_INPUTS), list(SOLVE_OUTPUTS))
