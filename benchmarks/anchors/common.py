@@ -24,6 +24,30 @@ from segway_ocp.simulate import plant_step
 
 PLANT_DT = 1e-3  # the plant's RK4 step [s], as nmpc.run_nmpc
 
+#: what every NLP reference is asked for, the same for IPOPT on our OCP, do-mpc's IPOPT and rockit's fatrop
+NLP_TOL = 1e-8  # the solver's own NLP tolerance (IPOPT's tol, fatrop's tol); ours converged: its KKT test 1e-8 (1 + |f|)
+NLP_MAX_ITER = 300  # the iteration cap (IPOPT on our OCP's default)
+#: CasADi's own JIT of an nlpsol's Functions (the oracle not expanded: an MX graph with map, compact C), the
+#: gcc flags of our compiled library (``_casadi.LIBRARY_CFLAGS`` less -shared -fPIC, which the jit adds)
+NLPSOL_JIT = {"expand": False, "jit": True, "compiler": "shell",
+              "jit_options": {"flags": ["-O2", "-march=native"], "verbose": False}}
+
+
+def nlpsol_jit(jit: bool) -> dict:
+    """The nlpsol options that switch CasADi's JIT on (``NLPSOL_JIT``), or expand to SX on the VM."""
+    return dict(NLPSOL_JIT) if jit else {"expand": True}
+
+
+def warm_plan(d: "OCPData", prev_plan, xk, s_ref: float, speed: float, pv) -> np.ndarray:
+    """The one warm start of every solver: the previous plan shifted by one sample with one DLQR step appended
+    (ours, ``NMPC.shift``, exactly what our controller hands its solve); at the first sample (``prev_plan`` None)
+    the DLQR rollout from x(t) (``NMPC.initial``). Primal only: no solver is handed multipliers. ``s_ref`` [m],
+    ``speed`` [m/s]."""
+    ref = np.array([s_ref, speed])
+    if prev_plan is None:
+        return np.asarray(d.nm.initial(xk, ref, pv), float).ravel()
+    return np.asarray(d.nm.shift(np.asarray(prev_plan, float), ref, pv), float).ravel()
+
 
 @dataclass(frozen=True)
 class OCPData:

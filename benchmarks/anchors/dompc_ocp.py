@@ -8,12 +8,16 @@ Set-up (fair, like for like):
   numpy array per sample (no per-node interpolation in Python).
 - lterm = e'Qe + u'Ru + pen(x), mterm = e_N'P e_N + pen(x_N), rterm = R_rate (do-mpc penalises u_k - u_{k-1}
   with u_{-1} the previously applied input, as ours); box on u.
-- do-mpc's ``compile_nlp`` (C code of the NLP) was tried: the generated file is ~117 MB and gcc -O2 had not
-  finished after 6 CPU minutes, so do-mpc runs on CasADi's SX virtual machine (its default).
-- IPOPT with our reference's options (tol 1e-8, warm start of primal and duals - do-mpc passes its previous
-  solution and multipliers -, small initial barrier, honor_original_bounds) and the linear solver chosen
-  by the caller ("mumps" or "spral"; MA27/MA57/Pardiso are not in this CasADi build).
-- first sample: the DLQR rollout as initial guess (what ours starts from).
+- compile: do-mpc's ``compile_nlp`` (C code of its NLP, which do-mpc builds in SX) was tried on an earlier
+  build: the generated file was ~117 MB and gcc -O2 had not finished after 6 CPU minutes, so do-mpc runs on
+  CasADi's SX virtual machine (its default); the benchmark says so in its output (``COMPILE``).
+- IPOPT with the settings every NLP reference gets (``common.NLP_TOL``, ``common.NLP_MAX_ITER``,
+  honor_original_bounds, IPOPT's defaults otherwise) and the linear solver chosen by the caller ("mumps" or
+  "spral"; MA27/MA57/Pardiso are not in this CasADi build).
+- warm start: the one of every solver (``common.warm_plan``: our plan shifted by one sample with a DLQR step
+  appended, the DLQR rollout at the first sample), written into do-mpc's ``opt_x_num`` before each
+  ``make_step``; primal only (IPOPT's warm_start_init_point is off, so the multipliers do-mpc passes on are
+  not used).
 
 Times: ``step_ms`` = the whole ``make_step`` (tvp callback, parameter packing, IPOPT, bookkeeping) - what the
 loop waits for, the number ours compares with; ``solve_ms`` = IPOPT's own wall time (``t_wall_total``).
@@ -27,12 +31,12 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from .common import OCPData
+from .common import NLP_MAX_ITER, NLP_TOL, OCPData, warm_plan
 
-IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-8,
-                 "ipopt.max_iter": 200, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
-                 "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9,
-                 "ipopt.honor_original_bounds": "yes", "expand": True}
+IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": NLP_TOL,
+                 "ipopt.max_iter": NLP_MAX_ITER, "ipopt.honor_original_bounds": "yes", "expand": True}
+COMPILE = ("none used: do-mpc's compile_nlp generated ~117 MB of C that gcc -O2 had not compiled after 6 CPU "
+           "minutes (earlier measurement); CasADi's SX virtual machine")
 
 
 def available() -> str:
@@ -74,7 +78,7 @@ def build(d: OCPData, *, linear_solver: str = "mumps"):
     mpc.bounds["lower", "_u", "u"] = -d.lim
     mpc.bounds["upper", "_u", "u"] = d.lim
     tvp = mpc.get_tvp_template()
-    now = {"pv": np.zeros((nr, d.nm.n_preview)), "ref": d.refs(0.0, 0.0)}
+    now = {"pv": np.zeros((nr, d.nm.n_preview)), "ref": d.refs(0.0, 0.0), "plan": None}
 
     def tvp_fun(_t):
         mids = d.stage_roads(now["pv"])  # (nr, ns N)
@@ -96,20 +100,24 @@ def build(d: OCPData, *, linear_solver: str = "mumps"):
         now["pv"] = d.preview(road, xk[0], v)
         now["ref"] = d.refs(v * k * d.dt, v)
         if k == 0:
-            guess = np.asarray(d.nm.initial(xk, np.array([0.0, v]), now["pv"])).ravel()
-            Xg, Ug = d.nm.states(guess), d.nm.inputs(guess)
             mpc.x0 = xk
             mpc.u0 = np.zeros(2)
             mpc.set_initial_guess()
             for name in ("lam_x_num", "lam_g_num"):  # no multipliers carried over from another run
                 if getattr(mpc, name, None) is not None:
                     setattr(mpc, name, 0 * getattr(mpc, name))
-            for j in range(N + 1):
-                mpc.opt_x_num["_x", j, 0, -1] = Xg[:, j]
-            for j in range(N):
-                mpc.opt_x_num["_u", j, 0] = Ug[:, j]
+            now["plan"] = None
+        guess = warm_plan(d, now["plan"], xk, v * k * d.dt, v, now["pv"])
+        Xg, Ug = d.nm.states(guess), d.nm.inputs(guess)
+        for j in range(N + 1):
+            mpc.opt_x_num["_x", j, 0, -1] = Xg[:, j]
+        for j in range(N):
+            mpc.opt_x_num["_u", j, 0] = Ug[:, j]
         uk = np.asarray(mpc.make_step(np.asarray(xk, float).reshape(6, 1))).ravel()
-        return uk, timed.ms, bool(mpc.solver_stats.get("success", False))
+        X = np.column_stack([np.asarray(mpc.opt_x_num["_x", j, 0, -1]).ravel() for j in range(N + 1)])
+        U = np.column_stack([np.asarray(mpc.opt_x_num["_u", j, 0]).ravel() for j in range(N)])
+        now["plan"] = np.concatenate([X.ravel(order="F"), U.ravel(order="F")])
+        return uk, timed.ms, mpc.solver_stats.get("return_status") == "Solve_Succeeded"
 
     return loop
 

@@ -10,7 +10,10 @@ Set-up:
 - objective ``sum_control(l_k)`` + ``at_tf(e_N' P e_N + pen(x_N))``; box on u.
 - solver: "fatrop" through CasADi's nlpsol plugin with ``structure_detection = "auto"`` (rockit's own
   ``external_method('fatrop')`` needs fatrop built from source with cmake: not tried), or "ipopt" (MUMPS);
-  both with our reference's tolerance 1e-8 and warm start from the previous solution (shifted by one sample).
+  both with the settings every NLP reference gets (``common.NLP_TOL``, ``common.NLP_MAX_ITER``) and the one
+  warm start (``common.warm_plan``: our plan shifted by one sample with a DLQR step appended; primal only).
+- compile: with ``jit`` CasADi's JIT of the nlpsol (``common.NLPSOL_JIT``, the oracle not expanded), else
+  expanded to SX on CasADi's virtual machine.
 - ``ocp.to_function`` makes one CasADi Function (parameters, initial guess) -> (solution): the loop calls it
   directly (rockit's ``set_value``/``solve`` bookkeeping is avoided, as rockit's repeated_solve example advises).
 
@@ -25,17 +28,13 @@ import time
 import casadi as ca
 import numpy as np
 
-from .common import OCPData
+from .common import NLP_MAX_ITER, NLP_TOL, OCPData, nlpsol_jit, warm_plan
 
 SOLVER_OPTIONS = {
-    "fatrop": {"structure_detection": "auto", "expand": True, "print_time": False, "debug": False,
-               "fatrop.print_level": 0, "fatrop.tol": 1e-8, "fatrop.max_iter": 200,
-               },
-    "ipopt": {"expand": True, "print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-              "ipopt.tol": 1e-8, "ipopt.max_iter": 200, "ipopt.warm_start_init_point": "yes",
-              "ipopt.mu_init": 1e-6, "ipopt.warm_start_bound_push": 1e-9,
-              "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.honor_original_bounds": "yes",
-              "ipopt.linear_solver": "mumps"},
+    "fatrop": {"structure_detection": "auto", "print_time": False, "debug": False,
+               "fatrop.print_level": 0, "fatrop.tol": NLP_TOL, "fatrop.max_iter": NLP_MAX_ITER},
+    "ipopt": {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": NLP_TOL,
+              "ipopt.max_iter": NLP_MAX_ITER, "ipopt.honor_original_bounds": "yes", "ipopt.linear_solver": "mumps"},
 }
 
 
@@ -48,8 +47,8 @@ def available() -> str:
     return ""
 
 
-def build(d: OCPData, *, solver: str = "fatrop"):
-    """A rockit OCP compiled to one Function (built once); returns ``loop(road, speed)`` -> ``step(k, x,
+def build(d: OCPData, *, solver: str = "fatrop", jit: bool = True):
+    """A rockit OCP compiled to one Function (built once; ``jit``: CasADi's JIT of the nlpsol); returns ``loop(road, speed)`` -> ``step(k, x,
     u_prev) -> (u, solve_ms, ok)`` for ``common.run_loop``."""
     import rockit
 
@@ -74,7 +73,7 @@ def build(d: OCPData, *, solver: str = "fatrop"):
     ocp.subject_to(ocp.at_t0(x) == x0p)
     ocp.subject_to(ocp.at_t0(up) == up0)
     ocp.subject_to(-d.lim <= (u <= d.lim))
-    ocp.solver(solver, dict(SOLVER_OPTIONS[solver]))
+    ocp.solver(solver, {**SOLVER_OPTIONS[solver], **nlpsol_jit(jit)})
     ocp.method(rockit.MultipleShooting(N=N))
     ocp.set_value(rd, np.zeros((nr * ns, N)))
     for par in (s0, vp):
@@ -96,18 +95,14 @@ def build(d: OCPData, *, solver: str = "fatrop"):
         mids = d.stage_roads(pv)  # (nr, ns N)
         stage = mids.reshape(nr, N, ns).transpose(1, 2, 0).reshape(N, ns * nr).T  # column k: stage k
         ref = np.array([v * k * d.dt, v])
-        if k == 0:
-            g = np.asarray(d.nm.initial(xk, ref, pv)).ravel()
-            Xg, Ug = d.nm.states(g), d.nm.inputs(g)
-        else:  # shift the previous solution by one sample, repeat the last input
-            Xg = np.hstack([state["X"][:, 1:], state["X"][:, -1:]])
-            Ug = np.hstack([state["U"][:, 1:], state["U"][:, -1:]])
-        Xg[:, 0] = xk
+        guess = warm_plan(d, state.get("plan") if k else None, xk, ref[0], v, pv)
+        Xg, Ug = d.nm.states(guess), d.nm.inputs(guess)
         Upg = np.hstack([np.asarray(u_prev, float).reshape(2, 1), Ug])
         t0 = time.perf_counter()
         Xo, _, Uo = fn(xk, u_prev, stage, ref[0], v, Xg, Upg, Ug)
         ms = 1e3 * (time.perf_counter() - t0)
         state["X"], state["U"] = np.asarray(Xo), np.asarray(Uo)
+        state["plan"] = np.concatenate([state["X"].ravel(order="F"), state["U"].ravel(order="F")])
         ok = _feasible(d, state["X"], state["U"], stage)
         return state["U"][:, 0], ms, ok
 
