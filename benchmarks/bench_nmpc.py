@@ -248,9 +248,11 @@ def run_scenario(p, spec, v_kmh, args, built, d, anchors):
     conv = runs["converged"]
     for key, r in runs.items():
         rows[key] = summarise(r, d, v)
-        m = r.step_ms.size
-        if m > 1 and conv.step_ms.size >= m:  # ours converged over the same samples (the like-for-like ratio)
+        m = min(r.step_ms.size, conv.step_ms.size)  # both over the samples both ran (a loop may fall earlier)
+        if m > 1:  # the like-for-like ratio: this controller's median / ours converged's, the same samples
             rows[key]["conv_step_ms_median_same_samples"] = float(np.median(conv.step_ms[1:m]))
+            rows[key]["step_ms_median_same_samples"] = float(np.median(r.step_ms[1:m]))
+        m = r.step_ms.size
         if key in anchors and m and m < runs["ipopt"].U.shape[1]:  # IPOPT's cost over the same samples
             ri = runs["ipopt"]
             rows[key]["ipopt_cost_same_samples"] = common.closed_loop_cost(d, ri.X[:, :m + 1], ri.U[:, :m], v)
@@ -278,7 +280,8 @@ def print_scenario(sc):
         c_ref = r.get("ipopt_cost_same_samples", ci)
         ratio = (r["closed_loop_cost"] / c_ref) if (c_ref and not r["fell"]) else None
         t_ref = r.get("conv_step_ms_median_same_samples")
-        slow = (r["step_ms_median"] / t_ref) if (t_ref and r["step_ms_median"]) else None
+        t_own = r.get("step_ms_median_same_samples")
+        slow = (t_own / t_ref) if (t_ref and t_own) else None
         st = ",".join(f"{k}:{v}" for k, v in (r.get("statuses") or {}).items()) or "-"
         print(f"{r['controller']:<22} {r['samples']:>4d} {fmt(r['step_ms_median']):>8} {fmt(r['step_ms_p99']):>8} "
               f"{fmt(r['step_ms_max']):>8} {fmt(r['solve_ms_median']):>8} {r['fallbacks']:>4d} "
@@ -308,8 +311,8 @@ def goals(scen: list[dict], dt_ms: float) -> list[tuple[str, bool | None, str]]:
     mx = max(r["step_ms_max"] for r in rti)
     out.append(("RTI: no step over dt", mx <= dt_ms, f"max step {mx:.3f} ms (dt {dt_ms:g} ms)"))
     for key in NLP_REFS:  # like for like: ours converged against each converged NLP solve, same samples
-        sp = [s["rows"][key]["step_ms_median"] / s["rows"][key]["conv_step_ms_median_same_samples"] for s in scen
-              if not s["rows"][key]["failed"] and s["rows"][key]["step_ms_median"]
+        sp = [s["rows"][key]["step_ms_median_same_samples"] / s["rows"][key]["conv_step_ms_median_same_samples"]
+              for s in scen if not s["rows"][key]["failed"] and s["rows"][key].get("step_ms_median_same_samples")
               and s["rows"][key].get("conv_step_ms_median_same_samples")]
         failed = [s for s in scen if s["rows"][key]["failed"]] if all(key in s["rows"] for s in scen) else scen
         txt = (f"min {min(sp):.0f}x, median {np.median(sp):.0f}x, max {max(sp):.0f}x over {len(sp)} runs"
