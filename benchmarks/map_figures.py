@@ -6,12 +6,14 @@ them), so every pooled count, interval and breakdown comes from a command.
         --split 85
     python benchmarks/map_figures.py flight FILE... --class G --speeds 5,20
     python benchmarks/map_figures.py rk4    FILE...
+    python benchmarks/map_figures.py row    FILE... --controller nmpc --class F
 
 ``falls``: the falls of the cells (class, speeds) per file and pooled over the files, with 95 % Wilson intervals.
 ``riders``: of a perturbed map (``--perturb``), the falls of the runs whose drawn ``--param`` is below / at or
 above ``--split``. ``flight``: the median and range of ``flight_fraction`` per controller, speed and file.
-``rk4``: the largest ``slip_rk4_outside`` per controller, class and speed. A file without a ``controller``
-dimension is the map of the one controller in its spec.
+``rk4``: the largest ``slip_rk4_outside`` per controller, class and speed. ``row``: the falls at every speed of
+one class per file and pooled over the files (95 % Wilson intervals), with the solver failures of the cells where
+the map has them. A file without a ``controller`` dimension is the map of the one controller in its spec.
 """
 
 from __future__ import annotations
@@ -79,9 +81,31 @@ def rk4(args) -> None:
                 print(f"  {f}: {c} {cls}: {row}")
 
 
+def row(args) -> None:
+    pooled = {}
+    for f in args.files:
+        d = _maps(f).get(args.controller)
+        if d is None:
+            print(f"  {f}: no {args.controller!r} in it")
+            continue
+        cells = []
+        for v in d["speed"].values:
+            fell = _cells(d, args.cls, [v])
+            k, n = int(fell.sum()), fell.size
+            pooled.setdefault(float(v), [0, 0])
+            pooled[float(v)][0] += k
+            pooled[float(v)][1] += n
+            sf = ""
+            if "solver_failures" in d:
+                sf = f", {int(d['solver_failures'].sel({'class': args.cls, 'speed': v}).sum())} failed solves"
+            cells.append(f"{v:g}: {k}/{n}{sf}")
+        print(f"  {f}: {args.controller} {args.cls}: " + "; ".join(cells))
+    print(f"  pooled {args.controller} {args.cls}: " + "; ".join(f"{v:g} km/h {_pct(*kn)}" for v, kn in pooled.items()))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=("falls", "riders", "flight", "rk4"))
+    ap.add_argument("what", choices=("falls", "riders", "flight", "rk4", "row"))
     ap.add_argument("files", nargs="+")
     ap.add_argument("--controller", default="lqr")
     ap.add_argument("--class", dest="cls", default="F")
@@ -89,7 +113,7 @@ def main() -> None:
     ap.add_argument("--param", default="vehicle.m")
     ap.add_argument("--split", type=float, default=85.0)
     args = ap.parse_args()
-    {"falls": falls, "riders": riders, "flight": flight, "rk4": rk4}[args.what](args)
+    {"falls": falls, "riders": riders, "flight": flight, "rk4": rk4, "row": row}[args.what](args)
 
 
 if __name__ == "__main__":
