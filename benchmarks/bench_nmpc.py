@@ -312,7 +312,8 @@ def goals(scen: list[dict], dt_ms: float) -> list[tuple[str, bool | None, str]]:
     out.append(("RTI: no step over dt", mx <= dt_ms, f"max step {mx:.3f} ms (dt {dt_ms:g} ms)"))
     for key in NLP_REFS:  # like for like: ours converged against each converged NLP solve, same samples
         sp = [s["rows"][key]["step_ms_median_same_samples"] / s["rows"][key]["conv_step_ms_median_same_samples"]
-              for s in scen if not s["rows"][key]["failed"] and s["rows"][key].get("step_ms_median_same_samples")
+              for s in scen if key in s["rows"] and not s["rows"][key]["failed"]
+              and s["rows"][key].get("step_ms_median_same_samples")
               and s["rows"][key].get("conv_step_ms_median_same_samples")]
         failed = [s for s in scen if s["rows"][key]["failed"]] if all(key in s["rows"] for s in scen) else scen
         txt = (f"min {min(sp):.0f}x, median {np.median(sp):.0f}x, max {max(sp):.0f}x over {len(sp)} runs"
