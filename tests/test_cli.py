@@ -133,6 +133,8 @@ def test_json_last_line_is_strict(job, tmp_path, capsys):
         assert SPEC6_KEYS <= set(rec), SPEC6_KEYS - set(rec)
         assert rec["t_end_s"] == pytest.approx(0.2) and rec["fell"] is False
         assert isinstance(rec["compiled"], bool)
+    if job == "nmpc":  # what the controller predicts with (the paper problem rolls: one RK4 step per substep)
+        assert rec["prediction_traction"] == "rolling" and rec["prediction_micro_steps"] == 1
 
 
 @pytest.mark.parametrize("job", ["simulate", "lqr"])

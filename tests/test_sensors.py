@@ -130,9 +130,11 @@ def test_a_bad_sensor_file_gets_a_one_line_error(tmp_path, edit, message):
     assert message in str(e.value) and "\n" not in str(e.value)
 
 
-def test_an_unknown_sensor_name_lists_what_is_allowed():
-    with pytest.raises(ProblemError, match="sensing = 'bogus' is not allowed; expected ideal, one of default"):
+def test_an_unknown_sensor_name_lists_what_is_allowed(tmp_path):
+    with pytest.raises(ProblemError, match="sensing = 'bogus' is not allowed; expected ideal, default or the path"):
         load_sensing("bogus")
+    with pytest.raises(ProblemError, match="nosuch.toml': no such file"):
+        load_sensing(tmp_path / "nosuch.toml")
 
 
 def test_the_imu_function_is_symbolic_in_the_state():

@@ -137,8 +137,10 @@ def load_sensing(name_or_path: str | Path) -> Sensing | None:
         path = sensing_dir() / f"{name_or_path}.toml"
     file = path.name
     if not path.is_file():
-        raise ProblemError(f"sensing = {str(name_or_path)!r} is not allowed; expected ideal, one of "
-                           f"{', '.join(available_sensing()[1:])} or a path to a .toml file")
+        if Path(name_or_path).suffix == ".toml":
+            raise ProblemError(f"sensing = {str(name_or_path)!r}: no such file")
+        raise ProblemError(f"sensing = {str(name_or_path)!r} is not allowed; expected "
+                           f"{', '.join(available_sensing())} or the path of a .toml file")
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:

@@ -169,7 +169,8 @@ def _run(args, problem, opts, checked) -> int:
     keys = ("step_ms_median", "step_ms_p99", "fallbacks", "overruns", "closed_loop_cost", "solver_failures",
             "compiled", "first_step_ms", "real_time_factor", "fallback_plan", "fallback_lqr", "statuses")
     rec = closed_loop_record(res, mode=opts.mode, horizon=opts.horizon, nmpc_dt_s=opts.dt,
-                             **{k: st[k] for k in keys})
+                             prediction_traction="slip" if nm.nx > 6 else "rolling",
+                             prediction_micro_steps=nm.n_micro, **{k: st[k] for k in keys})
     rec["files"] = [str(stem) + ".npz", str(stem) + ".json"] + [str(p) for p in pngs]
     rec["setup_s"] = build_s + st["setup_s"]  # the NMPC's and its loop's builds; wall_s is the samples alone
     if args.animate is not None:
