@@ -135,3 +135,11 @@ def test_the_c_export_of_a_slip_predicting_nmpc_equals_the_python_run(slip, tmp_
     assert res.success and np.all(res.extra["fallback"] == 0) and np.max(np.abs(res.u)) > 1.0
     for a, b in ((y[7:9], res.u[:, :n]), (y[:7], res.x[:, :n])):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(1.0, float(np.max(np.abs(b)))))
+
+
+def test_a_bad_prediction_is_refused_in_one_line():
+    """``prediction`` takes model or rolling; anything else is a one-line ValueError naming the field and value."""
+    from segway_ocp.nmpc import NMPCOptions
+
+    with pytest.raises(ValueError, match=r"^prediction = 'slip' is not allowed; expected one of model, rolling$"):
+        NMPCOptions(prediction="slip")
