@@ -6,10 +6,10 @@ The filter's state is the plant's state without the position, plus the gyro's bi
     xi = [y, theta, xdot, ydot, thetadot, (omega: slip), b_g]
 
 (the position is not observable from these sensors: the caller integrates xdot's estimate for it, dead
-reckoning, and reads the road at that position). The model of one sample of ``dt`` is the smooth-contact
-``model.ode`` in ``n_sub`` steps of RK4, each of ``model.rk4_substeps`` steps on a slip problem (as ``ocp.micro_steps``) (the slip mode's
-fast pole, as in the NMPC's prediction), the road held at each step's midpoint, the bias constant (its random
-walk is in Q). The measurements::
+reckoning, and reads the road at that position). The model of one sample of ``dt`` is the NMPC's shooting map
+(``shooting.stage_functions``: the smooth-contact ``model.ode``, ``n_sub`` RK4 steps with the slip problem's
+micro steps, the road held at each step's midpoint) and its exact Jacobian; the bias is constant (its random walk
+is in Q). The measurements::
 
     z = [gyro: thetadot + b_g,  accelerometer: f_body (2, ``sensors.imu``),  encoder rate: phi_rel_dot]
 
@@ -31,10 +31,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ._casadi import rk4
-from .model import n_state, ode, rk4_substeps
+from .model import n_state
 from .problem import Problem
 from .sensors import Sensing, imu
+from .shooting import micro_steps, stage_functions
 
 __all__ = ["EKF", "ekf", "measurement_noise", "NZ"]
 
@@ -77,17 +77,14 @@ def ekf(problem: Problem, sensing: Sensing, dt: float, *, n_sub: int = 4) -> EKF
     """The EKF of ``problem`` with ``sensing``'s IMU height, sampled every ``dt`` [s] (module notes)."""
     nx = n_state(problem)
     n = nx  # nx - 1 plant entries + the bias
-    f = ode(problem, "smooth")
-    micro = rk4_substeps(problem, dt / n_sub)  # the NMPC's rule (ocp.micro_steps) for the slip mode
-    h_step = rk4(f, dt / n_sub / micro, micro)
+    F, Fj = stage_functions(problem, dt, n_sub, n_micro=micro_steps(problem, dt, n_sub))  # the NMPC's map
     xi, u, rd = ca.SX.sym("xi", n), ca.SX.sym("u", 2), ca.SX.sym("road", 2, n_sub)
-    x = _plant(xi, nx)
-    for i in range(n_sub):
-        x = h_step(x, u, rd[:, i])
-    step = ca.Function("ekf_model", [xi, u, rd], [ca.vertcat(x[1:], xi[n - 1])], ["xi", "u", "road"], ["xi_next"])
+    step = ca.Function("ekf_model", [xi, u, rd], [ca.vertcat(F(_plant(xi, nx), u, rd)[1:], xi[n - 1])],
+                       ["xi", "u", "road"], ["xi_next"])
     P, Q = ca.SX.sym("P", n, n), ca.SX.sym("Q", n, n)
-    xn = step(xi, u, rd)
-    A = ca.jacobian(xn, xi)
+    xp, Ax, _ = Fj(_plant(xi, nx), u, rd)
+    xn = ca.vertcat(xp[1:], xi[n - 1])
+    A = ca.diagcat(Ax[1:, 1:], 1)  # the position's column is zero off its own row: the model does not read it
     predict = ca.Function("ekf_predict", [xi, P, u, rd, Q], [xn, A @ P @ A.T + Q], ["xi", "P", "u", "road", "Q"],
                           ["xi_pred", "P_pred"])
     r1 = ca.SX.sym("road", 2)
