@@ -16,7 +16,7 @@ from .problem import Problem
 from .results import SimResult, run_success
 from .road import Road
 
-__all__ = ["assemble", "run_config", "scaled_road", "tyre_force"]
+__all__ = ["assemble", "run_config", "scaled_road", "tyre_force", "estimator_stats"]
 
 _OWN = ("x", "u", "road", "F_c", "run_status", "saturated", "bad_u")  # the sample's common outputs
 
@@ -29,6 +29,18 @@ def tyre_force(problem: Problem, contact: str = "switching", smoothing=None):
     and law)."""
     return _FORCES.get(digest(params(problem), problem.contact, contact, smoothing),
                        lambda: contact_force(problem, contact, smoothing=smoothing))
+
+
+def estimator_stats(x_hat: np.ndarray, x: np.ndarray, nis: np.ndarray) -> dict:
+    """A run's filter figures: the RMS estimation error of the pitch [deg] and pitch rate [deg/s] and the mean NIS
+    with the share of samples beyond the chi-square 95 % quantile of 4 degrees of freedom (9.488)."""
+    if nis.size == 0:
+        return {"theta_estimate_rms_deg": None, "thetadot_estimate_rms_deg_s": None, "nis_mean": None,
+                "nis_above_95": None}
+    e = x_hat - x
+    return {"theta_estimate_rms_deg": float(np.degrees(np.sqrt(np.mean(e[2] ** 2)))),
+            "thetadot_estimate_rms_deg_s": float(np.degrees(np.sqrt(np.mean(e[5] ** 2)))),
+            "nis_mean": float(np.mean(nis)), "nis_above_95": float(np.mean(nis > 9.488))}
 
 
 def scaled_road(tab, run) -> Road:
@@ -45,6 +57,8 @@ def run_config(loop, b, run, road: Road, duration: float) -> dict:
            "speed_m_s": run.speed, "speed_kmh": 3.6 * run.speed, "contact": loop.contact,
            "smoothing": loop.smoothing, "road_label": road.label, "problem": loop.problem.name,
            "controller": loop.name, "compute_delay": b.meta.get("delay", 0), **loop.controller.meta, **run.config}
+    if getattr(loop, "estimator", None) is not None:
+        cfg.update(sensing=loop.estimator.sensing.name, noise_seed=run.seed)
     if "preview" in loop.controller.meta:
         cfg["preview"] = b.meta.get("preview")
     return cfg
@@ -75,6 +89,9 @@ def assemble(loop, tab, b, i: int, duration: float, config: dict | None = None,
     st = {**b.counts(i), "compiled": loop.compiled, "build_s": loop.build_s, "samples": m,
           "batch_wall_s": b.wall_s, "batch_runs": len(b.runs), **(stats or {})}
     extra = {k: v[0] for k, v in o.items() if v.shape[0] == 1 and k not in _OWN}
+    if "x_hat" in o:  # the filter's estimate after its correction at each sample, beside the state it estimates
+        extra["x_hat"] = o["x_hat"]
+        st.update(estimator_stats(o["x_hat"], x[:, :m], o["nis"][0]))
     if b.step_ms is not None:
         extra["step_ms"] = b.step_ms[i, :m]
     cfg = dict(run_config(loop, b, run, road, duration), **(config or {}))

@@ -76,6 +76,9 @@ class Run:
     plant : ndarray or None
         This run's plant parameters (``model.params`` order, SI); None: the problem's. Only a loop built with
         ``plant_parameters`` takes them (``sample.build_loop``).
+    seed : int
+        The seed of the run's sensor noise (a loop with sensing: ``sensors.noise_stream``; a map sets its road
+        seed).
     """
 
     speed: float
@@ -86,8 +89,11 @@ class Run:
     config: dict = field(default_factory=dict)
     start: np.ndarray | None = None
     plant: np.ndarray | None = None
+    seed: int = 0
 
     def __post_init__(self):
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"Run.seed = {self.seed!r} is not allowed; expected an integer >= 0")
         for name in ("speed", "theta0", "scale"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float, np.floating, np.integer)) and math.isfinite(value)):

@@ -19,8 +19,16 @@ each end, has the variance q^2 / (6 dt^2) with q = 2 pi / counts; the difference
 taken here as the rate at the sample: an approximation of order dt).
 
 ``predict`` propagates with the map's exact Jacobian (CasADi), ``update`` is the Joseph-form correction and
-returns the normalised innovation squared. Not yet in the closed loop (the one sample, SPEC section 9): that is
-the next step of issue 20.
+returns the normalised innovation squared.
+
+In the closed loop (``loop_estimator``, the one sample of SPEC section 9): at each sample's start the sensors read
+the true plant (``measure_plant``: the IMU from the run's own vehicle and the input held over the last sample,
+the noise of the run's seed added, each channel clipped at its range), the filter corrects its prior by them,
+the controller acts on the estimate ``[position, xi[:nx-1]]``, and the filter predicts the next prior with the
+input applied. Its R is the sensors' noise plus a model error on the specific force (``ACCEL_MODEL_ERROR``).
+The road the filter's model reads is the road table at the estimated position (the road map is
+known; the scanner's road for the NMPC's preview is issue 20's item 3). The loop carries the filter in its state
+after the controller's: ``e = [xi (n), P (n x n, column-major), position]``.
 """
 
 from __future__ import annotations
@@ -31,14 +39,24 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .loop import locate, spline
 from .model import n_state
 from .problem import Problem
-from .sensors import Sensing, imu
+from .sensors import Sensing, imu, noise_stream
 from .shooting import micro_steps, stage_functions
 
-__all__ = ["EKF", "ekf", "measurement_noise", "NZ"]
+__all__ = ["EKF", "ekf", "measurement_noise", "process_noise", "LoopEstimator", "loop_estimator", "NZ",
+           "ESTIMATOR_OUTPUTS"]
 
 NZ = 4  #: measurements: gyro, accelerometer (2), encoder rate
+ESTIMATOR_OUTPUTS = ("x_hat", "gyro_bias_hat", "nis")  #: the sample's records of the filter (after its correction)
+#: the loop filter's model error on the specific force [m/s^2], added to R's noise: the smooth contact's force
+#: and a vertical state the IMU cannot see in flight (a take-off's velocity error persists until the landing).
+#: Chosen on class F, 15 km/h, LQR, road seeds 0-5: 0.3 and 3 lost more runs than 1; without it every run fell.
+ACCEL_MODEL_ERROR = 1.0
+EKF_STEP = 1.25e-3  #: the filter's model steps at most this [s] (the NMPC's prediction step at 5 ms, n_sub 4)
+#: process noise intensities [unit^2/s] of y, theta, xdot, ydot, thetadot, omega (``process_noise``)
+Q_RATES = (5e-7, 5e-7, 0.02, 1.25e-3, 5e-3, 5e-3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -110,3 +128,99 @@ def measurement_noise(sensing: Sensing, dt: float) -> np.ndarray:
     q = 2 * math.pi / sensing.encoder.counts_per_rev
     g, a = sensing.gyro.noise_density, sensing.accelerometer.noise_density
     return np.diag([g**2 / dt, a**2 / dt, a**2 / dt, q**2 / (6 * dt**2)])
+
+
+def process_noise(problem: Problem, sensing: Sensing, dt: float) -> np.ndarray:
+    """Q of one sample of ``dt`` [s] (diagonal): the unknown forces as white noise of the intensities ``Q_RATES``
+    (velocities: 0.02 (m/s)^2/s forward, 1.25e-3 vertical, 5e-3 (rad/s)^2/s pitch rate and wheel), and the gyro
+    bias's rate random walk, K^2 dt."""
+    nx = n_state(problem)
+    q = list(Q_RATES[:5]) + ([Q_RATES[5]] if nx == 7 else [])
+    return np.diag([r * dt for r in q] + [sensing.gyro.bias_walk**2 * dt + 1e-16])
+
+
+@dataclass(frozen=True, eq=False)
+class LoopEstimator:
+    """The filter inside the closed-loop sample (``loop_estimator``; module notes).
+
+    ``sense(e, x, u_last, noise, table, grid, rd, p) -> (xi, P, position, x_hat, bias, nis)``: the sensors read
+    the plant state x, the filter's prior ``e`` corrected; ``propagate(xi, P, position, u, table, grid, rd) ->
+    e_next``: the next prior; ``start(x0) -> e0``. ``noise`` is a run's (``NZ``) per sample (``noise_rows``)."""
+
+    sensing: Sensing
+    filter: EKF
+    ne: int
+    sense: object
+    propagate: object
+    start: object
+
+    def noise_rows(self, seed: int, n: int) -> np.ndarray:
+        """(n, NZ) the sensors' noise of a run's n samples from its ``seed`` (``sensors.noise_stream``)."""
+        d = noise_stream(seed, n, self.filter.dt, self.sensing)
+        return np.column_stack([d["gyro"], d["accel"].T, d["encoder"]])
+
+
+def _road_reader():
+    """``read(s[1 x m], table, grid, rd) -> road (2 x m)``: the table's [yr, yr'] at positions s [m] (MX)."""
+    s, grid, rd = ca.SX.sym("s"), ca.SX.sym("grid", 2), ca.SX.sym("rd", 2)
+    loc = ca.Function("road_locate", [s, grid, rd], list(locate(s, grid, rd[0])))
+    c, t = ca.SX.sym("c", 4), ca.SX.sym("t")
+    spl = ca.Function("road_spline", [c, t, grid, rd], [spline(c, t, grid[1], rd[1])])
+
+    def read(ss, T, G, R):
+        cols = []
+        for j in range(ss.numel()):
+            idx, t = loc(ss[j], G, R)
+            cols.append(spl(T[idx], t, G, R))
+        return ca.horzcat(*cols)
+
+    return read
+
+
+def measure_plant(problem: Problem, sensing: Sensing, *, parametric: bool = False, contact: str = "switching"):
+    """``z(x, u, road, noise[, p])``: what the sensors read on the plant (x its state, u the input held, road
+    [yr, yr'] under the wheel): the exact readings plus ``noise``, each clipped at its range (module notes)."""
+    nx = n_state(problem)
+    f = imu(problem, sensing.accelerometer.height, contact, parametric=parametric)
+    x, u, rd, nz = ca.SX.sym("x", nx), ca.SX.sym("u", 2), ca.SX.sym("road", 2), ca.SX.sym("noise", NZ)
+    p = [ca.SX.sym("p", f.size1_in(3))] if parametric else []
+    gyro, spec = f(x, u, rd, *p)
+    r = p[0][3] if parametric else problem.vehicle.r
+    rel = (x[6] if nx == 7 else x[3] / r) - x[5]
+    gr, ar = sensing.gyro.range, sensing.accelerometer.range
+    z = ca.vertcat(gyro, spec, rel) + nz
+    z = ca.vertcat(ca.fmin(ca.fmax(z[0], -gr), gr), ca.fmin(ca.fmax(z[1:3], -ar), ar), z[3])
+    return ca.Function("measure_plant", [x, u, rd, nz, *p], [z])
+
+
+def loop_estimator(problem: Problem, sensing: Sensing, dt: float, *, parametric: bool = False,
+                   contact: str = "switching") -> LoopEstimator:
+    """The EKF of ``problem`` in a closed loop sampled every ``dt`` [s] (module notes): its model steps at most
+    ``EKF_STEP``; ``parametric``: the sensors read a run's own vehicle (p, ``model.params``)."""
+    n_sub = max(1, math.ceil(dt / EKF_STEP - 1e-9))
+    f = ekf(problem, sensing, dt, n_sub=n_sub)
+    n, nx = f.n, n_state(problem)
+    Q = ca.DM(process_noise(problem, sensing, dt))
+    Rm = ca.DM(measurement_noise(sensing, dt) + np.diag([0.0, ACCEL_MODEL_ERROR**2, ACCEL_MODEL_ERROR**2, 0.0]))
+    meas, read = measure_plant(problem, sensing, parametric=parametric, contact=contact), _road_reader()
+    frac = ca.DM((np.arange(n_sub) + 0.5) / n_sub).T
+
+    def sense(e, x, u_last, noise, T, G, R, p=None):
+        z = meas(x, u_last, read(x[0], T, G, R), noise, *([] if p is None else [p]))
+        xi, P, pos = e[:n], ca.reshape(e[n:n + n * n], n, n), e[n + n * n]
+        xi_u, P_u, nis = f.update(xi, P, u_last, read(pos, T, G, R), z, Rm)
+        return xi_u, P_u, pos, ca.vertcat(pos, xi_u[:nx - 1]), xi_u[n - 1], nis
+
+    def propagate(xi, P, pos, u, T, G, R):
+        xi_p, P_p = f.predict(xi, P, u, read(pos + dt * xi[2] * frac, T, G, R), Q)
+        return ca.vertcat(xi_p, ca.vec(0.5 * (P_p + P_p.T)), pos + 0.5 * dt * (xi[2] + xi_p[2]))
+
+    g = sensing.gyro
+    P0 = np.diag([1e-8] * (n - 1) + [g.bias_sigma**2 + 1e-16])
+
+    def start(x0):
+        x0 = np.asarray(x0, float).ravel()
+        return np.concatenate([x0[1:], [0.0], P0.ravel(order="F"), [x0[0]]])
+
+    return LoopEstimator(sensing=sensing, filter=f, ne=n + n * n + 1, sense=sense, propagate=propagate,
+                         start=start)

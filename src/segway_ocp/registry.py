@@ -68,13 +68,14 @@ def make(name: str, problem: Problem, speed: float, **settings) -> LoopControlle
 def loop(name: str, problem: Problem, speed: float, *, capacity: int, plant_dt: float = 1e-3,
          sample_time: float | None = None, jit: bool = True, stop_on_fall: bool = True, on_compile=None,
          record_steps: bool = False, plant_parameters: bool = False, substeps: int | None = None,
-         **settings) -> Loop:
+         sensing=None, **settings) -> Loop:
     """The closed loop of controller ``name`` at ``speed`` [m/s] on road tables of ``capacity``.
 
     The sample time is the controller's own (the NMPC's ``dt``) or ``sample_time`` (default ``plant_dt``) [s],
     a whole number of plant steps ``plant_dt`` [s]. ``record_steps``: the plant at every step too, where a
     sample spans several (``sample.PLANT_OUTPUTS``). ``plant_parameters``, ``substeps``: ``sample.build_loop``'s
-    (each run's own plant parameters).
+    (each run's own plant parameters); ``sensing`` (a ``sensors.Sensing``): the controller acts on the EKF's
+    estimate (``sample.build_loop``).
     """
     ctrl = make(name, problem, speed, jit=jit, on_compile=on_compile, **settings)
     h = ctrl.sample_time or (plant_dt if sample_time is None else float(sample_time))
@@ -87,7 +88,7 @@ def loop(name: str, problem: Problem, speed: float, *, capacity: int, plant_dt: 
     fall = problem.limits.fall_angle if stop_on_fall else math.inf
     return build_loop(problem, ctrl, capacity=capacity, plant_dt=plant_dt, n_steps=n_steps, fall=fall, jit=jit,
                       on_compile=on_compile, record_steps=record_steps and n_steps > 1,
-                      plant_parameters=plant_parameters, substeps=substeps)
+                      plant_parameters=plant_parameters, substeps=substeps, sensing=sensing)
 
 
 # ----------------------------------------------------------------------------------------------------------------

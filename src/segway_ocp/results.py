@@ -264,6 +264,10 @@ def closed_loop_record(res: SimResult, **overrides) -> dict:
         "message": res.message,
         "wall_s": st.get("wall_s"),
     }
+    if "nis_mean" in st:  # sensed: what the controller read, and how well the filter knew the state
+        rec.update(sensing=c.get("sensing"), **{k: st[k] for k in ("theta_estimate_rms_deg",
+                                                                   "thetadot_estimate_rms_deg_s", "nis_mean",
+                                                                   "nis_above_95")})
     rec.update(overrides)
     return rec
 

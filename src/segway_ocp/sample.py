@@ -9,11 +9,13 @@ The Function (``Loop.sample``)::
 
     sample(s, k, w, theta, table, grid) -> (s_next, x, u, road, F_c, run_status, saturated, bad_u, *controller's)
 
-- ``s = [xp (nx), alive, u_last (2), u_pending (2), z (nz)]``: the plant's state (nx = 6, or 7 with
+- ``s = [xp (nx), alive, u_last (2), u_pending (2), z (nz), e (ne)]``: the plant's state (nx = 6, or 7 with
   ``traction = "slip"``: the wheel's spin rate last), whether the run goes on, the input applied last, the
-  input waiting for its sample (``delay``), and the controller's own state z;
-- ``k`` the sample index, ``w = [fault, u_ff (2)]`` what is injected at this sample (a declared solver failure,
-  an open-loop input added to the controller's [N m]);
+  input waiting for its sample (``delay``), the controller's own state z and, with sensing, the filter's prior
+  e (``estimator.loop_estimator``: the controller then acts on the estimate, never on xp);
+- ``k`` the sample index, ``w = [fault, u_ff (2), noise (NZ, with sensing)]`` what is injected at this sample
+  (a declared solver failure, an open-loop input added to the controller's [N m], the sensors' noise drawn
+  from the run's ``Run.seed``);
 - ``theta = [v, s0, scale, road, preview, delay, c (nc)]``: the run's reference speed [m/s] and start position
   [m], its road's height factor and table column, the preview flag, the delay (0 or 1 samples), the
   controller's parameters;
@@ -46,10 +48,11 @@ from ._casadi import BoundedCache, compile_entries, dense_call, digest, usable_c
 from .loop import NU, NX, STATE, STOP, STOPPED, ChunkBatch, RoadTable, road_table, run_chunks, unroll
 from .model import n_state, params
 from .plant import plant_block, plant_steps
-from .motor import motor_bounds
 from .problem import Problem
 from .results import RunStatus, SimResult
 from .assemble import assemble, run_config, scaled_road, tyre_force
+from .rules import DIVERGENCE_BOUND, guard_rule, input_rule
+from .estimator import ESTIMATOR_OUTPUTS, NZ, loop_estimator
 
 __all__ = ["LoopController", "Loop", "LoopBatch", "build_loop", "reference", "THETA", "COMMON_OUTPUTS",
            "STEP_INPUTS", "STEP_OUTPUTS", "PLANT_OUTPUTS", "DIVERGENCE_BOUND", "STOPPED", "S_BASE", "NX", "NU",
@@ -62,7 +65,6 @@ STEP_INPUTS = ("z", "x", "x_ref", "u_last", "k", "t", "fault", "theta", "table",
 STEP_OUTPUTS = ("z_next", "u", "rec")
 COMMON_OUTPUTS = ("x", "u", "road", "F_c", "run_status", "saturated", "bad_u")
 PLANT_OUTPUTS = ("x_steps", "road_steps", "F_c_steps")
-DIVERGENCE_BOUND = 1e8  #: a state entry beyond this [SI] ends the run as diverged
 S_BASE = NX + 1 + 2 * NU  #: rows of the loop state before the controller's state (rolling; ``s_base(nx)``)
 BLOCK = (10, 10)  #: a chunk of a controller with its own sample time: 10 samples unrolled, 10 times
 LAW_BLOCK = (25, 40)  #: a static law's chunk (1000 samples per call)
@@ -149,75 +151,42 @@ class LoopController:
         return self.make_step(capacity)
 
 
-def input_rule(problem: Problem) -> ca.Function:
-    """``(u_raw, u_ff, u_pending, delay, x) -> (u, u_new, bad, saturated)``: the controller's output checked (a
-    non-finite entry zeroed, ``bad`` 1), plus the open-loop input, clipped at the torque limits (``u_new``);
-    applied now (``u``) or, with ``delay`` 1, the one computed a sample earlier, held within the motor's envelope
-    at the sample's start state x (``motor_bounds``; the box alone without ``problem.motor``); ``saturated`` 1
-    where the applied input is at a bound."""
-    lim = ca.DM(np.asarray(problem.limits.u_max, float))
-    u_raw, u_ff, u_pend, delay = ca.SX.sym("u_raw", NU), ca.SX.sym("u_ff", NU), ca.SX.sym("u_pending", NU), \
-        ca.SX.sym("delay")
-    x = ca.SX.sym("x", n_state(problem))
-    fin = ca.fabs(u_raw) < ca.inf  # false for NaN too
-    bad = ca.logic_or(ca.logic_not(fin[0]), ca.logic_not(fin[1]))
-    u_new = ca.fmin(ca.fmax(ca.if_else(fin, u_raw, 0) + u_ff, -lim), lim)
-    u = ca.if_else(delay > 0.5, u_pend, u_new)
-    sat = ca.fabs(u) >= lim
-    if problem.motor is not None:
-        lo, hi = motor_bounds(problem, x)
-        tw = ca.fmin(ca.fmax(u[1], lo), hi)
-        u, sat = ca.vertcat(u[0], tw), ca.vertcat(sat[0], ca.logic_or(tw <= lo, tw >= hi))
-    return ca.Function("input_rule", [u_raw, u_ff, u_pend, delay, x], [u, u_new, bad, sat],
-                       ["u_raw", "u_ff", "u_pending", "delay", "x"], ["u", "u_new", "bad", "saturated"])
-
-
-def guard_rule(fall: float, nx: int = NX) -> ca.Function:
-    """``(x, x_next, alive) -> (x_rec, alive_next, live, status)``: the plant's state after a sample judged.
-
-    A state entry beyond ``DIVERGENCE_BOUND`` or not finite: DIVERGED, the state not kept; |theta| beyond the
-    fall angle ``fall`` [rad]: FELL, the state kept (it is one); a stopped run (alive 0) stays as it was, status
-    ``STOPPED``."""
-    x, xn, alive = ca.SX.sym("x", nx), ca.SX.sym("x_next", nx), ca.SX.sym("alive")
-    finite = 1
-    for i in range(nx):
-        finite = ca.logic_and(finite, ca.fabs(xn[i]) < DIVERGENCE_BOUND)  # NaN compares false
-    upright = ca.fabs(xn[2]) <= fall
-    status = ca.if_else(alive < 0.5, STOPPED,
-                        ca.if_else(finite, ca.if_else(upright, int(RunStatus.COMPLETED), int(RunStatus.FELL)),
-                                   int(RunStatus.DIVERGED)))
-    live = ca.logic_and(alive > 0.5, finite)
-    return ca.Function("guard_rule", [x, xn, alive], [ca.if_else(live, xn, x), ca.logic_and(live, upright), live,
-                                                      status], ["x", "x_next", "alive"],
-                       ["x_rec", "alive_next", "live", "status"])
-
-
 def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: int, cap: int, fall: float,
             contact: str, smoothing, record: bool, substeps: int | None = None,
-            parametric: bool = False) -> ca.Function:
-    """The one sample Function (module notes); ``parametric``: theta ends with the run's plant parameters."""
+            parametric: bool = False, est=None) -> ca.Function:
+    """The one sample Function (module notes); ``parametric``: theta ends with the run's plant parameters;
+    ``est``: the controller acts on the estimate of this ``estimator.LoopEstimator``."""
     nz, nc, nx = ctrl.z0.size, ctrl.c.size, n_state(problem)
-    h, sb = plant_dt * n_steps, s_base(nx)
-    s, k, w = ca.MX.sym("s", sb + nz), ca.MX.sym("k"), ca.MX.sym("w", 3)
+    h, sb, ne = plant_dt * n_steps, s_base(nx), 0 if est is None else est.ne
+    s, k, w = ca.MX.sym("s", sb + nz + ne), ca.MX.sym("k"), ca.MX.sym("w", 3 + (0 if est is None else NZ))
     n_th, n_p = len(THETA) + max(1, nc), len(params(problem)) if parametric else 0
     thp, T, G = ca.MX.sym("theta", n_th + n_p), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
     th, p = (thp[:n_th], thp[n_th:]) if parametric else (thp, None)
-    x, alive, u_last, u_pend, z = s[:nx], s[nx], s[nx + 1:nx + 3], s[nx + 3:nx + 5], s[sb:]
+    x, alive, u_last, u_pend, z, e = s[:nx], s[nx], s[nx + 1:nx + 3], s[nx + 3:nx + 5], s[sb:sb + nz], s[sb + nz:]
     xref = reference(k * h, th[0], th[1], reference_radius(problem))
+    R = ca.vertcat(th[3], th[2])
+    xc = x  # what the controller reads: the state, or the filter's estimate of it
+    if est is not None:
+        xi, P, pos, xc, bias, nis = est.sense(e, x, u_last, w[3:], T, G, R, p)
     step = ctrl.step(cap)
     nxc = step.size1_in(1)  # a controller of the rolling model (6) reads the first six: their meaning is the same
     if nxc not in (6, nx):
         raise ValueError(f"controller {ctrl.name!r} reads {nxc} states; the plant of {problem.name!r} has {nx}")
-    z1, u_raw, rec = step(z, x[:nxc], xref[:nxc], u_last, k, k * h, w[0], th, T, G, alive)
+    z1, u_raw, rec = step(z, xc[:nxc], xref[:nxc], u_last, k, k * h, w[0], th, T, G, alive)
     u, u_new, bad, sat = input_rule(problem)(u_raw, w[1:3], u_pend, th[5], x)
     xn, rd, fc, steps = plant_block(problem, plant_dt, n_steps, contact, smoothing, record, substeps, parametric)(
-        x, u, T, G, ca.vertcat(th[3], th[2]), p)
+        x, u, T, G, R, p)
     x_rec, alive_next, live, status = guard_rule(fall, nx)(x, xn, alive)
     s_next = ca.vertcat(x_rec, alive_next, ca.if_else(live, u, u_last), ca.if_else(live, u_new, u_pend),
                         ca.if_else(live, z1, z))
+    if est is not None:
+        s_next = ca.vertcat(s_next, ca.if_else(live, est.propagate(xi, P, pos, u, T, G, R), e))
     outs = [s_next, x_rec, u, rd, fc, status, sat, ca.if_else(alive > 0.5, bad, 0)]
     outs += [rec[i] for i in range(len(ctrl.outputs))]
     names = list(COMMON_OUTPUTS) + list(ctrl.outputs)
+    if est is not None:
+        outs += [xc, bias, nis]
+        names += list(ESTIMATOR_OUTPUTS)
     if record:
         outs += list(steps)
         names += list(PLANT_OUTPUTS)
@@ -301,6 +270,7 @@ class Loop:
     entry: object = None
     single_entry: object = None
     parametric: bool = False  #: the plant's parameters are per run (``Run.plant``), the last rows of theta
+    estimator: object = None  #: ``estimator.LoopEstimator`` (with sensing) or None (the controller reads xp)
 
     name = property(lambda self: self.controller.name)
     sample_time = property(lambda self: self.plant_dt * self.n_steps)
@@ -308,6 +278,9 @@ class Loop:
     output_names = property(lambda self: tuple(self.sample.name_out())[1:])
     nx = property(lambda self: n_state(self.problem))  #: the plant's state size (6, or 7 with slip)
     s_base = property(lambda self: s_base(self.nx))  #: rows of the loop state before the controller's
+    n_w = property(lambda self: self.sample.size1_in(2))  #: rows of w per sample (3, plus the noise with sensing)
+    n_s = property(lambda self: self.sample.size1_in(0))  #: rows of the loop state s
+    sensing = property(lambda self: None if self.estimator is None else self.estimator.sensing)
 
     def replaced(self, controller: LoopController) -> "Loop":
         """This compiled loop with another controller of the same graph (another name, meta or default c)."""
@@ -332,7 +305,7 @@ class Loop:
         ctrl, nr = self.controller, len(runs)
         n_chunks = -(-n // m)
         nx, sb = self.nx, self.s_base
-        S = np.zeros((nr, sb + ctrl.z0.size))
+        S, est = np.zeros((nr, self.n_s)), self.estimator
         TH = np.zeros((nr, self.sample.size1_in(3)))
         p_nom = params(self.problem)
         for i, r in enumerate(runs):
@@ -345,13 +318,18 @@ class Loop:
                 TH[i, -p.size:] = p
             S[i, :nx] = plant_start(self.problem, r.x0, p[3])
             S[i, nx] = 1.0
-            S[i, sb:] = ctrl.z0
+            S[i, sb:sb + ctrl.z0.size] = ctrl.z0
+            if est is not None:
+                S[i, sb + ctrl.z0.size:] = est.start(S[i, :nx])
             TH[i, :len(THETA)] = [r.speed, 0.0, r.scale, 0.0, float(preview), float(delay)]
             c = ctrl.c if r.c is None else np.asarray(r.c, float).ravel()
             if c.size != ctrl.c.size:
                 raise ValueError(f"Run.c has {c.size} entries; controller {ctrl.name!r} takes {ctrl.c.size}")
             TH[i, len(THETA):len(THETA) + c.size] = c
-        W = np.zeros((nr, n_chunks * m, 3))
+        W = np.zeros((nr, n_chunks * m, self.n_w))
+        if est is not None:
+            for i, r in enumerate(runs):
+                W[i, :n, 3:] = est.noise_rows(r.seed, n)
         if faults is not None:
             fa = np.asarray(faults, float).reshape(nr, -1)
             W[:, :min(n, fa.shape[1]), 0] = fa[:, :n]
@@ -465,7 +443,7 @@ class Loop:
         tab = roads if isinstance(roads, RoadTable) else road_table(roads)
         _, b, _ = self._inputs(tab, [run], 1, 1, **inputs)
         z, k = ca.MX.sym("z", b.s.shape[1]), ca.MX.sym("k")
-        outs = self.sample(z, k, ca.MX.zeros(3), ca.MX(ca.DM(b.theta[0])), ca.MX(ca.DM(b.columns[0])),
+        outs = self.sample(z, k, ca.MX.zeros(self.n_w), ca.MX(ca.DM(b.theta[0])), ca.MX(ca.DM(b.columns[0])),
                            ca.MX(ca.DM(b.grid)))
         names = self.output_names
         y = [z[:self.nx], outs[1 + names.index("u")]]
@@ -473,8 +451,11 @@ class Loop:
         return ca.Function(name, [z, k], [outs[0], ca.vertcat(*y)], ["z", "k"], ["z_next", "y"])
 
     def start(self, run) -> np.ndarray:
-        """The loop state ``s`` at the start of ``run`` (its start state, alive, no input yet, ``z0``)."""
-        return np.concatenate([plant_start(self.problem, run.x0), [1.0], np.zeros(2 * NU), self.controller.z0])
+        """The loop state ``s`` at the start of ``run`` (its start state, alive, no input yet, ``z0``, the
+        filter's start)."""
+        x0 = plant_start(self.problem, run.x0)
+        e0 = [] if self.estimator is None else self.estimator.start(x0)
+        return np.concatenate([x0, [1.0], np.zeros(2 * NU), self.controller.z0, e0])
 
     def results(self, roads, runs, *, duration: float, config: dict | None = None, **kw) -> list[SimResult]:
         """``run`` (``duration`` [s]) as one ``SimResult`` per run (``assemble``)."""
@@ -486,7 +467,7 @@ class Loop:
 def _single_call(loop: Loop, b: ChunkBatch, s: np.ndarray, rows):
     """``call(k) -> (s_next, outputs)`` of the compiled sample (its C entry) or of the Function (CasADi)."""
     col, th, grid = b.columns[0], b.theta[0], b.grid
-    w = b.w[0].reshape(-1, 3)
+    w = b.w[0].reshape(-1, loop.n_w)
     if loop.single_entry is None:
         fn = dense_call(loop.single)
         state = {"s": s}
@@ -498,7 +479,7 @@ def _single_call(loop: Loop, b: ChunkBatch, s: np.ndarray, rows):
 
         return call_vm
     ws = loop.single_entry.workspace()
-    bufs = [np.zeros(loop.s_base + loop.controller.z0.size), np.zeros(loop.s_base + loop.controller.z0.size)]
+    bufs = [np.zeros(loop.n_s), np.zeros(loop.n_s)]
     bufs[0][:] = s
     kbuf = np.zeros(1)
     outs = [np.zeros(r) for r in rows]
@@ -530,7 +511,8 @@ def samples_of(duration: float, sample_time: float) -> int:
 def build_loop(problem: Problem, controller: LoopController, *, capacity: int, plant_dt: float = 1e-3,
                n_steps: int = 1, fall: float | None = None, contact: str = "switching",
                smoothing: float | None = None, record_steps: bool = False, jit: bool = True,
-               on_compile=None, plant_parameters: bool = False, substeps: int | None = None) -> Loop:
+               on_compile=None, plant_parameters: bool = False, substeps: int | None = None,
+               sensing=None) -> Loop:
     """The closed loop of ``controller`` on ``problem``'s plant (built once per graph, cached in memory and on disk).
 
     Parameters
@@ -555,16 +537,22 @@ def build_loop(problem: Problem, controller: LoopController, *, capacity: int, p
     substeps : int, optional
         RK4 steps per plant step (default ``model.rk4_substeps`` of the problem; per-run parameters that make
         the slip mode faster than the problem's need more).
+    sensing : sensors.Sensing, optional
+        The controller acts on an EKF's estimate from these sensors (``estimator.loop_estimator``), their noise
+        drawn from each run's ``Run.seed``; None (ideal): on the plant's state.
     """
     fall = problem.limits.fall_angle if fall is None else float(fall)
     key = digest("loop", params(problem), problem.contact, problem.limits, problem.motor, controller.key, capacity,
                  plant_dt, n_steps, fall, contact, smoothing, record_steps, jit and controller.compilable,
-                 *(("plant parameters", substeps) if plant_parameters or substeps is not None else ()))
+                 *(("plant parameters", substeps) if plant_parameters or substeps is not None else ()),
+                 *(("sensing", repr(sensing)) if sensing is not None else ()))
 
     def build() -> Loop:
         t0 = time.perf_counter()
+        est = None if sensing is None else loop_estimator(problem, sensing, plant_dt * n_steps,
+                                                          parametric=plant_parameters, contact=contact)
         sample = _sample(problem, controller, plant_dt, n_steps, capacity, fall, contact, smoothing, record_steps,
-                         substeps, plant_parameters)
+                         substeps, plant_parameters, est)
         m1, m2 = BLOCK if controller.sample_time else LAW_BLOCK
         chunk = unroll(unroll(sample, m1, "sample_block"), m2, "sample_chunk")
         (fn, single), compiled, (entry, single_entry) = compile_entries(
@@ -573,7 +561,7 @@ def build_loop(problem: Problem, controller: LoopController, *, capacity: int, p
         return Loop(problem=problem, controller=controller, sample=sample, chunk=fn, single=single,
                     plant_dt=plant_dt, n_steps=n_steps, capacity=capacity, compiled=compiled,
                     build_s=time.perf_counter() - t0, contact=contact, smoothing=smoothing, fall=fall, entry=entry,
-                    single_entry=single_entry, parametric=plant_parameters)
+                    single_entry=single_entry, parametric=plant_parameters, estimator=est)
 
     loop = _LOOPS.get(key, build)
     return loop if loop.controller is controller else loop.replaced(controller)

@@ -163,20 +163,24 @@ def load_sensing(name_or_path: str | Path) -> Sensing | None:
     return Sensing(name=str(data.get("name", path.stem)), description=str(data.get("description", "")), **parts)
 
 
-def imu(problem: Problem, height: float, contact: str = "switching") -> ca.Function:
+def imu(problem: Problem, height: float, contact: str = "switching", *, parametric: bool = False) -> ca.Function:
     """``imu(x, u, road) -> (gyro, f_body)``: the pitch rate [rad/s] and the specific force (2: across and along
     the body axis) [m/s^2] of an IMU ``height`` [m] above the axle, exact (no noise, no bias), from
-    ``model.ode(problem, contact)``'s accelerations (module notes)."""
-    f = ode(problem, contact)
+    ``model.ode(problem, contact)``'s accelerations (module notes). ``parametric``: a fourth input p, the plant's
+    parameters (``model.params``: a run's own vehicle, its own g)."""
+    f = ode(problem, contact, parametric=parametric)
     x, u, rd = ca.SX.sym("x", f.size1_in(0)), ca.SX.sym("u", 2), ca.SX.sym("road", 2)
-    acc = f(x, u, rd)
+    p = [ca.SX.sym("p", f.size1_in(3))] if parametric else []
+    acc = f(x, u, rd, *p)
     xdd, ydd, thdd = acc[3], acc[4], acc[5]
-    th, thd, g = x[2], x[5], problem.vehicle.g
+    th, thd = x[2], x[5]
+    g = p[0][7] if parametric else problem.vehicle.g
     s, c = ca.sin(th), ca.cos(th)
     ax = xdd + height * (thdd * c - thd**2 * s)
     ay = ydd - height * (thdd * s + thd**2 * c) + g
     spec = ca.vertcat(ax * c - ay * s, ax * s + ay * c)
-    return ca.Function("imu", [x, u, rd], [thd, spec], ["x", "u", "road"], ["gyro", "f_body"])
+    return ca.Function("imu", [x, u, rd, *p], [thd, spec], ["x", "u", "road", *(["p"] if p else [])],
+                       ["gyro", "f_body"])
 
 
 def encoder_counts(angle, counts_per_rev: int) -> np.ndarray:
@@ -187,7 +191,9 @@ def encoder_counts(angle, counts_per_rev: int) -> np.ndarray:
 def noise_stream(seed: int, n: int, dt: float, sensing: Sensing) -> dict:
     """The noise of ``n`` samples of ``dt`` [s] for the run ``seed``: ``gyro`` (white noise plus the bias, its
     turn-on value and random walk, [rad/s]), ``gyro_bias`` (the bias alone), ``accel`` (2 x n, white noise plus a
-    constant bias per axis [m/s^2]). A function of (seed, n, dt, sensing) only: PCG64 seeded by (seed, the CRC-32
+    constant bias per axis [m/s^2]), ``encoder`` (n: the error of the encoder's rate [rad/s], a count difference
+    over a sample: q (f_k - f_(k+1)) / dt with the fractional counts f uniform on [0, 1), q = 2 pi / counts; its
+    variance q^2 / (6 dt^2), correlated -1/2 with the next sample's). A function of (seed, n, dt, sensing) only: PCG64 seeded by (seed, the CRC-32
     of "sensors"), so it does not share a stream with the other draws of a run."""
     if n < 0 or not dt > 0:
         raise ValueError(f"n = {n}, dt = {dt} is not allowed; expected n >= 0 and dt > 0 [s]")
@@ -198,4 +204,6 @@ def noise_stream(seed: int, n: int, dt: float, sensing: Sensing) -> dict:
     white = gy.noise_density / math.sqrt(dt) * rng.standard_normal(n)
     accel = (ac.bias_sigma * rng.standard_normal((2, 1)) +
              ac.noise_density / math.sqrt(dt) * rng.standard_normal((2, n)))
-    return {"gyro": bias + white, "gyro_bias": bias, "accel": accel}
+    q = 2 * math.pi / sensing.encoder.counts_per_rev
+    frac = rng.random(n + 1)  # drawn after the others: their streams do not depend on the encoder
+    return {"gyro": bias + white, "gyro_bias": bias, "accel": accel, "encoder": q / dt * (frac[:-1] - frac[1:])}

@@ -61,7 +61,7 @@ import functools
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -80,6 +80,7 @@ from .cluster import WORKER_ENVIRON, connect, local_client, submit_tasks
 from .run_records import _acceleration_function as body_acceleration_function
 from .run_records import (RUN_VARIABLES, ComfortStatus, body_acceleration, dtype_of, plant_trajectory, run_record,
                           static_load)
+from .sweep_checks import _check_grid, _check_times, check_plant_dt
 from .stability_stats import CELL_VARIABLES, critical_speeds, summarize, summary_csv, wilson_interval
 
 __all__ = ["CONTROLLERS", "RUN_VARIABLES", "CELL_VARIABLES", "ComfortStatus", "SweepSpec", "Task", "SweepResult",
@@ -98,62 +99,6 @@ def _shared(name: str) -> bool:
 
 # ----------------------------------------------------------------------------------------------------------------
 # the sweep's definition
-
-
-def _fmt(x) -> str:
-    return f"{x:g}" if isinstance(x, (int, float)) and not isinstance(x, bool) else repr(x)
-
-
-def _check_grid(spec) -> tuple:
-    """Validated (classes, speeds, seeds) of a spec; raises ValueError naming the field."""
-    table = class_table(spec.problem)
-    if spec.controller not in CONTROLLERS:
-        raise ValueError(f"controller = {spec.controller!r} is not allowed; expected one of "
-                         f"{', '.join(registry.names())}")
-    classes = tuple(spec.classes)
-    if not classes or any(c not in table for c in classes) or len(set(classes)) != len(classes):
-        raise ValueError(f"classes = {classes!r} is not allowed; expected distinct classes of problem "
-                         f"{spec.problem.name!r}: {', '.join(sorted(table))}")
-    speeds = tuple(float(v) for v in spec.speeds_kmh)
-    if not speeds or not all(math.isfinite(v) and 0 <= v <= 200 for v in speeds) or any(
-            b <= a for a, b in zip(speeds, speeds[1:])):
-        raise ValueError(f"speeds_kmh = {speeds!r} is not allowed; expected increasing speeds in [0, 200]")
-    seeds = tuple(int(s) for s in spec.seeds)
-    if not seeds or any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
-        raise ValueError(f"seeds = {spec.seeds!r} is not allowed; expected distinct integers >= 0")
-    return classes, speeds, seeds
-
-
-def check_plant_dt(problem: Problem, controller: str, dt: float) -> None:
-    """The plant RK4 step ``dt`` [s] of a sweep: in (0, 0.005] s, and for the NMPC a whole fraction of its sample
-    time; raises ValueError naming ``dt``."""
-    if not (math.isfinite(dt) and 0 < dt <= 5e-3):
-        raise ValueError(f"dt = {_fmt(dt)} is not allowed; expected a step in (0, 0.005] s (comfort needs "
-                         "a sampling rate of 200 Hz or more)")
-    if not _shared(controller):  # a controller with a sample time of its own (the NMPC's)
-        h = problem.nmpc.dt
-        n = round(h / dt)
-        if n < 1 or abs(n * dt - h) > 1e-9 * h:
-            largest = h / math.ceil(h / 5e-3)
-            raise ValueError(f"dt = {_fmt(dt)} is not allowed with controller {controller!r}: the NMPC sample time "
-                             f"{h:g} s must be a whole number of plant steps, e.g. dt = {largest:g}")
-
-
-def _check_times(spec) -> None:
-    """Validate duration, dt, theta0, settle and threshold; raises ValueError naming the field."""
-    if not (math.isfinite(spec.duration) and 1 <= spec.duration <= 3600):
-        raise ValueError(f"duration = {_fmt(spec.duration)} is not allowed; expected a time in [1, 3600] s (comfort "
-                         "needs a record of 1 s)")
-    check_plant_dt(spec.problem, spec.controller, spec.dt)
-    fall = spec.problem.limits.fall_angle_deg
-    if not (math.isfinite(spec.theta0_deg) and abs(spec.theta0_deg) < fall):
-        raise ValueError(f"theta0_deg = {_fmt(spec.theta0_deg)} is not allowed; expected |theta0| below the fall "
-                         f"angle {fall:g} deg")
-    if not (math.isfinite(spec.settle_s) and 0 <= spec.settle_s <= spec.duration - 1.0):
-        raise ValueError(f"settle_s = {_fmt(spec.settle_s)} is not allowed; expected a time in [0, duration - 1 "
-                         f"s] = [0, {spec.duration - 1.0:g}] s (comfort needs 1 s after it)")
-    if not (math.isfinite(spec.threshold) and 0 <= spec.threshold < 1):
-        raise ValueError(f"threshold = {_fmt(spec.threshold)} is not allowed; expected a probability in [0, 1)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -206,8 +151,14 @@ class SweepSpec:
     jit: bool = True
     perturb: tuple = ()
     redesign: bool = False
+    sensing: str = "ideal"  #: ``sensors.load_sensing``'s name or file: what the controllers read
 
     def __post_init__(self):
+        object.__setattr__(self, "sensing", str(self.sensing))
+        if self.sensing != "ideal":
+            from ..sensors import load_sensing  # noqa: PLC0415 - refused in one line (ProblemError) before work
+
+            load_sensing(self.sensing)
         classes, speeds, seeds = _check_grid(self)
         _check_times(self)
         object.__setattr__(self, "perturb", tuple(self.perturb))
@@ -249,8 +200,16 @@ class SweepSpec:
                  digest(ode(self.problem, "switching").serialize()), _controller_setup(self), repr(self.problem),
                  self.controller, float(self.duration), float(self.dt), float(self.theta0_deg),
                  float(self.settle_s), round(self.road_length, 9), self.seeds, self.ref_class, bool(self.jit),
-                 *((tuple(p.text() for p in self.perturb), bool(self.redesign)) if self.perturb else ()))
+                 *((tuple(p.text() for p in self.perturb), bool(self.redesign)) if self.perturb else ()),
+                 *(("sensing", repr(self.sensors)) if self.sensing != "ideal" else ()))
         return digest(*parts)[:16]
+
+    @property
+    def sensors(self):
+        """The ``sensors.Sensing`` of ``sensing`` (None: ideal)."""
+        from ..sensors import load_sensing  # noqa: PLC0415
+
+        return load_sensing(self.sensing)
 
     def key(self) -> str:
         """Digest of everything a cell's records depend on, the code and its version included (not the class
@@ -264,7 +223,7 @@ class SweepSpec:
                 "dt_s": self.dt, "theta0_deg": self.theta0_deg, "settle_s": self.settle_s,
                 "threshold": self.threshold, "ref_class": self.ref_class, "road_length_m": self.road_length,
                 **({"perturb": [p.text() for p in self.perturb], "redesign": self.redesign} if self.perturb else {}),
-                "key": self.key()}
+                **({"sensing": self.sensing} if self.sensing != "ideal" else {}), "key": self.key()}
 
 
 @dataclass(frozen=True)
@@ -405,8 +364,9 @@ def _task_runs(spec: SweepSpec, task: Task, where: dict) -> list:
     cfg = {"road": task.road_class, "problem": spec.problem.name, "controller": spec.controller}
     cols = [where[(task.road_class, s)] for s in task.seeds]
     runs = batch_runs([task.speed_kmh / 3.6] * len(task.seeds), theta0=math.radians(spec.theta0_deg),
-                      road=[c[0] for c in cols],
-                      scale=[c[1] for c in cols], config=[dict(cfg, seed=s) for s in task.seeds])
+                      road=[c[0] for c in cols], scale=[c[1] for c in cols],
+                      config=[dict(cfg, seed=s) for s in task.seeds])
+    runs = [replace(r, seed=s) for r, s in zip(runs, task.seeds)]  # the sensors' noise: the road's seed
     return variation.perturbed_runs(spec, runs, task.seeds) if spec.perturb else runs
 
 

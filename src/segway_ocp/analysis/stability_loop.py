@@ -27,14 +27,15 @@ __all__ = ["loop_for", "batch_records", "batch_health", "tracks", "plant_tracks"
 def loop_for(spec, capacity: int, speed: float) -> Loop:
     """The compiled loop of ``spec.controller`` (a ``registry`` name) at ``speed`` [m/s] for road tables of
     ``capacity``; ``spec.problem``, ``spec.dt`` [s] (the plant step) and ``spec.jit`` are read. A spec with
-    ``perturb`` (``analysis.variation``) gets the loop that takes each run's plant parameters."""
+    ``perturb`` (``analysis.variation``) gets the loop that takes each run's plant parameters, one with
+    ``sensing`` the loop whose controller acts on the EKF's estimate."""
     per_run = {}
     if getattr(spec, "perturb", ()):
         from .variation import loop_substeps  # noqa: PLC0415
 
         per_run = {"plant_parameters": True, "substeps": loop_substeps(spec.problem, spec.perturb, spec.dt)}
     return registry.loop(spec.controller, spec.problem, speed, capacity=capacity, plant_dt=spec.dt, jit=spec.jit,
-                         record_steps=True, **per_run)
+                         record_steps=True, sensing=getattr(spec, "sensors", None), **per_run)
 
 
 def _held(a: np.ndarray, m: np.ndarray, N: int) -> np.ndarray:

@@ -82,6 +82,10 @@ def add_common(parser: argparse.ArgumentParser, *, duration: float = 10.0, road:
     parser.add_argument("--compute-delay", type=int, default=0, limits=Limits(0, 1, unit="samples"),
                         help="samples between the state an input is computed from and the sample it is applied in "
                              "(0 or 1; deterministic, the same in every driver; default 0)")
+    parser.add_argument("--sensing", default="ideal",
+                        help="what the controller reads: ideal (the exact state) or a sensor set, a bundled name "
+                             "(default) or a .toml file: an EKF's estimate from the IMU and the wheel encoder, the "
+                             "noise drawn from --seed (default ideal)")
     parser.add_argument("--out", default=None, help="output folder (default results/<job>/)")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON record on the last line of standard output (no progress bar)")
@@ -145,9 +149,27 @@ def parse_checked(parser: argparse.ArgumentParser, argv, check, header=None):
     return args, checked
 
 
+def sensing_from_args(args):
+    """The ``sensors.Sensing`` ``--sensing`` names (None: ideal), also kept as ``args.sensors``; raises UsageError
+    naming the flag."""
+    from ..sensors import load_sensing  # noqa: PLC0415
+
+    try:
+        args.sensors = load_sensing(args.sensing)
+    except ProblemError as exc:
+        raise UsageError(f"--sensing: {exc}") from None
+    return args.sensors
+
+
+def sensing_name(args):
+    """The output name's ``sensing`` part: None for ideal (the names of every run before sensing), else the set."""
+    return None if args.sensing == "ideal" else Path(args.sensing).stem
+
+
 def check_run_flags(args, job: str):
     """The checks of a closed-loop job with an RK4 step --dt [s]: ``(problem, road, out folder)``."""
     problem, road = resolve_problem_and_road(args)
+    sensing_from_args(args)
     check_dt(args)
     check_run_length(args, args.dt)
     return problem, road, check_out(args, job)
@@ -494,6 +516,8 @@ def finish(res, stem: Path, args, *, title: str, record_overrides: dict | None =
                 ("speed rms error [km/h]", rec["speed_rms_error_kmh"]), ("max |tau| [N m]", rec["max_abs_tau"]),
                 ("max |tau_w| [N m]", rec["max_abs_tau_w"]), ("saturated fraction", rec["saturated_fraction"]),
                 ("flight fraction", rec["flight_fraction"]), ("y rms [m]", rec["y_rms_m"]), *extra_rows,
+                *([("sensing", rec["sensing"]), ("pitch estimate rms [deg]", rec["theta_estimate_rms_deg"]),
+                   ("NIS mean (4 if consistent)", rec["nis_mean"])] if "nis_mean" in rec else []),
                 ("ran on", status_line(rec)),
                 ("wall [s]", rec["wall_s"]), ("message", rec["message"]), ("files", ", ".join(rec["files"]))]
         print_table(rows, title=title)

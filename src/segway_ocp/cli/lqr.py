@@ -71,9 +71,12 @@ def _check(args):
     road = cli.make_road(problem, road_cls, args)
     stem = cli.output_stem(out, problem=problem, road=road_cls, speed_kmh=args.speed, seed=args.seed,
                            controller="lqr", duration_s=args.duration, dt_s=args.dt, design=args.design,
-                           theta0=args.theta0, run=args)
+                           theta0=args.theta0, sensing=cli.sensing_name(args), run=args)
     check_animate(args, stem)
     check_export_c(args)
+    if args.sensors is not None and args.export_c is not None:
+        raise cli.UsageError("--export-c is not allowed with --sensing: the C export runs the controller on the "
+                             "exact state (the estimator's export is not built yet); expected --sensing ideal")
     return problem, road_cls, road, out, stem
 
 
@@ -97,7 +100,8 @@ def main(argv=None) -> int:
               f"radius {rho:.3g}); use --design discrete or a shorter --dt", file=sys.stderr)
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = simulate(problem, road, duration=args.duration, speed=v, dt=args.dt, controller=d.controller(),
-                       compute_delay=args.compute_delay, x0=cli.initial_state(args), progress=bar.update,
+                       compute_delay=args.compute_delay, sensing=args.sensors, seed=args.seed,
+                       x0=cli.initial_state(args), progress=bar.update,
                        config={"road": road_cls, "seed": args.seed, "problem": problem.name, "controller": "lqr",
                                "speed_kmh": args.speed, "theta0_deg": args.theta0, "lqr_design": args.design})
     if not args.json:

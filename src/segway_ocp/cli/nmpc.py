@@ -72,7 +72,8 @@ def _stem(out, args, problem, opts):
     (and the digest of every flag, ``cli.output_stem``)."""
     return cli.output_stem(out, problem=problem, road=args.road, speed_kmh=args.speed, seed=args.seed,
                            controller=f"nmpc-{opts.mode}", duration_s=args.duration, dt_s=opts.dt,
-                           horizon=opts.horizon, n_sub=opts.n_sub, theta0=args.theta0, run=args)
+                           horizon=opts.horizon, n_sub=opts.n_sub, theta0=args.theta0,
+                           sensing=cli.sensing_name(args), run=args)
 
 
 def _compare(problem, road, nm, v, x0, args):
@@ -84,6 +85,7 @@ def _compare(problem, road, nm, v, x0, args):
 
     res = simulate(problem, road, duration=args.duration, speed=v, dt=_PLANT_DT, n_sub=int(round(nm.dt / _PLANT_DT)),
                    controller=linear_feedback(nm.K, name="DLQR"), x0=x0, compute_delay=args.compute_delay,
+                   sensing=getattr(args, "sensors", None), seed=args.seed,
                    config={"road": args.road, "seed": args.seed, "speed_kmh": args.speed, "controller": "dlqr"})
     rec = closed_loop_record(res)
     rec["closed_loop_cost"] = closed_loop_cost(res, problem, speed=v)
@@ -157,7 +159,7 @@ def _run(args, problem, opts, checked) -> int:
     x0 = start_state(v, math.radians(args.theta0))
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = run_nmpc(problem, road, duration=args.duration, speed=v, x0=x0, nmpc=nm, progress=bar.update,
-                       compute_delay=args.compute_delay,
+                       compute_delay=args.compute_delay, sensing=args.sensors, seed=args.seed,
                        deadline=None if opts.mode == "ipopt" else "dt",
                        config={"road": args.road, "seed": args.seed, "speed_kmh": args.speed,
                                "theta0_deg": args.theta0, "tau_max": problem.limits.tau_max,
@@ -207,6 +209,10 @@ def main(argv=None) -> int:
                                     dt=None if args.dt is None else f"{cli.exact_text(args.dt)} s"))
     try:
         problem, args.road = cli.resolve_problem_and_road(args)
+        cli.sensing_from_args(args)
+        if args.sensors is not None and args.export_c is not None:
+            raise cli.UsageError("--export-c is not allowed with --sensing: the C export runs the controller on "
+                                 "the exact state (the estimator's export is not built yet); expected --sensing ideal")
         opts = _options(args, problem)
         cli.check_lqr(args, problem, [args.speed])  # the NMPC's terminal cost and fallback
         road = cli.make_road(problem, args.road, args)

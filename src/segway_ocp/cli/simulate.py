@@ -32,12 +32,16 @@ def _parser() -> cli.ArgParser:
 def _check(args):
     """Every check before the work: ``(problem, road text, road, out folder, stem)``; UsageError naming the flag."""
     problem, road_cls, out = cli.check_run_flags(args, "simulate")
+    if args.sensors is not None and args.integrator == "cvodes":
+        raise cli.UsageError(f"--sensing {args.sensing} is not allowed with --integrator cvodes; the estimator "
+                             "lives in the compiled sample: expected --integrator rk4")
     if args.controller == "lqr":
         cli.check_lqr(args, problem, [args.speed])
     road = cli.make_road(problem, road_cls, args)
     stem = cli.output_stem(out, problem=problem, road=road_cls, speed_kmh=args.speed, seed=args.seed,
                            controller=args.controller, duration_s=args.duration, dt_s=args.dt,
-                           integrator=args.integrator, theta0=args.theta0, run=args)
+                           integrator=args.integrator, theta0=args.theta0, sensing=cli.sensing_name(args),
+                           run=args)
     check_animate(args, stem)
     return problem, road_cls, road, out, stem
 
@@ -55,7 +59,7 @@ def main(argv=None) -> int:
     with cli.Progress(args.duration, enabled=not args.json) as bar:
         res = simulate(problem, road, duration=args.duration, speed=v, dt=args.dt, integrator=args.integrator,
                        controller=ctrl, x0=cli.initial_state(args), progress=bar.update,
-                       compute_delay=args.compute_delay,
+                       compute_delay=args.compute_delay, sensing=args.sensors, seed=args.seed,
                        config={"road": road_cls, "seed": args.seed, "problem": problem.name,
                                "controller": args.controller, "speed_kmh": args.speed,
                                "theta0_deg": args.theta0})

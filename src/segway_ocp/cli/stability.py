@@ -21,6 +21,7 @@ import json
 import math
 import re
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -38,7 +39,7 @@ MAX_SEEDS = 200  # road seeds per cell (one batch of runs on the compiled loop, 
 MAX_RUN_SECONDS_PER_CELL = 4000.0  # seeds x duration [s]: a cell's trajectories are held in memory at once
 #: flags only the ISO map uses, and only the obstacle map (``--road``) uses (dests): the other refuses them
 ISO_ONLY = ("classes", "seeds", "first_seed", "duration", "settle", "threshold", "scheduler", "workers", "timeout",
-            "fresh", "vary", "perturb", "redesign")
+            "fresh", "vary", "perturb", "redesign", "sensing")
 OBSTACLE_ONLY = ("resolution", "h_max", "after")
 
 
@@ -68,6 +69,8 @@ def output_stem(out, spec, controller: str | None = None, vary: tuple | None = N
     if vary is not None:
         what["vary"] = [vary[0], list(vary[1])]
         extra["vary"] = vary[0] + "-" + "-".join(exact_number(v) for v in vary[1])
+    if spec.sensing != "ideal":
+        extra["sensing"] = Path(spec.sensing).stem
     if spec.perturb:
         extra["perturb"] = "-".join(p.name for p in spec.perturb) + ("-redesign" if spec.redesign else "")
     return cli.output_stem(out, problem=spec.problem, controller=controller or spec.controller,
@@ -129,6 +132,10 @@ def _parser():
                              "the controllers keep their nominal design (mismatch)")
     parser.add_argument("--redesign", action="store_true",
                         help="with --perturb: design each run's controller on its drawn vehicle (lqr, pd only)")
+    parser.add_argument("--sensing", default=None, metavar="ideal|NAME|FILE",
+                        help="what every controller reads: ideal (the exact state; default) or a sensor set (a "
+                             "bundled name, e.g. default, or a .toml file): an EKF's estimate, the noise drawn from "
+                             "each run's road seed")
     parser.add_argument("--out", default=None, help="output folder (default results/stability/)")
     parser.add_argument("--fresh", action="store_true",
                         help="compute every cell anew, not reading the checkpoints of earlier runs (nothing is "
@@ -139,7 +146,7 @@ def _parser():
 
 
 _SPEC_FLAGS = {"duration": "--duration", "dt": "--dt", "theta0_deg": "--theta0", "settle_s": "--settle",
-               "threshold": "--threshold", "redesign": "--redesign"}
+               "threshold": "--threshold", "redesign": "--redesign", "sensing": "--sensing"}
 
 
 def _check_counts(args) -> None:
@@ -176,7 +183,8 @@ def _spec_from_args(args):
                          seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
                          duration=args.duration, dt=args.dt, theta0_deg=5.0 if args.theta0 is None else args.theta0,
                          settle_s=min(3.0, args.duration - 1.0) if args.settle is None else args.settle,
-                         threshold=args.threshold, perturb=perturb, redesign=args.redesign)
+                         threshold=args.threshold, perturb=perturb, redesign=args.redesign,
+                         sensing=args.sensing or "ideal")
         compare_specs(spec, args.controllers)  # every controller's spec is valid before any work
     except ValueError as exc:
         msg = str(exc)

@@ -35,22 +35,24 @@ _PLAN_RECORD_MAX = 1_000_000  # plan entries recorded per run at most (8 MB); lo
 
 
 def nmpc_loop(nm: NMPC, capacity: int, plant_dt: float = 1e-3, *, name: str = "nmpc", on_compile=None,
-              jit: bool | None = None):
+              jit: bool | None = None, sensing=None):
     """The closed loop (``sample.Loop``) of the NMPC ``nm`` on road tables of ``capacity``, the plant's RK4 step
-    ``plant_dt`` [s] (built once per graph; compiled when ``jit``, default the NMPC's ``options.jit``)."""
+    ``plant_dt`` [s] (built once per graph; compiled when ``jit``, default the NMPC's ``options.jit``);
+    ``sensing``: the NMPC acts on an EKF's estimate (``sample.build_loop``)."""
     n_plant = int(round(nm.dt / plant_dt))
     if n_plant < 1 or abs(n_plant * plant_dt - nm.dt) > 1e-9 * nm.dt:
         raise ValueError(f"plant_dt = {plant_dt!r} is not allowed; the sample time {nm.dt:g} s must be a whole "
                          "number of plant steps")
     return build_loop(nm.problem, nmpc_controller(nm, name=name), capacity=capacity, plant_dt=plant_dt,
-                      n_steps=n_plant, jit=nm.options.jit if jit is None else jit, on_compile=on_compile)
+                      n_steps=n_plant, jit=nm.options.jit if jit is None else jit, on_compile=on_compile,
+                      sensing=sensing)
 
 
 def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.0, x0=None, mode: str = "rti",
              nmpc: NMPC | None = None, deadline: float | None | str = "dt", faults: Sequence[int] = (),
              plant_dt: float = 1e-3, jit: bool | None = None, progress: Callable[[float], None] | None = None,
-             config: dict | None = None, preview: bool = True, compute_delay: int = 0,
-             **build_options) -> SimResult:
+             config: dict | None = None, preview: bool = True, compute_delay: int = 0, sensing=None,
+             seed: int = 0, **build_options) -> SimResult:
     """Closed loop: the NMPC at its sample time on the switching-contact plant, input held (zero-order hold).
 
     Parameters
@@ -79,6 +81,8 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
         False: the road ahead flat at the height under the wheel now (``nmpc-nopreview``).
     compute_delay : {0, 1}
         Samples between the state an input is computed from and the sample it is applied in.
+    sensing : sensors.Sensing, optional
+        The NMPC acts on an EKF's estimate from these sensors, noise drawn from ``seed``; None: the exact state.
 
     Returns
     -------
@@ -100,7 +104,7 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     if jit is not None and jit != nm.options.jit:
         nm = build_nmpc(problem, nm.design_speed, options=nm.options.replace(jit=jit))
     tab = road_table([road])
-    loop = nmpc_loop(nm, tab.capacity, plant_dt)
+    loop = nmpc_loop(nm, tab.capacity, plant_dt, sensing=sensing)
     setup_s = time.perf_counter() - t0  # this call's builds (compile, or load of the cached libraries)
     v = float(speed)
     n = int(round(duration / nm.dt)) if isinstance(duration, (int, float)) and math.isfinite(duration) else 0
@@ -111,7 +115,7 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     cb = loop.controller.keep
     if cb is not None:
         cb.solve_ms.clear()
-    b = loop.run_each(tab, Run(speed=v, start=x0), duration=duration, faults=fa, preview=bool(preview),
+    b = loop.run_each(tab, Run(speed=v, start=x0, seed=int(seed)), duration=duration, faults=fa, preview=bool(preview),
                       delay=compute_delay, progress=progress, keep_state=n * nm.n_plan <= _PLAN_RECORD_MAX)
     if progress is not None:
         progress(int(b.samples[0]) * nm.dt)

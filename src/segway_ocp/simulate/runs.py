@@ -110,12 +110,21 @@ def _check_u_ff(u_ff, n):
     return u_ff
 
 
+def _check_cvodes(integrator: str, contact: str, sensing) -> None:
+    if integrator == "cvodes" and sensing is not None:
+        raise ValueError("integrator 'cvodes' runs the controller on the exact state; sensing needs integrator "
+                         "'rk4' (the estimator lives in the compiled sample)")
+    if integrator == "cvodes" and contact != "switching":
+        raise ValueError("integrator 'cvodes' integrates the switching contact between events; "
+                         "use contact='switching'")
+
+
 def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.0, dt: float = 1e-3,
              n_sub: int = 1, integrator: str = "rk4", controller=None, u_ff: np.ndarray | None = None,
              x0: np.ndarray | None = None, contact: str = "switching", smoothing: float | None = None,
              stop_on_fall: bool = True, jit: bool = True, compute_delay: int = 0, rtol: float = 1e-10,
              atol: float = 1e-10, progress: Callable[[float], None] | None = None,
-             config: dict | None = None) -> SimResult:
+             config: dict | None = None, sensing=None, seed: int = 0) -> SimResult:
     """Simulate the vehicle over ``road`` for ``duration`` seconds.
 
     Parameters
@@ -154,6 +163,8 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
         Called with the simulated time [s] now and then.
     config : dict, optional
         Extra entries for the result's ``config`` (problem name, road label, ...).
+    sensing, seed : sensors.Sensing or None, int
+        The controller acts on an EKF's estimate from these sensors (RK4 only), noise from ``seed`` (``Run.seed``).
 
     Returns
     -------
@@ -163,21 +174,19 @@ def simulate(problem: Problem, road: Road, *, duration: float, speed: float = 0.
         ``events`` and ``event_cap_hits``.
     """
     n = _check_run_args(duration, dt, n_sub, speed, integrator, compute_delay)
-    if integrator == "cvodes" and contact != "switching":
-        raise ValueError("integrator 'cvodes' integrates the switching contact between events; "
-                         "use contact='switching'")
+    _check_cvodes(integrator, contact, sensing)
     ctrl = loop_controller(controller)
     u_ff = _check_u_ff(u_ff, n)
     nx = n_state(problem)
     if x0 is not None and not (np.shape(x0) in ((NX,), (nx,)) and np.all(np.isfinite(np.asarray(x0, float)))):
         raise ValueError(f"x0 = {x0!r} is not allowed; expected {nx} finite numbers [SI]"
                          + (" (or 6: the wheel rolling without slip)" if nx > NX else ""))
-    run = Run(speed=float(speed), start=x0)
+    run = Run(speed=float(speed), start=x0, seed=int(seed))
     tab = road_table([road])
     fall = problem.limits.fall_angle if stop_on_fall else math.inf
     wall0 = time.perf_counter()
     loop = build_loop(problem, ctrl, capacity=tab.capacity, plant_dt=dt, n_steps=n_sub, fall=fall, contact=contact,
-                      smoothing=smoothing, jit=jit and integrator == "rk4")
+                      smoothing=smoothing, jit=jit and integrator == "rk4", sensing=sensing)
     setup_s = time.perf_counter() - wall0  # this call's one-off compile, or the load of the cached library
     inputs = {"u_ff": None if u_ff is None else u_ff[None], "delay": compute_delay}
     if integrator == "cvodes":

@@ -1,0 +1,109 @@
+"""The EKF inside the one closed-loop sample (issue 20, item 2): the controller acts on the estimate, the noise
+comes from the run's seed, the filter finds the gyro's bias, and an ideal loop is untouched by all of it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from segway_ocp import load_problem, registry
+from segway_ocp.controllers import Run
+from segway_ocp.estimator import measure_plant
+from segway_ocp.loop import road_table
+from segway_ocp.road import Road
+from segway_ocp.sample import build_loop
+from segway_ocp.sensors import imu, load_sensing, noise_stream
+
+V = 15 / 3.6
+
+
+@pytest.fixture(scope="module")
+def setup():
+    p = load_problem("transporter")
+    s = load_sensing("default")
+    tab = road_table([Road.iso8608("C", 120.0, seed=1)])
+    ctrl = registry.make("lqr", p, V)
+    sensed = build_loop(p, ctrl, capacity=tab.capacity, sensing=s, fall=p.limits.fall_angle)
+    ideal = build_loop(p, ctrl, capacity=tab.capacity, fall=p.limits.fall_angle)
+    return p, s, tab, sensed, ideal
+
+
+def test_an_ideal_loop_ignores_the_noise_seed_and_has_no_filter(setup):
+    """Without sensing the seed draws nothing: two seeds give the same trajectory bit for bit, the loop state is
+    the plant's, alive, the inputs and the controller's (no filter rows) and there is no estimate among the
+    outputs — catches noise or a filter leaking into the ideal loop that every earlier result ran on."""
+    p, _, tab, _, ideal = setup
+    a = ideal.run(tab, [Run(speed=V, theta0=0.05, seed=0)], duration=3.0)
+    b = ideal.run(tab, [Run(speed=V, theta0=0.05, seed=7)], duration=3.0)
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
+    assert ideal.n_s == ideal.s_base + ideal.controller.z0.size and ideal.n_w == 3
+    assert "x_hat" not in a.outputs and ideal.sensing is None
+
+
+def test_same_seed_same_run_another_seed_another_noise(setup):
+    """With sensing a run is a function of its inputs: the same seed twice gives the same trajectory bit for bit
+    (threads and load never enter), another seed another trajectory, as the noise differs."""
+    _, _, tab, sensed, _ = setup
+    runs = [Run(speed=V, theta0=0.05, seed=3), Run(speed=V, theta0=0.05, seed=3), Run(speed=V, theta0=0.05, seed=4)]
+    b = sensed.run(tab, runs, duration=3.0, threads=2)
+    assert np.array_equal(b.x[0], b.x[1]) and np.array_equal(b.u[0], b.u[1])
+    assert np.max(np.abs(b.x[0] - b.x[2])) > 1e-6
+
+
+def test_the_controller_acts_on_the_estimate_not_on_the_state(setup):
+    """The sensed loop's estimate differs from the state (noise, bias) but follows it: on class C at 15 km/h the
+    pitch estimate's RMS error is below 0.5 deg and not zero, and the inputs differ from the ideal loop's — catches
+    a controller that still reads the exact state, and a filter that lost the vehicle."""
+    _, _, tab, sensed, ideal = setup
+    run = Run(speed=V, theta0=0.05, seed=2)
+    b, a = sensed.run(tab, [run], duration=5.0), ideal.run(tab, [run], duration=5.0)
+    m = int(b.samples[0])
+    err = b.outputs["x_hat"][0][:, :m] - b.x[0, :, :m]
+    rms_deg = math.degrees(float(np.sqrt(np.mean(err[2] ** 2))))
+    assert 1e-4 < rms_deg < 0.5
+    assert np.max(np.abs(b.u[0] - a.u[0])) > 1e-3
+
+
+def test_the_filter_finds_the_gyro_bias_within_ten_seconds(setup):
+    """The gyro's turn-on bias (drawn per seed, 0.4-1.2 deg/s on seeds 0-5) is estimated on a flat road at
+    15 km/h: after 10 s the estimate is within 10 % of the bias (the true bias read from ``noise_stream``)."""
+    p, s, tab, sensed, _ = setup
+    b = sensed.run(tab, [Run(speed=V, seed=k, scale=0.0) for k in range(6)], duration=10.0)
+    for k in range(6):
+        true = noise_stream(k, 10_000, 1e-3, s)["gyro_bias"]
+        est = b.outputs["gyro_bias_hat"][k][0]
+        assert abs(est[-1] - true[-1]) < 0.1 * abs(true[0]), k
+
+
+def test_the_sensors_read_the_imu_plus_the_noise_clipped_at_their_ranges(setup):
+    """``measure_plant`` is ``sensors.imu`` (and the encoder's relative rate xdot/r - thetadot) plus the noise,
+    each channel clipped at its range: a reading beyond the gyro's range is the range."""
+    p, s, _, _, _ = setup
+    x = np.array([1.0, -p.vehicle.static_deflection, 0.1, V, 0.02, 0.3])
+    u, rd, noise = np.array([5.0, -3.0]), np.array([0.0, 0.01]), np.array([0.01, 0.2, -0.1, 0.5])
+    z = np.array(measure_plant(p, s)(x, u, rd, noise)).ravel()
+    g, f = imu(p, s.accelerometer.height)(x, u, rd)
+    want = np.concatenate([[float(g)], np.array(f).ravel(), [x[3] / p.vehicle.r - x[5]]]) + noise
+    np.testing.assert_allclose(z, want, rtol=0, atol=1e-12)
+    big = np.array(measure_plant(p, s)(x, u, rd, [100.0, 0, 0, 0])).ravel()
+    assert big[0] == pytest.approx(s.gyro.range, abs=1e-12)
+
+
+@pytest.mark.parametrize("job, argv, words", [
+    ("lqr", ["--sensing", "nope"], ["--sensing", "'nope'", "ideal, default"]),
+    ("simulate", ["--sensing", "default", "--integrator", "cvodes"], ["--sensing default", "--integrator rk4"]),
+    ("nmpc", ["--sensing", "default", "--export-c", "x"], ["--export-c", "--sensing ideal"]),
+    ("stability", ["--sensing", "missing.toml"], ["--sensing", "no such file"]),
+])
+def test_a_bad_sensing_flag_is_refused_in_one_line(job, argv, words, tmp_path, capsys):
+    """Each job refuses a sensor set it cannot run with status 2 and one line naming the flag and what is
+    allowed, before any work (no output folder content)."""
+    import importlib
+
+    main = importlib.import_module(f"segway_ocp.cli.{job}").main
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and all(w in err[0] for w in words), err
+    assert not any((tmp_path / "o").glob("*"))
