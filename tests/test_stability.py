@@ -681,6 +681,28 @@ def test_cli_writes_the_map_and_resumes(capsys, tmp_path, problem, classes):
     assert again["p_fall"] == rec["p_fall"] and again["a_v_mean"] == rec["a_v_mean"]
 
 
+def test_sweep_progress_counts_the_runs_simulated_over_controllers(tmp_path):
+    """``run_maps``: ``progress`` rises over the runs simulated only (one cell of 3 seeds x 1.5 s here, not the
+    18 s of both maps), never back; ``on_plan`` says per controller how many cells were read from checkpoints."""
+    from segway_ocp.analysis.stability_compare import run_maps
+
+    spec = tiny_spec(classes=("H",), speeds_kmh=(25.0, 40.0), jit=False)
+    first = run_maps(spec, ["pd", "open"], checkpoint=tmp_path)
+    missing = ck.cell_path(tmp_path / replace(spec, controller="pd").key(), "H", 40.0)
+    missing.unlink()
+    done = []
+    again = run_maps(spec, ["pd", "open"], checkpoint=tmp_path, progress=done.append)
+    assert done and done[-1] == pytest.approx(4.5) and done == sorted(done) and max(done) <= 4.5 + 1e-9, done
+    assert again.dataset.identical(first.dataset)
+    missing.unlink()
+    plans = []
+    run_maps(spec, ["pd", "open"], checkpoint=tmp_path, on_plan=lambda *a: plans.append(a))
+    assert plans == [("pd", 1, 2), ("open", 2, 2)]
+    from segway_ocp.analysis.stability_compare import run_seconds
+
+    assert run_seconds(spec, first) == 4 * 4.5 and run_seconds(spec, again) == 4.5
+
+
 def test_sweeps_of_other_classes_into_one_folder_keep_their_own_outputs(capsys, tmp_path):
     argv = ["--controller", "pd", "--speeds", "10", "--seeds", "1", "--duration", "1.5", "--settle", "0.5",
             "--out", str(tmp_path), "--json"]

@@ -507,7 +507,6 @@ class _Collector:
         self.place(Task(cell[0], cell[1], self.spec.seeds), rec)
         self.resumed.append(cell)
         del self.remaining[cell]
-        self.tick(len(self.spec.seeds))
         return True
 
     def finish(self, task: Task, records: dict) -> None:
@@ -549,7 +548,8 @@ def _run_on_dask(spec, todo, col: _Collector, client, retries: int) -> None:
 def run_sweep(spec: SweepSpec, *, client=None, checkpoint: str | Path | None = None, resume: bool = True,
               retries: int = 3, progress: Callable[[float], None] | None = None,
               on_cell: Callable[[str, float], None] | None = None,
-              on_message: Callable[[str], None] | None = None) -> SweepResult:
+              on_message: Callable[[str], None] | None = None,
+              on_plan: Callable[[int, int], None] | None = None) -> SweepResult:
     """Run (or resume) a sweep.
 
     Parameters
@@ -565,11 +565,13 @@ def run_sweep(spec: SweepSpec, *, client=None, checkpoint: str | Path | None = N
     retries : int
         Dask retries of a task whose worker failed or that raised.
     progress : callable, optional
-        Called with the simulated seconds done so far (all runs; resumed cells count as done).
+        Called with the simulated seconds run so far by this call (cells read from checkpoints not counted).
     on_cell : callable, optional
         Called with (class, speed_kmh) after each finished cell is stored (and checkpointed).
     on_message : callable, optional
         Called with each one-line message as it arises (also collected in ``SweepResult.messages``).
+    on_plan : callable, optional
+        Called once before any run with the number of cells read from checkpoints and the number in the map.
 
     Returns
     -------
@@ -586,8 +588,8 @@ def run_sweep(spec: SweepSpec, *, client=None, checkpoint: str | Path | None = N
             for cell in list(col.remaining):
                 col.resume(cell)
     todo = [t for t in tasks if (t.road_class, t.speed_kmh) in col.remaining]
-    if col.progress is not None:
-        col.progress(col.done_s)
+    if on_plan is not None:
+        on_plan(len(col.resumed), len(spec.classes) * len(spec.speeds_kmh))
     if client is None:
         _run_in_process(spec, todo, col)
     else:

@@ -22,7 +22,8 @@ import numpy as np
 from . import variation
 from .stability import CONTROLLERS, SweepSpec, run_sweep
 
-__all__ = ["CompareResult", "compare_specs", "parse_controllers", "run_maps", "stack_maps", "VaryResult", "run_varied"]
+__all__ = ["CompareResult", "compare_specs", "parse_controllers", "run_maps", "run_seconds", "stack_maps", "VaryResult",
+           "run_varied"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,6 +81,13 @@ def stack_maps(datasets: dict):
     return ds
 
 
+def run_seconds(spec: SweepSpec, result) -> float:
+    """Simulated seconds [s] a finished ``SweepResult`` or ``CompareResult`` of ``spec`` ran (its computed cells,
+    not those read from checkpoints)."""
+    sweeps = result.results.values() if isinstance(result, CompareResult) else (result,)
+    return sum(len(r.computed) for r in sweeps) * len(spec.seeds) * spec.duration
+
+
 def run_maps(spec: SweepSpec, controllers, **sweep_options) -> CompareResult:
     """The maps of ``controllers`` on ``spec``'s grid, roads and seeds, one sweep each, in the order given.
 
@@ -90,9 +98,10 @@ def run_maps(spec: SweepSpec, controllers, **sweep_options) -> CompareResult:
     controllers : sequence of str
         Names of ``CONTROLLERS``; the first is the reference of the differences.
     **sweep_options
-        Passed to every ``run_sweep`` (client, checkpoint, resume, retries, progress, on_cell, on_message);
-        ``progress`` receives the simulated seconds done over all controllers, ``on_cell`` (controller, class,
-        speed_kmh).
+        Passed to every ``run_sweep`` (client, checkpoint, resume, retries, progress, on_cell, on_message,
+        on_plan); ``progress`` receives the simulated seconds run over all controllers (cells read from
+        checkpoints not counted), ``on_cell`` (controller, class, speed_kmh), ``on_plan`` (controller, cells read
+        from checkpoints, cells in the map) as each controller's sweep starts.
 
     Returns
     -------
@@ -100,13 +109,15 @@ def run_maps(spec: SweepSpec, controllers, **sweep_options) -> CompareResult:
     """
     t0 = time.perf_counter()
     progress, on_cell = sweep_options.pop("progress", None), sweep_options.pop("on_cell", None)
+    on_plan = sweep_options.pop("on_plan", None)
     results = {}
     done = 0.0
     for s in compare_specs(spec, parse_controllers(",".join(controllers))):
         prog = None if progress is None else (lambda t, b=done: progress(b + t))
         cell = None if on_cell is None else (lambda c, v, name=s.controller: on_cell(name, c, v))
-        results[s.controller] = run_sweep(s, progress=prog, on_cell=cell, **sweep_options)
-        done += s.n_runs * s.duration
+        plan = None if on_plan is None else (lambda *n, name=s.controller: on_plan(name, *n))
+        results[s.controller] = run_sweep(s, progress=prog, on_cell=cell, on_plan=plan, **sweep_options)
+        done += run_seconds(s, results[s.controller])
     ds = stack_maps({c: r.dataset for c, r in results.items()})
     return CompareResult(dataset=ds, results=results, wall_s=time.perf_counter() - t0)
 
@@ -142,22 +153,26 @@ def run_varied(spec, controllers, name: str, values, **sweep_options) -> VaryRes
 
     Each value is a problem of its own (``problem.with_parameter``): its roads, its controllers' designs and its
     checkpoints (the sweep key covers the problem). ``sweep_options`` go to ``run_sweep`` / ``run_maps``;
-    ``progress`` receives the simulated seconds done over all values, ``on_cell`` (value, ...cell).
+    ``progress`` receives the simulated seconds run over all values (cells read from checkpoints not counted),
+    ``on_cell`` (value, ...cell), ``on_plan`` (value, ...plan) as each sweep starts.
     """
     import xarray as xr
 
     t0 = time.perf_counter()
     progress, on_cell = sweep_options.pop("progress", None), sweep_options.pop("on_cell", None)
+    on_plan = sweep_options.pop("on_plan", None)
     results, specs, sets, done = [], [], [], 0.0
     for v in values:
         sp = replace(spec, problem=variation.with_parameter(spec.problem, name, v, "--vary"))
         prog = None if progress is None else (lambda t, b=done: progress(b + t))
         cell = None if on_cell is None else (lambda *c, val=v: on_cell(val, *c))
+        plan = None if on_plan is None else (lambda *n, val=v: on_plan(val, *n))
         if len(controllers) > 1:
-            res = run_maps(sp, controllers, progress=prog, on_cell=cell, **sweep_options)
+            res = run_maps(sp, controllers, progress=prog, on_cell=cell, on_plan=plan, **sweep_options)
         else:
-            res = run_sweep(replace(sp, controller=controllers[0]), progress=prog, on_cell=cell, **sweep_options)
-        done += sp.n_runs * sp.duration * len(controllers)
+            res = run_sweep(replace(sp, controller=controllers[0]), progress=prog, on_cell=cell, on_plan=plan,
+                            **sweep_options)
+        done += run_seconds(sp, res)
         results.append(res)
         specs.append(sp)
         ds = res.dataset
