@@ -681,6 +681,28 @@ def test_cli_writes_the_map_and_resumes(capsys, tmp_path, problem, classes):
     assert again["p_fall"] == rec["p_fall"] and again["a_v_mean"] == rec["a_v_mean"]
 
 
+def test_a_resumed_map_says_what_it_read_and_counts_only_what_it_runs(capsys, tmp_path):
+    """Cause: a rerun whose cells were all on disk said "progress: 12 of 12 simulated s (100 %)" though it ran
+    nothing, and one with some cells on disk counted them as simulated. Now it says how many cells it read from
+    the checkpoints, and progress counts only the runs of the cells it runs (here 2 seeds x 1.5 s a cell)."""
+    argv = _cli_argv(tmp_path)[:-1]  # without --json: the progress lines
+    assert cli_st.main(argv) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1] == "progress: 12 of 12 simulated s (100 %)" and not any("checkpoints" in x for x in err), err
+    assert cli_st.main(argv) == 0
+    assert capsys.readouterr().err.splitlines() == [
+        f"{cli_st.PROG}: 4 of 4 cells read from the checkpoints; nothing to run"]
+    assert cli_st.main(argv + ["--json"]) == 0  # the record says it: stderr quiet, as it is of progress
+    assert _last_json(capsys)["cells_resumed"] == 4 and capsys.readouterr().err == ""
+    sorted((tmp_path / "checkpoints").glob("*/H_*.nc"))[0].unlink()
+    assert cli_st.main(argv) == 0
+    out, err = capsys.readouterr()
+    err = err.splitlines()
+    assert err[0] == f"{cli_st.PROG}: 3 of 4 cells read from the checkpoints; 1 to run", err
+    assert err[-1] == "progress: 3 of 3 simulated s (100 %)" and all(" of 3 simulated s " in x for x in err[1:])
+    assert "cells computed 1, resumed 3" in out
+
+
 def test_sweep_progress_counts_the_runs_simulated_over_controllers(tmp_path):
     """``run_maps``: ``progress`` rises over the runs simulated only (one cell of 3 seeds x 1.5 s here, not the
     18 s of both maps), never back; ``on_plan`` says per controller how many cells were read from checkpoints."""

@@ -318,7 +318,8 @@ def make_controller(name: str, problem, speed: float, dt: float | None = None):
 class Progress:
     """Progress over simulated seconds on stderr: a tqdm bar on a terminal; to a file or a pipe one line per tenth
     of the total crossed, with the share reached (``progress: 4 of 20 simulated s (20 %)``, no '\\r'); nothing when
-    disabled (``--json``)."""
+    disabled (``--json``). Runs that will not be simulated (read from checkpoints) are taken off the total
+    (``skip``), so that the share is of the work this run does."""
 
     def __init__(self, total: float, *, enabled: bool = True, desc: str = "simulated s"):
         self.total = float(total)
@@ -350,6 +351,21 @@ class Progress:
                 # the share reached (a batch can cross several tenths at once: 4 of 24 s is 17 %, not 10 %)
                 print(f"progress: {t:.4g} of {self.total:.4g} {self.desc} ({100 * t / self.total:.0f} %)",
                       file=sys.stderr, flush=True)
+
+    def skip(self, seconds: float) -> None:
+        """Take ``seconds`` [s] off the total: runs that will not be simulated (read from checkpoints)."""
+        self.total = max(0.0, self.total - float(seconds))
+        if self.bar is not None:
+            self.bar.total = self.total
+            self.bar.refresh()
+
+    def note(self, text: str) -> None:
+        """A line about the progress on stderr, above the bar on a terminal; nothing when disabled (``--json``:
+        the record says it)."""
+        if self.bar is not None:
+            self.bar.write(text, file=sys.stderr)
+        elif self.enabled:
+            print(text, file=sys.stderr, flush=True)
 
     def __exit__(self, *exc):
         if self.bar is not None:

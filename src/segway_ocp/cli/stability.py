@@ -3,8 +3,9 @@
 Outputs (in ``--out``, default results/stability/) are named by what was run: problem, controller, classes,
 speed range, seeds, duration and a digest of every setting (``output_stem``), so sweeps of different classes
 or speeds into one folder never overwrite each other. Finished cells are checkpointed under
-``<out>/checkpoints/<key>/`` (``analysis.checkpoints``); rerunning the same command resumes. Ctrl-C stops: one
-line, exit status 130, finished cells kept, temporary files removed.
+``<out>/checkpoints/<key>/`` (``analysis.checkpoints``); rerunning the same command resumes, saying how many
+cells it read from there, and its progress counts only the cells it runs. Ctrl-C stops: one line, exit status
+130, finished cells kept, temporary files removed.
 
 ``--controller lqr,nmpc,nmpc-nopreview`` computes each controller's map on the same roads and seeds
 (``analysis.stability_compare``; checkpoints per controller, class and speed) and writes them as one NetCDF with
@@ -267,6 +268,24 @@ def _title(spec) -> str:
             f"{spec.duration:g} s, theta0 {spec.theta0_deg:g} deg")
 
 
+def _on_plan(bar, spec, label=None):
+    """A sweep's ``on_plan``: one line saying how many cells were read from the checkpoints (none: no line), and
+    their runs taken off the progress total, so that progress counts only the runs simulated. The arguments
+    before the two counts name the sweep (the controller of a comparison, the value of ``--vary``): ``label``
+    writes them (default: comma-separated)."""
+    def plan(*what):
+        *who, read, cells = what
+        bar.skip(read * len(spec.seeds) * spec.duration)
+        if not read:
+            return
+        head = ""
+        if who:
+            head = (label(*who) if label else ", ".join(map(str, who))) + ": "
+        left = "nothing to run" if read == cells else f"{cells - read} to run"
+        bar.note(f"{PROG}: {head}{read} of {cells} cell{'' if cells == 1 else 's'} read from the checkpoints; {left}")
+    return plan
+
+
 def _run(spec, args, out, cells: list):
     """Run the sweep and write its outputs; returns (SweepResult, JSON record)."""
     from ..analysis import checkpoints
@@ -278,7 +297,7 @@ def _run(spec, args, out, cells: list):
     try:
         with cli.Progress(spec.n_runs * spec.duration, enabled=not args.json) as bar:
             res = run_sweep(spec, client=client, checkpoint=out / "checkpoints", resume=not args.fresh,
-                            progress=bar.update, on_cell=lambda *cell: cells.append(cell),
+                            progress=bar.update, on_plan=_on_plan(bar, spec), on_cell=lambda *cell: cells.append(cell),
                             on_message=lambda msg: print(f"{PROG}: {msg}", file=sys.stderr))
     finally:
         _close(client, args)
@@ -385,6 +404,7 @@ def _vary_main(spec, args, out, cells: list) -> int:
         with cli.Progress(spec.n_runs * spec.duration * n * len(values), enabled=not args.json) as bar:
             vr = run_varied(spec, args.controllers, name, values, client=client, checkpoint=out / "checkpoints",
                             resume=not args.fresh, progress=bar.update, on_cell=lambda *cell: cells.append(cell),
+                            on_plan=_on_plan(bar, spec, lambda v, *c: ", ".join([f"{name}={exact_number(v)}", *c])),
                             on_message=lambda msg: print(f"{PROG}: {msg}", file=sys.stderr))
     finally:
         _close(client, args)
@@ -504,7 +524,8 @@ def _compare_main(spec, args, out, cells: list) -> int:
     try:
         with cli.Progress(spec.n_runs * spec.duration * len(args.controllers), enabled=not args.json) as bar:
             cmp = run_maps(spec, args.controllers, client=client, checkpoint=out / "checkpoints",
-                           resume=not args.fresh, progress=bar.update, on_cell=lambda *cell: cells.append(cell),
+                           resume=not args.fresh, progress=bar.update, on_plan=_on_plan(bar, spec),
+                           on_cell=lambda *cell: cells.append(cell),
                            on_message=lambda msg: print(f"{PROG}: {msg}", file=sys.stderr))
     finally:
         _close(client, args)
