@@ -1,6 +1,6 @@
 """The slip and motor figures quoted in README ("The wheel that slips, and the motor that runs out"), in one run.
 
-    python benchmarks/slip_checks.py
+    python benchmarks/slip_checks.py [--help]
 
 Prints: the RK4 substeps and the slip pole of ``problems/transporter_slip.toml``; the power balance
 dE/dt = P_in - (F_c - k delta+) delta_dot + F_t v_s along an LQR run over class E (its largest relative residual,
@@ -11,6 +11,7 @@ grows, and its rate); and the nose-dive table (LQR on a flat road with a motor o
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 
 import casadi as ca
@@ -74,7 +75,16 @@ def nose_dive() -> None:
         print(f"  from {th:g} deg: " + ", ".join(row))
 
 
-def main() -> None:
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (``slip_checks.py: error: ...``), exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def main(argv=None) -> int:
+    """Print the figures of the module notes; exit status 0 (2 for a bad command line, before any check)."""
+    _Parser(description=__doc__.splitlines()[0]).parse_args(argv)
     p = load_problem("transporter_slip")
     W = (p.vehicle.m + p.vehicle.mw) * p.vehicle.g
     print(f"transporter_slip: {rk4_substeps(p, 1e-3)} RK4 substeps per 1 ms; slip pole under the static load "
@@ -82,7 +92,8 @@ def main() -> None:
     power_balance(p, 15 / 3.6)
     rolling_limit()
     nose_dive()
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

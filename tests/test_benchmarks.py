@@ -1,0 +1,34 @@
+"""The scripts in benchmarks/ as a user first meets them: ``--help`` prints the usage and exits 0, without running
+the checks; an unknown flag is one line on stderr and exit status 2 (subprocesses, as a user runs them)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script(name: str, *argv: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT / "src"))
+    return subprocess.run([sys.executable, str(ROOT / "benchmarks" / name), *argv], capture_output=True, text=True,
+                          env=env, timeout=120)
+
+
+@pytest.mark.parametrize("name", ["slip_checks.py"])
+def test_help_prints_the_usage_and_runs_nothing(name):
+    """Cause: slip_checks.py read no command line: ``--help`` ran every check and exited 0."""
+    r = _script(name, "--help")
+    assert r.returncode == 0 and r.stdout.startswith(f"usage: {name}"), (r.stdout, r.stderr)
+    assert "power balance" not in r.stdout and r.stderr == ""
+
+
+@pytest.mark.parametrize("name", ["slip_checks.py"])
+def test_an_unknown_flag_is_one_line_and_exit_2(name):
+    r = _script(name, "--no-such-flag")
+    assert r.returncode == 2 and r.stdout == "", (r.stdout, r.stderr)
+    assert r.stderr == f"{name}: error: unrecognized arguments: --no-such-flag\n"
