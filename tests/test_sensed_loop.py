@@ -107,3 +107,52 @@ def test_a_bad_sensing_flag_is_refused_in_one_line(job, argv, words, tmp_path, c
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and all(w in err[0] for w in words), err
     assert not any((tmp_path / "o").glob("*"))
+
+
+def test_the_scan_is_the_road_plus_its_noise_with_its_dropouts(setup):
+    """``scanned_road`` without dropouts: at the scan points the heights minus the road's have the scanner's
+    noise (standard deviation within 5 % of 5 mm, mean within 3 standard errors of 0); the same seed gives the
+    same scan, another seed another."""
+    import dataclasses
+
+    from segway_ocp.sensors import scanned_road
+
+    _, s, tab, _, _ = setup
+    road = tab.roads[0]
+    sc = dataclasses.replace(s.scanner, dropout=0.0)
+    clean = scanned_road(road, 1.0, 5, dataclasses.replace(s, scanner=sc))
+    n = int(round(road.s[-1] / sc.spacing))
+    pts = np.arange(n) * (road.s[-1] / n)
+    err = np.asarray(clean.height(pts)) - np.asarray(road.height(pts))
+    assert abs(np.std(err) / sc.noise - 1) < 0.05 and abs(np.mean(err)) < 3 * sc.noise / math.sqrt(n)
+    a, b, c = (scanned_road(road, 1.0, k, s) for k in (5, 5, 6))
+    assert np.array_equal(a.heights, b.heights) and not np.array_equal(a.heights, c.heights)
+
+
+def test_the_preview_ends_at_the_scanner_reach_and_holds_the_last_height_flat():
+    """With ``preview_reach`` R the NMPC's preview equals the unlimited one at the points within R of the wheel,
+    and beyond R holds the height at R with slope 0; ``scanner_reach`` is the range less speed x latency."""
+    import casadi as ca
+
+    from segway_ocp.nmpc import NMPCOptions, build_nmpc
+    from segway_ocp.nmpc.controller import _preview
+    from segway_ocp.sensors import scanner_reach
+
+    p = load_problem("transporter")
+    s = load_sensing("default")
+    R = scanner_reach(s, V)
+    assert R == pytest.approx(s.scanner.range - V * s.scanner.latency, abs=1e-12)
+    tab = road_table([Road.iso8608("F", 200.0, seed=2)])
+    opts = NMPCOptions.from_problem(p, jit=False)
+    full = build_nmpc(p, V, options=opts)
+    cut = build_nmpc(p, V, options=opts.replace(preview_reach=R))
+    th = np.array([V, 0.0, 1.0, 0.0, 1.0, 0.0])
+    args = (12.0, th, tab.table[:, 0], tab.grid)
+    a = np.array(_preview(full, tab.capacity)(*args))
+    b = np.array(_preview(cut, tab.capacity)(*args))
+    ahead = V * np.asarray(full.preview_times())
+    inside = ahead <= R
+    assert inside.any() and (~inside).any()
+    np.testing.assert_allclose(b[:, inside], a[:, inside], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(b[0, ~inside], float(tab.roads[0].height(12.0 + R)), rtol=0, atol=1e-12)
+    assert np.all(b[1, ~inside] == 0.0)

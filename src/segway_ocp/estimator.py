@@ -26,9 +26,12 @@ the true plant (``measure_plant``: the IMU from the run's own vehicle and the in
 the noise of the run's seed added, each channel clipped at its range), the filter corrects its prior by them,
 the controller acts on the estimate ``[position, xi[:nx-1]]``, and the filter predicts the next prior with the
 input applied. Its R is the sensors' noise plus a model error on the specific force (``ACCEL_MODEL_ERROR``).
-The road the filter's model reads is the road table at the estimated position (the road map is
-known; the scanner's road for the NMPC's preview is issue 20's item 3). The loop carries the filter in its state
-after the controller's: ``e = [xi (n), P (n x n, column-major), position]``.
+The road the filter's model reads is the true road at the estimated position (an idealisation: the road under
+the wheel is known to the filter). The scanned road (``sensors.scanned_road``: 5 mm of height noise at 5 cm
+spacing is about 0.14 of slope noise) drove the filter's stiff tyre model off by a metre of force per millimetre:
+on class C at 15 km/h its pitch estimate's RMS error rose from 0.1 to 3.6 deg, so only the NMPC's preview reads
+the scan. The loop carries the filter in its state after the controller's: ``e = [xi (n), P (n x n,
+column-major), position]``.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ import numpy as np
 from .loop import locate, spline
 from .model import n_state
 from .problem import Problem
-from .sensors import Sensing, imu, noise_stream
+from .sensors import Sensing, imu, noise_stream, scanned_road
 from .shooting import micro_steps, stage_functions
 
 __all__ = ["EKF", "ekf", "measurement_noise", "process_noise", "LoopEstimator", "loop_estimator", "NZ",
@@ -144,8 +147,10 @@ class LoopEstimator:
     """The filter inside the closed-loop sample (``loop_estimator``; module notes).
 
     ``sense(e, x, u_last, noise, table, grid, rd, p) -> (xi, P, position, x_hat, bias, nis)``: the sensors read
-    the plant state x, the filter's prior ``e`` corrected; ``propagate(xi, P, position, u, table, grid, rd) ->
-    e_next``: the next prior; ``start(x0) -> e0``. ``noise`` is a run's (``NZ``) per sample (``noise_rows``)."""
+    the plant state x on its road (``table``, ``rd`` = [column, scale]), the filter's prior ``e`` corrected;
+    ``propagate(xi, P, position, u, table, grid, rd) -> e_next``: the next prior; ``follow``: the filter over every plant step of a sample; ``start(x0) -> e0``. ``noise``
+    is a run's (``NZ``) per sample (``noise_rows``). ``scan_column``: the run's road as its scanner reports it
+    (the NMPC's preview reads it)."""
 
     sensing: Sensing
     filter: EKF
@@ -153,6 +158,15 @@ class LoopEstimator:
     sense: object
     propagate: object
     start: object
+    follow: object
+
+    def scan_column(self, tab, run) -> np.ndarray:
+        """The road table column (``tab.capacity`` rows) of ``run``'s road as the scanner reports it
+        (``sensors.scanned_road``: its scale applied, its noise from ``run.seed``)."""
+        col = np.zeros(tab.capacity)
+        coef = scanned_road(tab.roads[run.road], run.scale, run.seed, self.sensing).coefficients.ravel()
+        col[:coef.size] = coef
+        return col
 
     def noise_rows(self, seed: int, n: int) -> np.ndarray:
         """(n, NZ) the sensors' noise of a run's n samples from its ``seed`` (``sensors.noise_stream``)."""
@@ -222,5 +236,15 @@ def loop_estimator(problem: Problem, sensing: Sensing, dt: float, *, parametric:
         x0 = np.asarray(x0, float).ravel()
         return np.concatenate([x0[1:], [0.0], P0.ravel(order="F"), [x0[0]]])
 
+    def follow(xi, P, pos, u, x_steps, noise, T, G, R, p=None):
+        """The prior at the next sample's start: a prediction over each plant step of the sample, and a
+        correction at the state after each step but the last (``x_steps`` (nx * steps), ``noise`` (NZ each))."""
+        m = x_steps.numel() // nx
+        e = propagate(xi, P, pos, u, T, G, R)
+        for j in range(m - 1):
+            xi, P, pos = sense(e, x_steps[nx * j:nx * (j + 1)], u, noise[NZ * j:NZ * (j + 1)], T, G, R, p)[:3]
+            e = propagate(xi, P, pos, u, T, G, R)
+        return e
+
     return LoopEstimator(sensing=sensing, filter=f, ne=n + n * n + 1, sense=sense, propagate=propagate,
-                         start=start)
+                         start=start, follow=follow)

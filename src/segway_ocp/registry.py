@@ -77,7 +77,7 @@ def loop(name: str, problem: Problem, speed: float, *, capacity: int, plant_dt: 
     (each run's own plant parameters); ``sensing`` (a ``sensors.Sensing``): the controller acts on the EKF's
     estimate (``sample.build_loop``).
     """
-    ctrl = make(name, problem, speed, jit=jit, on_compile=on_compile, **settings)
+    ctrl = make(name, problem, speed, jit=jit, on_compile=on_compile, sensing=sensing, **settings)
     h = ctrl.sample_time or (plant_dt if sample_time is None else float(sample_time))
     n_steps = int(round(h / plant_dt))
     if n_steps < 1 or abs(n_steps * plant_dt - h) > 1e-9 * h:
@@ -129,6 +129,10 @@ def _nmpc(preview: bool, prediction: str = "model", name: str = "nmpc"):
 
         opts = settings.get("options") or NMPCOptions.from_problem(problem, mode="rti",
                                                                    jit=settings.get("jit", True))
+        if settings.get("sensing") is not None:  # the preview from the scanner: as far as it reaches
+            from .sensors import scanner_reach  # noqa: PLC0415
+
+            opts = opts.replace(preview_reach=scanner_reach(settings["sensing"], speed))
         nm = build_nmpc(problem, speed, options=opts.replace(prediction=prediction),
                         on_compile=settings.get("on_compile"))
         ctrl = nmpc_controller(nm, name=name)

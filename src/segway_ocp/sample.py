@@ -158,29 +158,33 @@ def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: in
     ``est``: the controller acts on the estimate of this ``estimator.LoopEstimator``."""
     nz, nc, nx = ctrl.z0.size, ctrl.c.size, n_state(problem)
     h, sb, ne = plant_dt * n_steps, s_base(nx), 0 if est is None else est.ne
-    s, k, w = ca.MX.sym("s", sb + nz + ne), ca.MX.sym("k"), ca.MX.sym("w", 3 + (0 if est is None else NZ))
+    s, k, w = ca.MX.sym("s", sb + nz + ne), ca.MX.sym("k"), ca.MX.sym("w", 3 + (0 if est is None else NZ * n_steps))
     n_th, n_p = len(THETA) + max(1, nc), len(params(problem)) if parametric else 0
-    thp, T, G = ca.MX.sym("theta", n_th + n_p), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
+    thp, Tin, G = ca.MX.sym("theta", n_th + n_p), ca.MX.sym("table", cap * (1 if est is None else 2)), ca.MX.sym(
+        "grid", 2)
+    T = Tin
     th, p = (thp[:n_th], thp[n_th:]) if parametric else (thp, None)
     x, alive, u_last, u_pend, z, e = s[:nx], s[nx], s[nx + 1:nx + 3], s[nx + 3:nx + 5], s[sb:sb + nz], s[sb + nz:]
     xref = reference(k * h, th[0], th[1], reference_radius(problem))
     R = ca.vertcat(th[3], th[2])
-    xc = x  # what the controller reads: the state, or the filter's estimate of it
-    if est is not None:
-        xi, P, pos, xc, bias, nis = est.sense(e, x, u_last, w[3:], T, G, R, p)
+    xc, Tc, thc = x, T, th  # what the controller reads: the state and the road, or the estimate and the scan
+    if est is not None:  # the table: the road's column, then the scanned road's (its scale in its numbers)
+        T, Tc, thc = T[:cap], T[cap:], ca.vertcat(th[:2], 1, 0, th[4:])
+        xi, P, pos, xc, bias, nis = est.sense(e, x, u_last, w[3:3 + NZ], T, G, R, p)
     step = ctrl.step(cap)
     nxc = step.size1_in(1)  # a controller of the rolling model (6) reads the first six: their meaning is the same
     if nxc not in (6, nx):
         raise ValueError(f"controller {ctrl.name!r} reads {nxc} states; the plant of {problem.name!r} has {nx}")
-    z1, u_raw, rec = step(z, xc[:nxc], xref[:nxc], u_last, k, k * h, w[0], th, T, G, alive)
+    z1, u_raw, rec = step(z, xc[:nxc], xref[:nxc], u_last, k, k * h, w[0], thc, Tc, G, alive)
     u, u_new, bad, sat = input_rule(problem)(u_raw, w[1:3], u_pend, th[5], x)
-    xn, rd, fc, steps = plant_block(problem, plant_dt, n_steps, contact, smoothing, record, substeps, parametric)(
-        x, u, T, G, R, p)
+    xn, rd, fc, steps = plant_block(problem, plant_dt, n_steps, contact, smoothing, record or est is not None,
+                                    substeps, parametric)(x, u, T, G, R, p)
     x_rec, alive_next, live, status = guard_rule(fall, nx)(x, xn, alive)
     s_next = ca.vertcat(x_rec, alive_next, ca.if_else(live, u, u_last), ca.if_else(live, u_new, u_pend),
                         ca.if_else(live, z1, z))
-    if est is not None:
-        s_next = ca.vertcat(s_next, ca.if_else(live, est.propagate(xi, P, pos, u, T, G, R), e))
+    if est is not None:  # the filter at every plant step: its prior at the next sample's start
+        s_next = ca.vertcat(s_next, ca.if_else(live, est.follow(xi, P, pos, u, steps[0], w[3 + NZ:], T, G, R, p),
+                                               e))
     outs = [s_next, x_rec, u, rd, fc, status, sat, ca.if_else(alive > 0.5, bad, 0)]
     outs += [rec[i] for i in range(len(ctrl.outputs))]
     names = list(COMMON_OUTPUTS) + list(ctrl.outputs)
@@ -190,7 +194,7 @@ def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: in
     if record:
         outs += list(steps)
         names += list(PLANT_OUTPUTS)
-    return ca.Function("sample", [s, k, w, thp, T, G], outs, ["s", "k", "w", "theta", "table", "grid"],
+    return ca.Function("sample", [s, k, w, thp, Tin, G], outs, ["s", "k", "w", "theta", "table", "grid"],
                        ["s_next", *names])
 
 
@@ -329,13 +333,15 @@ class Loop:
         W = np.zeros((nr, n_chunks * m, self.n_w))
         if est is not None:
             for i, r in enumerate(runs):
-                W[i, :n, 3:] = est.noise_rows(r.seed, n)
+                W[i, :n, 3:] = est.noise_rows(r.seed, n * self.n_steps).reshape(n, -1)
         if faults is not None:
             fa = np.asarray(faults, float).reshape(nr, -1)
             W[:, :min(n, fa.shape[1]), 0] = fa[:, :n]
         if u_ff is not None:
             W[:, :n, 1:] = np.asarray(u_ff, float).reshape(nr, 2, -1)[:, :, :n].transpose(0, 2, 1)
         cols = [np.ascontiguousarray(tab.table[:, r.road], dtype=float) for r in runs]
+        if est is not None:  # each run's scan of its road after its own
+            cols = [np.concatenate([c, est.scan_column(tab, r)]) for c, r in zip(cols, runs)]
         return runs, ChunkBatch(s=S, theta=TH, w=W.reshape(nr, -1), columns=cols, grid=tab.grid), n_chunks
 
     def _fills(self) -> tuple:
@@ -549,7 +555,7 @@ def build_loop(problem: Problem, controller: LoopController, *, capacity: int, p
 
     def build() -> Loop:
         t0 = time.perf_counter()
-        est = None if sensing is None else loop_estimator(problem, sensing, plant_dt * n_steps,
+        est = None if sensing is None else loop_estimator(problem, sensing, plant_dt,
                                                           parametric=plant_parameters, contact=contact)
         sample = _sample(problem, controller, plant_dt, n_steps, capacity, fall, contact, smoothing, record_steps,
                          substeps, plant_parameters, est)

@@ -33,9 +33,10 @@ import numpy as np
 
 from .model import ode
 from .problem import Problem, ProblemError, problem_dir
+from .road import Road
 
 __all__ = ["Gyro", "Accelerometer", "Encoder", "Scanner", "Sensing", "load_sensing", "available_sensing", "imu",
-           "encoder_counts", "noise_stream", "G_STANDARD"]
+           "encoder_counts", "noise_stream", "scanned_road", "scanner_reach", "G_STANDARD"]
 
 G_STANDARD = 9.80665  #: standard gravity [m/s^2], the unit "g" of accelerometer datasheets
 
@@ -207,3 +208,30 @@ def noise_stream(seed: int, n: int, dt: float, sensing: Sensing) -> dict:
     q = 2 * math.pi / sensing.encoder.counts_per_rev
     frac = rng.random(n + 1)  # drawn after the others: their streams do not depend on the encoder
     return {"gyro": bias + white, "gyro_bias": bias, "accel": accel, "encoder": q / dt * (frac[:-1] - frac[1:])}
+
+
+def scanner_reach(sensing: Sensing, speed: float) -> float:
+    """How far ahead of the wheel the scanned road reaches now [m]: the range, less the distance covered at
+    ``speed`` [m/s] during the latency (the latest scan was taken that long ago), at least 0."""
+    return max(0.0, sensing.scanner.range - abs(float(speed)) * sensing.scanner.latency)
+
+
+def scanned_road(road: Road, scale: float, seed: int, sensing: Sensing) -> Road:
+    """The road as the scanner reports it, on ``road``'s grid: ``scale`` [-] times its heights sampled every
+    ``spacing`` metres, each with the height noise (standard deviation ``noise``) and lost with the probability
+    ``dropout`` (a lost point: the line between the kept ones around it), through the points linearly; slopes by
+    ``numpy.gradient`` (so they carry the noise: about sqrt(2) noise / spacing). One scan per run, from its
+    ``seed`` (PCG64 with the CRC-32 of "scanner": its own stream)."""
+    sc = sensing.scanner
+    rng = np.random.Generator(np.random.PCG64([int(seed), zlib.crc32(b"scanner")]))
+    period = float(road.s[-1])
+    n = max(3, int(round(period / sc.spacing)))
+    pts = np.arange(n) * (period / n)
+    h = scale * np.asarray(road.height(pts), float) + sc.noise * rng.standard_normal(n)
+    keep = rng.random(n) >= sc.dropout
+    keep[0] = True
+    kp, kh = pts[keep], h[keep]
+    ext_s, ext_h = np.concatenate([kp - period, kp, kp + period]), np.concatenate([kh, kh, kh])
+    heights = np.interp(road.s, ext_s, ext_h)
+    heights[-1] = heights[0]
+    return Road.from_samples(road.s, heights, label=f"{road.label}, scanned (seed {seed})")

@@ -63,6 +63,10 @@ def _options(args, problem) -> NMPCOptions:
                                         jit=not args.no_jit)
     except ValueError as exc:
         raise cli.UsageError(f"--problem {args.problem}: nmpc settings: {exc}") from None
+    if getattr(args, "sensors", None) is not None:  # the preview from the scanner, as far as it reaches
+        from ..sensors import scanner_reach
+
+        opts = opts.replace(preview_reach=scanner_reach(args.sensors, args.speed / 3.6))
     cli.check_run_length(args, opts.dt, int(round(opts.dt / _PLANT_DT)))
     return opts
 

@@ -25,6 +25,7 @@ from ..problem import Problem
 from ..results import SimResult
 from ..road import Road
 from ..sample import assemble, build_loop, reference, reference_radius
+from ..sensors import scanner_reach
 from .build import NMPC, build_nmpc
 from .controller import nmpc_controller
 from .ocp import stage_cost
@@ -82,7 +83,7 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
     compute_delay : {0, 1}
         Samples between the state an input is computed from and the sample it is applied in.
     sensing : sensors.Sensing, optional
-        The NMPC acts on an EKF's estimate from these sensors, noise drawn from ``seed``; None: the exact state.
+        The NMPC acts on an EKF's estimate, noise from ``seed``, its preview the scan; None: the exact state.
 
     Returns
     -------
@@ -98,20 +99,18 @@ def run_nmpc(problem: Problem, road: Road, *, duration: float, speed: float = 0.
         ``real_time_factor``.
     """
     t0 = time.perf_counter()
-    if nmpc is None:
-        nmpc = build_nmpc(problem, speed, mode=mode, **({} if jit is None else {"jit": jit}), **build_options)
-    nm = nmpc
-    if jit is not None and jit != nm.options.jit:
-        nm = build_nmpc(problem, nm.design_speed, options=nm.options.replace(jit=jit))
+    nm = nmpc or build_nmpc(problem, speed, mode=mode, **({} if jit is None else {"jit": jit}), **build_options)
+    reach = math.inf if sensing is None else scanner_reach(sensing, speed)  # the preview: as far as the scanner
+    if (jit is not None and jit != nm.options.jit) or reach != nm.options.preview_reach:
+        nm = build_nmpc(problem, nm.design_speed, options=nm.options.replace(
+            jit=nm.options.jit if jit is None else jit, preview_reach=reach))
     tab = road_table([road])
     loop = nmpc_loop(nm, tab.capacity, plant_dt, sensing=sensing)
     setup_s = time.perf_counter() - t0  # this call's builds (compile, or load of the cached libraries)
     v = float(speed)
     n = int(round(duration / nm.dt)) if isinstance(duration, (int, float)) and math.isfinite(duration) else 0
     fa = np.zeros((1, max(1, n)))
-    for k in faults:
-        if 0 <= int(k) < fa.shape[1]:
-            fa[0, int(k)] = 1.0
+    fa[0, [int(k) for k in faults if 0 <= int(k) < fa.shape[1]]] = 1.0
     cb = loop.controller.keep
     if cb is not None:
         cb.solve_ms.clear()

@@ -16,6 +16,7 @@ function of its inputs alone (``Loop.run_each`` measures each sample's time and 
 
 from __future__ import annotations
 
+import math
 import time
 
 import casadi as ca
@@ -35,18 +36,24 @@ NMPC_RECORDS = ("solve_status", "fallback", "objective", "kkt", "sqp_iterations"
 
 
 def _preview(nm: NMPC, cap: int) -> ca.Function:
-    """``preview(x_pos, theta, table, grid) -> (2, n_preview)`` heights and slopes along s = x_pos + v t."""
+    """``preview(x_pos, theta, table, grid) -> (2, n_preview)`` heights and slopes along s = x_pos + v t; beyond
+    ``options.preview_reach`` ahead of x_pos the height there, held flat (slope 0)."""
     xp, th, grid = ca.SX.sym("x_pos"), ca.SX.sym("theta", len(THETA)), ca.SX.sym("grid", 2)
     s = xp + th[0] * ca.DM(nm.preview_times()).T
-    idx, t = locate(s, grid, th[3])
-    loc = ca.Function("preview_locate", [xp, th, grid], [idx, t])
-    c, tt = ca.SX.sym("c", 4, nm.n_preview), ca.SX.sym("t", 1, nm.n_preview)
+    reach, n = nm.options.preview_reach, nm.n_preview
+    limited = math.isfinite(reach)  # an unlimited preview keeps its graph: no operation added
+    beyond = s > xp + reach if limited else ca.SX.zeros(1, n)
+    idx, t = locate(ca.fmin(s, xp + reach) if limited else s, grid, th[3])
+    loc = ca.Function("preview_locate", [xp, th, grid], [idx, t, beyond])
+    c, tt, bs = ca.SX.sym("c", 4, n), ca.SX.sym("t", 1, n), ca.SX.sym("beyond", 1, n)
     full = spline(c, tt, grid[1], th[2])
-    flat = ca.vertcat(ca.repmat(full[0, 0], 1, nm.n_preview), ca.SX.zeros(1, nm.n_preview))
-    spl = ca.Function("preview_spline", [c, tt, th, grid], [ca.if_else(th[4] > 0.5, full, flat)])
+    if limited:
+        full = ca.vertcat(full[0, :], ca.if_else(bs, 0, full[1, :]))
+    flat = ca.vertcat(ca.repmat(full[0, 0], 1, n), ca.SX.zeros(1, n))
+    spl = ca.Function("preview_spline", [c, tt, bs, th, grid], [ca.if_else(th[4] > 0.5, full, flat)])
     Xp, Th, T, G = ca.MX.sym("x_pos"), ca.MX.sym("theta", len(THETA)), ca.MX.sym("table", cap), ca.MX.sym("grid", 2)
-    idx, t = loc(Xp, Th, G)
-    return ca.Function("preview", [Xp, Th, T, G], [spl(ca.reshape(T[idx], 4, nm.n_preview), t, Th, G)])
+    idx, t, b = loc(Xp, Th, G)
+    return ca.Function("preview", [Xp, Th, T, G], [spl(ca.reshape(T[idx], 4, n), t, b, Th, G)])
 
 
 class _IpoptCallback(ca.Callback):
@@ -162,6 +169,8 @@ def nmpc_controller(nm: NMPC, *, name: str = "nmpc") -> LoopController:
     meta = {"horizon": nm.horizon, "mode": nm.mode, "nmpc_dt_s": nm.dt, "n_sub": nm.n_sub,
             "prediction_contact": "smooth", "design_speed": nm.design_speed, "preview": True,
             "prediction_traction": "slip" if nm.nx > 6 else "rolling", "prediction_micro_steps": nm.n_micro}
+    if math.isfinite(nm.options.preview_reach):  # the scanner's: said in every record it enters
+        meta["preview_reach_m"] = nm.options.preview_reach
     return LoopController(name=name, make_step=lambda cap: _step(nm, cap, solve, first),
                           z0=np.zeros(nm.n_plan + 2), c=np.zeros(1), key=digest("nmpc", nm.graph_key, nm.mode, None if keep is None else id(keep)),
                           outputs=NMPC_RECORDS, sample_time=nm.dt, meta=meta, counts=solve_counts,

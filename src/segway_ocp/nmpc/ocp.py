@@ -89,6 +89,10 @@ class NMPCOptions:
     prediction : {"model", "rolling"}
         The model the OCP predicts with: the problem's own (its traction) or, on a slip problem, the same
         vehicle with a rolling wheel (6 states, ``build.prediction_problem``; a stated model mismatch).
+    preview_reach : float
+        How far ahead of the wheel the preview reads the road [m] (a scanner's range less what the vehicle
+        covered during its latency, ``sensors.scanner_reach``); beyond it the last height held flat. inf: the
+        whole horizon.
     """
 
     horizon: int = 40
@@ -105,6 +109,7 @@ class NMPCOptions:
     replay_samples: int = 5
     replay_tol: tuple = (math.inf, 0.05, math.radians(2.0), 0.5, 0.5, math.radians(20.0))
     prediction: str = "model"
+    preview_reach: float = math.inf
 
     def __post_init__(self):
         checks = [("mode", self.mode in MODES, f"one of {', '.join(MODES)}"),
@@ -119,7 +124,9 @@ class NMPCOptions:
                   ("tol", self.tol > 0, "a number > 0"), ("qp_tol", self.qp_tol > 0, "a number > 0"),
                   ("replay_samples", isinstance(self.replay_samples, int) and self.replay_samples >= 0,
                    "an integer >= 0"),
-                  ("replay_tol", len(self.replay_tol) == NX, "6 numbers")]
+                  ("replay_tol", len(self.replay_tol) == NX, "6 numbers"),
+                  ("preview_reach", isinstance(self.preview_reach, float) and self.preview_reach >= 0,
+                   "a distance >= 0 [m] or inf")]
         for name, ok, allowed in checks:
             if not ok:
                 raise ValueError(f"{name} = {getattr(self, name)!r} is not allowed; expected {allowed}")
