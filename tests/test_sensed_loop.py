@@ -156,3 +156,26 @@ def test_the_preview_ends_at_the_scanner_reach_and_holds_the_last_height_flat():
     np.testing.assert_allclose(b[:, inside], a[:, inside], rtol=0, atol=1e-15)
     np.testing.assert_allclose(b[0, ~inside], float(tab.roads[0].height(12.0 + R)), rtol=0, atol=1e-12)
     assert np.all(b[1, ~inside] == 0.0)
+
+
+def test_a_map_with_two_sensor_sets_stacks_them_along_sensing(tmp_path, capsys):
+    """``stability --sensing ideal,default``: one NetCDF with a ``sensing`` dimension whose ideal map equals the
+    map run alone with ``--sensing ideal`` (every run variable, bit for bit), and whose sensed map differs."""
+    import glob
+
+    import xarray as xr
+
+    from segway_ocp.cli import stability as cli_stability
+
+    common = ["--problem", "transporter", "--controller", "lqr", "--classes", "F", "--speeds", "15", "--seeds", "2",
+              "--duration", "2", "--settle", "0.5", "--json"]
+    assert cli_stability.main([*common, "--sensing", "ideal,default", "--out", str(tmp_path / "both")]) == 0
+    assert cli_stability.main([*common, "--out", str(tmp_path / "one")]) == 0
+    capsys.readouterr()
+    both = xr.open_dataset(glob.glob(str(tmp_path / "both" / "*.nc"))[0])
+    one = xr.open_dataset(glob.glob(str(tmp_path / "one" / "*.nc"))[0])
+    assert list(both["sensing"].values) == ["ideal", "default"]
+    for v in [v for v in one.data_vars if "seed" in one[v].dims]:
+        np.testing.assert_array_equal(both[v].sel(sensing="ideal").values, one[v].values)
+    assert not np.array_equal(both["max_abs_theta_deg"].sel(sensing="default").values,
+                              one["max_abs_theta_deg"].values)

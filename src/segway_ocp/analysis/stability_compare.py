@@ -149,7 +149,8 @@ class VaryResult:
 
 
 def run_varied(spec, controllers, name: str, values, **sweep_options) -> VaryResult:
-    """The map of ``spec`` for ``controllers`` at each value of the parameter ``name`` (dotted), one after another.
+    """The map of ``spec`` for ``controllers`` at each value of the parameter ``name`` (dotted), one after another;
+    ``name`` "sensing": at each sensor set (``SweepSpec.sensing``, the values its names).
 
     Each value is a problem of its own (``problem.with_parameter``): its roads, its controllers' designs and its
     checkpoints (the sweep key covers the problem). ``sweep_options`` go to ``run_sweep`` / ``run_maps``;
@@ -162,8 +163,10 @@ def run_varied(spec, controllers, name: str, values, **sweep_options) -> VaryRes
     progress, on_cell = sweep_options.pop("progress", None), sweep_options.pop("on_cell", None)
     on_plan = sweep_options.pop("on_plan", None)
     results, specs, sets, done = [], [], [], 0.0
+    sensing = name == "sensing"  # what the controllers read: one map per sensor set
     for v in values:
-        sp = replace(spec, problem=variation.with_parameter(spec.problem, name, v, "--vary"))
+        sp = replace(spec, sensing=v) if sensing else replace(
+            spec, problem=variation.with_parameter(spec.problem, name, v, "--vary"))
         prog = None if progress is None else (lambda t, b=done: progress(b + t))
         cell = None if on_cell is None else (lambda *c, val=v: on_cell(val, *c))
         plan = None if on_plan is None else (lambda *n, val=v: on_plan(val, *n))
@@ -176,9 +179,11 @@ def run_varied(spec, controllers, name: str, values, **sweep_options) -> VaryRes
         results.append(res)
         specs.append(sp)
         ds = res.dataset
-        sets.append(ds.expand_dims({name: [float(v)]}))
+        sets.append(ds.expand_dims({name: [str(v) if sensing else float(v)]}))
     ds = xr.concat(sets, dim=name, combine_attrs="drop_conflicts")
-    ds[name].attrs.update({"long_name": f"problem parameter {name}, one map per value (--vary)"})
+    ds[name].attrs.update({"long_name": "what the controllers read: ideal (the exact state) or a sensor set, one "
+                                        "map each (--sensing)" if sensing else
+                           f"problem parameter {name}, one map per value (--vary)"})
     ds.attrs.update({"vary": name, "specs": json.dumps([s.describe() for s in specs])})
     ds.attrs.pop("spec", None)
     return VaryResult(dataset=ds, results=tuple(results), specs=tuple(specs), wall_s=time.perf_counter() - t0)

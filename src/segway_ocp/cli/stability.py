@@ -150,6 +150,28 @@ _SPEC_FLAGS = {"duration": "--duration", "dt": "--dt", "theta0_deg": "--theta0",
                "threshold": "--threshold", "redesign": "--redesign", "sensing": "--sensing"}
 
 
+def _sensing_values(args) -> tuple:
+    """``--sensing A[,B,...]``: one sensor set, or several as a map axis (``args.vary_values`` = ("sensing",
+    names)); each checked in one line before any work."""
+    items = tuple(x.strip() for x in (args.sensing or "ideal").split(","))
+    if not all(items) or len(set(items)) != len(items):
+        raise cli.UsageError(f"--sensing {args.sensing!r} is not allowed; expected distinct sensor sets (ideal, a "
+                             "bundled name or a .toml file), comma-separated, none empty")
+    if len(items) > 1 and args.vary_values is not None:
+        raise cli.UsageError(f"--sensing {args.sensing} is not allowed with --vary: one map axis; expected one "
+                             "sensor set")
+    from ..sensors import load_sensing  # noqa: PLC0415
+
+    for x in items:
+        try:
+            load_sensing(x)
+        except ProblemError as exc:
+            raise cli.UsageError(f"--sensing: {exc}") from None
+    if len(items) > 1:
+        args.vary_values = ("sensing", items)
+    return items
+
+
 def _check_counts(args) -> None:
     # a cell is one batch holding every seed's road and trajectory in memory: bound it (about 0.5 GB)
     if not 1 <= args.seeds <= MAX_SEEDS:
@@ -179,13 +201,14 @@ def _spec_from_args(args):
     speeds = parse_speeds("5:40:5" if args.speeds is None else args.speeds)
     _check_counts(args)
     perturb, args.vary_values = variation_args(args, problem)
+    sensing = _sensing_values(args)
     try:
         spec = SweepSpec(problem=problem, controller=args.controllers[0], classes=classes, speeds_kmh=speeds,
                          seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
                          duration=args.duration, dt=args.dt, theta0_deg=5.0 if args.theta0 is None else args.theta0,
                          settle_s=min(3.0, args.duration - 1.0) if args.settle is None else args.settle,
                          threshold=args.threshold, perturb=perturb, redesign=args.redesign,
-                         sensing=args.sensing or "ideal")
+                         sensing=sensing[0])
         compare_specs(spec, args.controllers)  # every controller's spec is valid before any work
     except ValueError as exc:
         msg = str(exc)
@@ -423,7 +446,7 @@ def _vary_main(spec, args, out, cells: list) -> int:
     rows, crit = [], {}
     for v in values:
         for c in args.controllers:
-            d = ds.sel({name: float(v)})
+            d = ds.sel({name: v if isinstance(v, str) else float(v)})
             d = d.sel(controller=c) if n > 1 else d
             lines = summary_csv(d).splitlines()
             rows += ([f"{name},controller," + lines[0]] if not rows else []) + [

@@ -14,9 +14,11 @@ PROG = "python -m segway_ocp.stability"
 
 
 def exact_number(x) -> str:
-    """``analysis.stability_stats.exact_number`` (imported on first use)."""
+    """``analysis.stability_stats.exact_number`` (imported on first use); a name (a sensor set) as it is."""
     from ..analysis.stability_stats import exact_number as exact
 
+    if isinstance(x, str):
+        return x
     return exact(x)
 
 
