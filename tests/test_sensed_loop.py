@@ -92,7 +92,7 @@ def test_the_sensors_read_the_imu_plus_the_noise_clipped_at_their_ranges(setup):
 
 
 @pytest.mark.parametrize("job, argv, words", [
-    ("lqr", ["--sensing", "nope"], ["--sensing", "'nope'", "ideal, default"]),
+    ("lqr", ["--sensing", "nope"], ["--sensing", "'nope'", "ideal, ", "default"]),
     ("simulate", ["--sensing", "default", "--integrator", "cvodes"], ["--sensing default", "--integrator rk4"]),
     ("nmpc", ["--sensing", "default", "--export-c", "x"], ["--export-c", "--sensing ideal"]),
     ("stability", ["--sensing", "missing.toml"], ["--sensing", "no such file"]),
@@ -179,3 +179,62 @@ def test_a_map_with_two_sensor_sets_stacks_them_along_sensing(tmp_path, capsys):
         np.testing.assert_array_equal(both[v].sel(sensing="ideal").values, one[v].values)
     assert not np.array_equal(both["max_abs_theta_deg"].sel(sensing="default").values,
                               one["max_abs_theta_deg"].values)
+
+
+def test_a_map_with_one_sample_of_delay_is_the_loop_run_with_that_delay(tmp_path, capsys):
+    """``stability --compute-delay 1``: each run equals the closed loop run directly with ``delay=1`` (the same
+    rule in every driver: max |theta| of every seed to 1e-12), differs from the map without delay, and is named
+    apart; ``--compute-delay 2`` is refused in one line."""
+    import glob
+
+    import xarray as xr
+
+    from segway_ocp.analysis.stability import SweepSpec, sweep_table
+    from segway_ocp.analysis.stability_loop import loop_for
+    from segway_ocp.cli import stability as cli_stability
+
+    common = ["--problem", "transporter", "--controller", "lqr", "--classes", "F", "--speeds", "20", "--seeds", "3",
+              "--duration", "3", "--settle", "0.5", "--json"]
+    for d in ("0", "1"):
+        assert cli_stability.main([*common, "--compute-delay", d, "--out", str(tmp_path / d)]) == 0
+    assert cli_stability.main([*common, "--compute-delay", "2", "--out", str(tmp_path / "2")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--compute-delay" in err[0]
+    files = [glob.glob(str(tmp_path / d / "*.nc"))[0] for d in ("0", "1")]
+    assert "delay-1" in files[1] and "delay" not in files[0]
+    m0, m1 = (xr.open_dataset(f)["max_abs_theta_deg"].values.ravel() for f in files)
+    assert np.max(np.abs(m1 - m0)) > 1e-6
+    p = load_problem("transporter")
+    spec = SweepSpec(problem=p, controller="lqr", classes=("F",), speeds_kmh=(20.0,), seeds=(0, 1, 2),
+                     duration=3.0, settle_s=0.5, compute_delay=1)
+    tab, where = sweep_table(spec, ["F"])
+    loop = loop_for(spec, tab.capacity, 20 / 3.6)
+    runs = [Run(speed=20 / 3.6, theta0=math.radians(5.0), road=where[("F", s)][0], scale=where[("F", s)][1], seed=s)
+            for s in range(3)]
+    b = loop.run(tab, runs, duration=3.0, delay=1)
+    direct = [math.degrees(np.max(np.abs(b.x[i, 2, :int(b.samples[i]) + 1]))) for i in range(3)]
+    np.testing.assert_allclose(m1, direct, rtol=0, atol=1e-12)
+
+
+def test_the_ride_height_makes_the_wheel_height_observable_in_flight():
+    """On class F at 20 km/h the wheel is in the air most of the time, where an IMU cannot see its height: with
+    the default sensors the filter's height error grows to centimetres; with the scanner's ride height at 50 Hz
+    (``ride_height.toml``) its RMS stays under 5 mm on every one of four seeds (1.5-3.9 mm measured) and its NIS
+    mean in [1.5, 6] (2.2-4.1: at or under the 4 measurements' chi-square mean, the accelerometer's model-error
+    term making it conservative), while without it the height error is over twice as large (6-24 mm) and the
+    NIS mean exceeds 8 on some seed (7.5-34: the filter lost the vertical state in flight)."""
+    p = load_problem("transporter")
+    tab = road_table([Road.iso8608("F", 200.0, seed=k, problem=p) for k in range(4)])
+    v = 20 / 3.6
+    ctrl = registry.make("lqr", p, v)
+    out = {}
+    for name in ("default", "ride_height"):
+        loop = build_loop(p, ctrl, capacity=tab.capacity, sensing=load_sensing(name), fall=math.inf)
+        b = loop.run(tab, [Run(speed=v, theta0=0.05, road=k, seed=k) for k in range(4)], duration=10.0)
+        err = [np.sqrt(np.mean((b.outputs["x_hat"][k][1] - b.x[k, 1, :-1]) ** 2)) for k in range(4)]
+        nis = [float(np.mean(b.outputs["nis"][k][0])) for k in range(4)]
+        out[name] = (np.array(err), np.array(nis), loop.estimator.nz)
+    err, nis, nz = out["ride_height"]
+    assert nz == 5 and np.all(err < 5e-3) and np.all((nis > 1.5) & (nis < 6)), (err, nis)
+    err0, nis0, nz0 = out["default"]
+    assert nz0 == 4 and np.max(err0) > 2 * np.max(err) and np.max(nis0) > 8, (err0, nis0)

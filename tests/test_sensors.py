@@ -131,7 +131,8 @@ def test_a_bad_sensor_file_gets_a_one_line_error(tmp_path, edit, message):
 
 
 def test_an_unknown_sensor_name_lists_what_is_allowed(tmp_path):
-    with pytest.raises(ProblemError, match="sensing = 'bogus' is not allowed; expected ideal, default or the path"):
+    with pytest.raises(ProblemError, match="sensing = 'bogus' is not allowed; expected ideal, clean_scanner, default, "
+                                           "ideal_scanner, ride_height or the path"):
         load_sensing("bogus")
     with pytest.raises(ProblemError, match="nosuch.toml': no such file"):
         load_sensing(tmp_path / "nosuch.toml")

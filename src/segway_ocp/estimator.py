@@ -94,8 +94,9 @@ def _plant(xi, nx: int):
     return ca.vertcat(0, xi[:nx - 1])
 
 
-def ekf(problem: Problem, sensing: Sensing, dt: float, *, n_sub: int = 4) -> EKF:
-    """The EKF of ``problem`` with ``sensing``'s IMU height, sampled every ``dt`` [s] (module notes)."""
+def ekf(problem: Problem, sensing: Sensing, dt: float, *, n_sub: int = 4, ride_height: bool = False) -> EKF:
+    """The EKF of ``problem`` with ``sensing``'s IMU height, sampled every ``dt`` [s] (module notes);
+    ``ride_height``: a fifth measurement, the wheel's height above the road under it, y - yr (the scanner's)."""
     nx = n_state(problem)
     n = nx  # nx - 1 plant entries + the bias
     F, Fj = stage_functions(problem, dt, n_sub, n_micro=micro_steps(problem, dt, n_sub))  # the NMPC's map
@@ -111,9 +112,10 @@ def ekf(problem: Problem, sensing: Sensing, dt: float, *, n_sub: int = 4) -> EKF
     r1 = ca.SX.sym("road", 2)
     gyro, spec = imu(problem, sensing.accelerometer.height, "smooth")(_plant(xi, nx), u, r1)
     rel = (xi[nx - 2] if nx == 7 else xi[2] / problem.vehicle.r) - xi[4]
-    zhat = ca.vertcat(gyro + xi[n - 1], spec, rel)
+    zhat = ca.vertcat(gyro + xi[n - 1], spec, rel, *([xi[0] - r1[0]] if ride_height else []))
     measure = ca.Function("ekf_measure", [xi, u, r1], [zhat], ["xi", "u", "road"], ["z"])
-    z, R = ca.SX.sym("z", NZ), ca.SX.sym("R", NZ, NZ)
+    m = NZ + int(ride_height)
+    z, R = ca.SX.sym("z", m), ca.SX.sym("R", m, m)
     H = ca.jacobian(zhat, xi)
     S = H @ P @ H.T + R
     K = ca.solve(S, H @ P).T  # P H' S^-1 (S and P symmetric)
@@ -159,6 +161,7 @@ class LoopEstimator:
     propagate: object
     start: object
     follow: object
+    nz: int = NZ  #: measurements per plant step (NZ, plus the ride height with the scanner's ride_height_rate)
 
     def scan_column(self, tab, run) -> np.ndarray:
         """The road table column (``tab.capacity`` rows) of ``run``'s road as the scanner reports it
@@ -171,7 +174,8 @@ class LoopEstimator:
     def noise_rows(self, seed: int, n: int) -> np.ndarray:
         """(n, NZ) the sensors' noise of a run's n samples from its ``seed`` (``sensors.noise_stream``)."""
         d = noise_stream(seed, n, self.filter.dt, self.sensing)
-        return np.column_stack([d["gyro"], d["accel"].T, d["encoder"]])
+        cols = [d["gyro"], d["accel"].T, d["encoder"]] + ([d["ride_height"]] if self.nz > NZ else [])
+        return np.column_stack(cols)
 
 
 def _road_reader():
@@ -193,17 +197,20 @@ def _road_reader():
 
 def measure_plant(problem: Problem, sensing: Sensing, *, parametric: bool = False, contact: str = "switching"):
     """``z(x, u, road, noise[, p])``: what the sensors read on the plant (x its state, u the input held, road
-    [yr, yr'] under the wheel): the exact readings plus ``noise``, each clipped at its range (module notes)."""
-    nx = n_state(problem)
+    [yr, yr'] under the wheel): the exact readings plus ``noise``, each clipped at its range (module notes);
+    with the scanner's ``ride_height_rate`` the wheel's height above the road, y - yr, last."""
+    nx, ride = n_state(problem), sensing.scanner.ride_height_rate > 0
     f = imu(problem, sensing.accelerometer.height, contact, parametric=parametric)
-    x, u, rd, nz = ca.SX.sym("x", nx), ca.SX.sym("u", 2), ca.SX.sym("road", 2), ca.SX.sym("noise", NZ)
+    x, u, rd, nz = ca.SX.sym("x", nx), ca.SX.sym("u", 2), ca.SX.sym("road", 2), ca.SX.sym("noise", NZ + ride)
     p = [ca.SX.sym("p", f.size1_in(3))] if parametric else []
     gyro, spec = f(x, u, rd, *p)
     r = p[0][3] if parametric else problem.vehicle.r
     rel = (x[6] if nx == 7 else x[3] / r) - x[5]
     gr, ar = sensing.gyro.range, sensing.accelerometer.range
-    z = ca.vertcat(gyro, spec, rel) + nz
+    z = ca.vertcat(gyro, spec, rel) + nz[:NZ]
     z = ca.vertcat(ca.fmin(ca.fmax(z[0], -gr), gr), ca.fmin(ca.fmax(z[1:3], -ar), ar), z[3])
+    if ride:
+        z = ca.vertcat(z, x[1] - rd[0] + nz[NZ])
     return ca.Function("measure_plant", [x, u, rd, nz, *p], [z])
 
 
@@ -212,17 +219,27 @@ def loop_estimator(problem: Problem, sensing: Sensing, dt: float, *, parametric:
     """The EKF of ``problem`` in a closed loop sampled every ``dt`` [s] (module notes): its model steps at most
     ``EKF_STEP``; ``parametric``: the sensors read a run's own vehicle (p, ``model.params``)."""
     n_sub = max(1, math.ceil(dt / EKF_STEP - 1e-9))
-    f = ekf(problem, sensing, dt, n_sub=n_sub)
-    n, nx = f.n, n_state(problem)
+    sc = sensing.scanner
+    ride = sc.ride_height_rate > 0
+    f = ekf(problem, sensing, dt, n_sub=n_sub, ride_height=ride)
+    n, nx, nz = f.n, n_state(problem), NZ + ride
     Q = ca.DM(process_noise(problem, sensing, dt))
-    Rm = ca.DM(measurement_noise(sensing, dt) + np.diag([0.0, ACCEL_MODEL_ERROR**2, ACCEL_MODEL_ERROR**2, 0.0]))
+    r4 = np.diag(measurement_noise(sensing, dt)) + np.array([0.0, ACCEL_MODEL_ERROR**2, ACCEL_MODEL_ERROR**2, 0.0])
+    frame = max(1, int(round(1.0 / (sc.ride_height_rate * dt)))) if ride else 0  # plant steps per frame
+
+    def r_at(step):
+        """R at the plant step ``step``: the ride height's variance at its frames, none (1e10 m^2) between."""
+        if not ride:
+            return ca.DM(np.diag(r4))
+        on = ca.fmod(step, frame) < 0.5
+        return ca.diag(ca.vertcat(ca.DM(r4), ca.if_else(on, max(sc.noise, 1e-4) ** 2, 1e10)))
     meas, read = measure_plant(problem, sensing, parametric=parametric, contact=contact), _road_reader()
     frac = ca.DM((np.arange(n_sub) + 0.5) / n_sub).T
 
-    def sense(e, x, u_last, noise, T, G, R, p=None):
+    def sense(e, x, u_last, noise, T, G, R, p=None, step=0):
         z = meas(x, u_last, read(x[0], T, G, R), noise, *([] if p is None else [p]))
         xi, P, pos = e[:n], ca.reshape(e[n:n + n * n], n, n), e[n + n * n]
-        xi_u, P_u, nis = f.update(xi, P, u_last, read(pos, T, G, R), z, Rm)
+        xi_u, P_u, nis = f.update(xi, P, u_last, read(pos, T, G, R), z, r_at(step))
         return xi_u, P_u, pos, ca.vertcat(pos, xi_u[:nx - 1]), xi_u[n - 1], nis
 
     def propagate(xi, P, pos, u, T, G, R):
@@ -236,15 +253,17 @@ def loop_estimator(problem: Problem, sensing: Sensing, dt: float, *, parametric:
         x0 = np.asarray(x0, float).ravel()
         return np.concatenate([x0[1:], [0.0], P0.ravel(order="F"), [x0[0]]])
 
-    def follow(xi, P, pos, u, x_steps, noise, T, G, R, p=None):
+    def follow(xi, P, pos, u, x_steps, noise, T, G, R, p=None, step=0):
         """The prior at the next sample's start: a prediction over each plant step of the sample, and a
-        correction at the state after each step but the last (``x_steps`` (nx * steps), ``noise`` (NZ each))."""
+        correction at the state after each step but the last (``x_steps`` (nx * steps), ``noise`` (nz each);
+        ``step`` the plant step of the sample's start)."""
         m = x_steps.numel() // nx
         e = propagate(xi, P, pos, u, T, G, R)
         for j in range(m - 1):
-            xi, P, pos = sense(e, x_steps[nx * j:nx * (j + 1)], u, noise[NZ * j:NZ * (j + 1)], T, G, R, p)[:3]
+            xi, P, pos = sense(e, x_steps[nx * j:nx * (j + 1)], u, noise[nz * j:nz * (j + 1)], T, G, R, p,
+                               step + j + 1)[:3]
             e = propagate(xi, P, pos, u, T, G, R)
         return e
 
     return LoopEstimator(sensing=sensing, filter=f, ne=n + n * n + 1, sense=sense, propagate=propagate,
-                         start=start, follow=follow)
+                         start=start, follow=follow, nz=nz)

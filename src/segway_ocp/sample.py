@@ -52,7 +52,7 @@ from .problem import Problem
 from .results import RunStatus, SimResult
 from .assemble import assemble, run_config, scaled_road, tyre_force
 from .rules import DIVERGENCE_BOUND, guard_rule, input_rule
-from .estimator import ESTIMATOR_OUTPUTS, NZ, loop_estimator
+from .estimator import ESTIMATOR_OUTPUTS, loop_estimator
 
 __all__ = ["LoopController", "Loop", "LoopBatch", "build_loop", "reference", "THETA", "COMMON_OUTPUTS",
            "STEP_INPUTS", "STEP_OUTPUTS", "PLANT_OUTPUTS", "DIVERGENCE_BOUND", "STOPPED", "S_BASE", "NX", "NU",
@@ -158,7 +158,7 @@ def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: in
     ``est``: the controller acts on the estimate of this ``estimator.LoopEstimator``."""
     nz, nc, nx = ctrl.z0.size, ctrl.c.size, n_state(problem)
     h, sb, ne = plant_dt * n_steps, s_base(nx), 0 if est is None else est.ne
-    s, k, w = ca.MX.sym("s", sb + nz + ne), ca.MX.sym("k"), ca.MX.sym("w", 3 + (0 if est is None else NZ * n_steps))
+    s, k, w = ca.MX.sym("s", sb + nz + ne), ca.MX.sym("k"), ca.MX.sym("w", 3 + (0 if est is None else est.nz * n_steps))
     n_th, n_p = len(THETA) + max(1, nc), len(params(problem)) if parametric else 0
     thp, Tin, G = ca.MX.sym("theta", n_th + n_p), ca.MX.sym("table", cap * (1 if est is None else 2)), ca.MX.sym(
         "grid", 2)
@@ -170,7 +170,7 @@ def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: in
     xc, Tc, thc = x, T, th  # what the controller reads: the state and the road, or the estimate and the scan
     if est is not None:  # the table: the road's column, then the scanned road's (its scale in its numbers)
         T, Tc, thc = T[:cap], T[cap:], ca.vertcat(th[:2], 1, 0, th[4:])
-        xi, P, pos, xc, bias, nis = est.sense(e, x, u_last, w[3:3 + NZ], T, G, R, p)
+        xi, P, pos, xc, bias, nis = est.sense(e, x, u_last, w[3:3 + est.nz], T, G, R, p, k * n_steps)
     step = ctrl.step(cap)
     nxc = step.size1_in(1)  # a controller of the rolling model (6) reads the first six: their meaning is the same
     if nxc not in (6, nx):
@@ -183,7 +183,8 @@ def _sample(problem: Problem, ctrl: LoopController, plant_dt: float, n_steps: in
     s_next = ca.vertcat(x_rec, alive_next, ca.if_else(live, u, u_last), ca.if_else(live, u_new, u_pend),
                         ca.if_else(live, z1, z))
     if est is not None:  # the filter at every plant step: its prior at the next sample's start
-        s_next = ca.vertcat(s_next, ca.if_else(live, est.follow(xi, P, pos, u, steps[0], w[3 + NZ:], T, G, R, p),
+        s_next = ca.vertcat(s_next, ca.if_else(live, est.follow(xi, P, pos, u, steps[0], w[3 + est.nz:], T, G, R, p,
+                                                                    k * n_steps),
                                                e))
     outs = [s_next, x_rec, u, rd, fc, status, sat, ca.if_else(alive > 0.5, bad, 0)]
     outs += [rec[i] for i in range(len(ctrl.outputs))]

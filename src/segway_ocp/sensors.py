@@ -77,6 +77,7 @@ class Scanner:
     noise: float  #: height noise, standard deviation [m]
     latency: float  #: [s]
     dropout: float  #: share of points lost [-]
+    ride_height_rate: float = 0.0  #: [Hz] frames of the wheel's height above the road it measures (0: none)
 
 
 @dataclass(frozen=True)
@@ -100,8 +101,10 @@ _FIELDS = {
                       "range": (G_STANDARD, 0.0, 1e3, False), "height": (1.0, -10.0, 10.0, True)},
     "encoder": {"counts_per_rev": (1.0, 1.0, 1e9, True)},
     "scanner": {"range": (1.0, 0.0, 100.0, False), "spacing": (1.0, 0.0, 10.0, False),
-                "noise": (1.0, 0.0, 1.0, True), "latency": (1.0, 0.0, 10.0, True), "dropout": (1.0, 0.0, 1.0, True)},
+                "noise": (1.0, 0.0, 1.0, True), "latency": (1.0, 0.0, 10.0, True), "dropout": (1.0, 0.0, 1.0, True),
+                "ride_height_rate": (1.0, 0.0, 1e4, True)},
 }
+_OPTIONAL = {"ride_height_rate"}  #: keys a file may leave out (their dataclass default)
 _CLASSES = {"gyro": Gyro, "accelerometer": Accelerometer, "encoder": Encoder, "scanner": Scanner}
 
 
@@ -157,10 +160,10 @@ def load_sensing(name_or_path: str | Path) -> Sensing | None:
         extra = set(tab) - set(fields)
         if extra:
             raise ProblemError(f"{file}: {table}.{sorted(extra)[0]} is not allowed; expected {', '.join(fields)}")
-        missing = [k for k in fields if k not in tab]
+        missing = [k for k in fields if k not in tab and k not in _OPTIONAL]
         if missing:
             raise ProblemError(f"{file}: {table}.{missing[0]} is missing")
-        parts[table] = _CLASSES[table](**{k: _value(file, table, k, tab[k]) for k in fields})
+        parts[table] = _CLASSES[table](**{k: _value(file, table, k, tab[k]) for k in fields if k in tab})
     return Sensing(name=str(data.get("name", path.stem)), description=str(data.get("description", "")), **parts)
 
 
@@ -194,7 +197,8 @@ def noise_stream(seed: int, n: int, dt: float, sensing: Sensing) -> dict:
     turn-on value and random walk, [rad/s]), ``gyro_bias`` (the bias alone), ``accel`` (2 x n, white noise plus a
     constant bias per axis [m/s^2]), ``encoder`` (n: the error of the encoder's rate [rad/s], a count difference
     over a sample: q (f_k - f_(k+1)) / dt with the fractional counts f uniform on [0, 1), q = 2 pi / counts; its
-    variance q^2 / (6 dt^2), correlated -1/2 with the next sample's). A function of (seed, n, dt, sensing) only: PCG64 seeded by (seed, the CRC-32
+    variance q^2 / (6 dt^2), correlated -1/2 with the next sample's), ``ride_height`` (n: the scanner's height noise
+    [m], read by a filter only at its ride-height frames). A function of (seed, n, dt, sensing) only: PCG64 seeded by (seed, the CRC-32
     of "sensors"), so it does not share a stream with the other draws of a run."""
     if n < 0 or not dt > 0:
         raise ValueError(f"n = {n}, dt = {dt} is not allowed; expected n >= 0 and dt > 0 [s]")
@@ -207,7 +211,9 @@ def noise_stream(seed: int, n: int, dt: float, sensing: Sensing) -> dict:
              ac.noise_density / math.sqrt(dt) * rng.standard_normal((2, n)))
     q = 2 * math.pi / sensing.encoder.counts_per_rev
     frac = rng.random(n + 1)  # drawn after the others: their streams do not depend on the encoder
-    return {"gyro": bias + white, "gyro_bias": bias, "accel": accel, "encoder": q / dt * (frac[:-1] - frac[1:])}
+    ride = sensing.scanner.noise * rng.standard_normal(n)  # last: the others' streams do not depend on it
+    return {"gyro": bias + white, "gyro_bias": bias, "accel": accel, "encoder": q / dt * (frac[:-1] - frac[1:]),
+            "ride_height": ride}
 
 
 def scanner_reach(sensing: Sensing, speed: float) -> float:

@@ -152,9 +152,12 @@ class SweepSpec:
     perturb: tuple = ()
     redesign: bool = False
     sensing: str = "ideal"  #: ``sensors.load_sensing``'s name or file: what the controllers read
+    compute_delay: int = 0  #: samples between the state an input is computed from and the sample it is applied in
 
     def __post_init__(self):
         object.__setattr__(self, "sensing", str(self.sensing))
+        if self.compute_delay not in (0, 1) or isinstance(self.compute_delay, bool):
+            raise ValueError(f"compute_delay = {self.compute_delay!r} is not allowed; expected 0 or 1 samples")
         if self.sensing != "ideal":
             from ..sensors import load_sensing  # noqa: PLC0415 - refused in one line (ProblemError) before work
 
@@ -201,7 +204,8 @@ class SweepSpec:
                  self.controller, float(self.duration), float(self.dt), float(self.theta0_deg),
                  float(self.settle_s), round(self.road_length, 9), self.seeds, self.ref_class, bool(self.jit),
                  *((tuple(p.text() for p in self.perturb), bool(self.redesign)) if self.perturb else ()),
-                 *(("sensing", repr(self.sensors)) if self.sensing != "ideal" else ()))
+                 *(("sensing", repr(self.sensors)) if self.sensing != "ideal" else ()),
+                 *(("compute delay", self.compute_delay) if self.compute_delay else ()))
         return digest(*parts)[:16]
 
     @property
@@ -223,7 +227,8 @@ class SweepSpec:
                 "dt_s": self.dt, "theta0_deg": self.theta0_deg, "settle_s": self.settle_s,
                 "threshold": self.threshold, "ref_class": self.ref_class, "road_length_m": self.road_length,
                 **({"perturb": [p.text() for p in self.perturb], "redesign": self.redesign} if self.perturb else {}),
-                **({"sensing": self.sensing} if self.sensing != "ideal" else {}), "key": self.key()}
+                **({"sensing": self.sensing} if self.sensing != "ideal" else {}),
+                **({"compute_delay": self.compute_delay} if self.compute_delay else {}), "key": self.key()}
 
 
 @dataclass(frozen=True)

@@ -104,7 +104,7 @@ def batch_records(spec, loop: Loop, tab: RoadTable, runs: list, duration: float,
     A controller sampled slower than the plant gets its comfort and DLC from the plant at every step
     (``plant_tracks``) for the runs that did not fall; a law's from its own samples (one plant step each).
     """
-    b = loop.run(tab, runs, duration=duration, progress=progress)
+    b = loop.run(tab, runs, duration=duration, progress=progress, delay=getattr(spec, "compute_delay", 0))
     fell = np.array([st.stopped_early for st in b.status], bool)
     t_end = np.asarray(b.samples, int) * b.sample_time
     speed = np.array([r.speed for r in b.runs], float)

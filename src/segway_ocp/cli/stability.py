@@ -40,7 +40,7 @@ MAX_SEEDS = 200  # road seeds per cell (one batch of runs on the compiled loop, 
 MAX_RUN_SECONDS_PER_CELL = 4000.0  # seeds x duration [s]: a cell's trajectories are held in memory at once
 #: flags only the ISO map uses, and only the obstacle map (``--road``) uses (dests): the other refuses them
 ISO_ONLY = ("classes", "seeds", "first_seed", "duration", "settle", "threshold", "scheduler", "workers", "timeout",
-            "fresh", "vary", "perturb", "redesign", "sensing")
+            "fresh", "vary", "perturb", "redesign", "sensing", "compute_delay")
 OBSTACLE_ONLY = ("resolution", "h_max", "after")
 
 
@@ -72,6 +72,8 @@ def output_stem(out, spec, controller: str | None = None, vary: tuple | None = N
         extra["vary"] = vary[0] + "-" + "-".join(exact_number(v) for v in vary[1])
     if spec.sensing != "ideal":
         extra["sensing"] = Path(spec.sensing).stem
+    if spec.compute_delay:
+        extra["delay"] = spec.compute_delay
     if spec.perturb:
         extra["perturb"] = "-".join(p.name for p in spec.perturb) + ("-redesign" if spec.redesign else "")
     return cli.output_stem(out, problem=spec.problem, controller=controller or spec.controller,
@@ -137,6 +139,9 @@ def _parser():
                         help="what every controller reads: ideal (the exact state; default) or a sensor set (a "
                              "bundled name, e.g. default, or a .toml file): an EKF's estimate, the noise drawn from "
                              "each run's road seed")
+    parser.add_argument("--compute-delay", type=int, default=None, limits=cli.Limits(0, 1, unit="samples"),
+                        help="samples between the state an input is computed from and the sample it is applied in "
+                             "(0 or 1, the same in every driver; default 0)")
     parser.add_argument("--out", default=None, help="output folder (default results/stability/)")
     parser.add_argument("--fresh", action="store_true",
                         help="compute every cell anew, not reading the checkpoints of earlier runs (nothing is "
@@ -208,7 +213,7 @@ def _spec_from_args(args):
                          duration=args.duration, dt=args.dt, theta0_deg=5.0 if args.theta0 is None else args.theta0,
                          settle_s=min(3.0, args.duration - 1.0) if args.settle is None else args.settle,
                          threshold=args.threshold, perturb=perturb, redesign=args.redesign,
-                         sensing=sensing[0])
+                         sensing=sensing[0], compute_delay=args.compute_delay or 0)
         compare_specs(spec, args.controllers)  # every controller's spec is valid before any work
     except ValueError as exc:
         msg = str(exc)
