@@ -19,7 +19,7 @@ def _script(name: str, *argv: str) -> subprocess.CompletedProcess:
                           env=env, timeout=120)
 
 
-@pytest.mark.parametrize("name", ["slip_checks.py"])
+@pytest.mark.parametrize("name", ["slip_checks.py", "scanner_range.py"])
 def test_help_prints_the_usage_and_runs_nothing(name):
     """Cause: slip_checks.py read no command line: ``--help`` ran every check and exited 0."""
     r = _script(name, "--help")
@@ -27,8 +27,26 @@ def test_help_prints_the_usage_and_runs_nothing(name):
     assert "power balance" not in r.stdout and r.stderr == ""
 
 
-@pytest.mark.parametrize("name", ["slip_checks.py"])
+@pytest.mark.parametrize("name", ["slip_checks.py", "scanner_range.py"])
 def test_an_unknown_flag_is_one_line_and_exit_2(name):
     r = _script(name, "--no-such-flag")
     assert r.returncode == 2 and r.stdout == "", (r.stdout, r.stderr)
     assert r.stderr == f"{name}: error: unrecognized arguments: --no-such-flag\n"
+
+
+def test_the_range_sweep_files_differ_from_ride_height_only_in_the_range(tmp_path):
+    """benchmarks/scanner_range.py's sensor files: each reads back (``load_sensing``) as ``ride_height`` with the
+    scanner's range replaced and nothing else (the IMU's own ``range`` entries untouched)."""
+    import dataclasses
+    import importlib.util
+
+    from segway_ocp.sensors import load_sensing
+
+    spec = importlib.util.spec_from_file_location("scanner_range", ROOT / "benchmarks" / "scanner_range.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    base = load_sensing("ride_height")
+    for r, f in zip([0.5, 6.0], mod.sensor_files([0.5, 6.0], tmp_path)):
+        s = load_sensing(f)
+        assert s.scanner.range == r
+        assert dataclasses.replace(s, name=base.name, scanner=dataclasses.replace(s.scanner, range=3.0)) == base

@@ -21,17 +21,22 @@ taken here as the rate at the sample: an approximation of order dt).
 ``predict`` propagates with the map's exact Jacobian (CasADi), ``update`` is the Joseph-form correction and
 returns the normalised innovation squared.
 
-In the closed loop (``loop_estimator``, the one sample of SPEC section 9): at each sample's start the sensors read
-the true plant (``measure_plant``: the IMU from the run's own vehicle and the input held over the last sample,
-the noise of the run's seed added, each channel clipped at its range), the filter corrects its prior by them,
-the controller acts on the estimate ``[position, xi[:nx-1]]``, and the filter predicts the next prior with the
-input applied. Its R is the sensors' noise plus a model error on the specific force (``ACCEL_MODEL_ERROR``).
+In the closed loop (``loop_estimator``, the one sample of SPEC section 9) the filter runs at every plant step
+(1 ms: the IMU's rate, also under a 20 ms NMPC). At a sample's start the sensors read the true plant
+(``measure_plant``: the IMU from the run's own vehicle and the input held over the last sample, the noise of the
+run's seed added, each channel clipped at its range), the filter corrects its prior by them and the controller
+acts on the estimate ``[position, xi[:nx-1]]``; then, with the input applied, the filter predicts over each plant
+step and corrects at each step's end but the last (``follow``), its prior left for the next sample. Its R is the
+sensors' noise plus a model error on the specific force (``ACCEL_MODEL_ERROR``). With the scanner's
+``ride_height_rate`` a fifth channel, the wheel's height above the road y - yr (the scanner's range to the road,
+its height noise), is read at that frame rate (R's entry 1e10 m^2 between frames; its latency not modelled).
+
 The road the filter's model reads is the true road at the estimated position (an idealisation: the road under
 the wheel is known to the filter). The scanned road (``sensors.scanned_road``: 5 mm of height noise at 5 cm
-spacing is about 0.14 of slope noise) drove the filter's stiff tyre model off by a metre of force per millimetre:
-on class C at 15 km/h its pitch estimate's RMS error rose from 0.1 to 3.6 deg, so only the NMPC's preview reads
-the scan. The loop carries the filter in its state after the controller's: ``e = [xi (n), P (n x n,
-column-major), position]``.
+spacing is about 0.14 of slope noise; through the stiff tyre every millimetre of height error is k x 1 mm of
+force) was tried: on class C at 15 km/h the pitch estimate's RMS error rose from 0.1 to 3.6 deg, so only the
+NMPC's preview reads the scan. The loop carries the filter in its state after the controller's:
+``e = [xi (n), P (n x n, column-major), position]``.
 """
 
 from __future__ import annotations

@@ -15,7 +15,9 @@ The Function (``Loop.sample``)::
   e (``estimator.loop_estimator``: the controller then acts on the estimate, never on xp);
 - ``k`` the sample index, ``w = [fault, u_ff (2), noise (NZ, with sensing)]`` what is injected at this sample
   (a declared solver failure, an open-loop input added to the controller's [N m], the sensors' noise drawn
-  from the run's ``Run.seed``);
+  from the run's ``Run.seed``; nz per plant step, ``estimator.LoopEstimator.nz``);
+- ``table``: the run's road column (with sensing: then its scan, ``LoopEstimator.scan_column``, which the
+  controller reads in its place: its preview comes from the scanner);
 - ``theta = [v, s0, scale, road, preview, delay, c (nc)]``: the run's reference speed [m/s] and start position
   [m], its road's height factor and table column, the preview flag, the delay (0 or 1 samples), the
   controller's parameters;

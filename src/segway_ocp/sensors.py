@@ -16,8 +16,10 @@ has the standard deviation N / sqrt(dt); a rate random walk K [unit/sqrt(s)] mov
 sample. Every draw comes from ``noise_stream(seed, n, dt, spec)``: the same seed gives the same noise.
 
 ``load_sensing("default")`` reads ``problems/sensors/default.toml`` (each number with its source); ``"ideal"``
-is None: the controllers read the exact state (every result before SPEC section 8). Not yet in the closed loop:
-the estimator, the scanner's preview and ``--sensing`` on the jobs come next (issue 20).
+is None: the controllers read the exact state (every result before SPEC section 8). The scanner: ``scanned_road``
+(the road as one scan of a run reports it: the NMPC's preview reads it) and ``scanner_reach`` (how far ahead it
+reaches now); with ``ride_height_rate`` it also measures the wheel's height above the road (``estimator``).
+``sample.build_loop(..., sensing=)`` puts them and the EKF into the one closed-loop sample.
 """
 
 from __future__ import annotations

@@ -112,6 +112,10 @@ _ROWS = (("status", "status"), ("success", "success"), ("fell", "fell"), ("t_end
          ("compile or load, once [s]", "setup_s"))
 
 
+_SENSED = (("sensing", "sensing"), ("pitch estimate rms [deg]", "theta_estimate_rms_deg"),
+           ("NIS mean (4 if consistent)", "nis_mean"))  # rows of a sensed run (--sensing)
+
+
 def _fmt(v):
     if v is None:
         return "-"
@@ -120,9 +124,9 @@ def _fmt(v):
 
 def _summary(title, rec, lqr):
     print(title)
-    w = max(len(r[0]) for r in _ROWS)
+    w = max(len(r[0]) for r in _ROWS + _SENSED)
     print(f"  {'':<{w}}  {'NMPC':>12}  {'DLQR' if lqr is not None else '':>12}")
-    for name, key in _ROWS:
+    for name, key in _ROWS + (_SENSED if "nis_mean" in rec else ()):
         other = _fmt(lqr.get(key)) if lqr is not None else ""
         print(f"  {name:<{w}}  {_fmt(rec.get(key)):>12}  {other:>12}")
     print("  wall: the run alone; its one-off compile (or the load of the cached libraries) is the row below")
