@@ -12,7 +12,8 @@ switching contact. Every segway_ocp row runs the one closed-loop sample (``sampl
   4. the same loop on CasADi's VM (``jit=False``, ``Loop.run``);
   5. the bound: a bare RK4 of ``model.ode`` in one SX Function, the road at every stage from the same cubic
      spline arithmetic as the table (fixed coefficients: no table read, no law, no guards, no recording),
-     ``mapaccum`` in C, called once per 1000 steps;
+     ``mapaccum`` in C, called once per 1000 steps; and the C bound (issue 22): the same step's generated C
+     called in a plain C loop (no Python, no CasADi runtime between steps), timed inside the C program;
   6. scipy.integrate.solve_ivp (RK45, rtol 1e-8) calling the CasADi ode for its right-hand side, in
      "RK4-step equivalents" (its right-hand-side evaluations / 4);
   7. a batch of --batch runs (``Loop.run``) on all usable cores against 1 thread, with the CPU time over the
@@ -86,7 +87,62 @@ def bare_rk4(p, dt, repeat):
         for _ in range(20):
             xx = call(xx, uu)[0][:, -1]
 
-    return 20000 / best(run, repeat)[0]
+    return 20000 / best(run, repeat)[0], bare_c_loop(step, repeat)
+
+
+_C_MAIN = r"""
+#include <stdio.h>
+#include <string.h>
+#include <time.h>
+#include "bare.h"
+int main(int argc, char** argv) {
+  long n = atol(argv[1]);
+  double x0[6] = {0.0, 0.0, 0.0873, 8.0, 0.0, 0.0}, x[6], y[6], u[2] = {0.0, 0.0};
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  bare_rk4_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  static casadi_int iw[4096];
+  static double w[65536];
+  const double* arg[2] = {x, u};
+  double* res[1] = {y};
+  double sink = 0.0;
+  struct timespec a, b;
+  memcpy(x, x0, sizeof x);
+  clock_gettime(CLOCK_MONOTONIC, &a);
+  for (long i = 0; i < n; ++i) {
+    bare_rk4(arg, res, iw, w, 0);
+    if ((i + 1) % 1000 == 0) { sink += y[2]; memcpy(x, x0, sizeof x); } else memcpy(x, y, sizeof x);
+  }
+  clock_gettime(CLOCK_MONOTONIC, &b);
+  double s = (b.tv_sec - a.tv_sec) + 1e-9 * (b.tv_nsec - a.tv_nsec);
+  printf("%.9e %.17g\n", n / s, sink);
+  return 0;
+}
+"""
+
+
+def bare_c_loop(step: ca.Function, repeat: int, n: int = 2_000_000) -> float | None:
+    """RK4 steps/s of CasADi's generated C of ``step`` (x[6], u[2]) -> x_next in a plain C loop (gcc with the
+    loops' flags; 1000 steps from the start state, then again: the state stays in the run's range), the best
+    of ``repeat``; None without gcc."""
+    import shutil
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    if shutil.which("gcc") is None:
+        return None
+    with tempfile.TemporaryDirectory(prefix="bench_c_") as tmp:
+        gen = ca.CodeGenerator("bare.c", {"with_header": True})
+        gen.add(step)
+        gen.generate(tmp + "/")
+        (Path(tmp) / "main.c").write_text(_C_MAIN)
+        flags = [f for f in LOOP_CFLAGS if f not in ("-shared", "-fPIC")]
+        exe = str(Path(tmp) / "bare")
+        subprocess.run(["gcc", *flags, "-o", exe, "bare.c", "main.c", "-lm"], cwd=tmp, check=True,
+                       capture_output=True)
+        rates = [float(subprocess.run([exe, str(n)], capture_output=True, text=True, check=True).stdout.split()[0])
+                 for _ in range(repeat)]
+    return max(rates)
 
 
 def single_rows(args, p, road, v, x0, ctrl, T, dt):
@@ -197,16 +253,23 @@ def main(argv=None) -> int:
     print(f"scenario: paper problem, class H, 30 km/h, {T:g} s, dt = {dt:g} s, JIT "
           f"{'on (gcc)' if jit_options() else 'unavailable'}; {usable_cores()} cores, shared (numbers under load)")
     rows, res, info = single_rows(args, p, road, v, x0, ctrl, T, dt)
-    bound = bare_rk4(p, dt, args.repeat)
+    bound, c_loop = bare_rk4(p, dt, args.repeat)
     ivp, err_ivp = ivp_row(p, road, v, x0, ctrl, T, res)
     print(f"profile: ode {ode(p, 'switching').n_instructions()} SX instructions (4 per RK4 step); the sample "
           f"(law + RK4 step + input rule + guards) {info['instructions']} MX nodes")
     rows += [("bound: bare RK4 of model.ode, one SX Function", bound),
              ("scipy solve_ivp RK45 (RHS evals / 4)", ivp)]
+    if c_loop is not None:
+        rows.append(("C bound: the bare RK4's generated C in a plain C loop", c_loop))
+    cb = c_loop or float("nan")
     print()
-    print(f"{'method':<62} {'RK4 steps/s':>12} {'vs solve_ivp':>13} {'vs bound':>9} {'vs simulate':>12}")
+    print(f"{'method':<62} {'RK4 steps/s':>12} {'vs solve_ivp':>13} {'vs bound':>9} {'vs simulate':>12} "
+          f"{'vs C bound':>11}")
     for name, rate in rows:
-        print(f"{name:<62} {rate:>12.3e} {rate / ivp:>13.1f} {rate / bound:>9.2f} {rate / rows[0][1]:>12.2f}")
+        print(f"{name:<62} {rate:>12.3e} {rate / ivp:>13.1f} {rate / bound:>9.2f} {rate / rows[0][1]:>12.2f} "
+              f"{rate / cb:>11.2f}")
+    print(f"goal (issue 22) one trajectory >= 5e6 RK4 steps/s and >= 0.8 x the C bound -> "
+          f"{'met' if max(rows[0][1], rows[1][1]) >= max(5e6, 0.8 * cb) else 'NOT met'}")
     print(f"batch: {rows[4][1] / rows[5][1]:.2f}x on {usable_cores()} threads against 1")
     print(f"one-off builds: compiled loop {info['loop']:.2f} s (per capacity; 0 when cached), VM loop "
           f"{info['vm']:.2f} s; VM vs compiled max |dx| {info['vm_err']:.1e}; solve_ivp final pitch differs from "
