@@ -11,7 +11,9 @@ falls per range and speed with their Wilson 95 % intervals.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import glob
+import io
 import math
 import re
 import sys
@@ -64,9 +66,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     out = Path(args.out)
     files = sensor_files(args.ranges, out / "sensors")
-    code = stability.main(["--problem", "transporter", "--controller", "nmpc", "--classes", "F", "--speeds",
-                           "10,20,30,40", "--seeds", str(args.seeds), "--first-seed", str(args.first_seed),
-                           "--sensing", ",".join(str(f) for f in files), "--out", str(out), "--json"])
+    with contextlib.redirect_stdout(io.StringIO()):  # its JSON record is in the output folder
+        code = stability.main(["--problem", "transporter", "--controller", "nmpc", "--classes", "F", "--speeds",
+                               "10,20,30,40", "--seeds", str(args.seeds), "--first-seed", str(args.first_seed),
+                               "--sensing", ",".join(str(f) for f in files), "--out", str(out), "--json"])
     if code != 0:
         return code
     stem = f"seeds-{args.first_seed}-{args.first_seed + args.seeds - 1}_vary-sensing"

@@ -69,7 +69,8 @@ def output_stem(out, spec, controller: str | None = None, vary: tuple | None = N
     extra = {}
     if vary is not None:
         what["vary"] = [vary[0], list(vary[1])]
-        extra["vary"] = vary[0] + "-" + "-".join(exact_number(v) for v in vary[1])
+        extra["vary"] = vary[0] + "-" + "-".join(Path(v).stem if isinstance(v, str) else exact_number(v)
+                                                 for v in vary[1])  # a sensor file by its name, not its path
     if spec.sensing != "ideal":
         extra["sensing"] = Path(spec.sensing).stem
     if spec.compute_delay:
