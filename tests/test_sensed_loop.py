@@ -238,3 +238,23 @@ def test_the_ride_height_makes_the_wheel_height_observable_in_flight():
     assert nz == 5 and np.all(err < 5e-3) and np.all((nis > 1.5) & (nis < 6)), (err, nis)
     err0, nis0, nz0 = out["default"]
     assert nz0 == 4 and np.max(err0) > 2 * np.max(err) and np.max(nis0) > 8, (err0, nis0)
+
+
+def test_the_obstacle_search_runs_the_sensed_loop_and_refuses_a_bad_set():
+    """``stability --road curb --sensing S``: the obstacle spec's loop carries the filter (its controller acts
+    on the estimate), its runs differ from the ideal search's over the same curb, and an unknown set is refused
+    with the spec's one-line error."""
+    from segway_ocp.analysis.obstacles import ObstacleSpec, obstacle_run
+    from segway_ocp.analysis.stability_loop import loop_for
+    from segway_ocp.problem import ProblemError
+
+    p = load_problem("transporter")
+    sensed = ObstacleSpec(problem=p, controller="lqr", speeds_kmh=(10.0,), after_s=2.0, sensing="default")
+    ideal = ObstacleSpec(problem=p, controller="lqr", speeds_kmh=(10.0,), after_s=2.0)
+    tab = road_table([Road.obstacle("curb:0.05", problem=p, length=60.0)])
+    assert loop_for(sensed, tab.capacity, V).estimator is not None
+    assert loop_for(ideal, tab.capacity, V).estimator is None
+    a, b = obstacle_run(sensed, 0.05, 10.0), obstacle_run(ideal, 0.05, 10.0)
+    assert np.max(np.abs(a.result.u - b.result.u)) > 1e-3
+    with pytest.raises(ProblemError, match="sensing = 'nope' is not allowed"):
+        ObstacleSpec(problem=p, controller="lqr", sensing="nope")

@@ -209,8 +209,17 @@ class ObstacleSpec:
     resolution: float = 0.005
     h_max: float = 0.3
     jit: bool = True
+    sensing: str = "ideal"  #: what the controller reads (``sensors.load_sensing``); the noise of seed 0
+
+    @property
+    def sensors(self):
+        """The ``sensors.Sensing`` of ``sensing`` (None: ideal)."""
+        from ..sensors import load_sensing  # noqa: PLC0415
+
+        return load_sensing(self.sensing)
 
     def __post_init__(self):
+        self.sensors  # noqa: B018 - a bad sensor set is refused here, in one line (ProblemError)
         if self.controller not in registry.CONTROLLERS:
             raise ValueError(f"controller = {self.controller!r} is not allowed; expected one of "
                              f"{', '.join(registry.names())}")
@@ -237,7 +246,8 @@ class ObstacleSpec:
         return {"problem": self.problem.name, "road_force": self.problem.contact.road_force,
                 "controller": self.controller, "kind": self.kind, "length_m": self.length,
                 "speeds_kmh": list(self.speeds_kmh), "after_s": self.after_s, "dt_s": self.dt,
-                "theta0_deg": self.theta0_deg, "resolution_m": self.resolution, "h_max_m": self.h_max}
+                "theta0_deg": self.theta0_deg, "resolution_m": self.resolution, "h_max_m": self.h_max,
+                **({"sensing": self.sensing} if self.sensing != "ideal" else {})}
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ MAX_SEEDS = 200  # road seeds per cell (one batch of runs on the compiled loop, 
 MAX_RUN_SECONDS_PER_CELL = 4000.0  # seeds x duration [s]: a cell's trajectories are held in memory at once
 #: flags only the ISO map uses, and only the obstacle map (``--road``) uses (dests): the other refuses them
 ISO_ONLY = ("classes", "seeds", "first_seed", "duration", "settle", "threshold", "scheduler", "workers", "timeout",
-            "fresh", "vary", "perturb", "redesign", "sensing", "compute_delay")
+            "fresh", "vary", "perturb", "redesign", "compute_delay")
 OBSTACLE_ONLY = ("resolution", "h_max", "after")
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import re
 import sys
+from pathlib import Path
 
 from ..problem import ProblemError, load_problem
 from . import common as cli
@@ -39,11 +40,13 @@ def obstacle_specs(args) -> list:
     try:
         return [ObstacleSpec(problem=problem, controller=c, kind=kind, length=length, speeds_kmh=speeds,
                              after_s=args.after, dt=args.dt, theta0_deg=0.0 if args.theta0 is None else args.theta0,
-                             resolution=args.resolution, h_max=args.h_max) for c in args.controllers]
+                             resolution=args.resolution, h_max=args.h_max, sensing=args.sensing or "ideal")
+                for c in args.controllers]
     except ValueError as exc:
         msg = str(exc)
         for field, flag in {"after_s": "--after", "h_max": "--h-max", "speeds_kmh": "--speeds",
-                            "controller": "--controller", "resolution": "--resolution", "dt": "--dt"}.items():
+                            "controller": "--controller", "resolution": "--resolution", "dt": "--dt",
+                            "sensing": "--sensing"}.items():
             if msg.startswith(field + " ="):
                 msg = flag + msg[len(field) + 2:]
         raise cli.UsageError(re.sub(r"with controller '([a-z-]+)'", r"with --controller \1", msg)) from None
@@ -91,7 +94,8 @@ def _write_obstacles(specs, limits, out, wall) -> dict:
     road = sp.kind if sp.length is None else f"bump-L{cli.exact_text(sp.length)}"
     what = [s.describe() for s in specs]
     stem = cli.output_stem(out, problem=sp.problem, road=road, controller=label, dt_s=sp.dt,
-                           after=f"{cli.exact_text(sp.after_s)}s", res=sp.resolution, run=what)
+                           after=f"{cli.exact_text(sp.after_s)}s", res=sp.resolution,
+                           sensing=None if sp.sensing == "ideal" else Path(sp.sensing).stem, run=what)
     csv, png, js = (stem.parent / f"{stem.name}{end}" for end in (".csv", ".png", ".json"))
     lines = ["controller,speed_kmh,highest_survived_m,lowest_failed_m,status,runs"]
     table = {}
