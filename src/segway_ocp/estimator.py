@@ -155,9 +155,9 @@ class LoopEstimator:
 
     ``sense(e, x, u_last, noise, table, grid, rd, p) -> (xi, P, position, x_hat, bias, nis)``: the sensors read
     the plant state x on its road (``table``, ``rd`` = [column, scale]), the filter's prior ``e`` corrected;
-    ``propagate(xi, P, position, u, table, grid, rd) -> e_next``: the next prior; ``follow``: the filter over every plant step of a sample; ``start(x0) -> e0``. ``noise``
-    is a run's (``NZ``) per sample (``noise_rows``). ``scan_column``: the run's road as its scanner reports it
-    (the NMPC's preview reads it)."""
+    ``propagate(xi, P, position, u, table, grid, rd) -> e_next``: the next prior; ``follow``: the filter over
+    every plant step of a sample; ``start(x0) -> e0``. ``noise`` is a run's (``nz`` per plant step,
+    ``noise_rows``). ``scan_column``: the run's road as its scanner reports it (the NMPC's preview reads it)."""
 
     sensing: Sensing
     filter: EKF
