@@ -72,9 +72,12 @@ def main(argv=None) -> int:
                                "--sensing", ",".join(str(f) for f in files), "--out", str(out), "--json"])
     if code != 0:
         return code
-    stem = f"seeds-{args.first_seed}-{args.first_seed + args.seeds - 1}_vary-sensing"
-    nc = max((f for f in glob.glob(str(out / "*.nc")) if stem in f), key=lambda f: Path(f).stat().st_mtime)
+    last = args.first_seed + args.seeds - 1
+    stem = f"seeds-{args.first_seed}-{last}"
+    nc = max((f for f in glob.glob(str(out / "*.nc")) if stem + "_" in f), key=lambda f: Path(f).stat().st_mtime)
     ds = xr.open_dataset(nc)
+    if "sensing" not in ds.dims:  # one range: a map of one sensor set
+        ds = ds.expand_dims(sensing=[str(files[0])])
     print(f"falls of {args.seeds} (seeds from {args.first_seed}), NMPC, ride-height sensors, class F")
     print("range [m]  " + "".join(f"{int(v):>18} km/h" for v in ds["speed"].values))
     for r, f in zip(args.ranges, files):

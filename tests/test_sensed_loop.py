@@ -258,3 +258,28 @@ def test_the_obstacle_search_runs_the_sensed_loop_and_refuses_a_bad_set():
     assert np.max(np.abs(a.result.u - b.result.u)) > 1e-3
     with pytest.raises(ProblemError, match="sensing = 'nope' is not allowed"):
         ObstacleSpec(problem=p, controller="lqr", sensing="nope")
+
+
+def test_an_edited_sensor_file_is_another_map_and_ideal_is_no_file_name(tmp_path):
+    """Two sensor files of one name and different numbers give maps of different output names (single set and
+    as an axis): an edited file never overwrites the map of the old one. A file named 'ideal' is refused."""
+    from segway_ocp.analysis.stability import SweepSpec
+    from segway_ocp.cli.stability import output_stem
+    from segway_ocp.problem import ProblemError
+    from segway_ocp.sensors import sensing_dir
+
+    text = (sensing_dir() / "default.toml").read_text()
+    a, b = tmp_path / "a" / "mine.toml", tmp_path / "b" / "mine.toml"
+    for f, t in ((a, text), (b, text.replace("noise_density = 0.014", "noise_density = 0.5"))):
+        f.parent.mkdir()
+        f.write_text(t)
+    p = load_problem("transporter")
+    specs = [SweepSpec(problem=p, controller="lqr", classes=("F",), speeds_kmh=(10.0,), seeds=(0,), sensing=str(f))
+             for f in (a, b)]
+    assert output_stem(tmp_path, specs[0]).name != output_stem(tmp_path, specs[1]).name
+    vary = [output_stem(tmp_path, specs[0], vary=("sensing", ("ideal", str(f)))).name for f in (a, b)]
+    assert vary[0] != vary[1]
+    bad = tmp_path / "ideal.toml"
+    bad.write_text(text.replace('name = "default"', 'name = "ideal"'))
+    with pytest.raises(ProblemError, match="name = 'ideal' is not allowed"):
+        load_sensing(bad)

@@ -8,6 +8,8 @@ run.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ._casadi import BoundedCache, digest
@@ -58,7 +60,8 @@ def run_config(loop, b, run, road: Road, duration: float) -> dict:
            "smoothing": loop.smoothing, "road_label": road.label, "problem": loop.problem.name,
            "controller": loop.name, "compute_delay": b.meta.get("delay", 0), **loop.controller.meta, **run.config}
     if getattr(loop, "estimator", None) is not None:
-        cfg.update(sensing=loop.estimator.sensing.name, noise_seed=run.seed)
+        sens = loop.estimator.sensing
+        cfg.update(sensing=sens.name, sensing_set=dataclasses.asdict(sens), noise_seed=run.seed)
     if "preview" in loop.controller.meta:
         cfg["preview"] = b.meta.get("preview")
     return cfg

@@ -151,6 +151,8 @@ def load_sensing(name_or_path: str | Path) -> Sensing | None:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ProblemError(f"{file}: not valid TOML ({e})") from None
+    if str(data.get("name", path.stem)) == "ideal":
+        raise ProblemError(f"{file}: name = 'ideal' is not allowed; expected another name ('ideal' means no sensors)")
     unknown = set(data) - set(_FIELDS) - {"name", "description"}
     if unknown:
         raise ProblemError(f"{file}: table {sorted(unknown)[0]!r} is not allowed; expected {', '.join(_FIELDS)}")

@@ -247,7 +247,7 @@ class ObstacleSpec:
                 "controller": self.controller, "kind": self.kind, "length_m": self.length,
                 "speeds_kmh": list(self.speeds_kmh), "after_s": self.after_s, "dt_s": self.dt,
                 "theta0_deg": self.theta0_deg, "resolution_m": self.resolution, "h_max_m": self.h_max,
-                **({"sensing": self.sensing} if self.sensing != "ideal" else {})}
+                **({"sensing": self.sensing, "sensing_set": repr(self.sensors)} if self.sensing != "ideal" else {})}
 
 
 @dataclass(frozen=True)

@@ -227,7 +227,7 @@ class SweepSpec:
                 "dt_s": self.dt, "theta0_deg": self.theta0_deg, "settle_s": self.settle_s,
                 "threshold": self.threshold, "ref_class": self.ref_class, "road_length_m": self.road_length,
                 **({"perturb": [p.text() for p in self.perturb], "redesign": self.redesign} if self.perturb else {}),
-                **({"sensing": self.sensing} if self.sensing != "ideal" else {}),
+                **({"sensing": self.sensing, "sensing_set": repr(self.sensors)} if self.sensing != "ideal" else {}),
                 **({"compute_delay": self.compute_delay} if self.compute_delay else {}), "key": self.key()}
 
 

@@ -117,16 +117,19 @@ def run_line(job: str, args, **more) -> str:
     parts = [f"problem {args.problem}", f"road {args.road}", f"{exact_text(args.speed)} km/h",
              f"{exact_text(args.duration)} s", f"seed {args.seed}", f"theta0 {exact_text(args.theta0)} deg"]
     parts += [f"{k.replace('_', ' ')} {v}" for k, v in more.items() if v is not None]
+    parts += [f"sensing {args.sensing}"] if getattr(args, "sensing", "ideal") != "ideal" else []
+    parts += [f"compute delay {args.compute_delay}"] if getattr(args, "compute_delay", 0) else []
     return f"{job}: " + ", ".join(parts)
 
 
 def sweep_line(args) -> str:
     """``announce``'s text for the stability job, from its flags as given (before the analysis is imported)."""
     head = f"stability: problem {args.problem}, controller {args.controller}"
+    tail = f", sensing {args.sensing}" if getattr(args, "sensing", None) not in (None, "ideal") else ""
     if args.road is not None:
-        return f"{head}, obstacle {args.road}, speeds {args.speeds or 'default'} km/h"
+        return f"{head}, obstacle {args.road}, speeds {args.speeds or 'default'} km/h{tail}"
     return (f"{head}, classes {args.classes or 'all'}, speeds {args.speeds or '5:40:5'} km/h, {args.seeds} seeds x "
-            f"{exact_text(args.duration)} s")
+            f"{exact_text(args.duration)} s{tail}")
 
 
 def parse_checked(parser: argparse.ArgumentParser, argv, check, header=None):

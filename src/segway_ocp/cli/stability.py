@@ -69,6 +69,10 @@ def output_stem(out, spec, controller: str | None = None, vary: tuple | None = N
     extra = {}
     if vary is not None:
         what["vary"] = [vary[0], list(vary[1])]
+        if vary[0] == "sensing":  # every set's numbers, not only its name: an edited file is another map
+            from ..sensors import load_sensing  # noqa: PLC0415
+
+            what["sensing_sets"] = [repr(load_sensing(v)) for v in vary[1]]
         extra["vary"] = vary[0] + "-" + "-".join(Path(v).stem if isinstance(v, str) else exact_number(v)
                                                  for v in vary[1])  # a sensor file by its name, not its path
     if spec.sensing != "ideal":

@@ -121,7 +121,9 @@ def _preview(res, road, nmpc):
         ax.set_xlabel("position s [m]")
         ax.set_ylabel("road height yr [mm]")
         ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=4, frameon=False)
-        fig.suptitle(run_title(res.config, "previewed road") + fell_note(res))
+        sensed = " (sensed: the true road drawn; the NMPC read its scan from the estimated position)" \
+            if res.config.get("sensing") else ""
+        fig.suptitle(run_title(res.config, "previewed road") + fell_note(res) + sensed)
         fig.tight_layout()
     return fig
 
