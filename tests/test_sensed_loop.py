@@ -256,6 +256,10 @@ def test_the_obstacle_search_runs_the_sensed_loop_and_refuses_a_bad_set():
     assert loop_for(ideal, tab.capacity, V).estimator is None
     a, b = obstacle_run(sensed, 0.05, 10.0), obstacle_run(ideal, 0.05, 10.0)
     assert np.max(np.abs(a.result.u - b.result.u)) > 1e-3
+    import dataclasses
+
+    c = obstacle_run(dataclasses.replace(sensed, noise_seed=1), 0.05, 10.0)  # another noise, another run
+    assert np.max(np.abs(a.result.u - c.result.u)) > 1e-3
     with pytest.raises(ProblemError, match="sensing = 'nope' is not allowed"):
         ObstacleSpec(problem=p, controller="lqr", sensing="nope")
 

@@ -209,7 +209,8 @@ class ObstacleSpec:
     resolution: float = 0.005
     h_max: float = 0.3
     jit: bool = True
-    sensing: str = "ideal"  #: what the controller reads (``sensors.load_sensing``); the noise of seed 0
+    sensing: str = "ideal"  #: what the controller reads (``sensors.load_sensing``)
+    noise_seed: int = 0  #: with sensing: the seed of every run's noise and scan (``Run.seed``)
 
     @property
     def sensors(self):
@@ -247,7 +248,8 @@ class ObstacleSpec:
                 "controller": self.controller, "kind": self.kind, "length_m": self.length,
                 "speeds_kmh": list(self.speeds_kmh), "after_s": self.after_s, "dt_s": self.dt,
                 "theta0_deg": self.theta0_deg, "resolution_m": self.resolution, "h_max_m": self.h_max,
-                **({"sensing": self.sensing, "sensing_set": repr(self.sensors)} if self.sensing != "ideal" else {})}
+                **({"sensing": self.sensing, "sensing_set": repr(self.sensors), "noise_seed": self.noise_seed}
+                   if self.sensing != "ideal" else {})}
 
 
 @dataclass(frozen=True)
@@ -288,7 +290,8 @@ def _outcome(height, speed_kmh, res) -> ObstacleRun:
 
 def _runs(spec: ObstacleSpec, heights, v: float) -> list[Run]:
     theta0 = math.radians(spec.theta0_deg)
-    return [Run(speed=v, theta0=theta0, road=j, config={"road": spec.road_text(h)}) for j, h in enumerate(heights)]
+    return [Run(speed=v, theta0=theta0, road=j, config={"road": spec.road_text(h)}, seed=spec.noise_seed)
+            for j, h in enumerate(heights)]
 
 
 def obstacle_runs(spec: ObstacleSpec, heights, speed_kmh: float) -> list[ObstacleRun]:

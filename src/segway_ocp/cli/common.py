@@ -84,8 +84,9 @@ def add_common(parser: argparse.ArgumentParser, *, duration: float = 10.0, road:
                              "(0 or 1; deterministic, the same in every driver; default 0)")
     parser.add_argument("--sensing", default="ideal",
                         help="what the controller reads: ideal (the exact state) or a sensor set, a bundled name "
-                             "(default) or a .toml file: an EKF's estimate from the IMU and the wheel encoder, the "
-                             "noise drawn from --seed (default ideal)")
+                             "(default, ride_height, ideal_scanner, clean_scanner) or a .toml file: an EKF's estimate "
+                             "from the IMU and the wheel encoder, the NMPC's preview from the scanner, the noise drawn "
+                             "from --seed (default ideal)")
     parser.add_argument("--out", default=None, help="output folder (default results/<job>/)")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON record on the last line of standard output (no progress bar)")

@@ -41,7 +41,7 @@ MAX_RUN_SECONDS_PER_CELL = 4000.0  # seeds x duration [s]: a cell's trajectories
 #: flags only the ISO map uses, and only the obstacle map (``--road``) uses (dests): the other refuses them
 ISO_ONLY = ("classes", "seeds", "first_seed", "duration", "settle", "threshold", "scheduler", "workers", "timeout",
             "fresh", "vary", "perturb", "redesign", "compute_delay")
-OBSTACLE_ONLY = ("resolution", "h_max", "after")
+OBSTACLE_ONLY = ("resolution", "h_max", "after", "noise_seed")
 
 
 def output_stem(out, spec, controller: str | None = None, vary: tuple | None = None):
@@ -105,6 +105,8 @@ def _parser():
                         help="largest obstacle height searched [m] (default 0.3)")
     parser.add_argument("--after", type=float, default=5.0, limits=cli.Limits(0, 600, open_lo=True, unit="s"),
                         help="obstacle map: simulated time after the wheel reaches the obstacle [s] (default 5)")
+    parser.add_argument("--noise-seed", type=int, default=None, limits=cli.SEED_LIMITS,
+                        help="obstacle map with --sensing: the seed of the sensors' noise and the scan (default 0)")
     parser.add_argument("--classes", default=None,
                         help="road classes, a range like A-H or a list like A,C,H (default: all of the problem's)")
     parser.add_argument("--speeds", default=None,
@@ -140,10 +142,11 @@ def _parser():
                              "the controllers keep their nominal design (mismatch)")
     parser.add_argument("--redesign", action="store_true",
                         help="with --perturb: design each run's controller on its drawn vehicle (lqr, pd only)")
-    parser.add_argument("--sensing", default=None, metavar="ideal|NAME|FILE",
+    parser.add_argument("--sensing", default=None, metavar="ideal|NAME|FILE[,...]",
                         help="what every controller reads: ideal (the exact state; default) or a sensor set (a "
-                             "bundled name, e.g. default, or a .toml file): an EKF's estimate, the noise drawn from "
-                             "each run's road seed")
+                             "bundled name: default, ride_height, ideal_scanner, clean_scanner; or a .toml file): an "
+                             "EKF's estimate, the noise drawn from each run's road seed; several, comma-separated: a "
+                             "map axis 'sensing' (the obstacle map takes one)")
     parser.add_argument("--compute-delay", type=int, default=None, limits=cli.Limits(0, 1, unit="samples"),
                         help="samples between the state an input is computed from and the sample it is applied in "
                              "(0 or 1, the same in every driver; default 0)")

@@ -35,12 +35,19 @@ def obstacle_specs(args) -> list:
     except ProblemError as exc:
         raise cli.UsageError(f"--problem: {exc}") from None
     speeds = parse_speeds("5:20:5" if args.speeds is None else args.speeds)
+    if args.noise_seed is not None and args.sensing in (None, "ideal"):
+        raise cli.UsageError(f"--noise-seed {args.noise_seed} is not allowed without --sensing: an ideal run draws no "
+                             "noise; expected --sensing NAME|FILE")
+    if args.sensing is not None and "," in args.sensing:
+        raise cli.UsageError(f"--sensing {args.sensing} is not allowed with --road: the obstacle map takes one "
+                             "sensor set; expected one of ideal, a bundled name or a .toml file")
     if any(c not in ("pd", "open") for c in args.controllers):
         cli.check_lqr(args, problem, speeds)
     try:
         return [ObstacleSpec(problem=problem, controller=c, kind=kind, length=length, speeds_kmh=speeds,
                              after_s=args.after, dt=args.dt, theta0_deg=0.0 if args.theta0 is None else args.theta0,
-                             resolution=args.resolution, h_max=args.h_max, sensing=args.sensing or "ideal")
+                             resolution=args.resolution, h_max=args.h_max, sensing=args.sensing or "ideal",
+                             noise_seed=args.noise_seed or 0)
                 for c in args.controllers]
     except ValueError as exc:
         msg = str(exc)
@@ -95,7 +102,8 @@ def _write_obstacles(specs, limits, out, wall) -> dict:
     what = [s.describe() for s in specs]
     stem = cli.output_stem(out, problem=sp.problem, road=road, controller=label, dt_s=sp.dt,
                            after=f"{cli.exact_text(sp.after_s)}s", res=sp.resolution,
-                           sensing=None if sp.sensing == "ideal" else Path(sp.sensing).stem, run=what)
+                           sensing=None if sp.sensing == "ideal" else Path(sp.sensing).stem,
+                           noise_seed=sp.noise_seed if sp.sensing != "ideal" else None, run=what)
     csv, png, js = (stem.parent / f"{stem.name}{end}" for end in (".csv", ".png", ".json"))
     lines = ["controller,speed_kmh,highest_survived_m,lowest_failed_m,status,runs"]
     table = {}
