@@ -160,7 +160,8 @@ def test_the_preview_ends_at_the_scanner_reach_and_holds_the_last_height_flat():
 
 def test_a_map_with_two_sensor_sets_stacks_them_along_sensing(tmp_path, capsys):
     """``stability --sensing ideal,default``: one NetCDF with a ``sensing`` dimension whose ideal map equals the
-    map run alone with ``--sensing ideal`` (every run variable, bit for bit), and whose sensed map differs."""
+    map run alone with ``--sensing ideal`` (every run variable, bit for bit), and whose sensed map differs and
+    carries the filter's figures (``nis_mean``, ``theta_estimate_rms_deg``; NaN ideal)."""
     import glob
 
     import xarray as xr
@@ -179,6 +180,10 @@ def test_a_map_with_two_sensor_sets_stacks_them_along_sensing(tmp_path, capsys):
         np.testing.assert_array_equal(both[v].sel(sensing="ideal").values, one[v].values)
     assert not np.array_equal(both["max_abs_theta_deg"].sel(sensing="default").values,
                               one["max_abs_theta_deg"].values)
+    # the filter's figures: NaN where nothing was estimated, finite and positive where the controller was sensed
+    assert np.all(np.isnan(both["nis_mean"].sel(sensing="ideal").values))
+    sensed = both["theta_estimate_rms_deg"].sel(sensing="default").values
+    assert np.all(np.isfinite(sensed) & (sensed > 0))
 
 
 def test_a_map_with_one_sample_of_delay_is_the_loop_run_with_that_delay(tmp_path, capsys):

@@ -72,6 +72,8 @@ RUN_VARIABLES = {
     "max_iter_fraction": ("-", "share of samples whose solve stopped at its iteration cap; 0 without a solver"),
     "slip_rk4_outside": ("-", "share of plant steps whose slip pole (tyre load, speed) times the RK4 substep lies "
                               "outside RK4's stability interval (analysis.rk4_bound); 0 without slip"),
+    "theta_estimate_rms_deg": ("deg", "RMS error of the pitch estimate the controller acted on; NaN ideal"),
+    "nis_mean": ("-", "mean normalised innovation squared of the filter (4 if consistent); NaN ideal"),
 }
 _INT_VARIABLES = {"lift_offs": np.int32, "comfort_band": np.int8, "comfort_status": np.int8, "run_status": np.int8,
                   "solver_failures": np.int32}
@@ -293,6 +295,7 @@ def run_record(spec, res: SimResult, plant: SimResult | None = None) -> dict:
     rec.update(undefined_comfort(ComfortStatus.FELL) if res.fell else _comfort(spec, src))
     status = res.status or (RunStatus.FELL if res.fell else RunStatus.COMPLETED)
     rec.update(run_health(status, res.stats))
+    rec.update({k: _num(res.stats.get(k)) for k in ("theta_estimate_rms_deg", "nis_mean")})  # sensed runs
     return rec
 
 

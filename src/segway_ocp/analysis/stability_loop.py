@@ -18,6 +18,7 @@ import numpy as np
 from .. import registry
 from ..loop import RoadTable
 from ..model import params
+from ..assemble import estimator_stats
 from ..sample import Loop, LoopBatch, scaled_road, tyre_force
 from .run_records import Tracks, batch_run_records, run_health
 
@@ -113,9 +114,22 @@ def batch_records(spec, loop: Loop, tab: RoadTable, runs: list, duration: float,
     vehicles = None if all(r.plant is None for r in b.runs) else np.array([
         r.plant if r.plant is not None else params(loop.problem) for r in b.runs])
     if loop.n_steps == 1:
-        return batch_run_records(spec, res, fell, t_end, speed, health=health, vehicles=vehicles), b
-    return batch_run_records(spec, res, fell, t_end, speed, plant_tracks(loop, res, b), ~fell, health=health,
-                             vehicles=vehicles), b
+        recs = batch_run_records(spec, res, fell, t_end, speed, health=health, vehicles=vehicles)
+    else:
+        recs = batch_run_records(spec, res, fell, t_end, speed, plant_tracks(loop, res, b), ~fell, health=health,
+                                 vehicles=vehicles)
+    for i, r in enumerate(recs):  # the filter's figures (sensed), as each run's SimResult states them
+        r.update(_estimator_record(b, i))
+    return recs, b
+
+
+def _estimator_record(b: LoopBatch, i: int) -> dict:
+    """Run i's ``theta_estimate_rms_deg`` and ``nis_mean`` (``assemble.estimator_stats``); NaN ideal."""
+    if "x_hat" not in b.outputs:
+        return {"theta_estimate_rms_deg": np.nan, "nis_mean": np.nan}
+    m = int(b.samples[i])
+    st = estimator_stats(b.outputs["x_hat"][i][:, :m], b.x[i, :, :m], b.outputs["nis"][i][0, :m])
+    return {k: np.nan if st[k] is None else st[k] for k in ("theta_estimate_rms_deg", "nis_mean")}
 
 
 def batch_health(b: LoopBatch) -> list:
