@@ -331,3 +331,24 @@ def test_discrete_lqr_loop_matches_simulate(problem, road, tmp_path):
     assert res.success and res.t.size == n + 1
     _close(y[6:], res.u[:, :n])
     _close(y[:6], res.x[:, :n])
+
+
+def test_sensed_lqr_cli_export_matches_the_run(tmp_path):
+    """``lqr --sensing default --export-c OUT``: the exported loop carries the EKF and the run's sensor noise;
+    ``make -C OUT run`` reproduces the sensed CLI run's states and inputs to 1e-12 (catches an estimator or a
+    noise table that the C loop does not share with the Python one)."""
+    from segway_ocp.results import load_result
+
+    main = _lqr_main()
+    out = tmp_path / "c"
+    assert main(["--problem", "transporter", "--road", "D", "--speed", "15", "--duration", "1", "--seed", "4",
+                 "--sensing", "default", "--export-c", str(out), "--out", str(tmp_path / "run"), "--json"]) == 0
+    _make(out)
+    assert subprocess.run(["make", "-s", "-C", str(out), "run"], capture_output=True).returncode == 0
+    (npz,) = sorted((tmp_path / "run").glob("*.npz"))
+    res = load_result(npz.with_suffix(""))
+    y = np.fromfile(out / "y.bin").reshape(-1, 8).T
+    n = y.shape[1]
+    assert n == res.t.size - 1 and res.success and res.config["sensing"] == "default"
+    _close(y[6:], res.u[:, :n])
+    _close(y[:6], res.x[:, :n])

@@ -94,7 +94,7 @@ def test_the_sensors_read_the_imu_plus_the_noise_clipped_at_their_ranges(setup):
 @pytest.mark.parametrize("job, argv, words", [
     ("lqr", ["--sensing", "nope"], ["--sensing", "'nope'", "ideal, ", "default"]),
     ("simulate", ["--sensing", "default", "--integrator", "cvodes"], ["--sensing default", "--integrator rk4"]),
-    ("nmpc", ["--sensing", "default", "--export-c", "x"], ["--export-c", "--sensing ideal"]),
+    ("nmpc", ["--sensing", "default", "--horizon", "1"], ["--horizon", "[2, 400]"]),
     ("stability", ["--sensing", "missing.toml"], ["--sensing", "no such file"]),
 ])
 def test_a_bad_sensing_flag_is_refused_in_one_line(job, argv, words, tmp_path, capsys):

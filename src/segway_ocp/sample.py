@@ -445,15 +445,21 @@ class Loop:
         return LoopBatch(x=x, u=outs["u"], outputs=outs, samples=samples, status=status, wall_s=wall,
                          sample_time=self.sample_time, runs=tuple(runs), meta=meta)
 
-    def export_function(self, roads, run, *, name: str = "segway_loop", **inputs) -> ca.Function:
+    def export_function(self, roads, run, *, name: str = "segway_loop", samples: int = 1,
+                        **inputs) -> ca.Function:
         """``name(z, k) -> (z_next, y)``: the sample on ``run``'s road, the road and the run's parameters embedded
         (what the C export's closed loop runs). ``z`` is the loop state (``start``), ``y = [x at the sample (nx),
-        u applied over it (2), the controller's records]``. ``inputs`` as ``run`` (no ``faults``, ``u_ff``)."""
+        u applied over it (2), the controller's records]``. ``inputs`` as ``run`` (no ``faults``, ``u_ff``). With
+        sensing, the run's sensor noise of ``samples`` samples is embedded too (read at k; the last beyond)."""
         tab = roads if isinstance(roads, RoadTable) else road_table(roads)
-        _, b, _ = self._inputs(tab, [run], 1, 1, **inputs)
+        n = max(1, int(samples)) if self.estimator is not None else 1
+        _, b, _ = self._inputs(tab, [run], n, 1, **inputs)
         z, k = ca.MX.sym("z", b.s.shape[1]), ca.MX.sym("k")
-        outs = self.sample(z, k, ca.MX.zeros(self.n_w), ca.MX(ca.DM(b.theta[0])), ca.MX(ca.DM(b.columns[0])),
-                           ca.MX(ca.DM(b.grid)))
+        w = ca.MX.zeros(self.n_w)
+        if self.estimator is not None:  # the run's noise table, row k
+            W = ca.MX(ca.DM(b.w[0][:n * self.n_w]))
+            w = W[ca.fmin(k, n - 1) * self.n_w + ca.DM(np.arange(self.n_w))]
+        outs = self.sample(z, k, w, ca.MX(ca.DM(b.theta[0])), ca.MX(ca.DM(b.columns[0])), ca.MX(ca.DM(b.grid)))
         names = self.output_names
         y = [z[:self.nx], outs[1 + names.index("u")]]
         y += [outs[1 + names.index(r)] for r in self.controller.outputs]

@@ -154,7 +154,8 @@ def export_lqr_from_args(args, problem, road, design, x0=None, res=None) -> Path
 
     theta0 = 0.0 if x0 is None else float(x0[2])
     return export_lqr(problem, design.speed, args.export_c, args.dt, road=road, design=design, theta0=theta0,
-                      duration=args.duration, compute_delay=args.compute_delay, reference=_applied(res))
+                      duration=args.duration, compute_delay=args.compute_delay, reference=_applied(res),
+                      sensing=getattr(args, "sensors", None), seed=args.seed)
 
 
 def export_nmpc_from_args(args, nm, road, speed: float, x0=None, res=None) -> Path:
@@ -166,5 +167,6 @@ def export_nmpc_from_args(args, nm, road, speed: float, x0=None, res=None) -> Pa
     from ..export import export_nmpc
 
     return export_nmpc(nm, args.export_c, road=road, speed=speed, x0=x0, duration=args.duration,
-                       compute_delay=args.compute_delay, reference=_applied(res))
+                       compute_delay=args.compute_delay, reference=_applied(res),
+                       sensing=getattr(args, "sensors", None), seed=args.seed)
 

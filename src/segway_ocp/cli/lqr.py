@@ -74,9 +74,7 @@ def _check(args):
                            theta0=args.theta0, sensing=cli.sensing_name(args), run=args)
     check_animate(args, stem)
     check_export_c(args)
-    if args.sensors is not None and args.export_c is not None:
-        raise cli.UsageError("--export-c is not allowed with --sensing: the C export runs the controller on the "
-                             "exact state (the estimator's export is not built yet); expected --sensing ideal")
+
     return problem, road_cls, road, out, stem
 
 

@@ -218,9 +218,6 @@ def main(argv=None) -> int:
     try:
         problem, args.road = cli.resolve_problem_and_road(args)
         cli.sensing_from_args(args)
-        if args.sensors is not None and args.export_c is not None:
-            raise cli.UsageError("--export-c is not allowed with --sensing: the C export runs the controller on "
-                                 "the exact state (the estimator's export is not built yet); expected --sensing ideal")
         opts = _options(args, problem)
         cli.check_lqr(args, problem, [args.speed])  # the NMPC's terminal cost and fallback
         road = cli.make_road(problem, args.road, args)

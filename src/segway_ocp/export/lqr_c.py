@@ -46,7 +46,8 @@ def lqr_step_function(problem: Problem, design: LQRDesign) -> ca.Function:
 
 def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road | None = None, n_sub: int = 1,
                discrete: bool = False, contact: str = "switching", design: LQRDesign | None = None,
-               theta0: float = 0.0, duration: float = 10.0, compute_delay: int = 0, reference=None) -> Path:
+               theta0: float = 0.0, duration: float = 10.0, compute_delay: int = 0, reference=None,
+               sensing=None, seed: int = 0) -> Path:
     """Export the LQR at ``speed`` [m/s] as C, with a closed loop over ``road`` sampled every ``dt`` [s].
 
     Parameters
@@ -73,6 +74,9 @@ def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road
     reference : (n, 2) array, optional
         The inputs [N m] the Python run of this loop applied (``SimResult.u[:, :n].T``): ``make run`` prints
         the C loop's agreement with them (``codegen.export_c``).
+    sensing, seed : sensors.Sensing or None, int
+        The loop's controller acts on the EKF's estimate (exported with it), the run's noise of ``seed``
+        embedded (``sample.Loop.export_function``).
 
     Returns
     -------
@@ -85,10 +89,11 @@ def export_lqr(problem: Problem, speed: float, out_dir, dt: float, *, road: Road
     road = Road.flat(100.0) if road is None else road
     step = lqr_step_function(problem, design)
     tab = road_table([road])
-    run = Run(speed=float(design.speed), theta0=float(theta0))
+    run = Run(speed=float(design.speed), theta0=float(theta0), seed=int(seed))
     sample = build_loop(problem, design.controller().loop_controller(), capacity=tab.capacity, plant_dt=dt / n_sub,
-                        n_steps=n_sub, contact=contact, jit=False)
-    loop = sample.export_function(tab, run, name="lqr_loop", delay=int(compute_delay))
+                        n_steps=n_sub, contact=contact, jit=False, sensing=sensing)
+    loop = sample.export_function(tab, run, name="lqr_loop", delay=int(compute_delay),
+                                  samples=int(round(duration / dt)))
     lim = u_max(problem)
     meta = ExportMeta(
         dt=dt, u_max=tuple(lim),

@@ -58,16 +58,19 @@ def source_functions(nm) -> dict:
     return fns
 
 
-def nmpc_loop_function(nm, road: Road, speed: float, *, x0=None, plant_dt: float = 1e-3, compute_delay: int = 0):
+def nmpc_loop_function(nm, road: Road, speed: float, *, x0=None, plant_dt: float = 1e-3, compute_delay: int = 0,
+                       sensing=None, seed: int = 0, samples: int = 1):
     """(``nmpc_loop(z, k) -> (z_next, y)``, z0): the closed loop's sample (module notes) on ``road`` at the
     reference ``speed`` [m/s] from ``x0`` (default ``start_state(speed)``), the plant's RK4 step ``plant_dt`` [s],
-    the input applied ``compute_delay`` samples (0 or 1) after the state it is computed from."""
+    the input applied ``compute_delay`` samples (0 or 1) after the state it is computed from; ``sensing``: the
+    EKF in the loop, the run's noise of ``seed`` over ``samples`` samples embedded."""
     from ..nmpc.closed_loop import nmpc_loop  # noqa: PLC0415 - the NMPC package imports this one
 
     tab = road_table([road])
-    loop = nmpc_loop(nm, tab.capacity, plant_dt, jit=False)  # its graph is generated, not this process's library
-    run = Run(speed=float(speed), start=x0)
-    return loop.export_function(tab, run, name="nmpc_loop", delay=int(compute_delay)), loop.start(run)
+    loop = nmpc_loop(nm, tab.capacity, plant_dt, jit=False, sensing=sensing)  # generated, not this process's
+    run = Run(speed=float(speed), start=x0, seed=int(seed))
+    return (loop.export_function(tab, run, name="nmpc_loop", delay=int(compute_delay), samples=samples),
+            loop.start(run))
 
 
 def _docs(nm) -> dict:
@@ -101,7 +104,7 @@ def _docs(nm) -> dict:
 
 
 def export_nmpc(nm, out_dir, *, road: Road, speed: float, x0=None, duration: float = 5.0,
-                plant_dt: float = 1e-3, compute_delay: int = 0, reference=None) -> Path:
+                plant_dt: float = 1e-3, compute_delay: int = 0, reference=None, sensing=None, seed: int = 0) -> Path:
     """Export the NMPC step (and its closed loop over ``road`` at ``speed`` m/s) as standalone C.
 
     Parameters
@@ -125,6 +128,8 @@ def export_nmpc(nm, out_dir, *, road: Road, speed: float, x0=None, duration: flo
     reference : (n, 2) array, optional
         The inputs [N m] the Python run of this loop applied (``SimResult.u[:, :n].T``): ``make run`` prints
         the C loop's agreement with them (``codegen.export_c``).
+    sensing, seed : sensors.Sensing or None, int
+        The loop's NMPC acts on the EKF's estimate and the scan (exported with it), the run's noise of ``seed``.
 
     Returns
     -------
@@ -133,7 +138,8 @@ def export_nmpc(nm, out_dir, *, road: Road, speed: float, x0=None, duration: flo
     """
     if getattr(nm, "mode", "rti") == "ipopt":
         raise ValueError("mode = 'ipopt' cannot be exported: IPOPT is not code-generated; use 'rti'")
-    loop, z0 = nmpc_loop_function(nm, road, speed, x0=x0, plant_dt=plant_dt, compute_delay=compute_delay)
+    loop, z0 = nmpc_loop_function(nm, road, speed, x0=x0, plant_dt=plant_dt, compute_delay=compute_delay,
+                                  sensing=sensing, seed=seed, samples=int(round(duration / nm.dt)))
     fns = source_functions(nm)
     extra = [fns[k] for k in ("shift", "initial", "first") if fns[k].name() != fns["solve"].name()]
     meta = ExportMeta(
