@@ -19,7 +19,7 @@ def _script(name: str, *argv: str) -> subprocess.CompletedProcess:
                           env=env, timeout=120)
 
 
-@pytest.mark.parametrize("name", ["slip_checks.py", "scanner_range.py", "curb_noise.py"])
+@pytest.mark.parametrize("name", ["slip_checks.py", "scanner_range.py", "curb_noise.py", "slip_sensing.py"])
 def test_help_prints_the_usage_and_runs_nothing(name):
     """Cause: slip_checks.py read no command line: ``--help`` ran every check and exited 0."""
     r = _script(name, "--help")
@@ -27,7 +27,7 @@ def test_help_prints_the_usage_and_runs_nothing(name):
     assert "power balance" not in r.stdout and r.stderr == ""
 
 
-@pytest.mark.parametrize("name", ["slip_checks.py", "scanner_range.py", "curb_noise.py"])
+@pytest.mark.parametrize("name", ["slip_checks.py", "scanner_range.py", "curb_noise.py", "slip_sensing.py"])
 def test_an_unknown_flag_is_one_line_and_exit_2(name):
     r = _script(name, "--no-such-flag")
     assert r.returncode == 2 and r.stdout == "", (r.stdout, r.stderr)
