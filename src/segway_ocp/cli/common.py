@@ -166,8 +166,14 @@ def sensing_from_args(args):
 
 
 def sensing_name(args):
-    """The output name's ``sensing`` part: None for ideal (the names of every run before sensing), else the set."""
-    return None if args.sensing == "ideal" else Path(args.sensing).stem
+    """The output name's ``sensing`` part of a job's ``--sensing`` (``sensing_part``)."""
+    return sensing_part(args.sensing)
+
+
+def sensing_part(text: str):
+    """A sensor set in an output name: None for ideal (the names of every run before sensing), else its name or its
+    file's stem (never its path)."""
+    return None if text == "ideal" else Path(text).stem
 
 
 def check_run_flags(args, job: str):

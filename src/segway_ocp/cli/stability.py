@@ -76,7 +76,7 @@ def output_stem(out, spec, controller: str | None = None, vary: tuple | None = N
         extra["vary"] = vary[0] + "-" + "-".join(Path(v).stem if isinstance(v, str) else exact_number(v)
                                                  for v in vary[1])  # a sensor file by its name, not its path
     if spec.sensing != "ideal":
-        extra["sensing"] = Path(spec.sensing).stem
+        extra["sensing"] = cli.sensing_part(spec.sensing)
     if spec.compute_delay:
         extra["delay"] = spec.compute_delay
     if spec.perturb:

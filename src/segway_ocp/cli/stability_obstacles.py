@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 import re
 import sys
-from pathlib import Path
 
 from ..problem import ProblemError, load_problem
 from . import common as cli
@@ -102,7 +101,7 @@ def _write_obstacles(specs, limits, out, wall) -> dict:
     what = [s.describe() for s in specs]
     stem = cli.output_stem(out, problem=sp.problem, road=road, controller=label, dt_s=sp.dt,
                            after=f"{cli.exact_text(sp.after_s)}s", res=sp.resolution,
-                           sensing=None if sp.sensing == "ideal" else Path(sp.sensing).stem,
+                           sensing=cli.sensing_part(sp.sensing),
                            noise_seed=sp.noise_seed if sp.sensing != "ideal" else None, run=what)
     csv, png, js = (stem.parent / f"{stem.name}{end}" for end in (".csv", ".png", ".json"))
     lines = ["controller,speed_kmh,highest_survived_m,lowest_failed_m,status,runs"]
