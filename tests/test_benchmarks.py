@@ -50,3 +50,15 @@ def test_the_range_sweep_files_differ_from_ride_height_only_in_the_range(tmp_pat
         s = load_sensing(f)
         assert s.scanner.range == r
         assert dataclasses.replace(s, name=base.name, scanner=dataclasses.replace(s.scanner, range=3.0)) == base
+
+
+@pytest.mark.parametrize("name, argv, words", [
+    ("scanner_range.py", ["--ranges", "abc"], "--ranges 'abc': expected comma-separated distances [m]"),
+    ("scanner_range.py", ["--ranges", "0,1"], "expected distances in (0, 100] m"),
+    ("curb_noise.py", ["--noise-seeds", "5:2"], "expected 0 <= FIRST < STOP"),
+])
+def test_a_bad_value_is_one_line_and_exit_2(name, argv, words):
+    """The sweep scripts refuse a bad value before any run: one stderr line naming it, exit status 2."""
+    r = _script(name, *argv)
+    assert r.returncode == 2 and r.stdout == "" and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert words in r.stderr

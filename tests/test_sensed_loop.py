@@ -96,6 +96,8 @@ def test_the_sensors_read_the_imu_plus_the_noise_clipped_at_their_ranges(setup):
     ("simulate", ["--sensing", "default", "--integrator", "cvodes"], ["--sensing default", "--integrator rk4"]),
     ("nmpc", ["--sensing", "default", "--horizon", "1"], ["--horizon", "[2, 400]"]),
     ("stability", ["--sensing", "missing.toml"], ["--sensing", "no such file"]),
+    ("stability", ["--road", "curb", "--noise-seed", "3"], ["--noise-seed 3", "without --sensing"]),
+    ("stability", ["--road", "curb", "--sensing", "ideal,default"], ["--sensing ideal,default", "one sensor set"]),
 ])
 def test_a_bad_sensing_flag_is_refused_in_one_line(job, argv, words, tmp_path, capsys):
     """Each job refuses a sensor set it cannot run with status 2 and one line naming the flag and what is
@@ -292,3 +294,17 @@ def test_an_edited_sensor_file_is_another_map_and_ideal_is_no_file_name(tmp_path
     bad.write_text(text.replace('name = "default"', 'name = "ideal"'))
     with pytest.raises(ProblemError, match="name = 'ideal' is not allowed"):
         load_sensing(bad)
+
+
+def test_a_bad_ride_height_rate_is_refused_in_one_line(tmp_path):
+    """The optional ``[scanner] ride_height_rate`` is checked like every field: a negative rate names the file,
+    the field, the value and the range allowed."""
+    from segway_ocp.problem import ProblemError
+    from segway_ocp.sensors import sensing_dir
+
+    text = (sensing_dir() / "ride_height.toml").read_text().replace("ride_height_rate = 50.0", "ride_height_rate = -1")
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(ProblemError, match=r"bad.toml: scanner.ride_height_rate = -1 is not allowed; expected a number "
+                                           r"in \[0, 10000\]"):
+        load_sensing(f)
