@@ -14,6 +14,11 @@ The rolling figures of ``tests/test_sensed_loop.py`` (ride height on class F at 
 
     python benchmarks/slip_sensing.py --problem transporter --sensing default,ride_height --seeds 4 \
         --theta0-rad 0.05 --length 200 --no-fall
+
+and its gyro-bias figures (a flat road at 15 km/h, seeds 0-5)::
+
+    python benchmarks/slip_sensing.py --problem transporter --sensing default --road C --speed 15 --seeds 6 \
+        --theta0 0 --length 120 --flat
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from segway_ocp.controllers import Run
 from segway_ocp.loop import road_table
 from segway_ocp.model import state_names
 from segway_ocp.sample import build_loop
-from segway_ocp.sensors import load_sensing, sensing_dir
+from segway_ocp.sensors import load_sensing, noise_stream, sensing_dir
 
 
 class _Parser(argparse.ArgumentParser):
@@ -64,6 +69,7 @@ def main(argv=None) -> int:
                         help="start tilt [rad], in place of --theta0 (the tests' 0.05 exactly)")
     parser.add_argument("--length", type=float, default=None, help="road length [m] (default the run's + 20 m)")
     parser.add_argument("--no-fall", action="store_true", help="run on past the fall angle")
+    parser.add_argument("--flat", action="store_true", help="the road's heights times 0 (a flat road)")
     parser.add_argument("--road", default="F", help="ISO class (default F)")
     parser.add_argument("--speed", type=float, default=20.0, help="km/h (default 20)")
     parser.add_argument("--seeds", type=int, default=2, help="road and noise seeds 0..N-1 (default 2)")
@@ -84,15 +90,19 @@ def main(argv=None) -> int:
             loop = build_loop(p, ctrl, capacity=tab.capacity, sensing=load_sensing(made.get(name, name)),
                               fall=math.inf if args.no_fall else p.limits.fall_angle)
             th = math.radians(args.theta0) if args.theta0_rad is None else args.theta0_rad
-            runs = [Run(speed=v, theta0=th, road=k, seed=k) for k in range(args.seeds)]
+            runs = [Run(speed=v, theta0=th, road=k, seed=k, scale=0.0 if args.flat else 1.0)
+                    for k in range(args.seeds)]
             b = loop.run(tab, runs, duration=args.duration)
             for k in range(args.seeds):
                 m = int(b.samples[k])
                 e = b.outputs["x_hat"][k][:, :m] - b.x[k, :, :m]
                 rms = np.sqrt(np.mean(e**2, axis=1))
                 nis, flight = np.mean(b.outputs["nis"][k][0, :m]), np.mean(b.outputs["F_c"][k][0, :m] <= 0)
+                bias = noise_stream(k, m * loop.n_steps, loop.plant_dt, loop.sensing)["gyro_bias"]
+                b_err = abs(b.outputs["gyro_bias_hat"][k][0, m - 1] - bias[-1])
                 print(f"  {name:<14} seed {k}: {b.status[k].name.lower():<9} " + " ".join(f"{r:8.4f}" for r in rms)
-                      + f"   NIS {nis:7.2f}   flight {flight:.2f}")
+                      + f"   NIS {nis:7.2f}   flight {flight:.2f}   gyro bias {math.degrees(bias[0]):+.3f} deg/s, "
+                        f"its estimate off by {math.degrees(b_err):.4f} at the end")
     return 0
 
 
